@@ -1,0 +1,342 @@
+"""Shared machinery of the fleet problems (vrp, taxi): agents moving to tasks in a w x w world.
+
+A fleet problem keeps its full state X in a Batch:
+
+  pos (B, n, 2), heading (B, n)   agent positions (m) and headings (rad)
+  alloc (B, n) int64              current allocation: 0 none, j + 1 task j
+  last (B, n) int64               task the agent's last primitive move closed on (MDP view)
+  dist (B, n)                     distance each agent has travelled (m)
+  t (B,) int64                    primitive steps taken
+  wind (B, 2), hour (B,)          environment: wind vector (m/s), time of day (h)
+  plus the task arrays of the concrete problem (at least ``done`` (B, m) bool).
+
+Subclasses say where each agent is heading (``targets``), what a step does to the tasks
+(``update_tasks``) and what it costs (``cost_parts``); this module moves agents, runs
+options until they terminate (the controller K and the simulator T of Figure 4.5) and
+maps full states to abstract ones (J).
+"""
+
+from __future__ import annotations
+
+import abc
+
+import numpy as np
+
+from gpp import dynamics
+from gpp.costs import CostParts, discretise
+from gpp.problems.base import Batch, Decision, Problem
+from gpp.state_map import CostStateIndex, JointIndex
+
+
+class FleetProblem(Problem):
+    """n agents, m tasks; SMDP view (options = joint allocations) or MDP view (moves)."""
+
+    def __init__(self, params):
+        self.params = p = params
+        self.n_agents, self.n_tasks = p.n, p.m
+        self.smdp = p.view == "smdp"
+        self.index = CostStateIndex(p.n, p.m, p.c)
+        self.n_states = self.index.size
+        self.options = JointIndex(p.n, p.m + 1)
+        self.moves = JointIndex(p.n, 4)
+        self.n_actions = self.options.size if self.smdp else self.moves.size
+        self.step_length = p.v * p.dt
+        self.t_max = p.t_max
+
+    # -- to be provided by the concrete problem -----------------------------------------------
+    @abc.abstractmethod
+    def reset_tasks(self, rng: np.random.Generator, batch: int) -> dict[str, np.ndarray]:
+        """Task arrays of fresh episodes (must include ``done``)."""
+
+    @abc.abstractmethod
+    def targets(self, state: Batch) -> tuple[np.ndarray, np.ndarray]:
+        """Where each agent is heading under its allocation: (target (B,n,2), has (B,n))."""
+
+    @abc.abstractmethod
+    def update_tasks(
+        self, state: Batch, p0: np.ndarray, p1: np.ndarray, live: np.ndarray
+    ) -> np.ndarray:
+        """Apply task events of agents moving p0 -> p1 in rows ``live``; return the (B, n)
+        mask of agents whose allocated task finished (option termination events)."""
+
+    @abc.abstractmethod
+    def cost_parts(self, state: Batch) -> CostParts:
+        """Cost components of Eq. 4.1-4.4 for every agent-task pair."""
+
+    @abc.abstractmethod
+    def cost_reference(self) -> float:
+        """Largest cost the 'absolute' discretisation has to cover."""
+
+    @abc.abstractmethod
+    def step_reward(self, state: Batch, moved: np.ndarray, goal_now: np.ndarray) -> np.ndarray:
+        """Intrinsic reward of one primitive step (B,), given the distance each agent moved."""
+
+    def constraint_reward(self, state: Batch) -> np.ndarray:
+        """Penalties for soft constraints broken by the current allocation (B,)."""
+        return np.zeros(len(state))
+
+    def free_task_mask(self, state: Batch) -> np.ndarray:
+        """Tasks an agent may be allocated to now (B, m): open and not locked by another."""
+        return ~state["done"]
+
+    # -- episodes ----------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator, batch: int) -> Batch:
+        p = self.params
+        if batch < 1:
+            raise ValueError(f"batch must be >= 1, got {batch}")
+        pos = rng.random((batch, p.n, 2)) * p.w
+        heading = rng.random((batch, p.n)) * (2 * np.pi)
+        wind_dir = rng.random(batch) * (2 * np.pi)
+        hour = rng.random(batch) * 24.0 if p.hour < 0 else np.full(batch, float(p.hour))
+        state = Batch(
+            {
+                "pos": pos,
+                "heading": heading,
+                "alloc": np.zeros((batch, p.n), np.int64),
+                "last": np.zeros((batch, p.n), np.int64),
+                "dist": np.zeros((batch, p.n)),
+                "t": np.zeros(batch, np.int64),
+                "wind": np.stack([np.cos(wind_dir), np.sin(wind_dir)], -1)
+                * (p.wind if p.env == "windy" else 0.0),
+                "hour": hour,
+                **self.reset_tasks(rng, batch),
+            }
+        )
+        return state
+
+    def done(self, state: Batch) -> np.ndarray:
+        return state["done"].all(axis=1)
+
+    # -- J: full state -> abstract state ---------------------------------------------------------
+    def cost_matrix(self, state: Batch) -> np.ndarray:
+        return self.cost_parts(state).matrix()
+
+    def levels(self, state: Batch) -> np.ndarray:
+        p = self.params
+        return discretise(
+            self.cost_matrix(state), state["done"], p.c, p.cost_scale, self.cost_reference()
+        )
+
+    def observe(self, state: Batch) -> np.ndarray:
+        first = state["alloc"] if self.smdp else state["last"]
+        return self.index.encode(first, self.levels(state))
+
+    def decode_costs(self, s: np.ndarray) -> np.ndarray:
+        return self.index.decode(s)[1].astype(np.float64)
+
+    def tasks_done(self, s: np.ndarray) -> np.ndarray:
+        return (self.index.decode(s)[1] == 0).all(axis=1).sum(axis=1)
+
+    # -- T: one primitive step -------------------------------------------------------------------
+    def _speed(self, state: Batch) -> np.ndarray | float:
+        if self.params.agent == "taxi":
+            return self.params.v * dynamics.traffic_speed_factor(state["hour"])[:, None]
+        return self.params.v
+
+    def _primitive(
+        self,
+        state: Batch,
+        target: np.ndarray,
+        has_target: np.ndarray,
+        live: np.ndarray,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Advance rows ``live`` one step; returns (reward, finished-task events, goal now)."""
+        p = self.params
+        p0 = state["pos"]
+        p1, heading = dynamics.move_agents(
+            p.agent,
+            p0,
+            state["heading"],
+            target,
+            has_target,
+            self._speed(state),
+            p.v_L,
+            p.dt,
+            p.p_fail,
+            p.turn_rate,
+            rng,
+        )
+        if p.env == "windy":
+            p1 = p1 + dynamics.wind_push(p.agent, state["wind"], p.gust, p.dt, p0.shape[:2], rng)
+        p1 = np.clip(p1, 0.0, p.w)
+        live_a = live[:, None]
+        p1 = np.where(live_a[..., None], p1, p0)
+        moved = np.hypot(*(p1 - p0).transpose(2, 0, 1))
+        was_done = self.done(state)
+        penalty = self.constraint_reward(state)  # judged on the allocation the step began with
+        if not self.smdp:
+            self._track_heading(state, p0, p1, live)
+        events = self.update_tasks(state, p0, p1, live)
+        if p.task == "wandering":
+            tp = dynamics.wander_tasks(state["task"], p.v_T, p.dt, p.w, rng)
+            open_ = (~state["done"] & live[:, None])[..., None]
+            state["task"] = np.where(open_, tp, state["task"])
+        state["pos"] = p1
+        state["heading"] = np.where(live_a, heading, state["heading"])
+        state["dist"] = state["dist"] + moved
+        state["t"] = state["t"] + live
+        state["hour"] = np.where(live, (state["hour"] + p.dt / 3600.0) % 24.0, state["hour"])
+        goal_now = live & self.done(state) & ~was_done
+        reward = self.step_reward(state, moved, goal_now) + np.where(goal_now, 0.0, penalty)
+        return np.where(live, reward, 0.0), events, goal_now
+
+    def _track_heading(self, state: Batch, p0: np.ndarray, p1: np.ndarray, live: np.ndarray):
+        """MDP view: remember the open task each agent's move closed on most (0 if none)."""
+        task = state["task"]
+        d0 = np.hypot(*(task[:, None] - p0[:, :, None]).transpose(3, 0, 1, 2))
+        d1 = np.hypot(*(task[:, None] - p1[:, :, None]).transpose(3, 0, 1, 2))
+        gain = np.where(state["done"][:, None, :], -np.inf, d0 - d1)
+        best = gain.argmax(axis=2)
+        closed = np.take_along_axis(gain, best[..., None], 2)[..., 0] > 1e-9
+        last = np.where(closed, best + 1, 0)
+        state["last"] = np.where(live[:, None], last, state["last"])
+
+    # -- decisions ---------------------------------------------------------------------------------
+    def decide(self, state, action, rng, gamma=1.0, budget=None):
+        action = np.asarray(action, dtype=np.int64)
+        if action.shape != (len(state),):
+            raise ValueError(f"expected {len(state)} actions, got shape {action.shape}")
+        if np.any((action < 0) | (action >= self.n_actions)):
+            raise ValueError(f"action outside [0, {self.n_actions})")
+        active = ~self.done(state)
+        if budget is None:
+            budget = np.maximum(self.t_max - state["t"], 0)
+        active &= budget > 0
+        if self.smdp:
+            return self._run_option(state, action, rng, gamma, budget, active)
+        moves = self.moves.decode(action)
+        target = state["pos"] + dynamics.COMPASS[moves] * self.step_length
+        reward, _, goal = self._primitive(
+            state, target, np.ones(moves.shape, bool), active, rng
+        )
+        truncated = active & ~goal & ((budget <= 1) | (state["t"] >= self.t_max))
+        return Decision(reward, active.astype(np.int64), goal, truncated)
+
+    def _run_option(self, state, action, rng, gamma, budget, active) -> Decision:
+        """Execute the joint allocation until it terminates (Algorithm 4.1's inner loop).
+
+        An option terminates when any allocated task finishes, when the goal is reached,
+        when every agent is unallocated (a one-step loiter), after ``option_timeout``
+        steps, or when the episode's step budget runs out.
+        """
+        alloc = self.options.decode(action)
+        # Allocations to tasks that are not available mean "unallocated" (Section 4.5).
+        free = self.free_task_mask(state)
+        pad = np.concatenate([np.zeros((len(state), 1), bool), free], axis=1)
+        ok = pad[np.arange(len(alloc))[:, None], alloc]
+        keep = self._locked(state)
+        alloc = np.where(keep, state["alloc"], np.where(ok, alloc, 0))
+        state["alloc"] = np.where(active[:, None], alloc, state["alloc"])
+        reward = np.zeros(len(state))
+        k = np.zeros(len(state), np.int64)
+        goal = np.zeros(len(state), bool)
+        limit = np.minimum(budget, self.params.option_timeout)
+        # Step only the episodes whose option is still running: gather them into a
+        # sub-batch and shrink it whenever half of it has stopped, so the cost follows the
+        # number of running options rather than the longest one.
+        idx = np.flatnonzero(active)
+        if self.can_jump():
+            sub = state.take(idx)
+            r, kk, g = self.jump_option(sub, limit[idx], gamma)
+            state.put(idx, sub)
+            reward[idx], k[idx], goal[idx] = r, kk, g
+            idx = idx[:0]
+        sub = state.take(idx)
+        run = np.ones(idx.size, bool)
+        s_rew = np.zeros(idx.size)
+        s_disc = np.ones(idx.size)
+        s_k = np.zeros(idx.size, np.int64)
+        s_goal = np.zeros(idx.size, bool)
+        s_lim = limit[idx]
+        while idx.size:
+            target, has = self.targets(sub)
+            r, events, goal_now = self._primitive(sub, target, has, run, rng)
+            s_rew += s_disc * r
+            s_disc = np.where(run, s_disc * gamma, s_disc)
+            s_k += run
+            s_goal |= goal_now
+            idle = ~(sub["alloc"] > 0).any(axis=1)
+            run &= ~(goal_now | events.any(axis=1) | idle | (s_k >= s_lim))
+            n_run = int(run.sum())
+            if n_run == 0 or n_run * 2 <= run.size:
+                stopped = ~run
+                state.put(idx[stopped], sub.take(stopped))
+                reward[idx[stopped]] = s_rew[stopped]
+                k[idx[stopped]] = s_k[stopped]
+                goal[idx[stopped]] = s_goal[stopped]
+                idx, sub = idx[run], sub.take(run)
+                s_rew, s_disc, s_k = s_rew[run], s_disc[run], s_k[run]
+                s_goal, s_lim = s_goal[run], s_lim[run]
+                run = np.ones(idx.size, bool)
+        self._release(state)
+        truncated = active & ~goal & ((k >= budget) | (state["t"] >= self.t_max))
+        return Decision(reward, k, goal, truncated)
+
+    def can_jump(self) -> bool:
+        """Whether ``jump_option`` may replace the step-by-step option loop."""
+        return False
+
+    def jump_option(self, state: Batch, limit: np.ndarray, gamma: float):
+        raise NotImplementedError
+
+    def _locked(self, state: Batch) -> np.ndarray:
+        """Agents whose allocation may not change now (B, n); none for plain VRP."""
+        return np.zeros(state["alloc"].shape, bool)
+
+    def _release(self, state: Batch) -> None:
+        """Agents whose task is done become free (allocation 0)."""
+        alloc = state["alloc"]
+        done_pad = np.concatenate([np.ones((len(state), 1), bool), state["done"]], axis=1)
+        finished = done_pad[np.arange(len(alloc))[:, None], alloc]
+        state["alloc"] = np.where(finished, 0, alloc)
+
+    # -- greedy heuristic --------------------------------------------------------------------------
+    def greedy_allocation(self, state: Batch) -> np.ndarray:
+        """Each free agent to the nearest available task, no dual allocation (B, n).
+
+        Busy agents keep their task; free agents are matched greedily, cheapest pair first.
+        """
+        cost = self.cost_matrix(state)
+        alloc = state["alloc"].copy()
+        free_tasks = self.free_task_mask(state)
+        busy = alloc > 0
+        b = np.arange(len(state))
+        for i in range(self.n_agents):
+            taken = busy[:, i]
+            free_tasks[b[taken], alloc[taken, i] - 1] = False
+        free_agent = ~busy
+        for _ in range(min(self.n_agents, self.n_tasks)):
+            masked = np.where(free_agent[:, :, None] & free_tasks[:, None, :], cost, np.inf)
+            flat = masked.reshape(len(state), -1).argmin(axis=1)
+            i, j = np.divmod(flat, self.n_tasks)
+            ok = np.isfinite(masked[b, i, j])
+            alloc[b[ok], i[ok]] = j[ok] + 1
+            free_agent[b[ok], i[ok]] = False
+            free_tasks[b[ok], j[ok]] = False
+        return alloc
+
+    def greedy(self, state: Batch) -> np.ndarray:
+        alloc = self.greedy_allocation(state)
+        if self.smdp:
+            return self.options.encode(alloc)
+        saved = state["alloc"]
+        state["alloc"] = alloc
+        target, has = self.targets(state)
+        state["alloc"] = saved
+        delta = target - state["pos"]
+        score = delta @ dynamics.COMPASS.T  # (B, n, 4): progress of each compass move
+        move = np.where(has, score.argmax(axis=2), 0)
+        return self.moves.encode(move)
+
+    # -- metrics -----------------------------------------------------------------------------------
+    def episode_metrics(self, state: Batch) -> dict[str, np.ndarray]:
+        """steps; length = steps x (v dt) / w (makespan in world widths, so problems with
+        other speeds or sizes compare); distance = total distance travelled / w."""
+        p = self.params
+        steps = state["t"].astype(np.float64)
+        return {
+            "steps": steps,
+            "length": steps * self.step_length / p.w,
+            "distance": state["dist"].sum(axis=1) / p.w,
+        }

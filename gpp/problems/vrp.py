@@ -1,0 +1,209 @@
+"""The learned vehicle routing problem of Example 6.
+
+n agents must visit m waypoints in a w x w world. A task is done as soon as any agent,
+allocated to it or not, comes within the done radius (C2), and then it is done for all
+(C3); tasks are static unless the wandering task model is chosen (C1). The goal is the
+all-zero cost state. Rewards: R_goal = +1 on reaching the goal, R_nloiter = -1 per step
+in which an agent is unallocated although an open task has nobody allocated to it, and
+R_ndualalloc = -1 per step in which two agents are allocated to the same open task.
+
+(Loitering is penalised only when it is avoidable: when fewer open tasks than agents are
+left, some agent must idle or double up, and penalising that would reward delaying task
+completions, which is not what the thesis's constraint is for.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpp import dynamics
+from gpp.costs import SCALES, CostParts
+from gpp.params import ParamError, param
+from gpp.problems.base import Batch
+from gpp.problems.fleet import FleetProblem
+
+
+@dataclass(frozen=True)
+class VrpParams:
+    """Example 6 defaults; every Table 4.4 environment parameter can be overridden."""
+
+    n: int = param(2, "number of agents", lo=1, hi=8, integer=True)
+    m: int = param(3, "number of tasks (waypoints)", lo=1, hi=8, integer=True)
+    c: int = param(3, "cost state resolution: levels per agent-task cost", lo=2, hi=16,
+                   integer=True)
+    w: float = param(6000.0, "w x w world size (m)", lo=1.0, hi=1e7, lo_open=False)
+    v: float = param(30.0, "agent velocity (m/s)", lo=0.0, hi=1000.0, lo_open=True)
+    v_L: float = param(15.0, "loiter velocity of agents that cannot stop (m/s)", lo=0.0,
+                       hi=1000.0, lo_open=True)
+    v_T: float = param(1.0, "task velocity of wandering tasks (m/s)", lo=0.0, hi=1000.0,
+                       lo_open=True)
+    dt: float = param(10.0, "seconds per primitive step", lo=0.0, hi=3600.0, lo_open=True)
+    p_fail: float = param(0.0, "action failure probability", lo=0.0, hi=1.0)
+    done_radius: float = param(100.0, "a task is done when an agent comes this close (m)",
+                               lo=0.0, hi=1e7, lo_open=True)
+    env: str = param("static", "environment dynamics model", choices=dynamics.ENVS)
+    agent: str = param("line", "agent dynamics model", choices=dynamics.AGENTS)
+    task: str = param("static", "task dynamics model", choices=dynamics.TASKS)
+    view: str = param("smdp", "decisions: options (smdp) or primitive moves (mdp)",
+                      choices=("smdp", "mdp"))
+    cost_scale: str = param("absolute", "how J bins costs", choices=SCALES)
+    wind: float = param(5.0, "wind speed of the windy environment (m/s)", lo=0.0, hi=100.0)
+    gust: float = param(1.0, "gust standard deviation of the windy environment (m/s)",
+                        lo=0.0, hi=100.0)
+    turn_rate: float = param(0.05, "uav turn rate (rad/s)", lo=0.0, hi=10.0, lo_open=True)
+    hour: float = param(-1.0, "time of day at start (h); -1 draws it uniformly", lo=-1.0,
+                        hi=24.0, hi_open=True)
+    jump: bool = param(True, "run deterministic line-agent options in closed form (same result)",
+                       choices=(True, False))
+    t_max: int = param(1000, "episode timeout (primitive steps)", lo=1, hi=10**7, integer=True)
+    option_timeout: int = param(10**6, "longest an option may run (primitive steps)", lo=1,
+                                hi=10**7, integer=True)
+    r_goal: float = param(1.0, "R_goal: reward for reaching the goal", lo=-1e6, hi=1e6)
+    r_nloiter: float = param(-1.0, "R_nloiter: per step with an avoidable idle agent",
+                             lo=-1e6, hi=1e6)
+    r_ndualalloc: float = param(-1.0, "R_ndualalloc: per step with a dual allocation",
+                                lo=-1e6, hi=1e6)
+
+    def check(self) -> None:
+        states = (self.m + 1) ** self.n * self.c ** (self.n * self.m)
+        if states >= 2**62:
+            raise ParamError(
+                f"parameters n={self.n}, m={self.m}, c={self.c} give {states:.3g} abstract "
+                "states, more than int64 ids can index: lower c, n or m"
+            )
+        if self.done_radius > self.w:
+            raise ParamError(
+                f"parameter 'done_radius' = {self.done_radius:g} exceeds the world size "
+                f"w = {self.w:g}: must be in (0, w]"
+            )
+
+
+class Vrp(FleetProblem):
+    """Example 6 as a batched simulator (see module docstring)."""
+
+    name = "vrp"
+
+    def __init__(self, params):
+        super().__init__(params)
+        self._task_ids = np.arange(1, params.m + 1)
+
+    def reset_tasks(self, rng, batch):
+        p = self.params
+        return {
+            "task": rng.random((batch, p.m, 2)) * p.w,
+            "done": np.zeros((batch, p.m), bool),
+        }
+
+    def reset(self, rng, batch):
+        state = super().reset(rng, batch)
+        # An agent that starts on a waypoint has already visited it (C2).
+        near = dynamics.segment_point_distance(state["pos"], state["pos"], state["task"])
+        state["done"] = (near <= self.params.done_radius).any(axis=1)
+        return state
+
+    def targets(self, state):
+        alloc = state["alloc"]
+        rows = np.arange(len(alloc))[:, None]
+        target = state["task"][rows, np.maximum(alloc - 1, 0)]
+        has = alloc > 0
+        return np.where(has[..., None], target, state["pos"]), has
+
+    def update_tasks(self, state, p0, p1, live):
+        near = dynamics.segment_point_distance(p0, p1, state["task"])
+        hit = (near <= self.params.done_radius).any(axis=1) & live[:, None]
+        newly = hit & ~state["done"]
+        state["done"] = state["done"] | newly
+        # Any task finishing changes the abstract state, so every running option ends there.
+        return np.broadcast_to(newly.any(axis=1)[:, None], state["alloc"].shape)
+
+    def _distance(self, state: Batch) -> np.ndarray:
+        delta = state["task"][:, None, :, :] - state["pos"][:, :, None, :]
+        if self.params.agent in ("grid", "taxi"):
+            return np.abs(delta).sum(-1)
+        return np.sqrt((delta * delta).sum(-1))
+
+    def cost_parts(self, state):
+        # Spatial joint cost as travel time; speed varies with traffic for taxi agents.
+        speed = self._speed(state)
+        speed = speed[..., None] if isinstance(speed, np.ndarray) else speed
+        return CostParts(joint_spatial=self._distance(state) / speed)
+
+    def cost_reference(self):
+        p = self.params
+        span = 2 * p.w if p.agent in ("grid", "taxi") else np.sqrt(2) * p.w
+        return span / p.v
+
+    def step_reward(self, state, moved, goal_now):
+        return np.where(goal_now, self.params.r_goal, 0.0)
+
+    def constraint_reward(self, state):
+        p = self.params
+        if not self.smdp:
+            return np.zeros(len(state))
+        alloc, done = state["alloc"], state["done"]
+        # (B, n, m): agent i is allocated to open task j
+        on = (alloc[:, :, None] == self._task_ids) & ~done[:, None, :]
+        counts = on.sum(axis=1)
+        unserved = (~done & (counts == 0)).any(axis=1)
+        idle = ~on.any(axis=2).all(axis=1)
+        dual = (counts > 1).any(axis=1)
+        return np.where(idle & unserved, p.r_nloiter, 0.0) + np.where(dual, p.r_ndualalloc, 0.0)
+
+    # -- analytic option execution -----------------------------------------------------------
+    def can_jump(self) -> bool:
+        p = self.params
+        return (
+            p.jump and p.agent == "line" and p.env == "static" and p.task == "static"
+            and p.p_fail == 0.0
+        )
+
+    def jump_option(self, state: Batch, limit: np.ndarray, gamma: float):
+        """Run every row's option to termination in one shot (deterministic line agents).
+
+        Agents fly straight at constant speed, so the step at which each agent's path first
+        enters each open task's done radius has a closed form; the option lasts until the
+        first such step (or its limit). Gives the same k, done set, positions and path
+        reward as stepping (tests check), at a cost independent of k.
+        """
+        p = self.params
+        s = self.step_length
+        pos, task, done, alloc = state["pos"], state["task"], state["done"], state["alloc"]
+        target, has = self.targets(state)
+        delta = target - pos
+        length = np.sqrt(delta[..., 0] ** 2 + delta[..., 1] ** 2)  # (B, n)
+        inv = 1.0 / np.maximum(length, 1e-300)
+        ux, uy = delta[..., 0] * inv, delta[..., 1] * inv
+        rx = task[:, None, :, 0] - pos[..., 0:1]  # (B, n, m)
+        ry = task[:, None, :, 1] - pos[..., 1:2]
+        along = rx * ux[..., None] + ry * uy[..., None]
+        perp2 = rx * rx + ry * ry - along * along
+        r2 = p.done_radius * p.done_radius
+        with np.errstate(invalid="ignore"):
+            half = np.sqrt(r2 - perp2)  # half the chord through the done disk
+        entry = np.maximum(along - half, 0.0)
+        # The chord must overlap the path [0, length], not lie behind the agent.
+        hits = (perp2 <= r2) & (along + half >= 0.0) & (entry <= length[..., None])
+        hits &= has[..., None] & ~done[:, None, :]
+        n_hit = np.where(hits, np.maximum(np.ceil(entry / s), 1.0), np.inf)
+        first = n_hit.min(axis=(1, 2))
+        idle = ~has.any(axis=1)
+        k = np.where(idle, 1.0, np.minimum(first, limit)).astype(np.int64)
+        travelled = np.minimum(k[:, None] * s, length) * has
+        penalty = self.constraint_reward(state)
+        state["pos"] = pos + np.stack([ux, uy], -1) * travelled[..., None]
+        state["pos"] = np.where((travelled >= length)[..., None] & has[..., None], target,
+                                state["pos"])
+        state["done"] = done | (n_hit <= k[:, None, None]).any(axis=1)
+        state["dist"] = state["dist"] + travelled
+        state["t"] = state["t"] + k
+        state["hour"] = (state["hour"] + k * (p.dt / 3600.0)) % 24.0
+        goal = self.done(state)
+        if gamma == 1.0:
+            total = k.astype(np.float64)
+        else:
+            total = (1.0 - gamma**k) / (1.0 - gamma)
+        last = gamma ** (k - 1.0)
+        reward = penalty * total + np.where(goal, last * (p.r_goal - penalty), 0.0)
+        return reward, k, goal
