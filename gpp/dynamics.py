@@ -74,10 +74,19 @@ def move_agents(
         desired = np.arctan2(delta[..., 1], delta[..., 0])
         turn = np.angle(np.exp(1j * (desired - heading)))
         max_turn = turn_rate * dt
-        turn = np.where(has_target, np.clip(turn, -max_turn, max_turn), max_turn)
+        dist = np.hypot(delta[..., 0], delta[..., 1])
+        # A target inside the turning circle on its side cannot be reached by turning
+        # towards it (pure pursuit would orbit it forever): fly straight until it is out.
+        r_min = np.broadcast_to(np.asarray(speed, dtype=np.float64), dist.shape) / turn_rate
+        normal = heading + np.sign(turn) * (np.pi / 2)
+        cx = pos[..., 0] + r_min * np.cos(normal) - target[..., 0]
+        cy = pos[..., 1] + r_min * np.sin(normal) - target[..., 1]
+        # (10% margin: discrete turns trace a slightly wider circle than the continuous one.)
+        inside = (np.hypot(cx, cy) < 1.1 * r_min) & (np.abs(turn) > max_turn)
+        turn = np.where(inside, 0.0, np.clip(turn, -max_turn, max_turn))
+        turn = np.where(has_target, turn, max_turn)
         new_heading = heading + turn
         v = np.where(has_target, step, loiter_speed * dt)
-        dist = np.hypot(delta[..., 0], delta[..., 1])
         # Close enough to reach the target this step along the new heading: go there.
         aligned = has_target & (np.abs(turn) < max_turn) & (dist <= v)
         v = np.where(aligned, dist, v)

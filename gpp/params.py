@@ -61,6 +61,8 @@ def check_value(name: str, value: Any, meta: Mapping[str, Any]) -> Any:
     allowed = describe_range(meta)
     choices = meta.get("choices")
     if choices is not None:
+        if isinstance(value, str) and True in choices:
+            value = {"true": True, "false": False}.get(value.lower(), value)
         if value not in choices:
             raise ParamError(f"parameter '{name}' = {value!r} is not allowed: must be {allowed}")
         return value

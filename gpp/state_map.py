@@ -12,12 +12,16 @@ import numpy as np
 
 
 class CostStateIndex:
-    """Bijection between (allocation (B, n), levels (B, n, m)) and int64 state ids."""
+    """Bijection between (allocation (B, n), levels (B, n, m)) and int64 state ids.
 
-    def __init__(self, n_agents: int, n_tasks: int, levels: int):
-        self.n, self.m, self.c = n_agents, n_tasks, levels
+    ``extra`` further cost entries (e.g. task-task costs) may follow the agent-task ones;
+    they are passed flattened after the (n, m) levels and returned by ``decode_extra``.
+    """
+
+    def __init__(self, n_agents: int, n_tasks: int, levels: int, extra: int = 0):
+        self.n, self.m, self.c, self.extra = n_agents, n_tasks, levels, extra
         self.n_alloc = (n_tasks + 1) ** n_agents
-        self.n_levels = levels ** (n_agents * n_tasks)
+        self.n_levels = levels ** (n_agents * n_tasks + extra)
         self.size = self.n_alloc * self.n_levels
         if self.size >= 2**62:
             raise ValueError(
@@ -25,7 +29,8 @@ class CostStateIndex:
                 f"{levels} does not fit in int64 ids"
             )
         # Place values: levels vary fastest (row-major over (i, j)), allocations slowest.
-        self._level_place = levels ** np.arange(n_agents * n_tasks - 1, -1, -1, dtype=np.int64)
+        entries = n_agents * n_tasks + extra
+        self._level_place = levels ** np.arange(entries - 1, -1, -1, dtype=np.int64)
         self._alloc_place = (n_tasks + 1) ** np.arange(n_agents - 1, -1, -1, dtype=np.int64)
 
     def encode(self, alloc: np.ndarray, levels: np.ndarray) -> np.ndarray:
@@ -40,7 +45,12 @@ class CostStateIndex:
         al, lv = np.divmod(s, self.n_levels)
         alloc = (al[:, None] // self._alloc_place) % (self.m + 1)
         levels = (lv[:, None] // self._level_place) % self.c
-        return alloc, levels.reshape(len(s), self.n, self.m)
+        return alloc, levels[:, : self.n * self.m].reshape(len(s), self.n, self.m)
+
+    def decode_extra(self, s: np.ndarray) -> np.ndarray:
+        """The extra cost levels (len(s), extra) of state ids ``s``."""
+        lv = np.asarray(s, dtype=np.int64) % self.n_levels
+        return ((lv[:, None] // self._level_place) % self.c)[:, self.n * self.m :]
 
 
 class JointIndex:

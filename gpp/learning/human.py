@@ -225,10 +225,13 @@ class HumanChannel:
         if not math.isfinite(val):
             raise self._reject("non_finite", f"advice value {val!r} is not finite")
         if abs(val) > self.potential_bound:
-            raise self._reject("out_of_bounds", f"advice value {val!r} exceeds ±{self.potential_bound:g}")
+            raise self._reject(
+                "out_of_bounds", f"advice value {val!r} exceeds ±{self.potential_bound:g}"
+            )
         return val
 
     @property
     def nbytes(self) -> int:
-        return int(self._actor.nbytes + self._s.nbytes + self._a.nbytes + self._t.nbytes
-                   + self._seq.nbytes)
+        return int(
+            self._actor.nbytes + self._s.nbytes + self._a.nbytes + self._t.nbytes + self._seq.nbytes
+        )

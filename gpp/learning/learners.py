@@ -8,16 +8,19 @@ algorithms differ only in ``_wave`` (the update rule) and in how they keep trace
 
 Order of updates (the collision semantics). Rows of one episode are applied strictly in
 their order. To vectorise across episodes, a batch is cut into *waves*: wave j holds the
-j-th row (in this batch) of every episode; when several rows of one wave share the same
-(s, a), they are spread over consecutive sub-waves in row order, so within a wave every
-row has a distinct (s, a) and a distinct episode. Waves are applied one after another;
-within a wave, every row reads the table as it was at the start of the wave (as if the
+j-th row (in this batch) of every episode in it, and waves are applied one after another.
+Within a wave, every row reads the table as it was at the start of the wave (as if the
 episodes had acted in parallel). With one episode per batch this is exactly the plain
-sequential algorithm. Trace learners may still touch the same older (s, a) from two
-episodes' traces in one wave: those increments, each ``beta_i * delta_i`` with
-``beta_i = alpha * e_i``, are combined as ``(1 - prod_i (1 - beta_i)) * mean_beta(delta)``,
-the effective step of applying them one after another toward fixed targets; it never
-exceeds a full step, so many overlapping episodes cannot blow up the step size.
+sequential algorithm. When several increments of one wave hit the same (s, a) (two
+episodes updating the same pair, or overlapping traces), each ``beta_i * delta_i`` with
+step ``beta_i = alpha(s, a) * e_i`` (e_i = 1 for one-step updates), they are combined as
+
+    Q(s, a) += (1 - prod_i (1 - beta_i)) * (sum_i beta_i delta_i) / (sum_i beta_i)
+
+i.e. the effective step of applying the c updates one after another toward their fixed
+targets, ``1 - (1 - alpha)^c`` toward the mean target when the steps are equal. A single
+increment is applied as ``beta * delta`` exactly. The combined step never exceeds a full
+step, so many episodes in one state cannot blow up the step size.
 
 Step size. ``alpha`` is constant when ``alpha_d == 0``. Otherwise it decays with the
 visit count of each pair: ``alpha(s, a) = alpha / (1 + alpha_d * n(s, a))`` where
@@ -63,31 +66,55 @@ class PolicySnapshot:
     meta: dict[str, Any] = field(default_factory=dict)
 
 
-def waves(episode: np.ndarray, key: np.ndarray) -> list[np.ndarray]:
+def waves(episode: np.ndarray) -> list[np.ndarray]:
     """Row indices grouped into waves (see the module docstring), each in row order."""
     n = len(episode)
     if n == 0:
         return []
     rows = np.arange(n)
-    # Fast path: every row its own episode and its own (s, a) -> one wave.
-    if len(np.unique(episode)) == n and len(np.unique(key)) == n:
-        return [rows]
     order = np.argsort(episode, kind="stable")
     ek = episode[order]
-    new = np.r_[True, ek[1:] != ek[:-1]]
+    new = np.empty(n, dtype=bool)
+    new[0] = True
+    np.not_equal(ek[1:], ek[:-1], out=new[1:])
+    if new.all():  # one row per episode: a single wave
+        return [rows]
     start = np.maximum.accumulate(np.where(new, rows, 0))
     rank = np.empty(n, dtype=np.int64)
     rank[order] = rows - start
-    o2 = np.lexsort((rows, key, rank))
-    r2, k2 = rank[o2], key[o2]
-    new2 = np.r_[True, (r2[1:] != r2[:-1]) | (k2[1:] != k2[:-1])]
-    start2 = np.maximum.accumulate(np.where(new2, rows, 0))
-    occ = np.empty(n, dtype=np.int64)
-    occ[o2] = rows - start2
-    o3 = np.lexsort((rows, occ, rank))
-    r3, c3 = rank[o3], occ[o3]
-    bounds = np.flatnonzero((r3[1:] != r3[:-1]) | (c3[1:] != c3[:-1])) + 1
-    return np.split(o3, bounds)
+    o = np.argsort(rank, kind="stable")
+    ro = rank[o]
+    bounds = np.flatnonzero(ro[1:] != ro[:-1]) + 1
+    return np.split(o, bounds)
+
+
+def combined_add(
+    table: ValueTable, s: np.ndarray, a: np.ndarray, beta: np.ndarray, delta: np.ndarray
+) -> None:
+    """Add ``beta * delta`` to Q(s, a), combining duplicates as in the module docstring."""
+    n = len(s)
+    if n == 0:
+        return
+    key = s * table.n_actions + a
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    new = np.empty(n, dtype=bool)
+    new[0] = True
+    np.not_equal(ks[1:], ks[:-1], out=new[1:])
+    if new.all():
+        table.add(s, a, beta * delta)
+        return
+    gid = np.cumsum(new) - 1
+    m = int(gid[-1]) + 1
+    b, d = beta[order], delta[order]
+    s1 = np.bincount(gid, b * d, minlength=m)
+    s0 = np.bincount(gid, b, minlength=m)
+    cnt = np.bincount(gid, minlength=m)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        logs = np.bincount(gid, np.log1p(-np.minimum(b, 1.0)), minlength=m)
+        combined = np.where(s0 != 0, -np.expm1(logs) * s1 / s0, 0.0)
+    uniq = ks[new]
+    table.add(uniq // table.n_actions, uniq % table.n_actions, np.where(cnt == 1, s1, combined))
 
 
 class Learner:
@@ -120,9 +147,7 @@ class Learner:
         self.shaper = shaper or Shaper(gamma)
         self.human = human or HumanChannel(n_states, n_actions)
         # Visit counts exist only when alpha decays (they double the memory).
-        self.counts = (
-            np.zeros((n_states, n_actions), dtype=np.int64) if alpha_d > 0 else None
-        )
+        self.counts = np.zeros((n_states, n_actions), dtype=np.int64) if alpha_d > 0 else None
         self.version = 0
         self.total_updates = 0
 
@@ -152,9 +177,8 @@ class Learner:
         self.human.record(actor, batch.s, batch.a)
         r = self.shaper.shape(batch)
         ep = episode_keys(batch.episode, actor)
-        key = batch.s * self.n_actions + batch.a
         td_sum, td_max, count = 0.0, 0.0, 0
-        for idx in waves(ep, key):
+        for idx in waves(ep):
             td = self._wave(idx, batch, r, ep)
             if td.size:
                 atd = np.abs(td)
@@ -244,7 +268,8 @@ class SMDPQ(Learner):
         s, a = b.s[idx], b.a[idx]
         delta = r[idx] + self._bootstrap_max(b.s2[idx], b.k[idx], b.terminated[idx])
         delta -= self.table.get(s, a)
-        self.table.add(s, a, self._alpha(s, a) * delta)
+        alpha = np.broadcast_to(self._alpha(s, a), delta.shape)
+        combined_add(self.table, s, a, alpha, delta)
         self._count(s, a)
         return delta
 
@@ -288,7 +313,7 @@ class TraceLearner(Learner):
         self.max_trace = int(max(1, min(max_trace, math.ceil(need) + 1)))
         self.max_episodes = int(max_episodes)
         self._slot_of: dict[int, int] = {}
-        self._grow(0, 16)
+        self._grow(0, min(16, self.max_episodes))
         self._clock = 0
 
     # -- slots ----------------------------------------------------------------------------------
@@ -307,6 +332,8 @@ class TraceLearner(Learner):
         self.te = ext(g(self, "te", None), (new, L), 0.0, np.float64)
         self.pdecay = ext(g(self, "pdecay", None), new, 0.0, np.float64)
         self.slot_key = ext(g(self, "slot_key", None), new, -1, np.int64)
+        # Free slots, popped from the end: lowest index first, for reproducible layouts.
+        self._free = [i for i in range(new - 1, -1, -1) if self.slot_key[i] < 0]
         self.last_used = ext(g(self, "last_used", None), new, -1, np.int64)
         self._grow_extra(old, new, ext)
 
@@ -327,24 +354,22 @@ class TraceLearner(Learner):
         return out[inv]
 
     def _open(self, key: int) -> int:
-        free = np.flatnonzero(self.slot_key < 0)
-        if free.size == 0:
+        if not self._free:
             n = len(self.slot_key)
             if n < self.max_episodes:
                 self._grow(n, min(2 * n, self.max_episodes))
-                free = np.flatnonzero(self.slot_key < 0)
             else:
-                victim = int(np.argmin(self.last_used))
-                self._release(np.array([victim]))
-                free = np.array([victim])
-        slot = int(free[0])
+                self._release(np.array([int(np.argmin(self.last_used))]))
+        slot = self._free.pop()
         self.slot_key[slot] = key
         self._slot_of[key] = slot
         return slot
 
     def _release(self, slots: np.ndarray) -> None:
-        for k in self.slot_key[slots].tolist():
-            self._slot_of.pop(k, None)
+        for slot, k in zip(slots.tolist(), self.slot_key[slots].tolist(), strict=True):
+            if k >= 0:
+                del self._slot_of[k]
+                self._free.append(slot)
         self.slot_key[slots] = -1
         self.te[slots] = 0.0
         self.pdecay[slots] = 0.0
@@ -370,22 +395,10 @@ class TraceLearner(Learner):
         es, ea = ts[live], ta[live]
         beta = self._alpha(es, ea) * te[live]
         d = np.broadcast_to(delta[:, None], te.shape)[live]
-        if len(sl) == 1:
+        if len(sl) == 1:  # one episode: its entries are distinct pairs
             self.table.add(es, ea, beta * d)
         else:
-            key = es * self.n_actions + ea
-            uniq, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-            if len(uniq) == len(key):
-                self.table.add(es, ea, beta * d)
-            else:
-                s1 = np.bincount(inv, beta * d, minlength=len(uniq))
-                s0 = np.bincount(inv, beta, minlength=len(uniq))
-                with np.errstate(divide="ignore"):
-                    logs = np.bincount(inv, np.log1p(-np.minimum(beta, 1.0)), minlength=len(uniq))
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    combined = -np.expm1(logs) * s1 / s0
-                inc = np.where(cnt == 1, s1, np.nan_to_num(combined))
-                self.table.add(uniq // self.n_actions, uniq % self.n_actions, inc)
+            combined_add(self.table, es, ea, beta, d)
         self._count(s, a)
         self.pdecay[sl] = np.power(self.gamma, k) * self.lambda_
 
@@ -397,6 +410,7 @@ class TraceLearner(Learner):
         for name in self._SLOT_ARRAYS:
             out[f"trace.{name}"] = getattr(self, name).copy()
         out["trace.clock"] = np.int64(self._clock)
+        out["trace.free"] = np.array(self._free, dtype=np.int64)
         return out
 
     def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
@@ -405,6 +419,7 @@ class TraceLearner(Learner):
             setattr(self, name, np.array(d[f"trace.{name}"]))
         self._clock = int(d["trace.clock"])
         self._slot_of = {int(k): i for i, k in enumerate(self.slot_key.tolist()) if k >= 0}
+        self._free = [int(i) for i in d["trace.free"]]
 
     @property
     def nbytes(self) -> int:

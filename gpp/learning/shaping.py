@@ -56,9 +56,7 @@ def frobenius_potential(costs: np.ndarray) -> np.ndarray:
     return -np.sqrt((costs.reshape(len(costs), -1) ** 2).sum(axis=1))
 
 
-def human_sim_reward(
-    norm: np.ndarray, s: np.ndarray, s2: np.ndarray, gamma: float
-) -> np.ndarray:
+def human_sim_reward(norm: np.ndarray, s: np.ndarray, s2: np.ndarray, gamma: float) -> np.ndarray:
     """The simulated human of Eq. 5.5: ``R_H = ||J(s)||_F - gamma * ||J(s2)||_F``."""
     return norm[s] - gamma * norm[s2]
 
@@ -134,9 +132,7 @@ class Shaper:
         if self.tasks_done is not None:
             out += subgoal_shaping(self.tasks_done, s, s2, self.bonus)
         if self.potential is not None:
-            out += potential_shaping(
-                self.potential, s, s2, batch.k, batch.terminated, self.gamma
-            )
+            out += potential_shaping(self.potential, s, s2, batch.k, batch.terminated, self.gamma)
         return out
 
     def state_dict(self) -> dict[str, np.ndarray]:
@@ -176,4 +172,6 @@ def make_shaper(
     if kind == "human_sim":
         norm = -frobenius_potential(state_table(problem.decode_costs, n))
         return Shaper(gamma, human_norm=norm, w=w)
-    raise ValueError(f"unknown shaping '{kind}': must be one of none, subgoal, potential, human_sim")
+    raise ValueError(
+        f"unknown shaping '{kind}': must be one of none, subgoal, potential, human_sim"
+    )

@@ -35,7 +35,11 @@ class FleetProblem(Problem):
         self.params = p = params
         self.n_agents, self.n_tasks = p.n, p.m
         self.smdp = p.view == "smdp"
-        self.index = CostStateIndex(p.n, p.m, p.c)
+        self.task_pairs = np.array(
+            [(j, k) for j in range(p.m) for k in range(j + 1, p.m)], dtype=np.int64
+        ).reshape(-1, 2)
+        extra = len(self.task_pairs) if getattr(p, "task_costs", False) else 0
+        self.index = CostStateIndex(p.n, p.m, p.c, extra)
         self.n_states = self.index.size
         self.options = JointIndex(p.n, p.m + 1)
         self.moves = JointIndex(p.n, 4)
@@ -112,10 +116,25 @@ class FleetProblem(Problem):
         return self.cost_parts(state).matrix()
 
     def levels(self, state: Batch) -> np.ndarray:
+        """Discretised cost entries (B, n*m [+ task pairs]) of the abstract state."""
         p = self.params
-        return discretise(
-            self.cost_matrix(state), state["done"], p.c, p.cost_scale, self.cost_reference()
+        cost = self.cost_matrix(state)
+        done = state["done"]
+        if self.index.extra:
+            # Task-task costs (Section 4.5: "required for optimal vehicle routing") as one
+            # more row per task pair: open only while both tasks are open.
+            pair_cost = self.task_pair_costs(state)  # (B, P)
+            pair_open = ~(done[:, self.task_pairs[:, 0]] | done[:, self.task_pairs[:, 1]])
+            big = np.concatenate([cost.reshape(len(cost), -1), pair_cost], axis=1)[:, None, :]
+            open_ = np.concatenate([np.tile(~done, (1, self.n_agents)), pair_open], axis=1)
+            return discretise(big, ~open_, p.c, p.cost_scale, self.cost_reference())[:, 0, :]
+        return discretise(cost, done, p.c, p.cost_scale, self.cost_reference()).reshape(
+            len(cost), -1
         )
+
+    def task_pair_costs(self, state: Batch) -> np.ndarray:
+        """Cost of going from task j to task k for every task pair (B, P)."""
+        raise NotImplementedError(f"{self.name} has no task-task costs")
 
     def observe(self, state: Batch) -> np.ndarray:
         first = state["alloc"] if self.smdp else state["last"]
@@ -159,7 +178,8 @@ class FleetProblem(Problem):
         )
         if p.env == "windy":
             p1 = p1 + dynamics.wind_push(p.agent, state["wind"], p.gust, p.dt, p0.shape[:2], rng)
-        p1 = np.clip(p1, 0.0, p.w)
+        if p.agent != "uav":  # aircraft may overfly the edge while they turn back
+            p1 = np.clip(p1, 0.0, p.w)
         live_a = live[:, None]
         p1 = np.where(live_a[..., None], p1, p0)
         moved = np.hypot(*(p1 - p0).transpose(2, 0, 1))

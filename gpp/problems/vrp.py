@@ -41,18 +41,20 @@ class VrpParams:
                        lo_open=True)
     dt: float = param(10.0, "seconds per primitive step", lo=0.0, hi=3600.0, lo_open=True)
     p_fail: float = param(0.0, "action failure probability", lo=0.0, hi=1.0)
-    done_radius: float = param(100.0, "a task is done when an agent comes this close (m)",
-                               lo=0.0, hi=1e7, lo_open=True)
+    done_radius: float = param(0.0, "a task is done when an agent comes this close (m); 0: "
+                               "100 m for options, 0.75 v dt for compass moves", lo=0.0, hi=1e7)
     env: str = param("static", "environment dynamics model", choices=dynamics.ENVS)
     agent: str = param("line", "agent dynamics model", choices=dynamics.AGENTS)
     task: str = param("static", "task dynamics model", choices=dynamics.TASKS)
     view: str = param("smdp", "decisions: options (smdp) or primitive moves (mdp)",
                       choices=("smdp", "mdp"))
     cost_scale: str = param("absolute", "how J bins costs", choices=SCALES)
+    task_costs: bool = param(False, "add task-task cost levels to the abstract state",
+                             choices=(True, False))
     wind: float = param(5.0, "wind speed of the windy environment (m/s)", lo=0.0, hi=100.0)
     gust: float = param(1.0, "gust standard deviation of the windy environment (m/s)",
                         lo=0.0, hi=100.0)
-    turn_rate: float = param(0.05, "uav turn rate (rad/s)", lo=0.0, hi=10.0, lo_open=True)
+    turn_rate: float = param(0.2, "uav turn rate (rad/s)", lo=0.0, hi=10.0, lo_open=True)
     hour: float = param(-1.0, "time of day at start (h); -1 draws it uniformly", lo=-1.0,
                         hi=24.0, hi_open=True)
     jump: bool = param(True, "run deterministic line-agent options in closed form (same result)",
@@ -67,11 +69,23 @@ class VrpParams:
                                 lo=-1e6, hi=1e6)
 
     def check(self) -> None:
-        states = (self.m + 1) ** self.n * self.c ** (self.n * self.m)
+        pairs = self.m * (self.m - 1) // 2 if self.task_costs else 0
+        states = (self.m + 1) ** self.n * self.c ** (self.n * self.m + pairs)
         if states >= 2**62:
             raise ParamError(
                 f"parameters n={self.n}, m={self.m}, c={self.c} give {states:.3g} abstract "
                 "states, more than int64 ids can index: lower c, n or m"
+            )
+        if self.task_costs and self.cost_scale == "rank":
+            raise ParamError(
+                "parameter 'task_costs' = true needs cost_scale absolute or relative "
+                "(rank orders agents per task and has no meaning for task pairs)"
+            )
+        if self.view == "mdp" and 0 < self.done_radius < self.v * self.dt / np.sqrt(2):
+            raise ParamError(
+                f"parameter 'done_radius' = {self.done_radius:g} is too small for compass "
+                f"moves of {self.v * self.dt:g} m (view=mdp): must be >= v dt / sqrt(2) = "
+                f"{self.v * self.dt / np.sqrt(2):.1f}, or 0 for automatic"
             )
         if self.done_radius > self.w:
             raise ParamError(
@@ -88,6 +102,9 @@ class Vrp(FleetProblem):
     def __init__(self, params):
         super().__init__(params)
         self._task_ids = np.arange(1, params.m + 1)
+        # Compass moves can straddle a small disk forever; 0.75 of a step always gets hit.
+        auto = 100.0 if self.smdp else 0.75 * self.step_length
+        self.done_radius = params.done_radius or min(auto, params.w)
 
     def reset_tasks(self, rng, batch):
         p = self.params
@@ -100,7 +117,7 @@ class Vrp(FleetProblem):
         state = super().reset(rng, batch)
         # An agent that starts on a waypoint has already visited it (C2).
         near = dynamics.segment_point_distance(state["pos"], state["pos"], state["task"])
-        state["done"] = (near <= self.params.done_radius).any(axis=1)
+        state["done"] = (near <= self.done_radius).any(axis=1)
         return state
 
     def targets(self, state):
@@ -112,7 +129,7 @@ class Vrp(FleetProblem):
 
     def update_tasks(self, state, p0, p1, live):
         near = dynamics.segment_point_distance(p0, p1, state["task"])
-        hit = (near <= self.params.done_radius).any(axis=1) & live[:, None]
+        hit = (near <= self.done_radius).any(axis=1) & live[:, None]
         newly = hit & ~state["done"]
         state["done"] = state["done"] | newly
         # Any task finishing changes the abstract state, so every running option ends there.
@@ -129,6 +146,17 @@ class Vrp(FleetProblem):
         speed = self._speed(state)
         speed = speed[..., None] if isinstance(speed, np.ndarray) else speed
         return CostParts(joint_spatial=self._distance(state) / speed)
+
+    def task_pair_costs(self, state):
+        task = state["task"]
+        a, b = task[:, self.task_pairs[:, 0]], task[:, self.task_pairs[:, 1]]
+        delta = b - a
+        if self.params.agent in ("grid", "taxi"):
+            d = np.abs(delta).sum(-1)
+        else:
+            d = np.sqrt((delta * delta).sum(-1))
+        speed = self._speed(state)
+        return d / (speed[:, :1] if isinstance(speed, np.ndarray) else speed)
 
     def cost_reference(self):
         p = self.params
@@ -179,7 +207,7 @@ class Vrp(FleetProblem):
         ry = task[:, None, :, 1] - pos[..., 1:2]
         along = rx * ux[..., None] + ry * uy[..., None]
         perp2 = rx * rx + ry * ry - along * along
-        r2 = p.done_radius * p.done_radius
+        r2 = self.done_radius * self.done_radius
         with np.errstate(invalid="ignore"):
             half = np.sqrt(r2 - perp2)  # half the chord through the done disk
         entry = np.maximum(along - half, 0.0)

@@ -1,0 +1,193 @@
+"""The policy test of Sections 3.5.1, 4.9 and 5.7.
+
+h seeded test episodes are run to the goal or to a timeout. Every policy sees the same
+start states (drawn from the test seed) so that policies compare episode by episode.
+Timeouts are counted and reported beside the figures, never dropped silently; the
+thesis's 2-sigma outlier rejection is available and reported next to the raw figures.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gpp.problems.base import Batch, Problem
+
+Policy = Callable[[Problem, Batch, np.ndarray], np.ndarray]
+
+
+def greedy_policy(problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
+    return problem.greedy(state)
+
+
+def table_policy(q: np.ndarray) -> Policy:
+    """Act greedily on a value table Q (n_states, n_actions); ties go to the lowest index."""
+
+    def act(problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
+        return np.asarray(q[s]).argmax(axis=1)
+
+    return act
+
+
+def random_policy(seed: int = 0) -> Policy:
+    rng = np.random.default_rng(seed)
+
+    def act(problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
+        return rng.integers(0, problem.n_actions, len(state))
+
+    return act
+
+
+@dataclass
+class PolicyTest:
+    """Per-episode results of one policy on the test episodes."""
+
+    policy: str
+    steps: np.ndarray  # primitive steps per episode
+    length: np.ndarray  # normalised episode length
+    distance: np.ndarray  # normalised cumulative distance
+    completed: np.ndarray  # reached the goal before the timeout
+    timeout: int
+    extra: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def timeouts(self) -> int:
+        return int((~self.completed).sum())
+
+    def summary(self, metric: str = "length", reject_outliers: bool = False) -> dict[str, float]:
+        """Mean/std/median of ``metric`` over completed episodes (optionally after removing
+        values beyond 2 standard deviations of the mean), with the counts used."""
+        values = getattr(self, metric)[self.completed]
+        rejected = 0
+        if reject_outliers and values.size > 2:
+            mu, sd = values.mean(), values.std()
+            keep = np.abs(values - mu) <= 2 * sd
+            rejected = int((~keep).sum())
+            values = values[keep]
+        if values.size == 0:
+            return {"mean": float("nan"), "std": float("nan"), "median": float("nan"),
+                    "n": 0, "rejected": rejected, "timeouts": self.timeouts}
+        return {
+            "mean": float(values.mean()),
+            "std": float(values.std()),
+            "median": float(np.median(values)),
+            "n": int(values.size),
+            "rejected": rejected,
+            "timeouts": self.timeouts,
+        }
+
+
+def start_states(problem: Problem, episodes: int, seed: int) -> Batch:
+    """The start states of the policy test: a pure function of (problem, episodes, seed)."""
+    return problem.reset(np.random.default_rng([seed, 0]), episodes)
+
+
+def run_policy(
+    problem: Problem,
+    policy: Policy,
+    start: Batch,
+    *,
+    name: str = "policy",
+    seed: int = 0,
+    timeout: int | None = None,
+) -> PolicyTest:
+    """Run ``policy`` from every start state until the goal or ``timeout`` primitive steps."""
+    timeout = problem.t_max if timeout is None else int(timeout)
+    state = start.copy()
+    rng = np.random.default_rng([seed, 1])
+    while True:
+        budget = np.maximum(timeout - state["t"], 0)
+        live = ~problem.done(state) & (budget > 0)
+        if not live.any():
+            break
+        action = np.asarray(policy(problem, state, problem.observe(state)), dtype=np.int64)
+        problem.decide(state, action, rng, budget=budget)
+    metrics = problem.episode_metrics(state)
+    return PolicyTest(
+        policy=name,
+        steps=metrics["steps"],
+        length=metrics["length"],
+        distance=metrics["distance"],
+        completed=problem.done(state),
+        timeout=timeout,
+    )
+
+
+def optimal_test(problem: Problem, start: Batch, timeout: int | None = None) -> PolicyTest:
+    """The exact optimum on the same start states, as a PolicyTest."""
+    from gpp.baselines.optimal import solve_optimal
+
+    result = solve_optimal(problem, start, t_max=timeout)
+    return PolicyTest(
+        policy="optimal",
+        steps=result.metrics["steps"],
+        length=result.metrics["length"],
+        distance=result.metrics["distance"],
+        completed=result.completed,
+        timeout=problem.t_max if timeout is None else int(timeout),
+    )
+
+
+def compare(
+    tests: list[PolicyTest], *, reject_outliers: bool = False, reference: str = "optimal"
+) -> list[dict[str, object]]:
+    """One row per policy: length and distance summaries, timeouts, and the gap of mean
+    length to ``reference`` (and to greedy) measured on the episodes both completed."""
+    by_name = {t.policy: t for t in tests}
+    rows = []
+    for t in tests:
+        row: dict[str, object] = {"policy": t.policy}
+        length = t.summary("length")
+        row.update(
+            length_mean=length["mean"],
+            length_std=length["std"],
+            length_median=length["median"],
+            distance_mean=t.summary("distance")["mean"],
+            episodes=len(t.completed),
+            timeouts=t.timeouts,
+        )
+        if reject_outliers:
+            robust = t.summary("length", reject_outliers=True)
+            row.update(length_mean_2sigma=robust["mean"], rejected_2sigma=robust["rejected"])
+        for ref in (reference, "greedy"):
+            if ref in by_name and ref != t.policy:
+                other = by_name[ref]
+                both = t.completed & other.completed
+                if both.any():
+                    gap = t.length[both].mean() / other.length[both].mean() - 1.0
+                    row[f"gap_to_{ref}"] = float(gap)
+        rows.append(row)
+    return rows
+
+
+def format_table(rows: list[dict[str, object]]) -> str:
+    """A plain-text table of ``compare`` rows."""
+    cols = [c for c in (
+        "policy", "length_mean", "length_std", "length_median", "length_mean_2sigma",
+        "rejected_2sigma", "distance_mean", "episodes", "timeouts", "gap_to_optimal",
+        "gap_to_greedy",
+    ) if any(c in r for r in rows)]
+    heads = {"length_mean": "length", "length_std": "std", "length_median": "median",
+             "length_mean_2sigma": "length(2sd)", "rejected_2sigma": "rejected",
+             "distance_mean": "distance", "gap_to_optimal": "vs optimal",
+             "gap_to_greedy": "vs greedy"}
+
+    def fmt(c: str, v: object) -> str:
+        if v is None or v == "":
+            return "-"
+        if c.startswith("gap"):
+            return f"{100 * float(v):+.2f}%"
+        if isinstance(v, float):
+            return f"{v:.4f}"
+        return str(v)
+
+    table = [[heads.get(c, c) for c in cols]]
+    table += [[fmt(c, r.get(c, "")) for c in cols] for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(cols))]
+    lines = ["  ".join(cell.rjust(w) if i else cell.ljust(w)
+                       for i, (cell, w) in enumerate(zip(row, widths, strict=True)))
+             for row in table]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)

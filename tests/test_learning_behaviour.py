@@ -1,0 +1,77 @@
+"""Behaviour policies: the greedy_prob convention, schedules and pi_3 class frequencies."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpp.learning.behaviour import (
+    KIND_HEURISTIC,
+    KIND_Q,
+    KIND_RANDOM,
+    EpsilonGreedy,
+    Pi3,
+    decay_schedule,
+    linear_schedule,
+)
+from gpp.problems.maze import Maze
+
+
+def test_linear_schedule_values():
+    # Eq. 4.9 with the offset of the thesis's figures, [eps_min, eps_max] = [0.2, 0.8].
+    e = np.array([0, 250, 500, 1000, 2000])
+    np.testing.assert_allclose(linear_schedule(e, 1000, 0.2, 0.8), [0.2, 0.35, 0.5, 0.8, 0.8])
+    assert linear_schedule(7, 100, 0.5, 0.5) == 0.5  # eps_min == eps_max: constant
+
+
+def test_decay_schedule_values():
+    np.testing.assert_allclose(decay_schedule(np.array([0, 1, 2]), 0.6, 0.5), [0.6, 0.8, 0.9])
+    assert decay_schedule(10, 0.3, 1.0) == pytest.approx(0.3)
+
+
+def test_greedy_prob_is_the_probability_of_the_greedy_action():
+    n, A = 40000, 4
+    q = np.zeros((3, A))
+    q[:, 2] = 1.0
+    s = np.zeros(n, dtype=np.int64)
+    rng = np.random.default_rng(0)
+    pol = EpsilonGreedy(A, greedy_prob=0.8)
+    ch = pol.act(q, s, None, np.zeros(n), rng)
+    # greedy w.p. 0.8, plus random actions that happen to be greedy: 0.8 + 0.2 / 4.
+    p = 0.8 + 0.2 / A
+    assert abs(ch.greedy.mean() - p) < 4 * np.sqrt(p * (1 - p) / n)
+    assert ((ch.kind == KIND_Q) == (ch.action == 2))[ch.kind == KIND_Q].all()
+    assert (EpsilonGreedy(A, greedy_prob=1.0).act(q, s, None, np.zeros(n), rng).action == 2).all()
+
+
+@pytest.mark.parametrize("e", [0, 300, 700, 1000])
+def test_pi3_class_frequencies_match_eq_4_17_to_4_19(e):
+    maze = Maze({"w": 10})
+    n = 30000
+    rng = np.random.default_rng(e)
+    state = maze.reset(rng, n)
+    s = maze.observe(state)
+    q = rng.normal(size=(maze.n_states, maze.n_actions))
+    pol = Pi3(maze, epsilon_min=0.2, epsilon_max=0.8, eta=0.5, episodes=1000)
+    ch = pol.act(q, s, state, np.full(n, e), rng)
+    expected = pol.class_probs(e)
+    pq = 0.2 + 0.6 * e / 1000
+    assert expected == pytest.approx((pq, (1 - pq) * 0.5, (1 - pq) * 0.5))
+    for kind, p in zip((KIND_Q, KIND_HEURISTIC, KIND_RANDOM), expected, strict=True):
+        freq = (ch.kind == kind).mean()
+        assert abs(freq - p) <= 4 * np.sqrt(p * (1 - p) / n) + 1e-12, (kind, freq, p)
+    heur = maze.greedy(state)
+    assert (ch.action[ch.kind == KIND_HEURISTIC] == heur[ch.kind == KIND_HEURISTIC]).all()
+    best = q[s].argmax(axis=1)
+    assert (ch.greedy == (ch.action == best)).all()
+
+
+def test_policies_are_seeded():
+    maze = Maze({"w": 10})
+    q = np.random.default_rng(1).normal(size=(100, 4))
+    out = []
+    for _ in range(2):
+        rng = np.random.default_rng(42)
+        state = maze.reset(rng, 500)
+        out.append(Pi3(maze, episodes=10).act(q, maze.observe(state), state, np.arange(500), rng))
+    np.testing.assert_array_equal(out[0].action, out[1].action)
