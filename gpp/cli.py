@@ -31,9 +31,13 @@ class _Parser(argparse.ArgumentParser):
 
 
 def add_problem_args(parser: argparse.ArgumentParser, default: str = "vrp") -> None:
-    parser.add_argument("problem", nargs="?", default=default, help="problem name (see `gpp problems`)")
     parser.add_argument(
-        "overrides", nargs="*", metavar="name=value",
+        "problem", nargs="?", default=default, help="problem name (see `gpp problems`)"
+    )
+    parser.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="name=value",
         help="problem parameters, e.g. n=2 m=3 c=3 (see `gpp problems NAME`)",
     )
 
@@ -51,8 +55,10 @@ def cmd_problems(args: argparse.Namespace) -> int:
         for name in names():
             p = make(name)
             d = p.describe()
-            print(f"{name:6s} states={d['states']:<8} actions={d['actions']:<4} "
-                  f"{(params_class(name).__doc__ or '').strip().splitlines()[0]}")
+            print(
+                f"{name:6s} states={d['states']:<8} actions={d['actions']:<4} "
+                f"{(params_class(name).__doc__ or '').strip().splitlines()[0]}"
+            )
         return 0
     cls = params_class(args.name)
     print(f"{args.name}: {(cls.__doc__ or '').strip()}")
@@ -76,11 +82,27 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
         if name == "optimal":
             tests.append(ev.optimal_test(problem, start, args.timeout))
         elif name == "greedy":
-            tests.append(ev.run_policy(problem, ev.greedy_policy, start, name="greedy",
-                                       seed=args.seed, timeout=args.timeout))
+            tests.append(
+                ev.run_policy(
+                    problem,
+                    ev.greedy_policy,
+                    start,
+                    name="greedy",
+                    seed=args.seed,
+                    timeout=args.timeout,
+                )
+            )
         elif name == "random":
-            tests.append(ev.run_policy(problem, ev.random_policy(args.seed), start,
-                                       name="random", seed=args.seed, timeout=args.timeout))
+            tests.append(
+                ev.run_policy(
+                    problem,
+                    ev.random_policy(args.seed),
+                    start,
+                    name="random",
+                    seed=args.seed,
+                    timeout=args.timeout,
+                )
+            )
         else:
             raise ParamError(
                 f"parameter 'policies' has unknown policy '{name}': must be greedy, optimal "
@@ -88,12 +110,23 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
             )
     rows = ev.compare(tests, reject_outliers=args.reject_outliers)
     if args.json:
-        print(json.dumps({"problem": problem.describe(), "params": vars(problem.params),
-                          "episodes": args.episodes, "seed": args.seed, "rows": rows}))
+        print(
+            json.dumps(
+                {
+                    "problem": problem.describe(),
+                    "params": vars(problem.params),
+                    "episodes": args.episodes,
+                    "seed": args.seed,
+                    "rows": rows,
+                }
+            )
+        )
     else:
         d = problem.describe()
-        print(f"policy test: {d['problem']} ({d['view']}, {d['states']} states, "
-              f"{d['actions']} actions), {args.episodes} episodes, seed {args.seed}")
+        print(
+            f"policy test: {d['problem']} ({d['view']}, {d['states']} states, "
+            f"{d['actions']} actions), {args.episodes} episodes, seed {args.seed}"
+        )
         print(ev.format_table(rows))
     return 0
 
@@ -108,13 +141,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("policy-test", help="test baseline policies on seeded episodes")
     add_problem_args(p)
-    p.add_argument("--policies", default="greedy,optimal",
-                   help="comma-separated: greedy, optimal, random")
+    p.add_argument(
+        "--policies", default="greedy,optimal", help="comma-separated: greedy, optimal, random"
+    )
     p.add_argument("--episodes", type=int, default=100, help="test episodes h")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--timeout", type=int, default=None, help="primitive steps per episode")
-    p.add_argument("--reject-outliers", action="store_true",
-                   help="also report means after 2-sigma outlier rejection")
+    p.add_argument(
+        "--reject-outliers",
+        action="store_true",
+        help="also report means after 2-sigma outlier rejection",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_policy_test)
 

@@ -67,8 +67,14 @@ class PolicyTest:
             rejected = int((~keep).sum())
             values = values[keep]
         if values.size == 0:
-            return {"mean": float("nan"), "std": float("nan"), "median": float("nan"),
-                    "n": 0, "rejected": rejected, "timeouts": self.timeouts}
+            return {
+                "mean": float("nan"),
+                "std": float("nan"),
+                "median": float("nan"),
+                "n": 0,
+                "rejected": rejected,
+                "timeouts": self.timeouts,
+            }
         return {
             "mean": float(values.mean()),
             "std": float(values.std()),
@@ -164,15 +170,33 @@ def compare(
 
 def format_table(rows: list[dict[str, object]]) -> str:
     """A plain-text table of ``compare`` rows."""
-    cols = [c for c in (
-        "policy", "length_mean", "length_std", "length_median", "length_mean_2sigma",
-        "rejected_2sigma", "distance_mean", "episodes", "timeouts", "gap_to_optimal",
-        "gap_to_greedy",
-    ) if any(c in r for r in rows)]
-    heads = {"length_mean": "length", "length_std": "std", "length_median": "median",
-             "length_mean_2sigma": "length(2sd)", "rejected_2sigma": "rejected",
-             "distance_mean": "distance", "gap_to_optimal": "vs optimal",
-             "gap_to_greedy": "vs greedy"}
+    cols = [
+        c
+        for c in (
+            "policy",
+            "length_mean",
+            "length_std",
+            "length_median",
+            "length_mean_2sigma",
+            "rejected_2sigma",
+            "distance_mean",
+            "episodes",
+            "timeouts",
+            "gap_to_optimal",
+            "gap_to_greedy",
+        )
+        if any(c in r for r in rows)
+    ]
+    heads = {
+        "length_mean": "length",
+        "length_std": "std",
+        "length_median": "median",
+        "length_mean_2sigma": "length(2sd)",
+        "rejected_2sigma": "rejected",
+        "distance_mean": "distance",
+        "gap_to_optimal": "vs optimal",
+        "gap_to_greedy": "vs greedy",
+    }
 
     def fmt(c: str, v: object) -> str:
         if v is None or v == "":
@@ -186,8 +210,12 @@ def format_table(rows: list[dict[str, object]]) -> str:
     table = [[heads.get(c, c) for c in cols]]
     table += [[fmt(c, r.get(c, "")) for c in cols] for r in rows]
     widths = [max(len(row[i]) for row in table) for i in range(len(cols))]
-    lines = ["  ".join(cell.rjust(w) if i else cell.ljust(w)
-                       for i, (cell, w) in enumerate(zip(row, widths, strict=True)))
-             for row in table]
+    lines = [
+        "  ".join(
+            cell.rjust(w) if i else cell.ljust(w)
+            for i, (cell, w) in enumerate(zip(row, widths, strict=True))
+        )
+        for row in table
+    ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)

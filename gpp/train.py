@@ -29,6 +29,7 @@ from gpp.learning.sweeping import Sweeper
 from gpp.params import ParamError, build, param
 from gpp.problems.base import Problem
 from gpp.rollout import Rollout
+from gpp.transitions import Transitions
 
 CHECKPOINT_SCHEMA = 1
 
@@ -82,6 +83,13 @@ class TrainConfig:
     )
     bonus: float = param(0.5, "subgoal shaping bonus per task (Eq. 4.15)", lo=-100, hi=100)
     w: float = param(0.0, "human reward weight w (Eq. 5.3)", lo=0, hi=1)
+    update_every: int = param(
+        1,
+        "rollout steps gathered per learner update (1 = fully online)",
+        lo=1,
+        hi=1 << 16,
+        integer=True,
+    )
     seed: int = param(0, "random seed", lo=0, hi=2**63 - 1, integer=True)
     record_every: int = param(
         10, "finished episodes between metric records", lo=1, hi=10**9, integer=True
@@ -236,8 +244,16 @@ def train(
     td_sum = td_max = 0.0
     td_n = 0
     next_record = config.record_every
+    pending: list = []
     while len(lengths) < config.episodes:
-        batch = rollout.step()
+        pending.append(rollout.step())
+        if len(pending) < config.update_every:
+            for rec in rollout.pop_finished():
+                lengths.append(rec.length)
+                returns.append(rec.ret)
+            continue
+        batch = pending[0] if len(pending) == 1 else Transitions.concat(pending)
+        pending = []
         visits.add(batch.s, batch.s2)
         if sweeper is not None:
             sweeper.prioritize(batch, learner.table, learner.shaper.shape(batch))
@@ -268,6 +284,11 @@ def train(
             next_record = len(lengths) + config.record_every
             if progress is not None:
                 progress({f"charts/{k}": v for k, v in record.items()})
+    if pending:  # steps gathered after the last record: learn from them too
+        batch = Transitions.concat(pending)
+        visits.add(batch.s, batch.s2)
+        with rate.timing(len(batch)):
+            learner.update(batch)
     n = config.episodes
     return TrainResult(
         config=config,

@@ -147,8 +147,8 @@ def test_destination_revealed_at_pickup():
 def test_carrier_prices_other_fares_after_its_delivery():
     prob = make("taxi", p_fail=0.0)
     pos = [[0, 0], [5000, 5000]]
-    pick = [[0, 0], [3000, 4000], [5000, 0]]
-    est = [[0, 0], [3000, 4600], [5000, 0]]
+    pick = [[0, 0], [3000, 3000], [5000, 0]]
+    est = [[0, 0], [3000, 3600], [5000, 0]]
     dest = [[0, 3000], [0, 0], [5000, 0]]
     s = hand(
         prob,
@@ -164,7 +164,7 @@ def test_carrier_prices_other_fares_after_its_delivery():
     # Cab 0 first finishes its trip (3000 m), then D0 -> P1 (3000 m) and P1 -> E1 (600 m).
     assert c[0, 1] == pytest.approx((3000 + 3000 + 600) / 15)
     assert c[0, 0] == pytest.approx(3000 / 15)
-    assert c[1, 1] == pytest.approx((math.hypot(2000, 1000) + 600) / 15)
+    assert c[1, 1] == pytest.approx((math.hypot(2000, 2000) + 600) / 15)
 
 
 def test_greedy_never_allocates_two_cabs_to_one_fare():
@@ -353,8 +353,9 @@ def test_mdp_view_any_empty_cab_picks_up_nearest_first():
     assert s["alloc"][0].tolist() == [0, 1]
     # The MDP state remembers the fare each move closed on: for a carrier its destination.
     s["dest"][0, 0] = [1000, 3000]
-    prob.decide(s, prob.moves.encode(np.array([[1, 0]])), np.random.default_rng(0))
-    assert s["last"][0].tolist() == [2, 1]
+    # Cab 0 moves down, away from every open goal; cab 1 up, towards D0.
+    prob.decide(s, prob.moves.encode(np.array([[2, 0]])), np.random.default_rng(0))
+    assert s["last"][0].tolist() == [0, 1]
 
 
 # -- batches, seeds, greedy -----------------------------------------------------------------------

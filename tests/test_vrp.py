@@ -19,8 +19,9 @@ def hand_state(problem, agents, tasks, done=None, alloc=None):
     return state
 
 
-@pytest.mark.parametrize(("m", "states", "options"),
-                         [(1, 36, 4), (2, 729, 9), (3, 11664, 16), (4, 164025, 25)])
+@pytest.mark.parametrize(
+    ("m", "states", "options"), [(1, 36, 4), (2, 729, 9), (3, 11664, 16), (4, 164025, 25)]
+)
 def test_table_4_5_state_and_option_counts(m, states, options):
     smdp = make("vrp", n=2, m=m)
     mdp = make("vrp", n=2, m=m, view="mdp")
@@ -43,8 +44,9 @@ def test_many_full_states_map_to_one_abstract_state():
 
 def test_goal_is_the_all_zero_cost_state():
     p = make("vrp", n=2, m=3)
-    s = hand_state(p, [[0, 0], [10, 10]], [[100, 100], [200, 200], [300, 300]],
-                   done=[True, True, True])
+    s = hand_state(
+        p, [[0, 0], [10, 10]], [[100, 100], [200, 200], [300, 300]], done=[True, True, True]
+    )
     alloc, levels = p.index.decode(p.observe(s))
     assert (levels == 0).all() and (alloc == 0).all()
     assert p.observe(s)[0] == 0
@@ -74,8 +76,9 @@ def test_c2_any_agent_passing_completes_a_task_and_c3_done_for_all():
 
 def test_allocation_to_a_done_task_is_no_allocation():
     p = make("vrp", n=2, m=2)
-    s = hand_state(p, [[1000, 1000], [5000, 5000]], [[2000, 1000], [4000, 5000]],
-                   done=[True, False])
+    s = hand_state(
+        p, [[1000, 1000], [5000, 5000]], [[2000, 1000], [4000, 5000]], done=[True, False]
+    )
     p.decide(s, p.options.encode(np.array([[1, 2]])), np.random.default_rng(0))
     assert s["alloc"][0, 0] == 0
 
@@ -88,8 +91,9 @@ def test_rewards_goal_idle_and_dual_allocation():
     d = p.decide(s, p.options.encode(np.array([[1, 1]])), np.random.default_rng(0), gamma=1.0)
     assert d.duration[0] == 2 and d.reward[0] == pytest.approx(-2.0)
     # One agent idle while task 1 is open and unserved: -1 per step, and +1 at the goal.
-    s = hand_state(p, [[1000, 1000], [1000, 1300]], [[1600, 1000], [5000, 5000]],
-                   done=[False, True])
+    s = hand_state(
+        p, [[1000, 1000], [1000, 1300]], [[1600, 1000], [5000, 5000]], done=[False, True]
+    )
     d = p.decide(s, p.options.encode(np.array([[1, 0]])), np.random.default_rng(0), gamma=0.5)
     # step 1 (no unserved task: the only open one is served), step 2 reaches the goal
     assert d.terminated[0] and d.reward[0] == pytest.approx(0.5 * 1.0)
@@ -171,8 +175,7 @@ def test_uav_cannot_stop_and_windy_pushes_airborne_agents():
     line = make("vrp", env="windy", wind=5.0, gust=0.0, n=1, m=1)
     s = hand_state(line, [[3000, 3000]], [[100, 100]])
     before = s["pos"].copy()
-    line._primitive(s, s["pos"], np.array([[False]]), np.array([True]),
-                    np.random.default_rng(0))
+    line._primitive(s, s["pos"], np.array([[False]]), np.array([True]), np.random.default_rng(0))
     assert np.hypot(*(s["pos"] - before)[0, 0]) == pytest.approx(5.0 * 10.0)
 
 
@@ -189,9 +192,18 @@ def test_wandering_tasks_move_and_stay_in_the_world():
 
 @pytest.mark.parametrize(
     ("overrides", "name"),
-    [({"n": -1}, "n"), ({"m": 0}, "m"), ({"p_fail": 1.5}, "p_fail"), ({"v": 0}, "v"),
-     ({"agent": "boat"}, "agent"), ({"c": 1}, "c"), ({"done_radius": 7000}, "done_radius"), ({"view": "mdp", "done_radius": 50}, "done_radius"),
-     ({"bogus": 1}, "bogus"), ({"task_costs": True, "cost_scale": "rank"}, "task_costs")],
+    [
+        ({"n": -1}, "n"),
+        ({"m": 0}, "m"),
+        ({"p_fail": 1.5}, "p_fail"),
+        ({"v": 0}, "v"),
+        ({"agent": "boat"}, "agent"),
+        ({"c": 1}, "c"),
+        ({"done_radius": 7000}, "done_radius"),
+        ({"view": "mdp", "done_radius": 50}, "done_radius"),
+        ({"bogus": 1}, "bogus"),
+        ({"task_costs": True, "cost_scale": "rank"}, "task_costs"),
+    ],
 )
 def test_bad_parameters_name_the_parameter(overrides, name):
     with pytest.raises(ParamError, match=f"'{name}'"):

@@ -36,8 +36,9 @@ def allocation_plans(n: int, m: int) -> np.ndarray:
     plans = []
     for perm in itertools.permutations(range(m)):
         for owner in itertools.product(range(n), repeat=m):
-            routes = tuple(tuple(t for t, o in zip(perm, owner, strict=True) if o == i)
-                           for i in range(n))
+            routes = tuple(
+                tuple(t for t, o in zip(perm, owner, strict=True) if o == i) for i in range(n)
+            )
             if routes in seen:
                 continue
             seen.add(routes)

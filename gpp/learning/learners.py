@@ -88,6 +88,9 @@ def waves(episode: np.ndarray) -> list[np.ndarray]:
     return np.split(o, bounds)
 
 
+_BELOW_ONE = np.nextafter(1.0, 0.0)
+
+
 def combined_add(
     table: ValueTable, s: np.ndarray, a: np.ndarray, beta: np.ndarray, delta: np.ndarray
 ) -> None:
@@ -110,9 +113,9 @@ def combined_add(
     s1 = np.bincount(gid, b * d, minlength=m)
     s0 = np.bincount(gid, b, minlength=m)
     cnt = np.bincount(gid, minlength=m)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        logs = np.bincount(gid, np.log1p(-np.minimum(b, 1.0)), minlength=m)
-        combined = np.where(s0 != 0, -np.expm1(logs) * s1 / s0, 0.0)
+    # beta >= 1 means a full step; capping just below 1 keeps log1p finite (no warnings).
+    logs = np.bincount(gid, np.log1p(-np.minimum(b, _BELOW_ONE)), minlength=m)
+    combined = -np.expm1(logs) * s1 / s0  # s0 > 0: every live entry has beta > 0
     uniq = ks[new]
     table.add(uniq // table.n_actions, uniq % table.n_actions, np.where(cnt == 1, s1, combined))
 

@@ -227,9 +227,7 @@ class FleetProblem(Problem):
             return self._run_option(state, action, rng, gamma, budget, active)
         moves = self.moves.decode(action)
         target = state["pos"] + dynamics.COMPASS[moves] * self.step_length
-        reward, _, goal = self._primitive(
-            state, target, np.ones(moves.shape, bool), active, rng
-        )
+        reward, _, goal = self._primitive(state, target, np.ones(moves.shape, bool), active, rng)
         truncated = active & ~goal & ((budget <= 1) | (state["t"] >= self.t_max))
         return Decision(reward, active.astype(np.int64), goal, truncated)
 

@@ -1,0 +1,51 @@
+"""The gpp command line, run as a real process: tables, and one-line errors with exit 2."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def gpp(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "gpp.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_policy_test_prints_greedy_and_optimal():
+    r = gpp("policy-test", "vrp", "n=2", "m=3", "--episodes", "20")
+    assert r.returncode == 0, r.stderr
+    assert "greedy" in r.stdout and "optimal" in r.stdout and "vs optimal" in r.stdout
+    r = gpp("policy-test", "vrp", "m=2", "--episodes", "10", "--json")
+    rows = json.loads(r.stdout)["rows"]
+    assert {row["policy"] for row in rows} == {"greedy", "optimal"}
+    assert rows[1]["length_mean"] <= rows[0]["length_mean"]
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["policy-test", "nosuch"], "unknown problem 'nosuch'"),
+        (["policy-test", "vrp", "n=-1"], "parameter 'n' = -1 is out of range"),
+        (["policy-test", "vrp", "p_fail=2"], "parameter 'p_fail'"),
+        (["policy-test", "vrp", "agent=boat"], "parameter 'agent'"),
+        (["policy-test", "vrp", "m"], "name=value"),
+        (["policy-test", "vrp", "--episodes", "0"], "parameter 'episodes'"),
+        (["policy-test", "vrp", "p_fail=0.1"], "deterministic"),
+        (["policy-test", "maze", "w=2"], "parameter 'w'"),
+        (["problems", "nosuch"], "unknown problem"),
+        (["nosuchcommand"], "invalid choice"),
+    ],
+)
+def test_bad_input_gets_one_line_and_exit_2(args, needle):
+    r = gpp(*args)
+    assert r.returncode == 2
+    assert needle in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_problems_lists_parameters_with_ranges():
+    r = gpp("problems", "vrp")
+    assert r.returncode == 0
+    assert "p_fail" in r.stdout and "[0, 1]" in r.stdout
