@@ -18,6 +18,7 @@ from gpp.params import ParamError, field_help, parse_assignments
 # the core CLI does not import transport or UI code it does not need.
 EXTENSIONS: list[str] = [
     "gpp.cli_train",
+    "gpp.cli_experiment",
     "actors.cli",
     "learner_service.cli",
     "operator_console.cli",

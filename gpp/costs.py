@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-SCALES = ("absolute", "relative", "rank")
+SCALES = ("absolute", "relative", "rank", "order")
 
 
 @dataclass
@@ -55,11 +55,18 @@ def discretise(
                 the pattern says how pairs compare, whatever the world size.
       rank      level 1 for each task's cheapest agent, 2 for the next, ... (capped): the
                 pattern an allocation rule needs, independent of absolute distances.
+      order     level 1 + the rank of the entry among all open entries of the episode
+                (capped): the full ordering of the cost matrix.
     Infinite costs (infeasible pairs) always get the top level.
     """
     top = levels - 1
     open_ = ~done[:, None, :]
-    if scale == "rank":
+    if scale == "order":
+        # rank of each entry among all open entries of its episode (ties share a rank)
+        flat = np.where(open_, cost, np.inf).reshape(len(cost), -1)
+        rank = (flat[:, :, None] > flat[:, None, :]).sum(axis=2).reshape(cost.shape)
+        lv = 1 + np.minimum(rank, top - 1)
+    elif scale == "rank":
         masked = np.where(open_, cost, np.inf)
         # rank of each agent within its task's column (ties share the lower rank)
         rank = (masked[:, :, None, :] > masked[:, None, :, :]).sum(axis=2)

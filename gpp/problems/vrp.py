@@ -94,7 +94,7 @@ class VrpParams:
                 f"parameters n={self.n}, m={self.m}, c={self.c} give {states:.3g} abstract "
                 "states, more than int64 ids can index: lower c, n or m"
             )
-        if self.task_costs and self.cost_scale == "rank":
+        if self.task_costs and self.cost_scale == "rank":  # "order" ranks pairs too
             raise ParamError(
                 "parameter 'task_costs' = true needs cost_scale absolute or relative "
                 "(rank orders agents per task and has no meaning for task pairs)"
