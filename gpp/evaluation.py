@@ -22,13 +22,33 @@ def greedy_policy(problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
     return problem.greedy(state)
 
 
-def table_policy(q: np.ndarray) -> Policy:
-    """Act greedily on a value table Q (n_states, n_actions); ties go to the lowest index."""
+class table_policy:  # noqa: N801 - used like a function, counts like an object
+    """Act greedily on a value table Q (n_states, n_actions); ties go to the lowest index.
 
-    def act(problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
-        return np.asarray(q[s]).argmax(axis=1)
+    Options the problem marks invalid for the state (``valid_actions``: allocations to
+    done tasks, everybody idle) are never chosen. A state whose row was never updated (all zeros) has no learned preference; acting on
+    the tie would pick option 0 ("nobody allocated") and livelock, so with ``fallback``
+    (the default) such states defer to the problem's greedy heuristic — the same policy
+    that seeds learning. ``fallbacks``/``decisions`` count how often that happened, and the
+    policy test reports it.
+    """
 
-    return act
+    def __init__(self, q: np.ndarray, fallback: bool = True):
+        self.q, self.fallback = q, fallback
+        self.decisions = self.fallbacks = 0
+
+    def __call__(self, problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
+        rows = np.asarray(self.q[s])
+        valid = getattr(problem, "valid_actions", None)
+        action = (np.where(valid(s), rows, -np.inf) if valid else rows).argmax(axis=1)
+        live = ~problem.done(state)
+        self.decisions += int(live.sum())
+        if self.fallback:
+            unknown = ~(rows != 0).any(axis=1) & live
+            if unknown.any():
+                self.fallbacks += int(unknown.sum())
+                action = np.where(unknown, problem.greedy(state), action)
+        return action
 
 
 def random_policy(seed: int = 0) -> Policy:
@@ -111,6 +131,9 @@ def run_policy(
         action = np.asarray(policy(problem, state, problem.observe(state)), dtype=np.int64)
         problem.decide(state, action, rng, budget=budget)
     metrics = problem.episode_metrics(state)
+    extra = {}
+    if isinstance(policy, table_policy):
+        extra = {"decisions": policy.decisions, "fallbacks": policy.fallbacks}
     return PolicyTest(
         policy=name,
         steps=metrics["steps"],
@@ -118,6 +141,7 @@ def run_policy(
         distance=metrics["distance"],
         completed=problem.done(state),
         timeout=timeout,
+        extra=extra,
     )
 
 
@@ -154,6 +178,8 @@ def compare(
             episodes=len(t.completed),
             timeouts=t.timeouts,
         )
+        if t.extra.get("decisions"):
+            row["fallback_share"] = t.extra["fallbacks"] / t.extra["decisions"]
         if reject_outliers:
             robust = t.summary("length", reject_outliers=True)
             row.update(length_mean_2sigma=robust["mean"], rejected_2sigma=robust["rejected"])
@@ -182,6 +208,7 @@ def format_table(rows: list[dict[str, object]]) -> str:
             "distance_mean",
             "episodes",
             "timeouts",
+            "fallback_share",
             "gap_to_optimal",
             "gap_to_greedy",
         )
@@ -196,12 +223,13 @@ def format_table(rows: list[dict[str, object]]) -> str:
         "distance_mean": "distance",
         "gap_to_optimal": "vs optimal",
         "gap_to_greedy": "vs greedy",
+        "fallback_share": "unlearned",
     }
 
     def fmt(c: str, v: object) -> str:
         if v is None or v == "":
             return "-"
-        if c.startswith("gap"):
+        if c.startswith("gap") or c == "fallback_share":
             return f"{100 * float(v):+.2f}%"
         if isinstance(v, float):
             return f"{v:.4f}"

@@ -143,6 +143,24 @@ class FleetProblem(Problem):
     def decode_costs(self, s: np.ndarray) -> np.ndarray:
         return self.index.decode(s)[1].astype(np.float64)
 
+    def valid_actions(self, s: np.ndarray) -> np.ndarray:
+        """Options worth choosing in abstract states ``s`` (len(s), n_actions), bool.
+
+        An option that allocates an agent to a done task, or leaves every agent idle while
+        tasks are open, changes nothing: acting on it can livelock a learned policy in an
+        aliased state. All primitive moves (MDP view) are valid.
+        """
+        s = np.asarray(s, dtype=np.int64)
+        if not self.smdp:
+            return np.ones((len(s), self.n_actions), bool)
+        levels = self.index.decode(s)[1]
+        open_ = (levels > 0).any(axis=1)  # (B, m)
+        alloc = self.options.decode(np.arange(self.n_actions))  # (A, n)
+        pad = np.concatenate([np.ones((len(s), 1), bool), open_], axis=1)  # 0 = none: ok
+        ok = pad[:, alloc].all(axis=2)  # (B, A)
+        busy = (alloc > 0).any(axis=1)[None, :]
+        return ok & (busy | ~open_.any(axis=1)[:, None])
+
     def tasks_done(self, s: np.ndarray) -> np.ndarray:
         return (self.index.decode(s)[1] == 0).all(axis=1).sum(axis=1)
 
