@@ -26,11 +26,10 @@ class table_policy:  # noqa: N801 - used like a function, counts like an object
     """Act greedily on a value table Q (n_states, n_actions); ties go to the lowest index.
 
     Options the problem marks invalid for the state (``valid_actions``: allocations to
-    done tasks, everybody idle) are never chosen. A state whose row was never updated (all zeros) has no learned preference; acting on
-    the tie would pick option 0 ("nobody allocated") and livelock, so with ``fallback``
-    (the default) such states defer to the problem's greedy heuristic — the same policy
-    that seeds learning. ``fallbacks``/``decisions`` count how often that happened, and the
-    policy test reports it.
+    done tasks, everybody idle) are never chosen. A state whose row was never updated
+    (all zeros) has no learned preference, so with ``fallback`` (the default) it defers to
+    the problem's greedy heuristic, the same policy that seeds learning.
+    ``fallbacks``/``decisions`` count how often that happened; the policy test reports it.
     """
 
     def __init__(self, q: np.ndarray, fallback: bool = True):
