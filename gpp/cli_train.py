@@ -25,7 +25,7 @@ DEFAULT_RUN = {
     "eta": 0.5,
     "epsilon_min": 0.2,
     "epsilon_max": 0.9,
-    "episodes": 300_000,
+    "episodes": 1_000_000,
     "batch": 1024,
     "record_every": 10_000,
 }
