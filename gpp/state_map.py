@@ -18,9 +18,13 @@ class CostStateIndex:
     they are passed flattened after the (n, m) levels and returned by ``decode_extra``.
     """
 
-    def __init__(self, n_agents: int, n_tasks: int, levels: int, extra: int = 0):
+    def __init__(
+        self, n_agents: int, n_tasks: int, levels: int, extra: int = 0, first: int | None = None
+    ):
+        # ``first``: values of the per-agent component (allocations: m + 1).
         self.n, self.m, self.c, self.extra = n_agents, n_tasks, levels, extra
-        self.n_alloc = (n_tasks + 1) ** n_agents
+        self.first = n_tasks + 1 if first is None else first
+        self.n_alloc = self.first**n_agents
         self.n_levels = levels ** (n_agents * n_tasks + extra)
         self.size = self.n_alloc * self.n_levels
         if self.size >= 2**62:
@@ -31,7 +35,7 @@ class CostStateIndex:
         # Place values: levels vary fastest (row-major over (i, j)), allocations slowest.
         entries = n_agents * n_tasks + extra
         self._level_place = levels ** np.arange(entries - 1, -1, -1, dtype=np.int64)
-        self._alloc_place = (n_tasks + 1) ** np.arange(n_agents - 1, -1, -1, dtype=np.int64)
+        self._alloc_place = self.first ** np.arange(n_agents - 1, -1, -1, dtype=np.int64)
 
     def encode(self, alloc: np.ndarray, levels: np.ndarray) -> np.ndarray:
         lv = levels.reshape(len(levels), -1).astype(np.int64) @ self._level_place
@@ -43,7 +47,7 @@ class CostStateIndex:
         if np.any((s < 0) | (s >= self.size)):
             raise ValueError(f"abstract state id outside [0, {self.size})")
         al, lv = np.divmod(s, self.n_levels)
-        alloc = (al[:, None] // self._alloc_place) % (self.m + 1)
+        alloc = (al[:, None] // self._alloc_place) % self.first
         levels = (lv[:, None] // self._level_place) % self.c
         return alloc, levels[:, : self.n * self.m].reshape(len(s), self.n, self.m)
 

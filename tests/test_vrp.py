@@ -25,8 +25,11 @@ def hand_state(problem, agents, tasks, done=None, alloc=None):
 def test_table_4_5_state_and_option_counts(m, states, options):
     smdp = make("vrp", n=2, m=m)
     mdp = make("vrp", n=2, m=m, view="mdp")
-    assert smdp.n_states == states == mdp.n_states
+    assert smdp.n_states == states
     assert smdp.n_actions == options
+    # The MDP view keeps the cost levels but replaces allocations (meaningless for
+    # primitive moves) by each agent's compass direction to its nearest open task.
+    assert mdp.n_states == 5**2 * 3 ** (2 * m)
     assert mdp.n_actions == 16
 
 

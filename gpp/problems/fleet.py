@@ -39,7 +39,7 @@ class FleetProblem(Problem):
             [(j, k) for j in range(p.m) for k in range(j + 1, p.m)], dtype=np.int64
         ).reshape(-1, 2)
         extra = len(self.task_pairs) if getattr(p, "task_costs", False) else 0
-        self.index = CostStateIndex(p.n, p.m, p.c, extra)
+        self.index = CostStateIndex(p.n, p.m, p.c, extra, first=self.mdp_first_size())
         self.n_states = self.index.size
         self.options = JointIndex(p.n, p.m + 1)
         self.moves = JointIndex(p.n, 4)
@@ -136,8 +136,16 @@ class FleetProblem(Problem):
         """Cost of going from task j to task k for every task pair (B, P)."""
         raise NotImplementedError(f"{self.name} has no task-task costs")
 
+    def mdp_first_size(self) -> int | None:
+        """Values of the per-agent state component in the MDP view (None: m + 1)."""
+        return None
+
+    def mdp_first(self, state: Batch) -> np.ndarray:
+        """Per-agent component of the MDP-view state: the task the last move closed on."""
+        return state["last"]
+
     def observe(self, state: Batch) -> np.ndarray:
-        first = state["alloc"] if self.smdp else state["last"]
+        first = state["alloc"] if self.smdp else self.mdp_first(state)
         return self.index.encode(first, self.levels(state))
 
     def decode_costs(self, s: np.ndarray) -> np.ndarray:

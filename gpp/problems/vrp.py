@@ -165,6 +165,21 @@ class Vrp(FleetProblem):
         speed = speed[..., None] if isinstance(speed, np.ndarray) else speed
         return CostParts(joint_spatial=self._distance(state) / speed)
 
+    def mdp_first_size(self):
+        return None if self.params.view == "smdp" else 5
+
+    def mdp_first(self, state):
+        """MDP view: the compass move (1-4) that closes most on the agent's nearest open
+        task, 0 when none is open. Cost levels alone cannot steer primitive moves (every
+        move from a state of equal levels looks alike), so the view carries this cue."""
+        delta = state["task"][:, None, :, :] - state["pos"][:, :, None, :]  # (B, n, m, 2)
+        dist = np.where(state["done"][:, None, :], np.inf, np.hypot(delta[..., 0], delta[..., 1]))
+        j = dist.argmin(axis=2)
+        rows = np.arange(len(j))[:, None]
+        d = delta[rows, np.arange(self.n_agents)[None, :], j]  # (B, n, 2)
+        move = (d @ dynamics.COMPASS.T).argmax(axis=-1) + 1
+        return np.where(np.isfinite(dist.min(axis=2)), move, 0)
+
     def task_pair_costs(self, state):
         task = state["task"]
         a, b = task[:, self.task_pairs[:, 0]], task[:, self.task_pairs[:, 1]]
