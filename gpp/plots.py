@@ -145,7 +145,9 @@ def policy_histogram(
 ) -> Path:
     """Histogram of a policy-test metric per policy, side by side (Figures 4.8, 4.13).
 
-    Only completed episodes are counted (timeouts are given in the legend). The last bin
+    Bars are the share of each policy's test episodes, so policies tested on different
+    numbers of episodes (several training seeds pooled vs one baseline run) compare. Only
+    completed episodes are binned (timeouts are given in the legend). The last bin
     collects the long tail: everything at or above the ``tail_quantile`` of the pooled
     values, as the thesis's "35 steps or greater" bin does.
     """
@@ -168,15 +170,18 @@ def policy_histogram(
         for t, d in zip(tests, data, strict=True)
     ]
     colors = [f"C{i % 10}" for i in range(len(tests))]
-    ax.hist(clipped, bins=edges, label=labels, color=colors)
+    weights = [
+        np.full(len(d), 100.0 / max(len(t.completed), 1)) for t, d in zip(tests, data, strict=True)
+    ]
+    ax.hist(clipped, bins=edges, weights=weights, label=labels, color=colors)
     # Ticks on the regular bin edges, and one under the tail bin saying what it holds.
     ticks = list(edges[:-1:2] if len(edges) > 8 else edges[:-1])
     ax.set_xticks([*ticks, cut + width / 2])
     ax.set_xticklabels([f"{v:.2f}" for v in ticks] + [f">={cut:.2f}"], rotation=30)
-    total = max((len(t.completed) for t in tests), default=0)
-    _title(ax, f"{title}: {total} test episodes; the last bin collects the tail")
+    counts = ", ".join(f"{t.policy.split(' ')[0]} {len(t.completed)}" for t in tests)
+    _title(ax, f"{title} (test episodes: {counts}); the last bin collects the tail")
     ax.set_xlabel(METRIC_LABELS.get(metric, metric))
-    ax.set_ylabel("test episodes")
+    ax.set_ylabel("share of test episodes (%)")
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize="small")
     return _save(fig, path)
