@@ -21,6 +21,7 @@ EXTENSIONS: list[str] = [
     "gpp.cli_experiment",
     "actors.cli",
     "learner_service.cli",
+    "fleet.cli",
     "operator_console.cli",
     "deploy.cli",
 ]
