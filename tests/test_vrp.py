@@ -221,3 +221,10 @@ def test_batch_take_put_round_trip():
     other.put(np.array([0, 1]), sub)
     assert np.array_equal(other["pos"][:2], s["pos"][[2, 5]])
     assert isinstance(sub, Batch) and len(sub) == 2
+
+
+def test_no_episode_starts_at_the_goal():
+    # One waypoint and a huge done radius: most raw draws would start done; none may.
+    p = make("vrp", n=2, m=1, done_radius=2500)
+    s = p.reset(np.random.default_rng(0), 2000)
+    assert not p.done(s).any()

@@ -133,10 +133,16 @@ class Vrp(FleetProblem):
 
     def reset(self, rng, batch):
         state = super().reset(rng, batch)
-        # An agent that starts on a waypoint has already visited it (C2).
-        near = dynamics.segment_point_distance(state["pos"], state["pos"], state["task"])
-        state["done"] = (near <= self.done_radius).any(axis=1)
-        return state
+        # An agent that starts on a waypoint has already visited it (C2). An episode that
+        # would start at the goal has nothing to decide: draw it again (rare; each redraw
+        # uses the same generator, so seeds still fix the episodes).
+        while True:
+            near = dynamics.segment_point_distance(state["pos"], state["pos"], state["task"])
+            state["done"] = (near <= self.done_radius).any(axis=1)
+            again = np.flatnonzero(state["done"].all(axis=1))
+            if again.size == 0:
+                return state
+            state.put(again, super().reset(rng, again.size))
 
     def targets(self, state):
         alloc = state["alloc"]

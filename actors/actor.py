@@ -1,0 +1,417 @@
+"""A rollout actor: ``gpp.rollout.Rollout`` with a Zenoh sink and a Zenoh policy source.
+
+Start-up: ask the learner's queryable (``policy/latest``) for the run config and the
+newest snapshot, so that actor and learner build the same problem and behaviour policy,
+and learn this actor id's last epoch (a restarted actor takes the next one, so its batch
+numbers and episode ids cannot collide with its previous life).
+
+Loop: adopt the newest snapshot from a latest-wins channel (RingChannel), make one
+vectorised decision in B episodes, and every ``update_every`` steps publish the batch,
+tagged (actor, epoch, seq), reliably with BLOCK congestion control. In ``sync`` mode the
+actor then waits until a snapshot acknowledges that batch, so it acts exactly as the
+single-process trainer's rollout does (see docs/protocol.md, "Synchronous mode").
+
+Exploration schedules (pi_3, linear) are indexed by the learning episode e. In a fleet
+every actor sees only its own episodes, so the actor shifts its episode index by the
+episodes the others have contributed (``ScheduleShift``); with one actor the shift is 0.
+
+On SIGTERM the actor finishes its step, publishes what it holds, waits (briefly) for the
+learner to acknowledge it, and exits 0.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from fleet_wire.protocol import (
+    Keys,
+    SnapshotMessage,
+    TransitionBatch,
+    WireError,
+    decode_snapshot,
+    encode_stats,
+    encode_transitions,
+)
+from fleet_wire.signals import StopFlag
+from fleet_wire.snapshots import SnapshotAssembler
+from fleet_wire.zsession import reliable_publisher
+from gpp.learning.behaviour import make_policy
+from gpp.learning.learners import PolicySnapshot
+from gpp.rollout import Rollout
+from gpp.train import TrainConfig, make_config, make_problem
+from gpp.transitions import Transitions
+
+EPISODE_EPOCH_SHIFT = 28  # episode ids of epoch e start at e << 28 (below the 2**40 key limit)
+
+
+class ActorError(RuntimeError):
+    """The actor cannot run (no learner, config mismatch); one line, exit 1."""
+
+
+@dataclass
+class ActorSettings:
+    run: str = "fleet"
+    actor_id: int = 0
+    batch: int | None = None  # None: the run config's batch
+    seed: int | None = None  # None: the run config's seed + actor id
+    sync: bool = False
+    max_batches: int | None = None  # stop after this many batches (tests, benchmarks)
+    wait_s: float = 30.0  # how long to wait for the learner at start and after it left
+    stats_ms: float = 500.0
+    flush_s: float = 2.0  # on exit, wait this long for the learner's acknowledgement
+    sync_timeout_s: float = 2.0  # in sync mode, re-query the learner after this long
+
+
+class ScheduleShift:
+    """The behaviour policy with its episode index moved to the fleet's episode count."""
+
+    def __init__(self, inner, episode_offset: int):
+        self.inner, self.offset, self.shift = inner, int(episode_offset), 0
+
+    def _e(self, episode: np.ndarray) -> np.ndarray:
+        return episode - self.offset + self.shift
+
+    def act(self, q, s, state, episode, rng):
+        return self.inner.act(q, s, state, self._e(episode), rng)
+
+    def greedy_prob(self, episode):
+        return self.inner.greedy_prob(self._e(np.asarray(episode)))
+
+
+def fetch_latest(
+    session: zenoh.Session, keys: Keys, timeout: float = 1.0
+) -> SnapshotMessage | None:
+    """The learner's newest snapshot and config, or None if no learner answered."""
+    for reply in session.get(keys.policy_latest, timeout=timeout):
+        if reply.ok is not None:
+            try:
+                return decode_snapshot(reply.ok.payload.to_bytes())
+            except WireError as exc:
+                print(f"actor: bad reply from the learner: {exc}", file=sys.stderr)
+    return None
+
+
+class Actor:
+    """One actor process's work; ``run()`` returns its summary."""
+
+    def __init__(
+        self,
+        settings: ActorSettings,
+        session: zenoh.Session,
+        stop: StopFlag | None = None,
+        check_config: Callable[[TrainConfig], None] | None = None,
+    ):
+        self.settings, self.session = settings, session
+        self.keys = Keys(settings.run)
+        self.id = int(settings.actor_id)
+        self.stop = stop if stop is not None else StopFlag(install=False)
+        self.check_config = check_config
+        self.assembler = SnapshotAssembler()
+        self.seq = 0
+        self.sent_batches = self.sent_transitions = self.sent_bytes = 0
+        self.acked = -1
+        self.newest = -1
+        self.final = False
+        self.learner_present = True
+        self.bad_snapshots = 0
+        self.adopted = 0
+        self.resyncs = 0
+        self.exit_reason = ""
+        self.latencies: list[float] = []  # snapshot publish -> adoption, seconds
+
+    # -- start-up -----------------------------------------------------------------------------
+    def _wait_for_learner(self) -> SnapshotMessage:
+        deadline = time.monotonic() + self.settings.wait_s
+        said = False
+        while True:
+            msg = fetch_latest(self.session, self.keys, timeout=1.0)
+            if msg is not None and msg.config is not None:
+                return msg
+            if self.stop:
+                raise _Stopped
+            if time.monotonic() > deadline:
+                raise ActorError(
+                    f"no learner answered on {self.keys.policy_latest} within "
+                    f"{self.settings.wait_s:g} s"
+                )
+            if not said:
+                print(f"actor {self.id}: waiting for the learner of run '{self.keys.run}'")
+                said = True
+            time.sleep(0.2)
+
+    def _setup(self, reply: SnapshotMessage) -> None:
+        config = make_config(reply.config, where=" in the learner's run config")
+        if self.check_config is not None:
+            self.check_config(config)
+        self.config = config
+        st = self.settings
+        epochs = [e for a, e, _ in reply.acks if a == self.id]
+        self.epoch = max(epochs) + 1 if epochs else 0
+        self.problem = make_problem(config.problem, config.overrides)
+        if reply.shape != (self.problem.n_states, self.problem.n_actions):
+            raise ActorError(f"learner's table is {reply.shape}, problem has another size")
+        offset = self.epoch << EPISODE_EPOCH_SHIFT
+        self.policy = ScheduleShift(
+            make_policy(
+                config.policy,
+                self.problem,
+                greedy_prob=config.greedy_prob,
+                epsilon_min=config.epsilon_min,
+                epsilon_max=config.epsilon_max,
+                epsilon_d=config.epsilon_d,
+                eta=config.eta,
+                episodes=config.episodes,
+            ),
+            offset,
+        )
+        self.batch_size = st.batch or config.batch
+        self.seed = config.seed + self.id if st.seed is None else st.seed
+        q = self.assembler.apply(reply)
+        self.rollout = Rollout(
+            self.problem,
+            self.policy,
+            batch=self.batch_size,
+            seed=self.seed,
+            t_max=config.t_max,
+            gamma=config.gamma,
+            snapshot=PolicySnapshot(reply.version, q, {}),
+            episode_offset=offset,
+        )
+        self.newest = reply.version
+        self._note(reply)
+
+    # -- snapshots ----------------------------------------------------------------------------
+    def _note(self, msg: SnapshotMessage) -> None:
+        """Bookkeeping every snapshot message carries: acks, the fleet's episode count."""
+        for a, e, s in msg.acks:
+            if a == self.id and e == self.epoch:
+                self.acked = max(self.acked, s)
+        self.policy.shift = max(0, msg.episodes - self.rollout.episodes_finished)
+        self.final |= msg.final
+
+    def _adopt(self) -> None:
+        """Drain the latest-wins channel, applying messages in order (keyframes matter)."""
+        while (sample := self.snap_sub.try_recv()) is not None:
+            try:
+                msg = decode_snapshot(sample.payload.to_bytes(), self.rollout.snapshot.q.shape)
+            except WireError as exc:
+                self.bad_snapshots += 1
+                print(f"actor {self.id}: ignored a snapshot: {exc}", file=sys.stderr)
+                continue
+            self.newest = max(self.newest, msg.version)
+            q = self.assembler.apply(msg)
+            if q is not None:
+                self.rollout.set_snapshot(PolicySnapshot(msg.version, q, {}))
+                self.adopted += 1
+                if msg.sent:
+                    self.latencies.append(max(0.0, time.time() - msg.sent))
+            self._note(msg)
+        if self.assembler.needs_resync:
+            self._resync()
+
+    def _resync(self, reset: bool = False) -> None:
+        """Fetch the newest snapshot by query (missed keyframe, or a restarted learner)."""
+        msg = fetch_latest(self.session, self.keys, timeout=1.0)
+        if msg is None:
+            return
+        self.resyncs += 1
+        if reset:  # a resumed learner may be at a lower version than we have seen
+            self.assembler = SnapshotAssembler()
+        q = self.assembler.apply(msg)
+        if q is not None:
+            snap = PolicySnapshot(msg.version, q, {})
+            if reset:
+                self.rollout.snapshot = snap
+            else:
+                self.rollout.set_snapshot(snap)
+        self.newest = msg.version if reset else max(self.newest, msg.version)
+        self._note(msg)
+
+    def _poll_liveliness(self) -> None:
+        while (sample := self.alive_sub.try_recv()) is not None:
+            present = sample.kind == zenoh.SampleKind.PUT
+            if present and not self.learner_present:
+                print(f"actor {self.id}: learner is back; resynchronising", flush=True)
+                self._resync(reset=True)
+            elif not present and self.learner_present:
+                print(f"actor {self.id}: learner left; pausing", flush=True)
+            self.learner_present = present
+
+    def _await_learner(self) -> None:
+        """Do not publish into the void: wait (bounded) for a learner to come back."""
+        deadline = time.monotonic() + self.settings.wait_s
+        while not self.learner_present and not self.stop:
+            if time.monotonic() > deadline:
+                raise ActorError(f"the learner has been gone for {self.settings.wait_s:g} s")
+            time.sleep(0.05)
+            self._poll_liveliness()
+
+    # -- publishing ---------------------------------------------------------------------------
+    def _publish(self, steps: list[Transitions], lengths: list[int], returns: list[float]):
+        batch = steps[0] if len(steps) == 1 else Transitions.concat(steps)
+        payload = encode_transitions(
+            TransitionBatch(
+                actor=self.id,
+                epoch=self.epoch,
+                seq=self.seq,
+                batch=batch,
+                version=self.rollout.snapshot.version,
+                newest=self.newest,
+                lengths=np.asarray(lengths, dtype=np.int64),
+                returns=np.asarray(returns, dtype=np.float64),
+                sync=self.settings.sync,
+            )
+        )
+        self.pub.put(payload)
+        self.seq += 1
+        self.sent_batches += 1
+        self.sent_transitions += len(batch)
+        self.sent_bytes += len(payload)
+
+    def _wait_ack(self, seq: int, timeout: float, requery_s: float | None = None) -> bool:
+        """Adopt snapshots until one acknowledges ``seq`` (or final, stop, timeout)."""
+        t0 = last = time.monotonic()
+        while self.acked < seq and not self.final:
+            if time.monotonic() - t0 > timeout or (self.stop and requery_s is not None):
+                return False
+            self._adopt()
+            self._poll_liveliness()
+            if requery_s is not None and time.monotonic() - last > requery_s:
+                self._resync()
+                last = time.monotonic()
+            if self.acked < seq:
+                time.sleep(0.0002)
+        return self.acked >= seq
+
+    def _publish_stats(self) -> None:
+        version = self.rollout.snapshot.version
+        lat = np.asarray(self.latencies[-1000:]) if self.latencies else None
+        self.stats_pub.put(
+            encode_stats(
+                "actor",
+                self.id,
+                self.sent_batches,
+                {
+                    "epoch": self.epoch,
+                    "sent_batches": self.sent_batches,
+                    "sent_transitions": self.sent_transitions,
+                    "sent_bytes": self.sent_bytes,
+                    "acked": self.acked,
+                    "episodes": self.rollout.episodes_finished,
+                    "version": version,
+                    "newest": self.newest,
+                    "lag": max(0, self.newest - version),
+                    "sync": self.settings.sync,
+                    "adoption_ms_p50": None if lat is None else float(np.median(lat) * 1e3),
+                    "transitions_per_s": self.sent_transitions
+                    / max(time.monotonic() - self.t0, 1e-9),
+                },
+            )
+        )
+
+    # -- the loop -----------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        k, s = self.keys, self.session
+        self.token = s.liveliness().declare_token(k.alive("actor", self.id))
+        try:
+            try:
+                reply = self._wait_for_learner()
+            except _Stopped:
+                self.exit_reason = "stopped before the learner answered"
+                return self.summary()
+            self.snap_sub = s.declare_subscriber(k.policy, zenoh.handlers.RingChannel(8))
+            self.alive_sub = s.liveliness().declare_subscriber(
+                k.alive("learner", "*"), zenoh.handlers.FifoChannel(64), history=True
+            )
+            self._setup(reply)
+            self.pub = reliable_publisher(s, k.transitions(self.id))
+            self.stats_pub = reliable_publisher(s, k.stats("actor", self.id))
+            self._loop()
+        finally:
+            for name in ("alive_sub", "snap_sub", "pub", "stats_pub", "token"):
+                obj = getattr(self, name, None)
+                if obj is not None:
+                    try:
+                        obj.undeclare()
+                    except zenoh.ZError:
+                        pass
+        return self.summary()
+
+    def _loop(self) -> None:
+        st, ro = self.settings, self.rollout
+        every = self.config.update_every
+        steps: list[Transitions] = []
+        lengths: list[int] = []
+        returns: list[float] = []
+        self.t0 = time.monotonic()
+        next_stats = self.t0
+        while True:
+            if self.final:
+                self.exit_reason = "learner finished"
+                break
+            if self.stop:
+                self.exit_reason = f"stopped ({self.stop.reason})"
+                break
+            if st.max_batches is not None and self.sent_batches >= st.max_batches:
+                self.exit_reason = f"sent {st.max_batches} batches"
+                break
+            self._adopt()
+            self._poll_liveliness()
+            self._await_learner()
+            steps.append(ro.step())
+            for rec in ro.pop_finished():
+                lengths.append(rec.length)
+                returns.append(rec.ret)
+            # In sync mode mirror gpp.train.train: the last, partial group is sent as soon
+            # as the episode budget is reached.
+            last = st.sync and ro.episodes_finished >= self.config.episodes
+            if len(steps) >= every or last:
+                self._publish(steps, lengths, returns)
+                steps, lengths, returns = [], [], []
+                if st.sync:
+                    while not self._wait_ack(self.seq - 1, 3600.0, st.sync_timeout_s):
+                        if self.stop or self.final:
+                            break
+            now = time.monotonic()
+            if now >= next_stats:
+                self._publish_stats()
+                next_stats = now + st.stats_ms / 1000
+        if steps:  # flush what we hold
+            self._publish(steps, lengths, returns)
+        if self.sent_batches and not self.final:
+            if not self._wait_ack(self.seq - 1, st.flush_s):
+                self._resync()
+        self._publish_stats()
+
+    def summary(self) -> dict[str, Any]:
+        lat = np.asarray(self.latencies) if self.latencies else np.zeros(0)
+        ro = getattr(self, "rollout", None)
+        return {
+            "actor": self.id,
+            "epoch": getattr(self, "epoch", None),
+            "reason": self.exit_reason,
+            "sent_batches": self.sent_batches,
+            "sent_transitions": self.sent_transitions,
+            "sent_bytes": self.sent_bytes,
+            "acked": self.acked,
+            "all_acked": self.acked == self.seq - 1,
+            "episodes": ro.episodes_finished if ro else 0,
+            "version": ro.snapshot.version if ro else -1,
+            "newest": self.newest,
+            "adopted": self.adopted,
+            "resyncs": self.resyncs,
+            "bad_snapshots": self.bad_snapshots,
+            "adoption_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else None,
+            "adoption_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
+        }
+
+
+class _Stopped(Exception):
+    pass

@@ -1,0 +1,127 @@
+"""``gpp actor``: one rollout actor process of a run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from gpp.params import ParamError
+
+# Flags that are the actor's own business rather than the run's.
+ACTOR_LOCAL = ("batch", "seed")
+
+
+def _add_args(p: argparse.ArgumentParser) -> None:
+    from fleet_wire.zsession import add_zenoh_args
+    from gpp.cli_train import _add_train_args
+
+    p.add_argument("--run", default="fleet", help="run name (default fleet)")
+    p.add_argument("--id", type=int, required=True, help="actor id, unique in the run")
+    p.add_argument("--sync", action="store_true", help="wait for each batch's snapshot")
+    p.add_argument("--max-batches", type=int, default=None, help="stop after this many batches")
+    p.add_argument("--wait-s", type=float, default=30.0, help="how long to wait for a learner")
+    p.add_argument("--stats-ms", type=float, default=500.0, help="ms between stats messages")
+    p.add_argument("--summary", default=None, help="write a JSON summary here at the end")
+    add_zenoh_args(p, role="actor")
+    _add_train_args(p)
+
+
+def config_checker(args: argparse.Namespace):
+    """A check that the learning flags given to the actor agree with the learner's run."""
+    from gpp.cli_train import _config_fields
+    from gpp.params import parse_assignments
+    from gpp.train import make_config
+
+    given = {
+        f.name: getattr(args, f"cfg_{f.name}")
+        for f in _config_fields()
+        if getattr(args, f"cfg_{f.name}") is not None and f.name not in ACTOR_LOCAL
+    }
+    mine = make_config(parse_assignments([f"{k}={v}" for k, v in given.items()]))
+    overrides = parse_assignments(args.overrides or [])
+
+    def check(config) -> None:
+        for name in given:
+            if getattr(mine, name) != getattr(config, name):
+                raise ParamError(
+                    f"parameter '{name}' = {getattr(mine, name)!r} differs from the learner's "
+                    f"{getattr(config, name)!r}"
+                )
+        if args.problem is not None and args.problem != config.problem:
+            raise ParamError(
+                f"parameter 'problem' = {args.problem!r} differs from the learner's "
+                f"{config.problem!r}"
+            )
+        for k, v in overrides.items():
+            theirs = dict(config.overrides or {}).get(k)
+            if theirs != v:
+                raise ParamError(
+                    f"problem parameter '{k}' = {v!r} differs from the learner's {theirs!r}"
+                )
+
+    return check
+
+
+def cmd_actor(args: argparse.Namespace) -> int:
+    from actors.actor import Actor, ActorError, ActorSettings
+    from fleet_wire.protocol import check_actor_id, check_run
+    from fleet_wire.signals import StopFlag
+    from fleet_wire.zsession import SessionError, describe, open_session, zenoh_config
+
+    stop = StopFlag()
+    check_run(args.run)
+    check_actor_id(args.id)
+    batch = None if args.cfg_batch is None else int(args.cfg_batch)
+    seed = None if args.cfg_seed is None else int(args.cfg_seed)
+    if batch is not None and batch < 1:
+        raise ParamError(f"parameter 'batch' = {batch} is out of range: must be >= 1")
+    if args.max_batches is not None and args.max_batches < 0:
+        raise ParamError("parameter 'max_batches' must be >= 0")
+    settings = ActorSettings(
+        run=args.run,
+        actor_id=args.id,
+        batch=batch,
+        seed=seed,
+        sync=args.sync,
+        max_batches=args.max_batches,
+        wait_s=args.wait_s,
+        stats_ms=args.stats_ms,
+    )
+    check = config_checker(args)
+    try:
+        session = open_session(
+            zenoh_config(args, role="actor"),
+            f"actor {args.id} cannot reach its router ({describe(args)})",
+            retry_s=args.wait_s,
+            should_stop=lambda: bool(stop),
+        )
+    except SessionError as exc:
+        print(f"gpp: error: {exc}", file=sys.stderr)
+        return 1
+    actor = Actor(settings, session, stop=stop, check_config=check)
+    try:
+        summary = actor.run()
+    except ActorError as exc:
+        print(f"gpp: error: actor {args.id}: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        session.close()
+    print(
+        f"actor {args.id}: {summary['reason']}: sent {summary['sent_batches']:,} batches, "
+        f"{summary['sent_transitions']:,} transitions, {summary['episodes']:,} episodes; "
+        f"acted on version {summary['version']:,} (newest {summary['newest']:,}); "
+        f"{'all acknowledged' if summary['all_acked'] else 'last batches unacknowledged'}",
+        flush=True,
+    )
+    if args.summary:
+        Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.summary).write_text(json.dumps(summary))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("actor", help="run one rollout actor (Zenoh client of the learner)")
+    _add_args(p)
+    p.set_defaults(func=cmd_actor)

@@ -1,0 +1,106 @@
+# gpp-fleet across containers: one Zenoh router, one learner, N actors, optional console.
+#
+#   docker compose -f deploy/docker-compose.yml up --build --scale actors=4
+#   docker compose -f deploy/docker-compose.yml --profile console run --rm console
+#   GPP_RUN=exp2 docker compose -f deploy/docker-compose.yml up      # another run name
+#
+# Every process is a Zenoh client of the router service (tcp/router:7447); the learner does
+# not embed a router here, so actors on other machines can join through the published port
+# 7447 of this host. See deploy/README.md; tests/test_deploy.py checks this file against
+# the real `gpp` argument parser.
+
+name: gpp-fleet
+
+x-gpp-image: &gpp-image
+  image: gpp-fleet:latest
+  build:
+    context: ..
+    dockerfile: deploy/Dockerfile
+
+services:
+  router:
+    # The official zenohd image; its entrypoint passes the arguments to zenohd. Keep its
+    # version in step with the eclipse-zenoh Python package (pyproject.toml pins 1.x).
+    image: eclipse/zenoh:${ZENOH_VERSION:-1.10.2}
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes:
+      - ./zenoh-router.json5:/etc/zenoh/router.json5:ro
+    ports:
+      # Published so that actors (or a console) on other hosts can connect to this one.
+      - "7447:7447/tcp"
+    restart: unless-stopped
+
+  learner:
+    <<: *gpp-image
+    command:
+      - learner
+      - --run
+      - ${GPP_RUN:-fleet}
+      - --connect
+      - tcp/router:7447
+      - --checkpoint-dir
+      - /checkpoints
+      # Continue from the newest checkpoint in the volume after a restart or `up` again.
+      - --resume
+    volumes:
+      - checkpoints:/checkpoints
+    depends_on:
+      - router
+    # tini as PID 1 forwards SIGTERM and reaps children; the learner writes a final
+    # checkpoint on SIGTERM, so give it time before Docker escalates to SIGKILL.
+    init: true
+    stop_grace_period: 60s
+    # on-failure, not always: a learner that finished its budget exits 0 and stays down,
+    # a crashed one is restarted and resumes from its checkpoint.
+    restart: on-failure
+
+  actors:
+    <<: *gpp-image
+    # Replicas need distinct ids (they name the actor's transition key and liveliness
+    # token) but Compose gives them no index, so derive one from the container hostname
+    # (the container id, unique per replica): its CRC-32 as a decimal number. It is also
+    # the seed, or every replica would simulate the same episodes. `docker compose logs`
+    # shows which container printed what. $$ is Compose's escape for a literal $.
+    entrypoint:
+      - /bin/sh
+      - -c
+      - id=$$(hostname | cksum | cut -d' ' -f1); exec gpp actor --id "$$id" --seed "$$id" "$$@"
+      - gpp-actor
+    command:
+      - --run
+      - ${GPP_RUN:-fleet}
+      - --connect
+      - tcp/router:7447
+      - --batch
+      - "64"
+    deploy:
+      # The default fleet size; `up --scale actors=N` overrides it. No container_name and
+      # no published ports here, or replicas would collide.
+      replicas: 2
+    depends_on:
+      - router
+    init: true
+    # Actors flush the transitions they hold on SIGTERM before exiting.
+    stop_grace_period: 20s
+    restart: on-failure
+
+  console:
+    <<: *gpp-image
+    # The operator console (issue 5); off unless asked for with --profile console.
+    profiles: [console]
+    command:
+      - console
+      - --run
+      - ${GPP_RUN:-fleet}
+      - --connect
+      - tcp/router:7447
+    # An interactive terminal UI: `docker compose ... run --rm console` attaches to it.
+    stdin_open: true
+    tty: true
+    depends_on:
+      - router
+
+volumes:
+  # Q-table checkpoints outlive the learner container (and `docker compose down`;
+  # only `down -v` deletes them).
+  checkpoints:

@@ -1,0 +1,1 @@
+"""The fleet launcher (``gpp up``): a learner and N actors as supervised OS processes."""

@@ -1,0 +1,202 @@
+"""Start, supervise and stop one run's processes: a learner (with its router) and N actors.
+
+Children are real OS processes (``sys.executable -m gpp.cli ...``) in their own session,
+so a Ctrl-C reaches only the launcher, which then stops them in order: actors first (they
+flush), then the learner (it applies what they flushed and writes its final checkpoint).
+Each child is sent SIGTERM by pid, waited for, and SIGKILLed after a timeout. A crashed
+actor is restarted with exponential back-off; the run fails if the learner fails.
+Progress comes from the learner's stats topic, read through a Zenoh client session.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+
+from fleet_wire.signals import PARENT_ENV, StopFlag
+
+BACKOFF_FIRST_S = 0.5
+BACKOFF_MAX_S = 30.0
+STABLE_S = 60.0  # an actor that ran this long starts its back-off from scratch again
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen | None = None
+    started: float = 0.0
+    restarts: int = 0
+    failures: int = 0  # consecutive
+    restart_at: float | None = None
+    done: bool = False
+    history: list[int] = field(default_factory=list)  # exit codes
+
+    def start(self, env: dict[str, str]) -> None:
+        self.proc = subprocess.Popen(self.argv, env=env, start_new_session=True)
+        self.started = time.monotonic()
+        self.restart_at = None
+        print(f"gpp up: started {self.name} (pid {self.proc.pid})", flush=True)
+
+
+def describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+def stop_children(children: list[Child], timeout: float) -> None:
+    """SIGTERM each live child by pid, wait up to ``timeout``, then SIGKILL survivors."""
+    live = [c for c in children if c.proc is not None and c.proc.poll() is None]
+    for c in live:
+        try:
+            os.kill(c.proc.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+    deadline = time.monotonic() + timeout
+    for c in live:
+        try:
+            c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            print(f"gpp up: {c.name} did not stop in {timeout:g} s; killing it", flush=True)
+            try:
+                os.kill(c.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            c.proc.wait()
+
+
+class Progress:
+    """Learner stats from Zenoh (latest wins), printed as one line every ``every_s``."""
+
+    def __init__(self, run: str, endpoint: str, every_s: float = 2.0):
+        self.run, self.endpoint, self.every_s = run, endpoint, every_s
+        self.session = self.sub = None
+        self.next_try = self.next_print = time.monotonic() + 1.0
+        self.last: dict | None = None
+
+    def _open(self) -> None:
+        import json
+
+        import zenoh
+
+        from fleet_wire.protocol import Keys
+
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("connect/endpoints", json.dumps([self.endpoint]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        try:
+            self.session = zenoh.open(conf)
+        except zenoh.ZError:
+            self.next_try = time.monotonic() + 1.0
+            return
+        self.sub = self.session.declare_subscriber(
+            Keys(self.run).stats("learner", 0), zenoh.handlers.RingChannel(1)
+        )
+
+    def poll(self, actors_up: int, actors: int) -> None:
+        from fleet_wire.protocol import WireError, decode_stats
+
+        now = time.monotonic()
+        if self.session is None:
+            if now >= self.next_try:
+                self._open()
+            return
+        sample = self.sub.try_recv()
+        if sample is not None:
+            try:
+                self.last = decode_stats(sample.payload.to_bytes())
+            except WireError:
+                pass
+        if self.last is None or now < self.next_print:
+            return
+        self.next_print = now + self.every_s
+        s = self.last
+        gap = s.get("test_gap_to_greedy")
+        target = max(int(s.get("episodes_target") or 1), 1)
+        print(
+            f"gpp up: episode {s['episodes']:,}/{target:,} ({100 * s['episodes'] / target:.0f}%)  "
+            f"{s.get('transitions_per_s', 0):,.0f} transitions/s  version {s['version']:,}  "
+            f"worst lag {s.get('worst_lag', 0)}  vs greedy "
+            f"{'-' if gap is None else f'{100 * gap:+.1f}%'}  actors {actors_up}/{actors}  "
+            f"rejected {sum(s.get('rejected', {}).values())}",
+            flush=True,
+        )
+
+    def close(self) -> None:
+        if self.sub is not None:
+            self.sub.undeclare()
+        if self.session is not None:
+            self.session.close()
+
+
+def supervise(
+    learner: Child,
+    actors: list[Child],
+    progress: Progress | None,
+    *,
+    stop: StopFlag,
+    actor_delay_s: float = 0.0,
+    stop_timeout_s: float = 10.0,
+) -> int:
+    """Run until the learner exits (its code decides) or ``stop`` is set (130)."""
+    env = {**os.environ, PARENT_ENV: str(os.getpid())}
+    learner.start(env)
+    if actor_delay_s:
+        time.sleep(actor_delay_s)
+    for a in actors:
+        a.start(env)
+    code = None
+    try:
+        while code is None:
+            if stop:
+                print(f"gpp up: {stop.reason}: stopping the fleet", flush=True)
+                code = 130
+                break
+            rc = learner.proc.poll()
+            if rc is not None:
+                ok = rc == 0
+                print(f"gpp up: learner {'finished' if ok else 'failed: ' + describe_exit(rc)}")
+                code = 0 if ok else 1
+                break
+            now = time.monotonic()
+            for a in actors:
+                if a.done:
+                    continue
+                if a.restart_at is not None:
+                    if now >= a.restart_at:
+                        a.restarts += 1
+                        a.start(env)
+                    continue
+                rc = a.proc.poll()
+                if rc is None:
+                    continue
+                a.history.append(rc)
+                if rc == 0:
+                    a.done = True
+                    continue
+                a.failures = 1 if now - a.started > STABLE_S else a.failures + 1
+                delay = min(BACKOFF_FIRST_S * 2 ** (a.failures - 1), BACKOFF_MAX_S)
+                a.restart_at = now + delay
+                print(
+                    f"gpp up: {a.name} {describe_exit(rc)}; restarting in {delay:.1f} s "
+                    f"(restart {a.restarts + 1})",
+                    flush=True,
+                )
+            if progress is not None:
+                up = sum(1 for a in actors if a.proc is not None and a.proc.poll() is None)
+                progress.poll(up, len(actors))
+            time.sleep(0.05)
+    finally:
+        stop_children(actors, stop_timeout_s)
+        stop_children([learner], stop_timeout_s)
+        if progress is not None:
+            progress.close()
+    return code

@@ -1,0 +1,123 @@
+"""Zenoh sessions from command-line flags (after zenoh-python's examples/common/common.py).
+
+``add_zenoh_args`` gives a CLI --mode/--connect/--listen/--zenoh-config (the name --config
+is taken by the TOML experiment file of the learning flags); ``zenoh_config`` builds the
+``zenoh.Config`` from them; services receive a finished config and never invent one.
+Multicast scouting is off unless --scout is given: a fleet uses explicit endpoints, and
+tests must not discover each other's routers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import zenoh
+
+from gpp.params import ParamError
+
+DEFAULT_PORT = 7447
+DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+
+
+def add_zenoh_args(p: argparse.ArgumentParser, *, role: str) -> None:
+    """Zenoh flags; ``role`` 'learner' defaults to an embedded router, others to a client."""
+    g = p.add_argument_group("zenoh")
+    if role == "learner":
+        g.add_argument(
+            "--listen",
+            action="append",
+            default=None,
+            metavar="ENDPOINT",
+            help=f"endpoint the embedded router listens on (default {DEFAULT_ENDPOINT})",
+        )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="router to connect to"
+        + (" (makes the learner a client)" if role == "learner" else f" ({DEFAULT_ENDPOINT})"),
+    )
+    g.add_argument(
+        "--mode", choices=("router", "peer", "client"), default=None, help="zenoh session mode"
+    )
+    g.add_argument("--zenoh-config", default=None, help="zenoh json5 config file (flags win)")
+    g.add_argument("--scout", action="store_true", help="enable multicast scouting")
+
+
+def zenoh_config(args: argparse.Namespace, *, role: str) -> zenoh.Config:
+    """The session config for ``role``: learner = router unless --connect, else client."""
+    if args.zenoh_config:
+        try:
+            conf = zenoh.Config.from_file(args.zenoh_config)
+        except Exception as exc:
+            raise ParamError(f"zenoh config '{args.zenoh_config}' cannot be read: {exc}") from None
+    else:
+        conf = zenoh.Config()
+    listen = getattr(args, "listen", None)
+    connect = args.connect
+    if role == "learner":
+        mode = args.mode or ("client" if connect else "router")
+        if mode != "client" and not listen and not args.zenoh_config:
+            listen = [DEFAULT_ENDPOINT]
+    else:
+        mode = args.mode or "client"
+        if not connect and not args.zenoh_config:
+            connect = [DEFAULT_ENDPOINT]
+    conf.insert_json5("mode", json.dumps(mode))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if not args.scout:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def describe(args: argparse.Namespace) -> str:
+    parts = []
+    if getattr(args, "listen", None):
+        parts.append("listen " + ",".join(args.listen))
+    if args.connect:
+        parts.append("connect " + ",".join(args.connect))
+    return "; ".join(parts) or "default endpoints"
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return text.split(" at /")[0]  # drop the Rust source location
+
+
+def open_session(
+    conf: zenoh.Config, what: str, *, retry_s: float = 0.0, should_stop=None
+) -> zenoh.Session:
+    """Open a session; on failure print one line and retry for ``retry_s`` seconds, then
+    raise ``SessionError`` (one line, for exit code 1)."""
+    deadline = time.monotonic() + retry_s
+    delay = 0.2
+    while True:
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError as exc:
+            msg = f"{what}: {_first_line(exc)}"
+            if time.monotonic() + delay > deadline or (should_stop and should_stop()):
+                raise SessionError(msg) from None
+            print(f"gpp: {msg}; retrying in {delay:.1f} s", file=sys.stderr, flush=True)
+            time.sleep(delay)
+            delay = min(2 * delay, 2.0)
+
+
+class SessionError(RuntimeError):
+    """The session could not be opened (port taken, router unreachable)."""
+
+
+def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Reliable with blocking congestion control: the DROP default loses data under load."""
+    return session.declare_publisher(
+        key,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+    )

@@ -1,0 +1,1 @@
+"""The central learner service (``gpp learner``): Zenoh in, ``gpp.learning`` inside."""

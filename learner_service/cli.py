@@ -1,0 +1,162 @@
+"""``gpp learner``: the central learner service of one run."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from gpp.params import ParamError
+
+
+def _add_args(p: argparse.ArgumentParser) -> None:
+    from fleet_wire.zsession import add_zenoh_args
+    from gpp.cli_train import _add_train_args
+
+    p.add_argument("--run", default="fleet", help="run name (one key chunk; default fleet)")
+    p.add_argument("--checkpoint-dir", default=None, help="checkpoint directory (runs/<run>)")
+    p.add_argument("--no-checkpoint", action="store_true", help="write no checkpoints")
+    p.add_argument("--checkpoint-s", type=float, default=30.0, help="seconds between checkpoints")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint if any")
+    p.add_argument("--snapshot-every", type=int, default=4, help="updates between snapshots")
+    p.add_argument("--snapshot-ms", type=float, default=50.0, help="ms between snapshots")
+    p.add_argument("--stats-ms", type=float, default=500.0, help="ms between stats messages")
+    p.add_argument("--summary", default=None, help="write a JSON summary here at the end")
+    p.add_argument("--bind-retry-s", type=float, default=0.0, help="retry opening this long")
+    add_zenoh_args(p, role="learner")
+    _add_train_args(p)
+
+
+def _positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise ParamError(f"parameter '{name}' = {value} is out of range: must be > 0")
+
+
+def _resume_config(args, config, saved):
+    """The checkpoint's config, with --episodes as the only flag allowed to change it."""
+    from gpp.cli_train import _config_fields
+
+    given = {f.name for f in _config_fields() if getattr(args, f"cfg_{f.name}") is not None}
+    for name in sorted(given - {"episodes"}):
+        if getattr(config, name) != getattr(saved, name):
+            raise ParamError(
+                f"parameter '{name}' = {getattr(config, name)!r} differs from the checkpoint's "
+                f"{getattr(saved, name)!r}; only --episodes may change on --resume"
+            )
+    if "episodes" in given:
+        return dataclasses.replace(saved, episodes=config.episodes)
+    return saved
+
+
+def cmd_learner(args: argparse.Namespace) -> int:
+    from fleet_wire.protocol import check_run
+    from fleet_wire.signals import StopFlag
+    from fleet_wire.zsession import SessionError, describe, open_session, zenoh_config
+    from gpp.cli_train import _train_config, policy_report
+    from gpp.evaluation import format_table
+    from gpp.train import build_learner, make_problem
+    from learner_service import checkpoints
+    from learner_service.service import LearnerService, LearnerSettings
+
+    stop = StopFlag()
+    check_run(args.run)
+    for name in ("snapshot_every", "snapshot_ms", "stats_ms", "checkpoint_s"):
+        _positive(name, getattr(args, name))
+    config = _train_config(args)
+    if config.sweeping:
+        raise ParamError(
+            "parameter 'sweeping' = True is not available in the distributed learner: "
+            "prioritized sweeping needs the learner's table inside the actor (use gpp train)"
+        )
+    ckdir = None
+    if not args.no_checkpoint:
+        ckdir = Path(args.checkpoint_dir or args.out or f"runs/{args.run}")
+    problem = make_problem(config.problem, config.overrides)
+    state, lengths, returns = None, None, None
+    learner = None
+    if args.resume and ckdir is not None and checkpoints.checkpoint_path(ckdir).is_file():
+        path = checkpoints.checkpoint_path(ckdir)
+        try:
+            result, state = checkpoints.load(path, problem)
+        except (OSError, ValueError, KeyError) as exc:
+            raise ParamError(f"checkpoint '{path}' cannot be read: {exc}") from None
+        config = _resume_config(args, config, result.config)
+        problem = make_problem(config.problem, config.overrides)
+        learner, lengths, returns = result.learner, result.lengths, result.returns
+        print(
+            f"learner: resuming {path} at version {learner.version:,}, "
+            f"{len(lengths):,} episodes done",
+            flush=True,
+        )
+    elif args.resume:
+        print(f"learner: no checkpoint in {ckdir}; starting fresh", flush=True)
+    if learner is None:
+        learner = build_learner(config, problem, problem.n_states, problem.n_actions)
+    settings = LearnerSettings(
+        run=args.run,
+        snapshot_every=args.snapshot_every,
+        snapshot_ms=args.snapshot_ms,
+        stats_ms=args.stats_ms,
+        checkpoint_dir=ckdir,
+        checkpoint_s=args.checkpoint_s,
+        test_episodes=args.test_episodes,
+        test_seed=args.test_seed,
+        quiet=args.quiet,
+    )
+    try:
+        session = open_session(
+            zenoh_config(args, role="learner"),
+            f"learner cannot open its Zenoh session ({describe(args)})",
+            retry_s=args.bind_retry_s,
+            should_stop=lambda: bool(stop),
+        )
+    except SessionError as exc:
+        print(f"gpp: error: {exc}", file=sys.stderr)
+        return 1
+    d = problem.describe()
+    print(
+        f"learner: run '{args.run}', {config.learner} on {d['problem']} ({d['view']}, "
+        f"{d['states']:,} states, {d['actions']} actions), {config.episodes:,} episodes; "
+        f"zenoh {describe(args)}",
+        flush=True,
+    )
+    try:
+        service = LearnerService(
+            config,
+            problem,
+            learner,
+            settings,
+            session,
+            service_state=state,
+            lengths=lengths,
+            returns=returns,
+            stop=stop,
+        )
+        summary = service.run()
+    finally:
+        session.close()
+    print(
+        f"learner: {summary['reason']}: version {summary['version']:,}, "
+        f"{summary['episodes']:,} episodes, {summary['transitions']:,} transitions "
+        f"({summary['transitions_per_s']:,.0f}/s), rejected {sum(summary['rejected'].values())}, "
+        f"duplicates {summary['duplicates']}, gaps {summary['gaps']}",
+        flush=True,
+    )
+    if ckdir is not None:
+        print(f"learner: checkpoint {checkpoints.checkpoint_path(ckdir)}", flush=True)
+    _, rows = policy_report(problem, learner.table.view(), args.test_episodes, args.test_seed)
+    summary["policy_test"] = rows
+    print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")
+    print(format_table(rows), flush=True)
+    if args.summary:
+        Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.summary).write_text(json.dumps(summary, default=float))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("learner", help="run the central learner service (Zenoh)")
+    _add_args(p)
+    p.set_defaults(func=cmd_learner)

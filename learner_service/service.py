@@ -1,0 +1,489 @@
+"""The central learner: transitions in over a FIFO channel, snapshots out, in one loop.
+
+All work happens in ``LearnerService.run``'s loop, never in a Zenoh callback: transition
+samples, queries, control messages and liveliness changes all arrive through pull
+channels and are handled between batches. FIFO for transitions matters: when the learner
+falls behind, the full channel blocks Zenoh's delivery, which (with the actors' BLOCK
+congestion control) slows the actors down instead of dropping data.
+
+Per batch: decode and validate (rejections are counted by reason, the table is untouched),
+de-duplicate by (actor, epoch, seq), apply ``Learner.update``, count episodes. Snapshots
+are broadcast every ``snapshot_every`` updates or ``snapshot_ms`` milliseconds (at once
+after a synchronous actor's batch), stats every ``stats_ms``, checkpoints every
+``checkpoint_s``; the run ends after ``config.episodes`` episodes, on control/stop, or on
+SIGTERM, with a final snapshot (``final``: actors stop) and a final checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from fleet_wire.protocol import (
+    Keys,
+    WireError,
+    decode_control,
+    decode_transitions,
+    encode_snapshot,
+    encode_stats,
+    finite_or_none,
+)
+from fleet_wire.signals import StopFlag
+from fleet_wire.snapshots import SnapshotDiffer
+from fleet_wire.zsession import reliable_publisher
+from gpp import evaluation as ev
+from gpp.learning.learners import Learner
+from gpp.problems.base import Problem
+from gpp.train import TrainConfig
+from learner_service import checkpoints
+from learner_service.dedup import SequenceTracker
+
+FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
+
+
+@dataclass
+class LearnerSettings:
+    """How the service runs (the learning itself is the TrainConfig)."""
+
+    run: str = "fleet"
+    snapshot_every: int = 4  # broadcast after this many updates ...
+    snapshot_ms: float = 50.0  # ... or this long after a change, whichever is first
+    stats_ms: float = 500.0
+    checkpoint_dir: Path | None = None  # None: no checkpoints
+    checkpoint_s: float = 30.0
+    test_episodes: int = 100  # policy test in the stats (vs greedy) and at the end
+    test_seed: int = 12345
+    test_every_s: float = 5.0
+    drain_s: float = 0.5  # on a stop request, keep applying what still arrives this long
+    linger_s: float = 2.0  # after the final snapshot, wait this long for actors to leave
+    quiet: bool = False  # no periodic progress lines
+
+
+def config_dict(config: TrainConfig) -> dict[str, Any]:
+    d = dataclasses.asdict(config)
+    d["overrides"] = dict(config.overrides or {})
+    return d
+
+
+class LearnerService:
+    """One learner for one run; ``run()`` returns the summary dict."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        problem: Problem,
+        learner: Learner,
+        settings: LearnerSettings,
+        session: zenoh.Session,
+        *,
+        service_state: dict[str, Any] | None = None,
+        lengths: np.ndarray | None = None,
+        returns: np.ndarray | None = None,
+        stop: StopFlag | None = None,
+    ):
+        self.config, self.problem, self.learner = config, problem, learner
+        self.settings, self.session = settings, session
+        self.keys = Keys(settings.run)
+        self.stop = stop if stop is not None else StopFlag(install=False)
+        self.S, self.A = problem.n_states, problem.n_actions
+        self.differ = SnapshotDiffer((self.S, self.A))
+        self.tracker = SequenceTracker()
+        self.rejected: Counter[str] = Counter()
+        self.actors: dict[str, dict[str, Any]] = {}  # str(actor id) -> counters
+        self.live: set[str] = set()
+        self.episodes = 0
+        self.transitions = 0
+        self.batches = 0
+        self._lengths = [np.asarray(lengths if lengths is not None else [], np.int64)]
+        self._returns = [np.asarray(returns if returns is not None else [], np.float64)]
+        self.episodes = int(sum(len(x) for x in self._lengths))
+        if service_state:
+            self._load_state(service_state)
+        self._transitions0 = self.transitions  # rates count this process's work only
+        self._first_apply: float | None = None
+        self._last_apply = 0.0
+        self.wall0 = time.monotonic()
+        self.learn_time = 0.0
+        self.snap_seq = 0
+        self.last_broadcast_version = -1
+        self.stats_seq = 0
+        self.test_gap: float | None = None
+        self.finish_reason = ""
+        self.log: dict[str, list[float]] = {"episode": [], "version": [], "transitions": []}
+        self._start = ev.start_states(problem, settings.test_episodes, settings.test_seed)
+        self._greedy = ev.run_policy(
+            problem, ev.greedy_policy, self._start, name="greedy", seed=settings.test_seed
+        )
+
+    # -- state carried in checkpoints ---------------------------------------------------------
+    def service_state(self) -> dict[str, Any]:
+        return {
+            "run": self.settings.run,
+            "episodes": self.episodes,
+            "transitions": self.transitions,
+            "batches": self.batches,
+            "rejected": dict(self.rejected),
+            "dedup": self.tracker.state_dict(),
+            "actors": self.actors,
+        }
+
+    def _load_state(self, st: dict[str, Any]) -> None:
+        self.transitions = int(st.get("transitions", 0))
+        self.batches = int(st.get("batches", 0))
+        self.rejected.update(st.get("rejected", {}))
+        self.tracker.load_state_dict(st.get("dedup", []))
+        self.actors = {str(k): dict(v) for k, v in st.get("actors", {}).items()}
+
+    # -- declarations -------------------------------------------------------------------------
+    def _declare(self) -> None:
+        s, k = self.session, self.keys
+        self.sub = s.declare_subscriber(k.transitions_all, zenoh.handlers.FifoChannel(FIFO_DEPTH))
+        self.queryable = s.declare_queryable(k.policy_latest, zenoh.handlers.FifoChannel(64))
+        self.control = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(64))
+        self.alive_sub = s.liveliness().declare_subscriber(
+            k.alive(
+                "actor",
+                "*",
+            ),
+            zenoh.handlers.FifoChannel(256),
+            history=True,
+        )
+        self.pub = reliable_publisher(s, k.policy)
+        self.stats_pub = reliable_publisher(s, k.stats("learner", 0))
+        self.token = s.liveliness().declare_token(k.alive("learner", 0))
+
+    def _undeclare(self) -> None:
+        for name in ("token", "alive_sub", "control", "queryable", "sub", "pub", "stats_pub"):
+            obj = getattr(self, name, None)
+            if obj is not None:
+                try:
+                    obj.undeclare()
+                except zenoh.ZError:
+                    pass
+
+    # -- the loop -----------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        self._declare()
+        st = self.settings
+        now = time.monotonic()
+        next_stats = now
+        next_ckpt = now + st.checkpoint_s
+        next_test = now
+        next_progress = now + 10.0
+        updates_since = 0
+        changed_at: float | None = None
+        try:
+            self._broadcast()  # version 0 (or the resumed one) for actors already waiting
+            while True:
+                if self.episodes >= self.config.episodes:
+                    self.finish_reason = f"{self.config.episodes:,} episodes done"
+                    break
+                if self.stop:
+                    self.finish_reason = f"stopped ({self.stop.reason})"
+                    self._drain_after_stop()
+                    break
+                applied, sync = self._drain(32)
+                if applied:
+                    updates_since += applied
+                    changed_at = changed_at or time.monotonic()
+                self._serve_queries()
+                self._poll_control()
+                self._poll_liveliness()
+                now = time.monotonic()
+                if changed_at is not None and (
+                    sync
+                    or updates_since >= st.snapshot_every
+                    or (now - changed_at) * 1000 >= st.snapshot_ms
+                ):
+                    self._broadcast()
+                    updates_since, changed_at = 0, None
+                if now >= next_test:
+                    self._policy_test()
+                    next_test = now + st.test_every_s
+                if now >= next_stats:
+                    self._publish_stats()
+                    next_stats = now + st.stats_ms / 1000
+                if now >= next_progress and not st.quiet:
+                    self._progress()
+                    next_progress = now + 10.0
+                if st.checkpoint_dir is not None and now >= next_ckpt:
+                    self.save_checkpoint()
+                    next_ckpt = now + st.checkpoint_s
+                if not applied:
+                    time.sleep(0.0005)
+            self._broadcast(final=True)
+            self._policy_test()
+            self._publish_stats(done=True)
+            if st.checkpoint_dir is not None:
+                self.save_checkpoint()
+            self._linger()
+        finally:
+            self._undeclare()
+        return self.summary()
+
+    def _drain(self, limit: int) -> tuple[int, bool]:
+        """Apply up to ``limit`` waiting batches; returns (applied, any synchronous)."""
+        applied, sync = 0, False
+        for _ in range(limit):
+            sample = self.sub.try_recv()
+            if sample is None:
+                break
+            ok, is_sync = self._apply(str(sample.key_expr), sample.payload.to_bytes())
+            applied += ok
+            sync |= is_sync and ok
+            if self.episodes >= self.config.episodes:
+                break
+        return applied, sync
+
+    def _drain_after_stop(self) -> None:
+        """Actors flushing on the same stop request still get their batches applied."""
+        deadline = time.monotonic() + self.settings.drain_s
+        quiet_since = time.monotonic()
+        while time.monotonic() < deadline and self.episodes < self.config.episodes:
+            applied, _ = self._drain(64)
+            self._serve_queries()
+            if applied:
+                quiet_since = time.monotonic()
+            elif time.monotonic() - quiet_since > 0.2:
+                break
+            else:
+                time.sleep(0.002)
+
+    def _apply(self, key: str, payload: bytes) -> tuple[bool, bool]:
+        try:
+            msg = decode_transitions(payload, self.S, self.A)
+            if self.keys.actor_of(key) != msg.actor:
+                raise WireError("key_mismatch", f"key {key} carries actor {msg.actor}")
+        except WireError as exc:
+            self._reject(exc, key)
+            return False, False
+        aid = str(msg.actor)
+        info = self.actors.get(aid)
+        if info is None:
+            info = self.actors[aid] = {
+                "index": len(self.actors),
+                "batches": 0,
+                "transitions": 0,
+                "episodes": 0,
+                "duplicates": 0,
+            }
+        if not self.tracker.observe(msg.actor, msg.epoch, msg.seq):
+            info["duplicates"] += 1
+            return False, False
+        lag = self.learner.version - msg.version
+        t0 = time.perf_counter()
+        try:
+            self.learner.update(msg.batch, actor=int(info["index"]))
+        except Exception as exc:  # never let one batch take the learner down
+            self._reject(WireError("apply_error", f"{type(exc).__name__}: {exc}"), key)
+            return False, False
+        self.learn_time += time.perf_counter() - t0
+        if self._first_apply is None:  # rates start at the first batch, not at start-up
+            self._first_apply = time.monotonic() - (time.perf_counter() - t0)
+        self._last_apply = time.monotonic()
+        n = len(msg.batch)
+        self.batches += 1
+        self.transitions += n
+        self.episodes += msg.episodes
+        if msg.episodes:
+            self._lengths.append(msg.lengths)
+            self._returns.append(msg.returns)
+        info["batches"] += 1
+        info["transitions"] += n
+        info["episodes"] += msg.episodes
+        info.update(epoch=msg.epoch, seq=msg.seq, version=msg.version, lag=lag)
+        info["newest"] = msg.newest
+        return True, msg.sync
+
+    def _reject(self, exc: WireError, key: str) -> None:
+        self.rejected[exc.reason] += 1
+        total = sum(self.rejected.values())
+        if total <= 10 or total % 1000 == 0:  # say so, without flooding the log
+            print(f"learner: rejected a batch on {key}: {exc} ({total} so far)", file=sys.stderr)
+
+    # -- snapshots ----------------------------------------------------------------------------
+    def _meta(self) -> dict[str, Any]:
+        return {
+            "episodes": self.episodes,
+            "updates": self.learner.total_updates,
+            "acks": self.tracker.acks(),
+        }
+
+    def _broadcast(self, final: bool = False) -> None:
+        q = self.learner.table.view()
+        msg = self.differ.broadcast(q, self.learner.version, **self._meta())
+        msg.final, msg.seq = final, self.snap_seq
+        self.snap_seq += 1
+        self.pub.put(encode_snapshot(msg))
+        self.last_broadcast_version = self.learner.version
+
+    def _serve_queries(self) -> None:
+        while (query := self.queryable.try_recv()) is not None:
+            try:
+                msg = self.differ.reply(
+                    self.learner.table.view(), self.learner.version, **self._meta()
+                )
+                msg.config, msg.seq = config_dict(self.config), self.snap_seq
+                query.reply(self.keys.policy_latest, encode_snapshot(msg))
+            except zenoh.ZError as exc:
+                print(f"learner: query reply failed: {exc}", file=sys.stderr)
+            finally:
+                query.drop()
+
+    # -- control, liveliness --------------------------------------------------------------------
+    def _poll_control(self) -> None:
+        while (sample := self.control.try_recv()) is not None:
+            key = str(sample.key_expr)
+            if key != self.keys.control("stop"):
+                continue  # other control keys belong to the console
+            try:
+                decode_control(sample.payload.to_bytes())
+            except WireError as exc:
+                print(f"learner: ignored control message on {key}: {exc}", file=sys.stderr)
+                continue
+            self.stop.set("control/stop")
+
+    def _poll_liveliness(self) -> None:
+        while (sample := self.alive_sub.try_recv()) is not None:
+            ident = str(sample.key_expr).rsplit("/", 1)[-1]
+            if sample.kind == zenoh.SampleKind.PUT:
+                if ident not in self.live:
+                    self.live.add(ident)
+                    print(f"learner: actor {ident} joined ({len(self.live)} live)", flush=True)
+            elif ident in self.live:
+                self.live.discard(ident)
+                print(f"learner: actor {ident} left ({len(self.live)} live)", flush=True)
+
+    def _linger(self) -> None:
+        """Give actors that got the final snapshot time to leave while the router is up."""
+        deadline = time.monotonic() + self.settings.linger_s
+        while self.live and time.monotonic() < deadline:
+            self._serve_queries()
+            self._poll_liveliness()
+            time.sleep(0.01)
+
+    # -- stats, tests, checkpoints ------------------------------------------------------------
+    def _policy_test(self) -> None:
+        learned = ev.run_policy(
+            self.problem,
+            ev.table_policy(self.learner.table.view()),
+            self._start,
+            name="learned",
+            seed=self.settings.test_seed,
+        )
+        both = learned.completed & self._greedy.completed
+        if both.any():
+            self.test_gap = float(
+                learned.length[both].mean() / self._greedy.length[both].mean() - 1.0
+            )
+
+    def rates(self) -> dict[str, float]:
+        wall = max(time.monotonic() - self.wall0, 1e-9)
+        if self._first_apply is None:
+            busy = 1e-9
+        else:  # first to last applied batch: start-up and the final linger do not count
+            busy = max(self._last_apply - self._first_apply, 1e-9)
+        return {
+            "wall_time": wall,
+            "transitions_per_s": self.transitions_new / busy,
+            "updates_per_s": self.transitions_new / self.learn_time if self.learn_time else 0.0,
+        }
+
+    @property
+    def transitions_new(self) -> int:
+        return self.transitions - self._transitions0
+
+    def _publish_stats(self, done: bool = False) -> None:
+        now = time.monotonic()
+        last_t, last_n = getattr(self, "_last_rate", (self.wall0, self.transitions))
+        window = max(now - last_t, 1e-9)
+        self._last_rate = (now, self.transitions)
+        lags = [int(v.get("lag", 0)) for k, v in self.actors.items() if k in self.live]
+        values = {
+            "run": self.settings.run,
+            "done": done,
+            "reason": self.finish_reason,
+            "version": self.learner.version,
+            "episodes": self.episodes,
+            "episodes_target": self.config.episodes,
+            "transitions": self.transitions,
+            "batches": self.batches,
+            "updates": self.learner.total_updates,
+            "transitions_per_s": (self.transitions - last_n) / window,
+            **{k: v for k, v in self.rates().items() if k != "transitions_per_s"},
+            "mean_transitions_per_s": self.rates()["transitions_per_s"],
+            "worst_lag": max(lags) if lags else 0,
+            "live_actors": sorted(self.live),
+            "actors": {
+                k: {**v, "gaps": self.tracker.gaps_of(int(k))} for k, v in self.actors.items()
+            },
+            "rejected": dict(self.rejected),
+            "duplicates": self.tracker.duplicates,
+            "gaps": self.tracker.gaps,
+            "snapshots_full": self.differ.full_sent,
+            "snapshots_delta": self.differ.delta_sent,
+            "test_gap_to_greedy": finite_or_none(self.test_gap) if self.test_gap else None,
+        }
+        self.stats_pub.put(encode_stats("learner", 0, self.stats_seq, values))
+        self.stats_seq += 1
+        self.log["episode"].append(float(self.episodes))
+        self.log["version"].append(float(self.learner.version))
+        self.log["transitions"].append(float(self.transitions))
+
+    def _progress(self) -> None:
+        gap = "-" if self.test_gap is None else f"{100 * self.test_gap:+.1f}%"
+        print(
+            f"learner: episode {self.episodes:,}/{self.config.episodes:,}  version "
+            f"{self.learner.version:,}  {self.rates()['transitions_per_s']:,.0f} transitions/s  "
+            f"actors {len(self.live)}  vs greedy {gap}",
+            flush=True,
+        )
+
+    def lengths(self) -> tuple[np.ndarray, np.ndarray]:
+        lengths, returns = np.concatenate(self._lengths), np.concatenate(self._returns)
+        self._lengths, self._returns = [lengths], [returns]
+        return lengths, returns
+
+    def save_checkpoint(self) -> Path:
+        lengths, returns = self.lengths()
+        r = self.rates()
+        return checkpoints.save(
+            checkpoints.checkpoint_path(self.settings.checkpoint_dir),
+            self.config,
+            self.learner,
+            self.service_state(),
+            lengths,
+            returns,
+            log={k: np.asarray(v) for k, v in self.log.items()},
+            wall_time=r["wall_time"],
+            updates_per_second=r["updates_per_s"],
+        )
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "run": self.settings.run,
+            "reason": self.finish_reason,
+            "version": self.learner.version,
+            "episodes": self.episodes,
+            "transitions": self.transitions,
+            "batches": self.batches,
+            "updates": self.learner.total_updates,
+            **self.rates(),
+            "actors": {
+                k: {**v, "gaps": self.tracker.gaps_of(int(k))} for k, v in self.actors.items()
+            },
+            "rejected": dict(self.rejected),
+            "duplicates": self.tracker.duplicates,
+            "gaps": self.tracker.gaps,
+            "snapshots_full": self.differ.full_sent,
+            "snapshots_delta": self.differ.delta_sent,
+            "test_gap_to_greedy": self.test_gap,
+        }

@@ -1,0 +1,344 @@
+"""The distributed service as real OS processes over real Zenoh sessions on 127.0.0.1.
+
+Every process gets a free port, multicast scouting off, a deadline, and is stopped by its
+pid in a finally block.
+"""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from actors.actor import fetch_latest
+from fleet_wire.protocol import (
+    Keys,
+    TransitionBatch,
+    decode_stats,
+    encode_transitions,
+)
+from gpp.cli_train import DEFAULT_RUN, DEFAULT_VRP
+from gpp.train import load_checkpoint, make_config, train
+from gpp.transitions import Transitions
+
+ROOT = Path(__file__).resolve().parents[1]
+GPP = [sys.executable, "-m", "gpp.cli"]
+VRP22 = ["vrp", "m=2"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Procs:
+    """Processes started by one test; output captured to files; all stopped by pid."""
+
+    def __init__(self, tmp: Path):
+        self.tmp, self.procs = tmp, []
+
+    def start(self, name: str, *args: str) -> subprocess.Popen:
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        out = open(self.tmp / f"{name}.log", "w")
+        p = subprocess.Popen([*GPP, *args], stdout=out, stderr=subprocess.STDOUT, env=env)
+        p.name, p.logfile = name, out
+        self.procs.append(p)
+        return p
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text()
+
+    def wait(self, p: subprocess.Popen, timeout: float) -> int:
+        try:
+            return p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{p.name} did not finish in {timeout} s:\n{self.log(p.name)[-3000:]}")
+
+    def stop_all(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.kill(p.pid, signal.SIGKILL)
+                p.wait()
+            p.logfile.close()
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = Procs(tmp_path)
+    try:
+        yield ps
+    finally:
+        ps.stop_all()
+
+
+def client(port: int) -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    deadline = time.monotonic() + 20
+    while True:
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
+def learner_args(run: str, port: int, tmp: Path, *extra: str) -> list[str]:
+    return [
+        "learner",
+        "--run",
+        run,
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--checkpoint-dir",
+        str(tmp / "ck"),
+        "--summary",
+        str(tmp / "learner.json"),
+        "--quiet",
+        *extra,
+    ]
+
+
+def actor_args(run: str, port: int, ident: int, *extra: str) -> list[str]:
+    return ["actor", "--run", run, "--id", str(ident), "--connect", f"tcp/127.0.0.1:{port}"]
+
+
+def test_two_actors_learn_vrp_2x2_to_the_greedy_baseline(procs, tmp_path):
+    """(b) gpp up: 2 actors + learner reach at least greedy's policy-test score."""
+    port = free_port()
+    up = procs.start(
+        "up",
+        "up",
+        "--port",
+        str(port),
+        "--run",
+        "b",
+        "--episodes",
+        "100000",
+        "--checkpoint-dir",
+        str(tmp_path / "ck"),
+        "--summary",
+        str(tmp_path / "learner.json"),
+        *VRP22,
+    )
+    assert procs.wait(up, 90) == 0, procs.log("up")[-3000:]
+    summary = json.loads((tmp_path / "learner.json").read_text())
+    learned = next(r for r in summary["policy_test"] if r["policy"] == "learned")
+    assert learned["gap_to_greedy"] <= 0.0, procs.log("up")
+    assert summary["episodes"] >= 100_000 and summary["gaps"] == 0
+    assert len(summary["actors"]) == 2
+    log = procs.log("up")
+    assert "vs greedy" in log and "optimal" in log
+
+
+def bad_payloads(keys: Keys) -> list[tuple[str, bytes, str]]:
+    """(key, payload, expected reason) for the learner's rejection counters."""
+    n = 4
+    b = Transitions(
+        episode=np.arange(n),
+        step=np.zeros(n),
+        s=np.zeros(n),
+        a=np.zeros(n),
+        r=np.zeros(n),
+        k=np.ones(n),
+        s2=np.zeros(n),
+        terminated=np.zeros(n, bool),
+        truncated=np.zeros(n, bool),
+        greedy=np.zeros(n, bool),
+    )
+
+    def msg(batch, actor=99):
+        return encode_transitions(
+            TransitionBatch(actor, 0, 0, batch, 0, 0, np.zeros(0, np.int64), np.zeros(0))
+        )
+
+    nan = b.take(np.arange(n))
+    nan.r[1] = np.nan
+    far = b.take(np.arange(n))
+    far.s2[0] = 10**9
+    good = msg(b)
+    return [
+        (keys.transitions(99), good[:-7], "undecodable"),
+        (keys.transitions(99), good.replace(b"schema\x01", b"schema\x09"), "schema"),
+        (keys.transitions(99), msg(nan), "nonfinite"),
+        (keys.transitions(99), msg(far), "state_range"),
+        (keys.transitions(98), msg(b, actor=99), "key_mismatch"),
+    ]
+
+
+def test_controlled_run_applies_every_sent_transition_once(procs, tmp_path):
+    """(e) counts equal, no duplicates, no gaps; (c) a late joiner's snapshot in < 1 s;
+    (a) bad messages are rejected and counted by reason while the learner keeps going."""
+    port, run = free_port(), "e"
+    keys = Keys(run)
+    learner = procs.start(
+        "learner", *learner_args(run, port, tmp_path, "--episodes", "100000000", *VRP22)
+    )
+    session = client(port)
+    try:
+        # Wait for the learner to answer, then feed it garbage before any actor exists.
+        deadline = time.monotonic() + 20
+        while fetch_latest(session, keys, timeout=0.5) is None:
+            assert time.monotonic() < deadline and learner.poll() is None
+        expected = {}
+        for key, payload, why in bad_payloads(keys):
+            session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+            expected[why] = expected.get(why, 0) + 1
+        actors = [
+            procs.start(
+                f"actor{i}",
+                *actor_args(run, port, i),
+                "--batch",
+                "64",
+                "--max-batches",
+                str(40 + 10 * i),
+                "--summary",
+                str(tmp_path / f"actor{i}.json"),
+            )
+            for i in range(2)
+        ]
+        # (c) while they run: a late joiner's query returns the current snapshot at once.
+        stats = session.declare_subscriber(keys.stats("learner", 0), zenoh.handlers.RingChannel(1))
+        version = 0
+        deadline = time.monotonic() + 30
+        while version < 5:
+            assert time.monotonic() < deadline, procs.log("learner")
+            sample = stats.recv()
+            version = decode_stats(sample.payload.to_bytes())["version"]
+        t0 = time.perf_counter()
+        snap = fetch_latest(session, keys, timeout=1.0)
+        elapsed = time.perf_counter() - t0
+        assert snap is not None and elapsed < 1.0
+        assert snap.version >= version and snap.config["problem"] == "vrp"
+        stats.undeclare()
+        for a in actors:
+            assert procs.wait(a, 60) == 0, procs.log(a.name)
+    finally:
+        session.close()
+    os.kill(learner.pid, signal.SIGTERM)
+    assert procs.wait(learner, 30) == 0, procs.log("learner")
+    summary = json.loads((tmp_path / "learner.json").read_text())
+    assert summary["duplicates"] == 0 and summary["gaps"] == 0
+    assert summary["rejected"] == expected
+    for i in range(2):
+        sent = json.loads((tmp_path / f"actor{i}.json").read_text())
+        got = summary["actors"][str(i)]
+        assert sent["sent_batches"] == 40 + 10 * i and sent["all_acked"]
+        assert got["transitions"] == sent["sent_transitions"]
+        assert got["batches"] == sent["sent_batches"] and got["duplicates"] == 0
+    assert summary["transitions"] == sum(a["transitions"] for a in summary["actors"].values())
+    assert "99" not in summary["actors"]  # nothing of the bad sender was applied
+
+
+def test_sync_actor_reproduces_the_single_process_trainer(procs, tmp_path):
+    """(f) one --sync actor: the learner's Q-table equals gpp.train.train's, bit for bit."""
+    port, run = free_port(), "f"
+    flags = ["--episodes", "3000", "--batch", "64", "--seed", "7"]
+    learner = procs.start("learner", *learner_args(run, port, tmp_path, *flags, *VRP22))
+    actor = procs.start("actor0", *actor_args(run, port, 0), "--sync")
+    cfg = make_config(
+        {
+            **DEFAULT_RUN,
+            "overrides": {**DEFAULT_VRP, "m": 2},
+            "episodes": 3000,
+            "batch": 64,
+            "seed": 7,
+        }
+    )
+    expected = train(cfg)
+    assert procs.wait(learner, 60) == 0, procs.log("learner")
+    assert procs.wait(actor, 20) == 0, procs.log("actor0")
+    got = load_checkpoint(tmp_path / "ck" / "checkpoint.npz")
+    assert got.snapshot.version == expected.snapshot.version
+    assert np.array_equal(got.snapshot.q, expected.snapshot.q)
+    assert np.array_equal(got.lengths[: len(expected.lengths)], expected.lengths)
+
+
+def test_resume_continues_from_the_saved_version(procs, tmp_path):
+    """(g) a second learner with --resume starts at the checkpoint's version."""
+    port, run = free_port(), "g"
+    flags = ["--batch", "64", *VRP22]
+    first = procs.start(
+        "learner1", *learner_args(run, port, tmp_path, "--episodes", "2000", *flags)
+    )
+    a = procs.start("actor1", *actor_args(run, port, 0))
+    assert procs.wait(first, 60) == 0, procs.log("learner1")
+    procs.wait(a, 20)
+    saved = load_checkpoint(tmp_path / "ck" / "checkpoint.npz")
+    v1, e1 = saved.snapshot.version, len(saved.lengths)
+    assert v1 > 0 and e1 >= 2000
+    port = free_port()
+    second = procs.start(
+        "learner2",
+        *learner_args(run, port, tmp_path, "--resume", "--episodes", "4000", *flags),
+    )
+    b = procs.start("actor2", *actor_args(run, port, 0), "--summary", str(tmp_path / "a2.json"))
+    assert procs.wait(second, 60) == 0, procs.log("learner2")
+    procs.wait(b, 20)
+    assert f"resuming {tmp_path / 'ck' / 'checkpoint.npz'} at version {v1:,}" in procs.log(
+        "learner2"
+    )
+    resumed = load_checkpoint(tmp_path / "ck" / "checkpoint.npz")
+    assert resumed.snapshot.version > v1 and len(resumed.lengths) >= 4000
+    assert np.array_equal(resumed.lengths[:e1], saved.lengths)
+    assert json.loads((tmp_path / "a2.json").read_text())["epoch"] == 1  # a new incarnation
+
+
+def test_sigkilled_actor_is_restarted_and_the_learner_keeps_running(procs, tmp_path):
+    """(d) SIGKILL one actor of `gpp up`: the launcher restarts it, the learner runs on."""
+    port = free_port()
+    up = procs.start(
+        "up",
+        "up",
+        "--port",
+        str(port),
+        "--run",
+        "d",
+        "--episodes",
+        "100000000",
+        "--checkpoint-dir",
+        str(tmp_path / "ck"),
+        "--stop-timeout",
+        "10",
+        *VRP22,
+    )
+
+    def wait_for(text: str, timeout: float, count: int = 1) -> str:
+        deadline = time.monotonic() + timeout
+        while procs.log("up").count(text) < count:
+            assert time.monotonic() < deadline, f"no {text!r} in:\n{procs.log('up')[-3000:]}"
+            assert up.poll() is None, procs.log("up")
+            time.sleep(0.05)
+        return procs.log("up")
+
+    log = wait_for("learner: actor 0 joined", 30)
+    line = next(x for x in log.splitlines() if x.startswith("gpp up: started actor 0 (pid"))
+    pid = int(line.rsplit("pid ", 1)[1].rstrip(")"))
+    wait_for("gpp up: episode", 30)
+    os.kill(pid, signal.SIGKILL)
+    log = wait_for("started actor 0 (pid", 20, count=2)
+    assert "actor 0 killed by SIGKILL; restarting in" in log
+    wait_for("learner: actor 0 joined", 30, count=2)
+    assert "learner finished" not in procs.log("up") and "learner failed" not in procs.log("up")
+    ticks = procs.log("up").count("gpp up: episode")
+    wait_for("gpp up: episode", 20, count=ticks + 1)  # progress continues after the restart
+    os.kill(up.pid, signal.SIGTERM)
+    assert procs.wait(up, 40) == 130
+    log = procs.log("up")
+    assert "stopping the fleet" in log and "learner: stopped (SIGTERM)" in log
