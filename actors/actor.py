@@ -41,11 +41,10 @@ from fleet_wire.protocol import (
 )
 from fleet_wire.signals import StopFlag
 from fleet_wire.snapshots import SnapshotAssembler
-from fleet_wire.zsession import reliable_publisher
-from gpp.learning.behaviour import make_policy
+from fleet_wire.zsession import reliable_publisher, undeclare_all
 from gpp.learning.learners import PolicySnapshot
 from gpp.rollout import Rollout
-from gpp.train import TrainConfig, make_config, make_problem
+from gpp.train import TrainConfig, build_policy, make_config, make_problem
 from gpp.transitions import Transitions
 
 EPISODE_EPOCH_SHIFT = 28  # episode ids of epoch e start at e << 28 (below the 2**40 key limit)
@@ -158,19 +157,7 @@ class Actor:
         if reply.shape != (self.problem.n_states, self.problem.n_actions):
             raise ActorError(f"learner's table is {reply.shape}, problem has another size")
         offset = self.epoch << EPISODE_EPOCH_SHIFT
-        self.policy = ScheduleShift(
-            make_policy(
-                config.policy,
-                self.problem,
-                greedy_prob=config.greedy_prob,
-                epsilon_min=config.epsilon_min,
-                epsilon_max=config.epsilon_max,
-                epsilon_d=config.epsilon_d,
-                eta=config.eta,
-                episodes=config.episodes,
-            ),
-            offset,
-        )
+        self.policy = ScheduleShift(build_policy(config, self.problem), offset)
         self.batch_size = st.batch or config.batch
         self.seed = config.seed + self.id if st.seed is None else st.seed
         q = self.assembler.apply(reply)
@@ -335,13 +322,7 @@ class Actor:
             self.stats_pub = reliable_publisher(s, k.stats("actor", self.id))
             self._loop()
         finally:
-            for name in ("alive_sub", "snap_sub", "pub", "stats_pub", "token"):
-                obj = getattr(self, name, None)
-                if obj is not None:
-                    try:
-                        obj.undeclare()
-                    except zenoh.ZError:
-                        pass
+            undeclare_all(self, ("alive_sub", "snap_sub", "pub", "stats_pub", "token"))
         return self.summary()
 
     def _loop(self) -> None:

@@ -121,3 +121,15 @@ def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
         congestion_control=zenoh.CongestionControl.BLOCK,
         reliability=zenoh.Reliability.RELIABLE,
     )
+
+
+def undeclare_all(owner: object, names: tuple[str, ...]) -> None:
+    """Undeclare the Zenoh entities stored on ``owner`` under ``names`` (missing ones and
+    entities the closing session already dropped are skipped)."""
+    for name in names:
+        obj = getattr(owner, name, None)
+        if obj is not None:
+            try:
+                obj.undeclare()
+            except zenoh.ZError:
+                pass

@@ -192,6 +192,20 @@ def build_learner(config: TrainConfig, problem: Problem | None, n_states: int, n
     )
 
 
+def build_policy(config: TrainConfig, problem: Problem):
+    """The behaviour policy a config describes (shared by the trainer and actors)."""
+    return make_policy(
+        config.policy,
+        problem,
+        greedy_prob=config.greedy_prob,
+        epsilon_min=config.epsilon_min,
+        epsilon_max=config.epsilon_max,
+        epsilon_d=config.epsilon_d,
+        eta=config.eta,
+        episodes=config.episodes,
+    )
+
+
 def train(
     config: TrainConfig,
     problem: Problem | None = None,
@@ -203,16 +217,7 @@ def train(
         problem = make_problem(config.problem, config.overrides)
     S, A = problem.n_states, problem.n_actions
     learner = build_learner(config, problem, S, A)
-    policy = make_policy(
-        config.policy,
-        problem,
-        greedy_prob=config.greedy_prob,
-        epsilon_min=config.epsilon_min,
-        epsilon_max=config.epsilon_max,
-        epsilon_d=config.epsilon_d,
-        eta=config.eta,
-        episodes=config.episodes,
-    )
+    policy = build_policy(config, problem)
     sweeper = Sweeper(S, A, gamma=config.gamma, pq_min=config.pq_min) if config.sweeping else None
     rollout = Rollout(
         problem,

@@ -38,7 +38,7 @@ from fleet_wire.protocol import (
 )
 from fleet_wire.signals import StopFlag
 from fleet_wire.snapshots import SnapshotDiffer
-from fleet_wire.zsession import reliable_publisher
+from fleet_wire.zsession import reliable_publisher, undeclare_all
 from gpp import evaluation as ev
 from gpp.learning.learners import Learner
 from gpp.problems.base import Problem
@@ -161,13 +161,9 @@ class LearnerService:
         self.token = s.liveliness().declare_token(k.alive("learner", 0))
 
     def _undeclare(self) -> None:
-        for name in ("token", "alive_sub", "control", "queryable", "sub", "pub", "stats_pub"):
-            obj = getattr(self, name, None)
-            if obj is not None:
-                try:
-                    obj.undeclare()
-                except zenoh.ZError:
-                    pass
+        undeclare_all(
+            self, ("token", "alive_sub", "control", "queryable", "sub", "pub", "stats_pub")
+        )
 
     # -- the loop -----------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
