@@ -23,6 +23,8 @@ EXTENSIONS: list[str] = [
     "learner_service.cli",
     "fleet.cli",
     "operator_console.cli",
+    "operator_console.cli_record",
+    "operator_console.cli_run",
     "deploy.cli",
 ]
 
