@@ -15,6 +15,12 @@ Exploration schedules (pi_3, linear) are indexed by the learning episode e. In a
 every actor sees only its own episodes, so the actor shifts its episode index by the
 episodes the others have contributed (``ScheduleShift``); with one actor the shift is 0.
 
+Operator control (``control/**``, re-validated here): ``pause`` makes the actor publish
+what it holds and then idle (still adopting snapshots and reporting stats) until
+``resume``; ``explore`` replaces the behaviour policy's greedy probability (the thesis's
+epsilon; a schedule becomes that constant) and/or pi_3's eta; ``stop`` ends the actor as
+SIGTERM does. The current settings are in the actor's stats (paused, greedy_prob, eta).
+
 On SIGTERM the actor finishes its step, publishes what it holds, waits (briefly) for the
 learner to acknowledge it, and exits 0.
 """
@@ -35,6 +41,7 @@ from fleet_wire.protocol import (
     SnapshotMessage,
     TransitionBatch,
     WireError,
+    decode_control,
     decode_snapshot,
     encode_stats,
     encode_transitions,
@@ -124,6 +131,9 @@ class Actor:
         self.resyncs = 0
         self.exit_reason = ""
         self.latencies: list[float] = []  # snapshot publish -> adoption, seconds
+        self.paused = False
+        self.control_rejected = 0
+        self.explore_source = "config"
 
     # -- start-up -----------------------------------------------------------------------------
     def _wait_for_learner(self) -> SnapshotMessage:
@@ -240,6 +250,50 @@ class Actor:
             time.sleep(0.05)
             self._poll_liveliness()
 
+    # -- operator control ---------------------------------------------------------------------
+    def _poll_control(self) -> None:
+        while (sample := self.control_sub.try_recv()) is not None:
+            try:
+                msg = decode_control(sample.payload.to_bytes())
+            except WireError as exc:
+                self.control_rejected += 1
+                print(f"actor {self.id}: ignored a control message: {exc}", file=sys.stderr)
+                continue
+            cmd = msg["command"]
+            if cmd == "pause" and not self.paused:
+                self.paused = True
+                print(f"actor {self.id}: paused by {msg['sender']}", flush=True)
+            elif cmd == "resume" and self.paused:
+                self.paused = False
+                print(f"actor {self.id}: resumed by {msg['sender']}", flush=True)
+            elif cmd == "explore":
+                self._explore(msg["greedy_prob"], msg["eta"])
+            elif cmd == "stop":
+                self.stop.set("control/stop")
+
+    def _explore(self, greedy_prob: float | None, eta: float | None) -> None:
+        """Change the behaviour policy in place (the next decision uses it)."""
+        inner = self.policy.inner
+        if greedy_prob is not None:
+            if hasattr(inner, "schedule"):  # EpsilonGreedy: the schedule becomes constant
+                inner.schedule, inner.p = "constant", greedy_prob
+            else:  # Pi3: P(Q) of Eq. 4.17 held at greedy_prob
+                inner.eps_min = inner.eps_max = greedy_prob
+        if eta is not None and hasattr(inner, "eta"):
+            inner.eta = eta
+        self.explore_source = "console"
+
+    def _settings(self) -> dict[str, Any]:
+        e = np.asarray([self.rollout.episodes_finished + self.policy.shift])
+        return {
+            "paused": self.paused,
+            "greedy_prob": float(self.policy.inner.greedy_prob(e)[0]),
+            "eta": getattr(self.policy.inner, "eta", None),
+            "policy": self.config.policy,
+            "explore_source": self.explore_source,
+            "control_rejected": self.control_rejected,
+        }
+
     # -- publishing ---------------------------------------------------------------------------
     def _publish(self, steps: list[Transitions], lengths: list[int], returns: list[float]):
         batch = steps[0] if len(steps) == 1 else Transitions.concat(steps)
@@ -299,6 +353,7 @@ class Actor:
                     "adoption_ms_p50": None if lat is None else float(np.median(lat) * 1e3),
                     "transitions_per_s": self.sent_transitions
                     / max(time.monotonic() - self.t0, 1e-9),
+                    **self._settings(),
                 },
             )
         )
@@ -317,12 +372,15 @@ class Actor:
             self.alive_sub = s.liveliness().declare_subscriber(
                 k.alive("learner", "*"), zenoh.handlers.FifoChannel(64), history=True
             )
+            self.control_sub = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(64))
             self._setup(reply)
             self.pub = reliable_publisher(s, k.transitions(self.id))
             self.stats_pub = reliable_publisher(s, k.stats("actor", self.id))
             self._loop()
         finally:
-            undeclare_all(self, ("alive_sub", "snap_sub", "pub", "stats_pub", "token"))
+            undeclare_all(
+                self, ("control_sub", "alive_sub", "snap_sub", "pub", "stats_pub", "token")
+            )
         return self.summary()
 
     def _loop(self) -> None:
@@ -345,6 +403,17 @@ class Actor:
                 break
             self._adopt()
             self._poll_liveliness()
+            self._poll_control()
+            if self.paused:
+                # Publish what we hold first, so "paused" in the stats means "all sent".
+                if steps:
+                    self._publish(steps, lengths, returns)
+                    steps, lengths, returns = [], [], []
+                if time.monotonic() >= next_stats:
+                    self._publish_stats()
+                    next_stats = time.monotonic() + st.stats_ms / 1000
+                time.sleep(0.01)
+                continue
             self._await_learner()
             steps.append(ro.step())
             for rec in ro.pop_finished():

@@ -45,6 +45,15 @@ REJECT_REASONS = (
     "value_range",  # another field outside its range (k < 0, step < 0, ...)
     "finished",  # the finished-episode summary disagrees with the batch
     "apply_error",  # the learner raised while applying a valid-looking batch
+    # operator (human/control) messages, re-validated by the learner:
+    "sender",  # missing or malformed sender id
+    "bad_weight",  # w (or a probability such as greedy_prob, eta) not in [0, 1]
+    "out_of_bounds",  # a human value or potential outside the learner's configured bound
+    "unknown_actor",  # feedback for an actor the learner has no transitions from
+    "unknown_state",  # advice for state ids outside [0, n_states)
+    "unknown_feature",  # a named advice feature that does not exist for this problem
+    "bad_window",  # credit window, seconds or decay out of range
+    "no_history",  # the actor has no recent decisions to credit
 )
 
 _RUN_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -121,16 +130,22 @@ class Keys:
         return f"{self.prefix}/alive/**"
 
     def control(self, command: str) -> str:
-        """Reserved for the operator console; the learner listens to control/stop."""
+        """Operator commands (CONTROL_COMMANDS); learner and actors both listen."""
         return f"{self.prefix}/control/{command}"
 
     @property
     def control_all(self) -> str:
         return f"{self.prefix}/control/**"
 
+    def human(self, kind: str) -> str:
+        """Operator input to the learner: ``feedback`` or ``potential`` (HUMAN_KINDS)."""
+        if kind not in HUMAN_KINDS:
+            raise ValueError(f"unknown human message kind {kind!r}")
+        return f"{self.prefix}/human/{kind}"
+
     @property
     def human_all(self) -> str:
-        """Reserved for the operator console's human feedback and advice."""
+        """The operator console's human feedback and advice."""
         return f"{self.prefix}/human/**"
 
     def actor_of(self, key: str) -> int | None:
@@ -452,22 +467,218 @@ def decode_stats(payload: bytes) -> dict[str, Any]:
     return msg
 
 
-CONTROL_COMMANDS = ("stop",)
+# -- operator messages: control and human input -----------------------------------------------
+# Every operator message carries schema, kind, seq (per sender, 0, 1, 2, ...) and sender (a
+# short id of the console that sent it), so a receiver can order, count and acknowledge it.
+CONTROL_COMMANDS = ("stop", "pause", "resume", "autonomy", "explore", "policy_test")
+HUMAN_KINDS = ("feedback", "potential")
+NAMED_FEATURES = ("near", "frobenius")  # see decode_potential
+_SENDER = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
+MAX_WINDOW = 1 << 16
+MAX_ADVICE_STATES = 1 << 24
 
 
-def encode_control(command: str, seq: int = 0, **args: Any) -> bytes:
+def _header(msg: dict[str, Any]) -> tuple[int, str]:
+    seq = _int(msg, "seq")
+    sender = msg.get("sender")
+    if not isinstance(sender, str) or not _SENDER.match(sender):
+        raise WireError("sender", f"'sender' = {sender!r} must be 1-64 letters, digits, _.:-")
+    return seq, sender
+
+
+def _number(msg: dict, name: str, *, optional: bool = False) -> float | None:
+    """A finite float field (ints accepted, bools not)."""
+    v = msg.get(name)
+    if v is None and optional:
+        return None
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        raise WireError("header", f"'{name}' = {v!r} must be a number")
+    if not math.isfinite(v):
+        raise WireError("nonfinite", f"'{name}' = {v!r} is not finite")
+    return float(v)
+
+
+def _unit(msg: dict, name: str, *, optional: bool = False) -> float | None:
+    v = _number(msg, name, optional=optional)
+    if v is not None and not 0.0 <= v <= 1.0:
+        raise WireError("bad_weight", f"'{name}' = {v!r} must be in [0, 1]")
+    return v
+
+
+def encode_control(command: str, seq: int = 0, sender: str = "learner", **args: Any) -> bytes:
+    """A control command: stop, pause, resume, autonomy (w), explore (greedy_prob, eta),
+    policy_test."""
     if command not in CONTROL_COMMANDS:
         raise ValueError(f"unknown control command {command!r}")
     return _pack(
-        {"schema": SCHEMA_VERSION, "kind": "control", "command": command, "seq": seq, **args}
+        {
+            "schema": SCHEMA_VERSION,
+            "kind": "control",
+            "command": command,
+            "seq": int(seq),
+            "sender": sender,
+            "sent": time.time(),
+            **args,
+        }
     )
 
 
 def decode_control(payload: bytes) -> dict[str, Any]:
+    """Decode and validate a control command (arguments included); raises ``WireError``."""
     msg = _unpack(payload, "control")
-    if msg.get("command") not in CONTROL_COMMANDS:
-        raise WireError("header", f"unknown control command {msg.get('command')!r}")
+    command = msg.get("command")
+    if command not in CONTROL_COMMANDS:
+        raise WireError("header", f"unknown control command {command!r}")
+    # Older senders (schema 1 before the console existed) sent stop without a sender.
+    if command == "stop" and "sender" not in msg:
+        msg["sender"] = "unknown"
+    msg["seq"], msg["sender"] = _header(msg)
+    if command == "autonomy":
+        msg["w"] = _unit(msg, "w")
+    elif command == "explore":
+        msg["greedy_prob"] = _unit(msg, "greedy_prob", optional=True)
+        msg["eta"] = _unit(msg, "eta", optional=True)
+        if msg["greedy_prob"] is None and msg["eta"] is None:
+            raise WireError("header", "explore needs 'greedy_prob' and/or 'eta'")
     return msg
+
+
+@dataclass
+class Feedback:
+    """Transition feedback: ``value`` credited to ``actor``'s last ``window`` decisions
+    (optionally only those of the last ``seconds``), the i-th newest weighted decay**i."""
+
+    actor: int
+    value: float
+    window: int = 1
+    seconds: float | None = None
+    decay: float = 1.0
+    seq: int = 0
+    sender: str = "console"
+
+
+def encode_feedback(fb: Feedback) -> bytes:
+    return _pack(
+        {
+            "schema": SCHEMA_VERSION,
+            "kind": "feedback",
+            "seq": int(fb.seq),
+            "sender": fb.sender,
+            "sent": time.time(),
+            "actor": int(fb.actor),
+            "value": float(fb.value),
+            "window": int(fb.window),
+            "seconds": None if fb.seconds is None else float(fb.seconds),
+            "decay": float(fb.decay),
+        }
+    )
+
+
+def decode_feedback(payload: bytes, value_bound: float) -> Feedback:
+    """Decode and validate feedback (|value| <= ``value_bound``); raises ``WireError``."""
+    msg = _unpack(payload, "feedback")
+    seq, sender = _header(msg)
+    actor = _int(msg, "actor", 0, ACTOR_ID_LIMIT)
+    value = _number(msg, "value")
+    if abs(value) > value_bound:
+        raise WireError("out_of_bounds", f"value {value:g} is outside ±{value_bound:g}")
+    window = msg.get("window", 1)
+    if not isinstance(window, int) or isinstance(window, bool) or not 1 <= window <= MAX_WINDOW:
+        raise WireError("bad_window", f"'window' = {window!r} must be an integer in [1, 65536]")
+    seconds = _number(msg, "seconds", optional=True)
+    if seconds is not None and seconds <= 0:
+        raise WireError("bad_window", f"'seconds' = {seconds:g} must be > 0")
+    decay = _number(msg, "decay", optional=True)
+    decay = 1.0 if decay is None else decay
+    if not 0.0 < decay <= 1.0:
+        raise WireError("bad_window", f"'decay' = {decay:g} must be in (0, 1]")
+    return Feedback(actor, value, window, seconds, decay, seq, sender)
+
+
+@dataclass
+class Advice:
+    """Potential advice: a sparse potential over abstract states (``states``, ``values``;
+    0 elsewhere), or a named feature the learner expands over all states; ``clear`` removes
+    the advice."""
+
+    states: np.ndarray | None = None
+    values: np.ndarray | None = None
+    feature: dict[str, Any] | None = None  # {"name": "near", "agent": i, "task": j, "scale": v}
+    clear: bool = False
+    seq: int = 0
+    sender: str = "console"
+
+
+ADVICE_STATE_DTYPE = np.dtype("<i8")
+
+
+def encode_advice(adv: Advice) -> bytes:
+    out: dict[str, Any] = {
+        "schema": SCHEMA_VERSION,
+        "kind": "potential",
+        "seq": int(adv.seq),
+        "sender": adv.sender,
+        "sent": time.time(),
+        "clear": bool(adv.clear),
+    }
+    if adv.states is not None:
+        out["states"] = _wire(adv.states, ADVICE_STATE_DTYPE)
+        out["values"] = _wire(adv.values, Q_DTYPE)
+    if adv.feature is not None:
+        out["feature"] = dict(adv.feature)
+    return _pack(out)
+
+
+def decode_advice(payload: bytes, n_states: int, bound: float) -> Advice:
+    """Decode and validate advice against the receiver's state count and value bound.
+
+    Named features: ``near`` (agent i, task j, scale v: Phi(s) = -v * J_ij(s), so with
+    v > 0 states where agent i is close to task j are worth more) and ``frobenius``
+    (scale v: Phi(s) = -v * ||J(s)||_F, the potential form of the simulated human, Eq. 5.4).
+    Agent and task indices are checked by the learner, which knows the problem.
+    """
+    msg = _unpack(payload, "potential")
+    seq, sender = _header(msg)
+    clear = msg.get("clear", False)
+    if not isinstance(clear, bool):
+        raise WireError("header", "'clear' must be a bool")
+    adv = Advice(clear=clear, seq=seq, sender=sender)
+    has_states, feature = "states" in msg, msg.get("feature")
+    if clear:
+        return adv
+    if has_states == (feature is not None):
+        raise WireError("header", "advice needs exactly one of 'states'/'values' or 'feature'")
+    if has_states:
+        states = _array("states", msg["states"], ADVICE_STATE_DTYPE)
+        values = _array("values", msg.get("values"), Q_DTYPE, len(states))
+        if len(states) > MAX_ADVICE_STATES:
+            raise WireError("length", f"{len(states)} advice states is too many")
+        if len(states) and (int(states.min()) < 0 or int(states.max()) >= n_states):
+            raise WireError(
+                "unknown_state",
+                f"advice states span [{int(states.min())}, {int(states.max())}], "
+                f"the table has {n_states}",
+            )
+        if not np.isfinite(values).all():
+            raise WireError("nonfinite", "advice values have NaN or inf")
+        if len(values) and float(np.abs(values).max()) > bound:
+            raise WireError("out_of_bounds", f"advice values exceed ±{bound:g}")
+        adv.states, adv.values = states, values
+        return adv
+    if not isinstance(feature, dict) or feature.get("name") not in NAMED_FEATURES:
+        name = feature.get("name") if isinstance(feature, dict) else feature
+        raise WireError(
+            "unknown_feature", f"advice feature {name!r} is not one of {', '.join(NAMED_FEATURES)}"
+        )
+    scale = _number(feature, "scale")
+    if abs(scale) > bound:
+        raise WireError("out_of_bounds", f"advice scale {scale:g} exceeds ±{bound:g}")
+    out = {"name": feature["name"], "scale": scale}
+    if feature["name"] == "near":
+        out["agent"] = _int(feature, "agent", 0, 1 << 16)
+        out["task"] = _int(feature, "task", 0, 1 << 16)
+    adv.feature = out
+    return adv
 
 
 def finite_or_none(x: float) -> float | None:

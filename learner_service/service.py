@@ -30,7 +30,6 @@ import zenoh
 from fleet_wire.protocol import (
     Keys,
     WireError,
-    decode_control,
     decode_transitions,
     encode_snapshot,
     encode_stats,
@@ -45,6 +44,7 @@ from gpp.problems.base import Problem
 from gpp.train import TrainConfig
 from learner_service import checkpoints
 from learner_service.dedup import SequenceTracker
+from learner_service.human import OperatorInput
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
 
@@ -64,6 +64,10 @@ class LearnerSettings:
     test_every_s: float = 5.0
     drain_s: float = 0.5  # on a stop request, keep applying what still arrives this long
     linger_s: float = 2.0  # after the final snapshot, wait this long for actors to leave
+    human_bound: float = 10.0  # largest |value| of operator feedback accepted
+    potential_bound: float = 1e6  # largest |Phi| of operator advice accepted
+    alpha_h: float = 1.0  # step size of operator feedback: Q += alpha_h * w * value * ...
+    autonomy: float | None = None  # initial w (Eq. 5.3); None: the run config's w
     quiet: bool = False  # no periodic progress lines
 
 
@@ -122,6 +126,23 @@ class LearnerService:
         self._greedy = ev.run_policy(
             problem, ev.greedy_policy, self._start, name="greedy", seed=settings.test_seed
         )
+        self.operator = OperatorInput(
+            problem,
+            learner,
+            self._actor_index,
+            w=config.w if settings.autonomy is None else settings.autonomy,
+            value_bound=settings.human_bound,
+            potential_bound=settings.potential_bound,
+            alpha_h=settings.alpha_h,
+            policy_test=self._operator_test,
+            stop=self.stop.set,
+        )
+        self._operator_news = False
+        self._learned_length: float | None = None
+
+    def _actor_index(self, actor: int) -> int | None:
+        info = self.actors.get(str(int(actor)))
+        return None if info is None else int(info["index"])
 
     # -- state carried in checkpoints ---------------------------------------------------------
     def service_state(self) -> dict[str, Any]:
@@ -147,7 +168,8 @@ class LearnerService:
         s, k = self.session, self.keys
         self.sub = s.declare_subscriber(k.transitions_all, zenoh.handlers.FifoChannel(FIFO_DEPTH))
         self.queryable = s.declare_queryable(k.policy_latest, zenoh.handlers.FifoChannel(64))
-        self.control = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(64))
+        self.control = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(256))
+        self.human_sub = s.declare_subscriber(k.human_all, zenoh.handlers.FifoChannel(256))
         self.alive_sub = s.liveliness().declare_subscriber(
             k.alive(
                 "actor",
@@ -162,7 +184,8 @@ class LearnerService:
 
     def _undeclare(self) -> None:
         undeclare_all(
-            self, ("token", "alive_sub", "control", "queryable", "sub", "pub", "stats_pub")
+            self,
+            ("token", "alive_sub", "control", "human_sub", "queryable", "sub", "pub", "stats_pub"),
         )
 
     # -- the loop -----------------------------------------------------------------------------
@@ -204,7 +227,7 @@ class LearnerService:
                 if now >= next_test:
                     self._policy_test()
                     next_test = now + st.test_every_s
-                if now >= next_stats:
+                if now >= next_stats or self._operator_news:
                     self._publish_stats()
                     next_stats = now + st.stats_ms / 1000
                 if now >= next_progress and not st.quiet:
@@ -336,16 +359,30 @@ class LearnerService:
 
     # -- control, liveliness --------------------------------------------------------------------
     def _poll_control(self) -> None:
-        while (sample := self.control.try_recv()) is not None:
-            key = str(sample.key_expr)
-            if key != self.keys.control("stop"):
-                continue  # other control keys belong to the console
-            try:
-                decode_control(sample.payload.to_bytes())
-            except WireError as exc:
-                print(f"learner: ignored control message on {key}: {exc}", file=sys.stderr)
-                continue
-            self.stop.set("control/stop")
+        """Operator messages (control/** and human/**), handled between batches."""
+        version = self.learner.version
+        for channel, kind in ((self.control, "control"), (self.human_sub, None)):
+            while (sample := channel.try_recv()) is not None:
+                key = str(sample.key_expr)
+                what = kind or key.rsplit("/", 1)[-1]  # human/<kind>; unknown: rejected
+                self.operator.handle(key, sample.payload.to_bytes(), what)
+                self._operator_news = True  # stats at once: the console waits for its ack
+        if self.learner.version != version:
+            self._broadcast()  # human input changed the table: actors and consoles see it
+
+    def _operator_test(self) -> dict[str, Any]:
+        """A policy test on request: learned vs greedy on the fixed test episodes."""
+        self._policy_test()
+        return {
+            "version": self.learner.version,
+            "episodes": self.settings.test_episodes,
+            "gap_to_greedy": finite_or_none(self.test_gap) if self.test_gap is not None else None,
+            "learned_length": self._learned_length,
+            "greedy_length": float(self._greedy.length[self._greedy.completed].mean())
+            if self._greedy.completed.any()
+            else None,
+            "t": time.time(),
+        }
 
     def _poll_liveliness(self) -> None:
         while (sample := self.alive_sub.try_recv()) is not None:
@@ -376,6 +413,9 @@ class LearnerService:
             seed=self.settings.test_seed,
         )
         both = learned.completed & self._greedy.completed
+        self._learned_length = (
+            float(learned.length[learned.completed].mean()) if learned.completed.any() else None
+        )
         if both.any():
             self.test_gap = float(
                 learned.length[both].mean() / self._greedy.length[both].mean() - 1.0
@@ -427,7 +467,9 @@ class LearnerService:
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
             "test_gap_to_greedy": finite_or_none(self.test_gap) if self.test_gap else None,
+            "operator": self.operator.stats(),
         }
+        self._operator_news = False
         self.stats_pub.put(encode_stats("learner", 0, self.stats_seq, values))
         self.stats_seq += 1
         self.log["episode"].append(float(self.episodes))
@@ -482,4 +524,5 @@ class LearnerService:
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
             "test_gap_to_greedy": self.test_gap,
+            "operator": self.operator.stats(),
         }

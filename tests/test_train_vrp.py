@@ -13,7 +13,8 @@ from gpp.train import make_config, train
 SEEDED = {
     "learner": "smdp_q",
     "policy": "pi3",
-    "alpha": 0.1,
+    "alpha": 0.5,
+    "alpha_d": 0.05,
     "eta": 0.5,
     "epsilon_min": 0.2,
     "epsilon_max": 0.9,
@@ -44,14 +45,14 @@ def test_smdp_q_2x1_matches_the_exact_optimum():
 
 
 def test_smdp_q_2x2_beats_greedy_and_nears_the_optimum():
-    # measured here: learned +4-5% vs optimal, greedy +16% (500 test episodes, seed 99)
+    # measured here: learned +3.7% vs optimal, greedy +15.9% (500 test episodes, seed 99)
     gap, greedy_gap = gap_to_optimal(
         {"n": 2, "m": 2, "c": 5, "cost_scale": "relative", "r_nloiter": 0, "r_ndualalloc": 0},
         300_000,
     )
     assert greedy_gap > 0.10
     assert gap < greedy_gap
-    assert gap <= 0.06
+    assert gap <= 0.05
 
 
 @pytest.mark.parametrize("learner", ["smdp_q", "q_lambda"])
