@@ -470,8 +470,12 @@ def decode_stats(payload: bytes) -> dict[str, Any]:
 # -- operator messages: control and human input -----------------------------------------------
 # Every operator message carries schema, kind, seq (per sender, 0, 1, 2, ...) and sender (a
 # short id of the console that sent it), so a receiver can order, count and acknowledge it.
-CONTROL_COMMANDS = ("stop", "pause", "resume", "autonomy", "explore", "policy_test")
-HUMAN_KINDS = ("feedback", "potential")
+# "command" (an operator's allocation for one agent) is for `gpp run`; the learner and
+# actors validate and acknowledge it but do not act on it.
+CONTROL_COMMANDS = ("stop", "pause", "resume", "autonomy", "explore", "policy_test", "command")
+# feedback: credited to an actor's recent decisions; pair_feedback: to one explicit (s, a),
+# as `gpp run` sends for each operator command; potential: advice over abstract states.
+HUMAN_KINDS = ("feedback", "potential", "pair_feedback")
 NAMED_FEATURES = ("near", "frobenius")  # see decode_potential
 _SENDER = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
 MAX_WINDOW = 1 << 16
@@ -535,6 +539,13 @@ def decode_control(payload: bytes) -> dict[str, Any]:
     msg["seq"], msg["sender"] = _header(msg)
     if command == "autonomy":
         msg["w"] = _unit(msg, "w")
+    elif command == "command":
+        for name, lo in (("agent", 0), ("task", 0), ("decisions", 1)):
+            v = msg.get(name)
+            if v is None and name != "agent":
+                continue
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise WireError("header", f"'{name}' = {v!r} must be an integer >= {lo}")
     elif command == "explore":
         msg["greedy_prob"] = _unit(msg, "greedy_prob", optional=True)
         msg["eta"] = _unit(msg, "eta", optional=True)
@@ -593,6 +604,35 @@ def decode_feedback(payload: bytes, value_bound: float) -> Feedback:
     if not 0.0 < decay <= 1.0:
         raise WireError("bad_window", f"'decay' = {decay:g} must be in (0, 1]")
     return Feedback(actor, value, window, seconds, decay, seq, sender)
+
+
+@dataclass
+class PairFeedback:
+    """Human reward for one explicit (s, a): Q(s, a) gains alpha_h * w * value."""
+
+    s: int
+    a: int
+    value: float
+    seq: int = 0
+    sender: str = "run"
+
+
+def decode_pair_feedback(
+    payload: bytes, n_states: int, n_actions: int, value_bound: float
+) -> PairFeedback:
+    """Decode and validate pair feedback against the table's shape; raises ``WireError``."""
+    msg = _unpack(payload, "pair_feedback")
+    seq, sender = _header(msg)
+    s = msg.get("s")
+    a = msg.get("a")
+    if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < n_states:
+        raise WireError("unknown_state", f"'s' = {s!r} is not a state in [0, {n_states})")
+    if isinstance(a, bool) or not isinstance(a, int) or not 0 <= a < n_actions:
+        raise WireError("action_range", f"'a' = {a!r} is not an action in [0, {n_actions})")
+    value = _number(msg, "value")
+    if abs(value) > value_bound:
+        raise WireError("out_of_bounds", f"value {value:g} is outside ±{value_bound:g}")
+    return PairFeedback(s, a, value, seq, sender)
 
 
 @dataclass

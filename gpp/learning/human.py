@@ -183,6 +183,32 @@ class HumanChannel:
             self.accepted += 1
         return len(idx)
 
+    def credit(self, s: int, a: int, value: float, *, w: float = 1.0) -> None:
+        """Credit ``value`` to one explicit pair: Q(s, a) += alpha_h * w * value (queued
+        like ``feedback``). Used for operator commands, whose (s, a) the sender knows."""
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise self._reject("non_finite", f"feedback value {value!r} is not a number") from None
+        if not math.isfinite(value):
+            raise self._reject("non_finite", f"feedback value {value!r} is not finite")
+        if abs(value) > self.value_bound:
+            raise self._reject(
+                "out_of_bounds", f"feedback value {value!r} is outside ±{self.value_bound:g}"
+            )
+        w = self._check_w(w)
+        if not (0 <= int(s) < self.n_states and 0 <= int(a) < self.n_actions):
+            raise self._reject("unknown_state", f"pair ({s}, {a}) is outside the table")
+        with self._lock:
+            self._feedback.append(
+                (
+                    np.array([s], np.int64),
+                    np.array([a], np.int64),
+                    np.array([self.alpha_h * w * value]),
+                )
+            )
+            self.accepted += 1
+
     def advise(self, potential: np.ndarray | Mapping[int, float] | None, *, w: float) -> None:
         """Install potential advice Phi (array (n_states,) or {state: value}); None clears it."""
         w = self._check_w(w)

@@ -1,0 +1,267 @@
+"""The learner's side of the operator console: human input and control, re-validated.
+
+The console validates what an operator types, but the learner trusts no sender: every
+message on ``human/**`` and ``control/**`` is decoded again here (finite numbers, |value|
+within the configured bound, w in [0, 1], known actor, known state ids, known feature),
+and a bad one is rejected with a counted reason (``OperatorInput.rejected``, in the
+learner's stats under ``operator.rejected``). Nothing an operator sends can raise out of
+the learner's loop.
+
+Semantics (docs/protocol.md, "Human input"):
+
+* feedback: ``value`` is credited to the actor's most recent decisions over the credit
+  window (humans react late, TAMER-style), retroactively, with the current autonomy w
+  (Eq. 5.3): ``Q(s_i, a_i) += alpha_h * w * value * decay**i`` for the i-th newest
+  decision (i = 0 the newest). Applied at once (not at the next batch), so it takes effect
+  even while the fleet is paused. w = 0 changes nothing. NOT policy-invariant.
+* potential: Phi over abstract states (sparse, or a named feature expanded with
+  ``problem.decode_costs``); later updates add ``F = gamma**k Phi(s') - Phi(s)`` weighted
+  by w (Eq. 5.3). Policy-invariant (Ng, Harada and Russell) for w < 1.
+* control: autonomy (w), pause/resume (the learner records it; actors obey), explore
+  (recorded; actors apply it), policy_test (run now, result in the stats), stop.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from fleet_wire.protocol import (
+    WireError,
+    decode_advice,
+    decode_control,
+    decode_feedback,
+    decode_pair_feedback,
+)
+from gpp.learning.human import HumanInputError
+from gpp.learning.learners import Learner
+from gpp.learning.shaping import frobenius_potential, state_table
+from gpp.problems.base import Problem
+
+# HumanChannel's own reasons, mapped onto the wire's REJECT_REASONS.
+_CHANNEL_REASON = {"non_finite": "nonfinite", "bad_shape": "length"}
+
+
+class OperatorInput:
+    """Validates and applies operator messages for one ``LearnerService``.
+
+    ``actor_index`` maps a wire actor id to the learner's compact actor index (None when
+    the actor never sent a batch: such feedback has nothing to credit).
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        learner: Learner,
+        actor_index: Callable[[int], int | None],
+        *,
+        w: float,
+        value_bound: float,
+        potential_bound: float,
+        alpha_h: float,
+        policy_test: Callable[[], dict[str, Any]],
+        stop: Callable[[str], None],
+    ):
+        self.problem, self.learner = problem, learner
+        self.actor_index = actor_index
+        self.value_bound, self.potential_bound = float(value_bound), float(potential_bound)
+        self.learner.human.value_bound = self.value_bound
+        self.learner.human.potential_bound = self.potential_bound
+        self.learner.human.alpha_h = float(alpha_h)
+        self.w = float(w)
+        self.paused = False
+        self.explore: dict[str, float | None] = {"greedy_prob": None, "eta": None}
+        self.run_policy_test, self.request_stop = policy_test, stop
+        self.accepted: Counter[str] = Counter()  # by kind/command
+        self.rejected: Counter[str] = Counter()  # by reason
+        self.acks: dict[str, int] = {}  # sender -> last seq handled (accepted or not)
+        self.credited = 0  # (s, a) increments applied
+        self.reward_sum = 0.0  # sum of accepted feedback values (before w)
+        self.last: dict[str, Any] | None = None  # the last accepted message, for the stats
+        self.last_test: dict[str, Any] | None = None
+        self._costs: np.ndarray | None = None
+
+    # -- dispatch -----------------------------------------------------------------------------
+    def handle(self, key: str, payload: bytes, kind: str) -> bool:
+        """Handle one message from ``key`` (``kind`` = feedback, potential or control)."""
+        try:
+            if kind == "feedback":
+                self._feedback(payload)
+            elif kind == "potential":
+                self._advice(payload)
+            elif kind == "pair_feedback":
+                self._pair_feedback(payload)
+            elif kind == "control":
+                self._control(payload)
+            else:
+                raise WireError("kind", f"no human message kind {kind!r}")
+            return True
+        except WireError as exc:
+            self._reject(exc.reason, str(exc), key)
+        except HumanInputError as exc:
+            self._reject(_CHANNEL_REASON.get(exc.reason, exc.reason), str(exc), key)
+        except Exception as exc:  # the learner must survive anything an operator sends
+            self._reject("apply_error", f"{type(exc).__name__}: {exc}", key)
+        return False
+
+    def _reject(self, reason: str, text: str, key: str) -> None:
+        self.rejected[reason] += 1
+        total = sum(self.rejected.values())
+        if total <= 20 or total % 1000 == 0:
+            print(f"learner: rejected operator message on {key}: {text}", file=sys.stderr)
+
+    def _ack(self, sender: str, seq: int) -> None:
+        self.acks[sender] = max(seq, self.acks.get(sender, -1))
+
+    # -- human input --------------------------------------------------------------------------
+    def _feedback(self, payload: bytes) -> None:
+        fb = decode_feedback(payload, self.value_bound)
+        self._ack(fb.sender, fb.seq)
+        index = self.actor_index(fb.actor)
+        if index is None:
+            raise WireError("unknown_actor", f"actor {fb.actor} has sent no transitions")
+        n = self.learner.human.feedback(
+            fb.value,
+            actor=index,
+            w=self.w,
+            window=fb.window,
+            seconds=fb.seconds,
+            decay=fb.decay,
+        )
+        # Apply now: the operator judged the table as it is, and a paused fleet sends no
+        # batches that would otherwise trigger the application.
+        self.learner.apply_human()
+        self.credited += n
+        self.reward_sum += fb.value
+        self.accepted["feedback"] += 1
+        self.last = {
+            "kind": "feedback",
+            "sender": fb.sender,
+            "seq": fb.seq,
+            "actor": fb.actor,
+            "value": fb.value,
+            "w": self.w,
+            "window": fb.window,
+            "credited": n,
+            "t": time.time(),
+        }
+
+    def _pair_feedback(self, payload: bytes) -> None:
+        n_states, n_actions = self.problem.n_states, self.problem.n_actions
+        fb = decode_pair_feedback(payload, n_states, n_actions, self.value_bound)
+        self._ack(fb.sender, fb.seq)
+        self.learner.human.credit(fb.s, fb.a, fb.value, w=self.w)
+        self.learner.apply_human()
+        self.credited += 1
+        self.reward_sum += fb.value
+        self.accepted["pair_feedback"] += 1
+        self.last = {
+            "kind": "pair_feedback",
+            "sender": fb.sender,
+            "seq": fb.seq,
+            "s": fb.s,
+            "a": fb.a,
+            "value": fb.value,
+            "w": self.w,
+            "credited": 1,
+            "t": time.time(),
+        }
+
+    def _advice(self, payload: bytes) -> None:
+        adv = decode_advice(payload, self.problem.n_states, self.potential_bound)
+        self._ack(adv.sender, adv.seq)
+        if adv.clear:
+            phi = None
+        elif adv.feature is not None:
+            phi = self._feature(adv.feature)
+        else:
+            phi = np.zeros(self.problem.n_states)
+            phi[adv.states] = adv.values
+        self.learner.human.advise(phi, w=self.w)
+        self.learner.apply_human()
+        self.accepted["potential"] += 1
+        self.last = {
+            "kind": "potential",
+            "sender": adv.sender,
+            "seq": adv.seq,
+            "clear": adv.clear,
+            "feature": adv.feature,
+            "states": 0 if adv.states is None else len(adv.states),
+            "w": self.w,
+            "t": time.time(),
+        }
+
+    def costs(self) -> np.ndarray:
+        """J(s) of every abstract state (S, n, m), computed once on first use."""
+        if self._costs is None:
+            try:
+                self._costs = state_table(self.problem.decode_costs, self.problem.n_states)
+            except NotImplementedError as exc:
+                raise WireError("unknown_feature", str(exc)) from None
+        return self._costs
+
+    def _feature(self, feature: dict[str, Any]) -> np.ndarray:
+        costs, scale = self.costs(), float(feature["scale"])
+        if feature["name"] == "frobenius":
+            phi = scale * frobenius_potential(costs)
+        else:
+            i, j = feature["agent"], feature["task"]
+            n, m = costs.shape[1:]
+            if i >= n or j >= m:
+                raise WireError(
+                    "unknown_feature", f"agent {i} near task {j}: the problem has {n} x {m}"
+                )
+            phi = -scale * costs[:, i, j]
+        if np.abs(phi).max(initial=0.0) > self.potential_bound:
+            raise WireError(
+                "out_of_bounds", f"expanded potential exceeds ±{self.potential_bound:g}"
+            )
+        return phi
+
+    # -- control ------------------------------------------------------------------------------
+    def _control(self, payload: bytes) -> None:
+        msg = decode_control(payload)
+        self._ack(msg["sender"], msg["seq"])
+        cmd = msg["command"]
+        if cmd == "autonomy":
+            self.w = msg["w"]
+            # One w for every human source (Eq. 5.3): re-weight active advice too.
+            self.learner.shaper.w = self.w
+        elif cmd == "pause":
+            self.paused = True
+        elif cmd == "resume":
+            self.paused = False
+        elif cmd == "explore":
+            for name in ("greedy_prob", "eta"):
+                if msg[name] is not None:
+                    self.explore[name] = msg[name]
+        elif cmd == "policy_test":
+            self.last_test = {**self.run_policy_test(), "sender": msg["sender"], "seq": msg["seq"]}
+        elif cmd == "stop":
+            self.request_stop("control/stop")
+        self.accepted[cmd] += 1
+        self.last = {"kind": cmd, "sender": msg["sender"], "seq": msg["seq"], "t": time.time()}
+
+    # -- stats --------------------------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        return {
+            "w": self.w,
+            "paused": self.paused,
+            "explore": dict(self.explore),
+            "value_bound": self.value_bound,
+            "potential_bound": self.potential_bound,
+            "alpha_h": self.learner.human.alpha_h,
+            "advice_active": self.learner.shaper.advice is not None,
+            "accepted": dict(self.accepted),
+            "rejected": dict(self.rejected),
+            "acks": dict(self.acks),
+            "credited": self.credited,
+            "reward_sum": self.reward_sum,
+            "last": self.last,
+            "policy_test": self.last_test,
+        }

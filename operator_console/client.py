@@ -1,0 +1,293 @@
+"""``ConsoleClient``: the operator's commands over Zenoh, used by the CLI, the TUI and scripts.
+
+Every command is validated first (operator_console/commands.py) and checked against the
+live run: the console must still have its router, the learner must be present, a reward
+must name a live actor. Only then is one message published (reliable, BLOCK). With
+``wait`` the call returns after the learner's stats acknowledge the message (its
+``operator.acks[sender] >= seq``), so a script knows its input was handled.
+
+Stats and fleet membership are pulled from channels, never handled in callbacks.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import uuid
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from fleet_wire.protocol import (
+    Advice,
+    Feedback,
+    Keys,
+    WireError,
+    decode_stats,
+    encode_advice,
+    encode_control,
+    encode_feedback,
+)
+from fleet_wire.zsession import reliable_publisher, undeclare_all
+from operator_console import commands as c
+from operator_console.commands import ConsoleError
+
+
+class ConsoleClient:
+    """One console's connection to run ``run``."""
+
+    def __init__(
+        self,
+        zenoh_config: zenoh.Config,
+        run: str,
+        *,
+        sender: str | None = None,
+        value_bound: float | None = None,
+        ack_timeout: float = 5.0,
+    ):
+        self.keys = Keys(run)
+        self.sender = sender or f"console-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+        self._bound = value_bound
+        self.ack_timeout = ack_timeout
+        self.seq = 0
+        self.sent: dict[str, Any] = {"messages": 0, "rewards": 0, "reward_sum": 0.0}
+        self.history: list[dict[str, Any]] = []  # what this console sent, newest last
+        self.stats: dict[str, dict[str, Any]] = {}  # "role/id" -> newest stats
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        try:
+            self.session = zenoh.open(zenoh_config)
+        except zenoh.ZError as exc:
+            text = str(exc).split(" at /")[0].strip()
+            raise ConsoleError(f"console cannot reach its router: {text}") from None
+        self.stats_sub = self.session.declare_subscriber(
+            self.keys.stats_all, zenoh.handlers.FifoChannel(1024)
+        )
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def close(self) -> None:
+        for pub in self._pubs.values():
+            try:
+                pub.undeclare()
+            except zenoh.ZError:
+                pass
+        undeclare_all(self, ("stats_sub",))
+        self.session.close()
+
+    def __enter__(self) -> ConsoleClient:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- what the console sees ----------------------------------------------------------------
+    def poll(self) -> None:
+        """Take every stats message that arrived since the last call."""
+        while (sample := self.stats_sub.try_recv()) is not None:
+            try:
+                msg = decode_stats(sample.payload.to_bytes())
+            except WireError:
+                continue  # a bad stats message is not the operator's problem
+            self.stats[f"{msg['role']}/{msg.get('id')}"] = msg
+
+    @property
+    def learner(self) -> dict[str, Any]:
+        self.poll()
+        return self.stats.get("learner/0", {})
+
+    def has_router(self) -> bool:
+        try:
+            return bool(list(self.session.info.routers_zid()))
+        except zenoh.ZError:
+            return False
+
+    def fleet(self, timeout: float = 1.0) -> dict[str, list[int]]:
+        """Liveliness: {"learner": [...], "actor": [...]} present now."""
+        out: dict[str, list[int]] = {"learner": [], "actor": []}
+        for reply in self.session.liveliness().get(self.keys.alive_all, timeout=timeout):
+            if reply.ok is None:
+                continue
+            role, ident = str(reply.ok.key_expr).split("/")[-2:]
+            if role in out and ident.isdigit():
+                out[role].append(int(ident))
+        return {k: sorted(v) for k, v in out.items()}
+
+    @property
+    def value_bound(self) -> float:
+        """The learner's configured bound (from its stats), else the console's own."""
+        op = self.learner.get("operator") or {}
+        if self._bound is not None:
+            return min(self._bound, op.get("value_bound", self._bound))
+        return float(op.get("value_bound", c.DEFAULT_VALUE_BOUND))
+
+    def status(self) -> dict[str, Any]:
+        """The operator's dashboard as a dict (see README.md for the fields)."""
+        st = self.learner
+        op = st.get("operator") or {}
+        actors = {k: v for k, v in self.stats.items() if k.startswith("actor/")}
+        return {
+            "fleet": self.fleet(),
+            "router": self.has_router(),
+            "version": st.get("version"),
+            "episodes": st.get("episodes"),
+            "transitions": st.get("transitions"),
+            "transitions_per_s": st.get("transitions_per_s"),
+            "worst_lag": st.get("worst_lag"),
+            "test_gap_to_greedy": st.get("test_gap_to_greedy"),
+            "policy_test": op.get("policy_test"),
+            "w": op.get("w"),
+            "paused": op.get("paused"),
+            "human_accepted": op.get("accepted", {}),
+            "human_rejected": op.get("rejected", {}),
+            "rejected": st.get("rejected", {}),
+            "sent": dict(self.sent),
+            "actors": {
+                k.split("/")[1]: {
+                    "paused": v.get("paused"),
+                    "greedy_prob": v.get("greedy_prob"),
+                    "eta": v.get("eta"),
+                    "lag": v.get("lag"),
+                    "sent_transitions": v.get("sent_transitions"),
+                }
+                for k, v in sorted(actors.items())
+            },
+        }
+
+    # -- sending ------------------------------------------------------------------------------
+    def _ready(self) -> dict[str, list[int]]:
+        """Refuse to send into the void: router connected and a learner present."""
+        if not self.has_router():
+            raise ConsoleError("console has lost its router; nothing sent")
+        fleet = self.fleet()
+        if not fleet["learner"]:
+            raise ConsoleError(f"no learner is running in run '{self.keys.run}'; nothing sent")
+        return fleet
+
+    def _send(self, key: str, payload: bytes, record: dict[str, Any], wait: bool) -> dict:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = reliable_publisher(self.session, key)
+        pub.put(payload)
+        seq, self.seq = self.seq, self.seq + 1
+        self.sent["messages"] += 1
+        record = {**record, "seq": seq, "t": time.time(), "acked": None}
+        self.history.append(record)
+        del self.history[:-200]
+        if wait:
+            record["acked"] = self.wait_ack(seq)
+        return record
+
+    def wait_ack(self, seq: int, timeout: float | None = None) -> bool:
+        """True once the learner's stats show it handled this console's message ``seq``."""
+        deadline = time.monotonic() + (self.ack_timeout if timeout is None else timeout)
+        while time.monotonic() < deadline:
+            acks = (self.learner.get("operator") or {}).get("acks", {})
+            if acks.get(self.sender, -1) >= seq:
+                return True
+            time.sleep(0.02)
+        return False
+
+    def reward(
+        self,
+        actor: int,
+        value: float,
+        window: int = 1,
+        *,
+        seconds: float | None = None,
+        decay: float = 1.0,
+        wait: bool = True,
+    ) -> dict[str, Any]:
+        """Transition feedback for ``actor``'s last ``window`` decisions (NOT safe)."""
+        value = c.check_value(value, self.value_bound)
+        window = c.check_window(window)
+        seconds, decay = c.check_seconds(seconds), c.check_decay(decay)
+        actor = c.check_actor(actor, self._ready()["actor"])
+        fb = Feedback(actor, value, window, seconds, decay, self.seq, self.sender)
+        rec = self._send(
+            self.keys.human("feedback"),
+            encode_feedback(fb),
+            {"kind": "feedback", "actor": actor, "value": value, "window": window},
+            wait,
+        )
+        self.sent["rewards"] += 1
+        self.sent["reward_sum"] += value
+        return rec
+
+    def advise(
+        self,
+        *,
+        states: list[int] | None = None,
+        values: list[float] | None = None,
+        near: tuple[int, int] | None = None,
+        frobenius: bool = False,
+        scale: float = 1.0,
+        clear: bool = False,
+        wait: bool = True,
+    ) -> dict[str, Any]:
+        """Potential advice (safe): sparse Phi, 'agent i near task j', the Frobenius
+        potential of Eq. 5.4, or clear."""
+        bound = float((self.learner.get("operator") or {}).get("potential_bound", 1e6))
+        feature = None
+        if clear:
+            pass
+        elif states is not None:
+            states, values = c.check_states(list(states), list(values or []), None, bound)
+        elif near is not None or frobenius:
+            scale = c.number("scale", scale)
+            if abs(scale) > bound:
+                raise ConsoleError(f"advice scale {scale:g} exceeds ±{bound:g}; nothing sent")
+            feature = {"name": "frobenius", "scale": scale}
+            if near is not None:
+                i, j = near
+                if min(i, j) < 0:
+                    raise ConsoleError(f"agent {i} / task {j} must be >= 0; nothing sent")
+                feature = {"name": "near", "agent": i, "task": j, "scale": scale}
+        else:
+            raise ConsoleError("advice needs states and values, a feature, or clear")
+        self._ready()
+        adv = Advice(
+            states=None if states is None else np.asarray(states, np.int64),
+            values=None if values is None else np.asarray(values, np.float64),
+            feature=feature,
+            clear=clear,
+            seq=self.seq,
+            sender=self.sender,
+        )
+        what = {"kind": "potential", "feature": feature, "clear": clear}
+        return self._send(self.keys.human("potential"), encode_advice(adv), what, wait)
+
+    def _control(self, command: str, wait: bool, **args: Any) -> dict[str, Any]:
+        self._ready()
+        payload = encode_control(command, self.seq, self.sender, **args)
+        return self._send(self.keys.control(command), payload, {"kind": command, **args}, wait)
+
+    def autonomy(self, w: float, wait: bool = True) -> dict[str, Any]:
+        """Set the human weight w of Eq. 5.3 (0 = autonomous, 1 = manual)."""
+        return self._control("autonomy", wait, w=c.check_unit("w", w))
+
+    def pause(self, wait: bool = True) -> dict[str, Any]:
+        return self._control("pause", wait)
+
+    def resume(self, wait: bool = True) -> dict[str, Any]:
+        return self._control("resume", wait)
+
+    def stop(self, wait: bool = True) -> dict[str, Any]:
+        return self._control("stop", wait)
+
+    def explore(
+        self, greedy_prob: float | None = None, eta: float | None = None, wait: bool = True
+    ) -> dict[str, Any]:
+        """Set the actors' greedy probability (the thesis's epsilon) and/or pi_3's eta."""
+        if greedy_prob is None and eta is None:
+            raise ConsoleError("explore needs --greedy-prob and/or --eta")
+        args = {
+            "greedy_prob": None
+            if greedy_prob is None
+            else c.check_unit("greedy_prob", greedy_prob),
+            "eta": None if eta is None else c.check_unit("eta", eta),
+        }
+        return self._control("explore", wait, **args)
+
+    def policy_test(self, wait: bool = True) -> dict[str, Any]:
+        """Ask the learner for a policy test now; the result is in ``status()``."""
+        return self._control("policy_test", wait)

@@ -1,0 +1,603 @@
+"""``gpp run``: execute a learned policy live, blended with operator commands.
+
+The loop is one episode at a time, one decision (an option, run until it terminates) per
+iteration, paced in wall-clock time (``pace`` seconds per primitive step the decision
+took). Between decisions it pulls operator input (scripted commands, then Zenoh commands
+and autonomy changes), applies the blend of ``operator_console.autonomy`` and reports the
+decision: a printed line, a JSON line (``--json-log``) and Rerun entities.
+
+Transport is kept at the edge: the loop sees an ``Inbox`` (where operator input comes
+from) and a ``FeedbackSink`` (where the commands' human reward goes). ``ZenohLink`` is the
+Zenoh implementation of both; ``Offline`` the in-process one for scripted runs.
+
+Rerun entities (timelines ``decision`` and ``step``): ``world/*`` and ``cost/*`` from
+``operator_console.rerun_world``; ``autonomy/w``, ``autonomy/obeyed``, ``autonomy/loss``,
+``autonomy/option/{learned,commanded,chosen}`` (scalars), ``autonomy/score`` (bar chart of
+the blended score over options, invalid ones 0) and ``autonomy/log`` (the printed line).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, Protocol
+
+import msgpack
+import numpy as np
+
+from gpp.params import ParamError
+from operator_console.autonomy import (
+    Blend,
+    Command,
+    CommandBook,
+    Timed,
+    blend,
+    check_command,
+    check_w,
+)
+
+FEEDBACK_KIND = "pair_feedback"
+
+
+@dataclass
+class LiveConfig:
+    """What ``gpp run`` needs besides the problem and the Q table."""
+
+    w: float = 0.5  # autonomy weight (0 autonomous ... 1 manual)
+    episodes: int = 1  # episodes to run, one after the other
+    seed: int = 0  # start states as the policy test's (gpp.evaluation.start_states)
+    pace: float = 0.02  # wall seconds per primitive step (0: as fast as possible)
+    timeout: int | None = None  # primitive steps per episode (None: the problem's t_max)
+    feedback: float = 1.0  # human reward per command (0: send none)
+    script: list[Timed] = field(default_factory=list)
+
+
+# -- the two seams ---------------------------------------------------------------------------
+class Inbox(Protocol):
+    """Operator input, pulled between decisions (never handled in a callback)."""
+
+    def poll(self) -> list[tuple[str, Any]]:
+        """New input as ('command', Command) | ('autonomy', w) | ('stop'|'pause'|'resume',
+        None), oldest first; invalid messages are reported and dropped by the inbox."""
+        ...
+
+
+class FeedbackSink(Protocol):
+    def connected(self) -> bool:
+        """Whether a learner is there to receive feedback."""
+        ...
+
+    def send(self, payload: bytes) -> None: ...
+
+
+class Offline:
+    """No operator link: scripted commands only, feedback kept in memory."""
+
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def poll(self) -> list[tuple[str, Any]]:
+        return []
+
+    def connected(self) -> bool:
+        return False
+
+    def send(self, payload: bytes) -> None:
+        self.sent.append(payload)
+
+
+def encode_pair_feedback(
+    seq: int, sender: str, s: int, a: int, value: float, w: float, cmd: Command
+) -> bytes:
+    """Human reward for one commanded (s, a): Q(s, a) should gain ``value`` weighted by w.
+
+    msgpack map: schema, kind "pair_feedback", seq, sender, sent, s, a, value, w, agent,
+    task (nil = none). Published on ``gpp/<run>/human/pair_feedback``.
+    """
+    from fleet_wire.protocol import SCHEMA_VERSION
+
+    return msgpack.packb(
+        {
+            "schema": SCHEMA_VERSION,
+            "kind": FEEDBACK_KIND,
+            "seq": int(seq),
+            "sender": sender,
+            "sent": time.time(),
+            "s": int(s),
+            "a": int(a),
+            "value": float(value),
+            "w": float(w),
+            "agent": int(cmd.agent),
+            "task": None if cmd.task is None else int(cmd.task),
+        },
+        use_bin_type=True,
+    )
+
+
+# -- reporting -------------------------------------------------------------------------------
+def alloc_text(options, option: int | None) -> str:
+    if option is None:
+        return "-"
+    return "(" + ",".join(str(c - 1) if c else "-" for c in options.decode([option])[0]) + ")"
+
+
+class Reporter:
+    """Prints one line per decision and writes JSON lines and Rerun entities."""
+
+    def __init__(self, problem, out: IO[str], json_log: IO[str] | None, rerun: bool):
+        self.problem, self.out, self.json_log, self.rerun = problem, out, json_log, rerun
+        self.trail = None
+        if rerun:
+            from operator_console import rerun_world
+
+            self.rw = rerun_world
+            self.trail = rerun_world.PathTrail()
+            rerun_world.log_bounds(problem)
+
+    def event(self, text: str, **fields: Any) -> None:
+        print(f"gpp run: {text}", file=self.out, flush=True)
+        if self.json_log is not None:
+            self.json_log.write(json.dumps({"kind": "event", "text": text, **fields}) + "\n")
+            self.json_log.flush()
+        if self.rerun:
+            import rerun as rr
+
+            rr.log("autonomy/log", rr.TextLog(text))
+
+    def world(self, state, k: int, new_episode: bool) -> None:
+        if not self.rerun:
+            return
+        import rerun as rr
+
+        rr.set_time("decision", sequence=k)
+        rr.set_time("step", sequence=int(state["t"][0]))
+        if new_episode and self.trail is not None:
+            self.trail.clear()
+        self.rw.log_world(self.problem, state, trail=self.trail)
+        self.rw.log_cost_matrix(self.problem, state)
+
+    def decision(self, rec: dict[str, Any], b: Blend) -> None:
+        o = self.problem.options
+        cmds = " ".join(c["text"] for c in rec["commands"]) or "none"
+        line = (
+            f"ep {rec['episode']} k {rec['k']} t {rec['t']} s {rec['s']} w {rec['w']:.2f} "
+            f"cmd [{cmds}] learned {alloc_text(o, b.learned)} "
+            f"commanded {alloc_text(o, b.commanded)} chose {alloc_text(o, b.choice)} "
+            f"{'obeyed' if rec['obeyed'] else 'overruled' if rec['commands'] else 'auto'} "
+            f"loss {rec['loss']:.3f} r {rec['reward']:+.2f} k_steps {rec['duration']}"
+        )
+        print(line, file=self.out, flush=True)
+        if self.json_log is not None:
+            self.json_log.write(json.dumps(rec) + "\n")
+            self.json_log.flush()
+        if self.rerun:
+            import rerun as rr
+
+            rr.log("autonomy/w", rr.Scalars(rec["w"]))
+            rr.log("autonomy/obeyed", rr.Scalars(float(rec["obeyed"])))
+            if math.isfinite(rec["loss"]):
+                rr.log("autonomy/loss", rr.Scalars(rec["loss"]))
+            rr.log("autonomy/option/learned", rr.Scalars(b.learned))
+            rr.log("autonomy/option/chosen", rr.Scalars(b.choice))
+            if b.commanded is not None:
+                rr.log("autonomy/option/commanded", rr.Scalars(b.commanded))
+            rr.log("autonomy/score", rr.BarChart(np.where(np.isfinite(b.score), b.score, 0.0)))
+            rr.log("autonomy/log", rr.TextLog(line))
+
+
+# -- the loop --------------------------------------------------------------------------------
+def run_live(
+    problem,
+    q: np.ndarray,
+    cfg: LiveConfig,
+    inbox: Inbox,
+    sink: FeedbackSink,
+    report: Reporter,
+    *,
+    sender: str = "run",
+    should_stop: Callable[[], bool] = lambda: False,
+) -> dict[str, Any]:
+    """Run ``cfg.episodes`` episodes; returns a summary (decisions, obeyed, feedback, ...)."""
+    from gpp import evaluation as ev
+
+    if not getattr(problem, "smdp", False) or not hasattr(problem, "options"):
+        raise ParamError(
+            f"gpp run needs a fleet problem in the smdp view (options are allocations); "
+            f"the checkpoint's problem is {problem.name} ({'smdp' if problem.smdp else 'mdp'})"
+        )
+    n, m = problem.n_agents, problem.n_tasks
+    for t in cfg.script:
+        check_command(t.command, n, m)
+    w = check_w(cfg.w)
+    timeout = problem.t_max if cfg.timeout is None else int(cfg.timeout)
+    start = ev.start_states(problem, cfg.episodes, cfg.seed)
+    pending = list(cfg.script)  # in file order; issued when due
+    k = 0  # global decision index
+    fb_seq = 0
+    summary = {
+        "decisions": 0,
+        "commanded": 0,
+        "obeyed": 0,
+        "feedback_sent": 0,
+        "feedback_unsent": 0,
+        "episodes": 0,
+        "completed": 0,
+        "stopped": "",
+    }
+    paused = False
+
+    def take_input(book: CommandBook) -> None:
+        nonlocal w, paused
+        for t in [t for t in pending if t.due(k, e, step)]:
+            pending.remove(t)
+            _issue(book, t.command, report)
+        for what, value in inbox.poll():
+            if what == "command":
+                try:
+                    check_command(value, n, m)
+                except ParamError as exc:
+                    report.event(f"rejected command: {exc}")
+                    continue
+                _issue(book, value, report)
+            elif what == "autonomy":
+                w = value
+                report.event(f"autonomy w = {w:g}", w=w)
+            elif what == "pause":
+                paused = True
+                report.event("paused")
+            elif what == "resume":
+                paused = False
+                report.event("resumed")
+            elif what == "stop":
+                summary["stopped"] = "operator"
+
+    for e in range(cfg.episodes):
+        state = start.take(np.array([e]))
+        rng = np.random.default_rng([cfg.seed, 1, e])
+        book = CommandBook(n, m)
+        step = 0
+        report.world(state, k, new_episode=True)
+        while True:
+            budget = np.maximum(timeout - state["t"], 0)
+            if problem.done(state)[0] or budget[0] <= 0:
+                break  # before taking input: a command at k belongs to decision k
+            take_input(book)
+            while paused and not summary["stopped"] and not should_stop():
+                time.sleep(0.05)
+                take_input(book)
+            if should_stop() and not summary["stopped"]:
+                summary["stopped"] = "signal"
+            if summary["stopped"]:
+                break
+            for c in book.expire_done(state["done"][0]):
+                report.event(f"command done: {c.describe()}")
+            s = int(problem.observe(state)[0])
+            valid = problem.valid_actions(np.array([s]))[0]
+            heuristic = int(problem.greedy(state)[0])
+            active = book.active()
+            b = blend(q[s], valid, problem.options, active, w, heuristic)
+            for c in book.fresh():
+                # Each command becomes human reward once, for the (s, o) that obeys it.
+                if cfg.feedback == 0 or b.commanded is None:
+                    continue
+                if sink.connected():
+                    sink.send(
+                        encode_pair_feedback(fb_seq, sender, s, b.commanded, cfg.feedback, w, c)
+                    )
+                    fb_seq += 1
+                    summary["feedback_sent"] += 1
+                else:
+                    summary["feedback_unsent"] += 1
+            t_step, t0 = int(state["t"][0]), time.monotonic()
+            d = problem.decide(state, np.array([b.choice]), rng, budget=budget)
+            dur = int(d.duration[0])
+            rec = {
+                "kind": "decision",
+                "episode": e,
+                "k": k,
+                "step": step,
+                "t": t_step,
+                "s": s,
+                "w": w,
+                "valid": [int(x) for x in np.flatnonzero(valid)],
+                "heuristic": heuristic,
+                "commands": [
+                    {
+                        "agent": c.agent,
+                        "task": c.task,
+                        "decisions": c.decisions,
+                        "source": c.source,
+                        "text": _short(c),
+                    }
+                    for c in active
+                ],
+                "learned": b.learned,
+                "commanded": b.commanded,
+                "choice": b.choice,
+                "alloc": [int(x) - 1 for x in problem.options.decode([b.choice])[0]],
+                "obeyed": bool(active) and b.obeyed,
+                "loss": b.loss,
+                "reward": float(d.reward[0]),
+                "duration": dur,
+                "terminated": bool(d.terminated[0]),
+                "truncated": bool(d.truncated[0]),
+            }
+            report.decision(rec, b)
+            summary["decisions"] += 1
+            summary["commanded"] += bool(active)
+            summary["obeyed"] += bool(active) and b.obeyed
+            for c in book.tick():
+                report.event(f"command expired: {c.describe()}")
+            k += 1
+            step += 1
+            report.world(state, k, new_episode=False)
+            _pace(cfg.pace * dur - (time.monotonic() - t0), should_stop)
+        for t in [t for t in pending if t.missed(e + 1)]:
+            pending.remove(t)
+            report.event(f"scripted command not issued (episode {e} ended): {t.command.describe()}")
+        for c in book.clear():
+            report.event(f"command ended with the episode: {c.describe()}")
+        summary["episodes"] += 1
+        summary["completed"] += bool(problem.done(state)[0])
+        report.event(
+            f"episode {e} {'done' if problem.done(state)[0] else 'ended'} after "
+            f"{int(state['t'][0])} steps",
+            episode=e,
+            steps=int(state["t"][0]),
+            completed=bool(problem.done(state)[0]),
+        )
+        if summary["stopped"]:
+            break
+    return summary
+
+
+def _short(c: Command) -> str:
+    return f"a{c.agent}->{'none' if c.task is None else f't{c.task}'}"
+
+
+def _issue(book: CommandBook, cmd: Command, report: Reporter) -> None:
+    old = book.add(cmd)
+    extra = f" (replaces {old.describe()})" if old else ""
+    report.event(
+        f"command {cmd.describe()} from {cmd.source}{extra}",
+        agent=cmd.agent,
+        task=cmd.task,
+        source=cmd.source,
+    )
+
+
+def _pace(seconds: float, should_stop: Callable[[], bool]) -> None:
+    """Sleep ``seconds`` in short slices so a stop request is seen promptly."""
+    end = time.monotonic() + seconds
+    while not should_stop():
+        left = end - time.monotonic()
+        if left <= 0:
+            return
+        time.sleep(min(left, 0.05))
+
+
+# -- checkpoint ------------------------------------------------------------------------------
+def load_policy(path: str | Path):
+    """(problem, Q) from a checkpoint; ``ParamError`` with one line if it cannot be used."""
+    from gpp.train import load_checkpoint, make_problem
+
+    p = Path(path)
+    if not p.is_file():
+        raise ParamError(f"checkpoint '{path}' cannot be read: no such file")
+    try:
+        result = load_checkpoint(p)
+    except ParamError:
+        raise
+    except Exception as exc:  # a truncated or foreign file: zip, json, key errors
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ParamError(f"checkpoint '{path}' cannot be read: {text}") from None
+    problem = make_problem(result.config.problem, result.config.overrides)
+    q = np.asarray(result.snapshot.q)
+    if q.shape != (problem.n_states, problem.n_actions):
+        raise ParamError(
+            f"checkpoint '{path}' has a {q.shape[0]}x{q.shape[1]} table, its problem needs "
+            f"{problem.n_states}x{problem.n_actions}"
+        )
+    return problem, q
+
+
+# -- Zenoh -----------------------------------------------------------------------------------
+class ZenohLink:
+    """Inbox and FeedbackSink over one Zenoh session (FIFO channels, pulled by the loop).
+
+    Subscribes to control/command, control/autonomy, control/stop|pause|resume and to the
+    learner's liveliness token; publishes feedback on human/pair_feedback (reliable).
+    """
+
+    def __init__(self, session, run: str, report: Reporter):
+        import zenoh
+
+        from fleet_wire.protocol import Keys
+        from fleet_wire.zsession import reliable_publisher
+
+        self.session, self.report = session, report
+        k = Keys(run)
+        fifo = zenoh.handlers.FifoChannel
+        self.cmd_sub = session.declare_subscriber(k.control("command"), fifo(256))
+        self.ctl_subs = [
+            session.declare_subscriber(k.control(c), fifo(64))
+            for c in ("autonomy", "stop", "pause", "resume")
+        ]
+        self.alive_sub = session.liveliness().declare_subscriber(
+            k.alive("learner", "*"), fifo(64), history=True
+        )
+        self.pub = reliable_publisher(session, f"{k.prefix}/human/{FEEDBACK_KIND}")
+        self.learners: set[str] = set()
+        self.keys = k
+
+    def poll(self) -> list[tuple[str, Any]]:
+        from fleet_wire.protocol import WireError, decode_control
+        from operator_console.autonomy import decode_command
+
+        out: list[tuple[str, Any]] = []
+        while (sample := self.cmd_sub.try_recv()) is not None:
+            try:
+                out.append(("command", decode_command(sample.payload.to_bytes())))
+            except WireError as exc:
+                self.report.event(f"rejected message on {sample.key_expr}: {exc}")
+        for sub in self.ctl_subs:
+            while (sample := sub.try_recv()) is not None:
+                try:
+                    msg = decode_control(sample.payload.to_bytes())
+                except WireError as exc:
+                    self.report.event(f"rejected message on {sample.key_expr}: {exc}")
+                    continue
+                cmd = msg["command"]
+                out.append((cmd, msg.get("w") if cmd == "autonomy" else None))
+        return out
+
+    def connected(self) -> bool:
+        import zenoh
+
+        while (sample := self.alive_sub.try_recv()) is not None:
+            key = str(sample.key_expr)
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.learners.discard(key)
+            else:
+                self.learners.add(key)
+        return bool(self.learners)
+
+    def send(self, payload: bytes) -> None:
+        self.pub.put(payload)
+
+    def close(self) -> None:
+        from fleet_wire.zsession import undeclare_all
+
+        for sub in self.ctl_subs:
+            try:
+                sub.undeclare()
+            except Exception:  # the session may already have dropped it
+                pass
+        undeclare_all(self, ("cmd_sub", "alive_sub", "pub"))
+
+
+def main(args) -> int:
+    """``gpp run`` (argparse namespace from ``operator_console.cli_run``)."""
+    from fleet_wire.protocol import check_run
+    from fleet_wire.signals import StopFlag
+    from operator_console.autonomy import parse_script
+
+    check_run(args.run)
+    w = check_w(args.w)
+    if args.episodes < 1:
+        raise ParamError(f"parameter 'episodes' = {args.episodes} is out of range: must be >= 1")
+    if not (math.isfinite(args.pace) and args.pace >= 0):
+        raise ParamError(f"parameter 'pace' = {args.pace} is out of range: must be >= 0")
+    if not math.isfinite(args.feedback) or abs(args.feedback) > 1e6:
+        raise ParamError(f"parameter 'feedback' = {args.feedback} must be a finite number")
+    script: list[Timed] = []
+    if args.commands:
+        try:
+            text = Path(args.commands).read_text()
+        except OSError as exc:
+            raise ParamError(
+                f"commands file '{args.commands}' cannot be read: {exc.strerror}"
+            ) from None
+        script = parse_script(text, where=args.commands)
+    problem, q = load_policy(args.checkpoint)
+    if not getattr(problem, "smdp", False) or not hasattr(problem, "options"):
+        raise ParamError(
+            f"gpp run needs a fleet problem in the smdp view; the checkpoint's is {problem.name}"
+        )
+    for t in script:
+        try:
+            check_command(t.command, problem.n_agents, problem.n_tasks)
+        except ParamError as exc:
+            raise ParamError(f"{args.commands}:{t.command.seq}: {exc}") from None
+        if t.episode is not None and t.episode >= args.episodes:
+            raise ParamError(
+                f"{args.commands}:{t.command.seq}: episode {t.episode} is not run "
+                f"(--episodes {args.episodes})"
+            )
+    cfg = LiveConfig(
+        w=w,
+        episodes=args.episodes,
+        seed=args.seed,
+        pace=args.pace,
+        timeout=args.timeout,
+        feedback=args.feedback,
+        script=script,
+    )
+
+    rerun = _start_rerun(args)
+    json_log = open(args.json_log, "w") if args.json_log else None  # noqa: SIM115
+    report = Reporter(problem, sys.stdout, json_log, rerun)
+    stop = StopFlag()
+    link: Any = Offline()
+    session = None
+    try:
+        if not args.offline:
+            from fleet_wire.zsession import open_session, zenoh_config
+
+            session = open_session(zenoh_config(args, role="run"), "gpp run")
+            link = ZenohLink(session, args.run, report)
+        d = problem.describe()
+        where = (
+            "offline"
+            if args.offline
+            else f"listening on {link.keys.control('command')} and control/autonomy"
+        )
+        report.event(
+            f"{d['problem']} n={problem.n_agents} m={problem.n_tasks}, w = {w:g}, "
+            f"{args.episodes} episode(s), pace {args.pace:g} s/step, "
+            f"{len(script)} scripted command(s); {where}"
+        )
+        summary = run_live(
+            problem,
+            q,
+            cfg,
+            link,
+            link,
+            report,
+            sender=f"run-{args.run}",
+            should_stop=lambda: bool(stop),
+        )
+        report.event(
+            "summary: " + ", ".join(f"{k} {v}" for k, v in summary.items() if v != ""),
+            **{"summary": summary},
+        )
+    finally:
+        if isinstance(link, ZenohLink):
+            link.close()
+        if session is not None:
+            session.close()
+        if json_log is not None:
+            json_log.close()
+        if rerun:
+            import rerun as rr
+
+            rr.disconnect()
+    return 0
+
+
+def _start_rerun(args) -> bool:
+    """Initialise the Rerun sink the flags ask for; False when none was asked for."""
+    if not (args.rrd or args.spawn or args.serve_web):
+        return False
+    try:
+        from operator_console import rerun_world  # noqa: F401 - checked before any logging
+    except ImportError as exc:
+        raise ParamError(f"Rerun logging is not available: {exc}") from None
+    import rerun as rr
+
+    rr.init("gpp_run", recording_id=f"gpp-run-{args.run}", spawn=False)
+    if args.rrd:
+        Path(args.rrd).parent.mkdir(parents=True, exist_ok=True)
+        rr.save(args.rrd)
+    elif args.spawn:
+        rr.spawn()
+    else:
+        url = rr.serve_grpc()
+        rr.serve_web_viewer(connect_to=url, open_browser=False)
+        print(f"gpp run: Rerun web viewer serving {url}", flush=True)
+    return True
