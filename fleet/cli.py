@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from gpp.params import ParamError
 
@@ -21,6 +22,16 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--summary", default=None, help="learner writes a JSON summary here")
     p.add_argument("--no-progress", action="store_true", help="no progress lines")
     p.add_argument("--stop-timeout", type=float, default=10.0, help="s before SIGKILL on stop")
+    p.add_argument(
+        "--viewer",
+        choices=("none", "spawn", "web"),
+        default="none",
+        help="Rerun viewer besides the .rrd file: spawn a local one or serve the web viewer",
+    )
+    p.add_argument("--rrd", default=None, help="Rerun recording (default <checkpoint-dir>/run.rrd)")
+    p.add_argument("--no-record", action="store_true", help="do not record to Rerun")
+    p.add_argument("--web-port", type=int, default=9090, help="web viewer port (--viewer web)")
+    p.add_argument("--grpc-port", type=int, default=9876, help="viewer gRPC port on 127.0.0.1")
     _add_train_args(p)
 
 
@@ -77,9 +88,26 @@ def cmd_up(args: argparse.Namespace) -> int:
         )
         for i in range(args.actors)
     ]
+    recorder, rrd = None, None
+    if not args.no_record:
+        rrd = args.rrd or str(Path(args.checkpoint_dir or f"runs/{args.run}") / "run.rrd")
+        rargv = [*base, "record", "--run", args.run, "--connect", endpoint, "--rrd", rrd]
+        rargv += ["--quiet", "--web-port", str(args.web_port), "--grpc-port", str(args.grpc_port)]
+        rargv += {"spawn": ["--spawn"], "web": ["--serve-web"]}.get(args.viewer, [])
+        recorder = Child("recorder", rargv)
     print(f"gpp up: run '{args.run}' with {args.actors} actors on {endpoint}", flush=True)
     progress = None if args.no_progress else Progress(args.run, endpoint)
-    return supervise(learner, actors, progress, stop=stop, stop_timeout_s=args.stop_timeout)
+    code = supervise(
+        learner, actors, progress, stop=stop, stop_timeout_s=args.stop_timeout, recorder=recorder
+    )
+    if rrd is not None:
+        how = f"rerun {rrd}"
+        if args.viewer == "web":
+            from operator_console.recorder import web_url
+
+            how += f"  (live: {web_url(args.web_port, args.grpc_port)})"
+        print(f"gpp up: Rerun recording saved; open it with: {how}", flush=True)
+    return code
 
 
 def register(sub) -> None:

@@ -145,10 +145,20 @@ def supervise(
     stop: StopFlag,
     actor_delay_s: float = 0.0,
     stop_timeout_s: float = 10.0,
+    recorder: Child | None = None,
+    recorder_grace_s: float = 5.0,
 ) -> int:
-    """Run until the learner exits (its code decides) or ``stop`` is set (130)."""
+    """Run until the learner exits (its code decides) or ``stop`` is set (130).
+
+    ``recorder`` (``gpp record``) is an observer: it is started after the learner, never
+    restarted, its failure does not fail the run, and it is stopped last so that it sees
+    the learner's final stats (it exits by itself soon after them, within
+    ``recorder_grace_s``; then it is sent SIGTERM, on which it flushes its .rrd file).
+    """
     env = {**os.environ, PARENT_ENV: str(os.getpid())}
     learner.start(env)
+    if recorder is not None:
+        recorder.start(env)
     if actor_delay_s:
         time.sleep(actor_delay_s)
     for a in actors:
@@ -197,6 +207,16 @@ def supervise(
     finally:
         stop_children(actors, stop_timeout_s)
         stop_children([learner], stop_timeout_s)
+        if recorder is not None and recorder.proc is not None:
+            if code == 0:  # a finished run: let the recorder log the final policy
+                try:
+                    recorder.proc.wait(timeout=recorder_grace_s)
+                except subprocess.TimeoutExpired:
+                    pass
+            stop_children([recorder], stop_timeout_s)
+            rc = recorder.proc.returncode
+            if rc not in (0, None):
+                print(f"gpp up: recorder {describe_exit(rc)}", flush=True)
         if progress is not None:
             progress.close()
     return code
