@@ -1,0 +1,99 @@
+"""``gpp record``: log a live run to Rerun (an .rrd file and/or a viewer)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from gpp.params import ParamError
+
+
+def _add_args(p: argparse.ArgumentParser) -> None:
+    from fleet_wire.zsession import add_zenoh_args
+
+    p.add_argument("--run", default="fleet", help="run name (default fleet)")
+    p.add_argument(
+        "--rrd", default=None, help="save the recording here (default runs/<run>/run.rrd)"
+    )
+    p.add_argument("--no-rrd", action="store_true", help="do not save a file (viewer only)")
+    v = p.add_mutually_exclusive_group()
+    v.add_argument("--spawn", action="store_true", help="also spawn a local Rerun viewer")
+    v.add_argument("--serve-web", action="store_true", help="also serve the web viewer")
+    v.add_argument(
+        "--connect-viewer",
+        default=None,
+        metavar="URL",
+        help="also stream to a running viewer, e.g. rerun+http://HOST:9876/proxy",
+    )
+    p.add_argument("--web-port", type=int, default=9090, help="web viewer port on 127.0.0.1")
+    p.add_argument("--grpc-port", type=int, default=9876, help="viewer gRPC port on 127.0.0.1")
+    p.add_argument(
+        "--keep-going",
+        action="store_true",
+        help="keep recording after the learner has finished (until SIGTERM)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no start/stop lines")
+    add_zenoh_args(p, role="recorder")
+
+
+def _port(name: str, value: int) -> None:
+    if not 1 <= value <= 65535:
+        raise ParamError(f"parameter '{name}' = {value} is out of range: must be in [1, 65535]")
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from fleet_wire.protocol import check_run
+    from fleet_wire.signals import StopFlag
+    from fleet_wire.zsession import SessionError, zenoh_config
+    from operator_console.recorder import Recorder, Sink, web_url
+
+    stop = StopFlag()
+    check_run(args.run)
+    _port("web-port", args.web_port)
+    _port("grpc-port", args.grpc_port)
+    viewer = (
+        "spawn"
+        if args.spawn
+        else "web"
+        if args.serve_web
+        else "connect"
+        if args.connect_viewer
+        else "none"
+    )
+    if viewer == "none" and args.no_rrd:
+        raise ParamError("--no-rrd needs a viewer (--spawn, --serve-web or --connect-viewer)")
+    # With no display a spawned viewer cannot show anything: the file is the default sink.
+    if viewer == "spawn" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        print("gpp record: no display; saving the .rrd file only", flush=True)
+        viewer = "none"
+    rrd = None if args.no_rrd else Path(args.rrd or f"runs/{args.run}/run.rrd")
+    sink = Sink(
+        rrd=rrd,
+        viewer=viewer,
+        url=args.connect_viewer,
+        web_port=args.web_port,
+        grpc_port=args.grpc_port,
+    )
+    rec = Recorder(args.run, zenoh_config(args, role="recorder"), sink, quiet=args.quiet)
+    try:
+        summary = rec.run(stop, exit_when_done=not args.keep_going)
+    except SessionError as exc:
+        raise ParamError(str(exc)) from None
+    if not args.quiet:
+        where = [f"rerun {rrd}"] if rrd else []
+        if viewer == "web":
+            where.append(web_url(args.web_port, args.grpc_port))
+        print(
+            f"gpp record: {summary['episodes']:,} episodes, {summary['stats']:,} stats, "
+            f"{summary['snapshots']:,} snapshots, {summary['dropped_batches']} batches dropped; "
+            f"open with: {' or '.join(where)}",
+            flush=True,
+        )
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("record", help="record a live run to Rerun (.rrd file or viewer)")
+    _add_args(p)
+    p.set_defaults(func=cmd_record)
