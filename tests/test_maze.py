@@ -290,3 +290,13 @@ def test_greedy_avoids_walls_but_is_not_optimal_in_rooms():
     for _ in range(200):
         maze.decide(state, maze.greedy(state), rng)
     assert not state["done"].any() and state["pos"][0].tolist() == [5, 5]
+
+
+def test_maze_exposes_its_timeout_like_every_problem():
+    from gpp import evaluation as ev
+    from gpp.problems import make
+
+    maze = make("maze", t_max=7)
+    assert maze.t_max == 7
+    test = ev.run_policy(maze, ev.greedy_policy, ev.start_states(maze, 5, 0), name="greedy")
+    assert test.timeout == 7 and (test.steps <= 7).all()

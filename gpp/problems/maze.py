@@ -130,6 +130,7 @@ class Maze(Problem):
         w = params.w
         self.w = w
         self.n_states = w * w
+        self.t_max = params.t_max  # the episode timeout policy tests use by default
         self.n_actions = 5 if params.loiter else 4
         self.goal = GOAL[0] * w + GOAL[1]
         if params.layout == "rooms":
