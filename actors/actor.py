@@ -7,7 +7,10 @@ numbers and episode ids cannot collide with its previous life).
 
 Loop: adopt the newest snapshot from a latest-wins channel (RingChannel), make one
 vectorised decision in B episodes, and every ``update_every`` steps publish the batch,
-tagged (actor, epoch, seq), reliably with BLOCK congestion control. In ``sync`` mode the
+tagged (actor, epoch, seq), reliably with BLOCK congestion control, through Zenoh's
+advanced publisher: it keeps the last ``cache`` batches, so a learner that (re)joins
+while this actor runs receives them as history and one that missed some (router restart)
+recovers them; the learner de-duplicates by the tag. In ``sync`` mode the
 actor then waits until a snapshot acknowledges that batch, so it acts exactly as the
 single-process trainer's rollout does (see docs/protocol.md, "Synchronous mode").
 
@@ -48,7 +51,13 @@ from fleet_wire.protocol import (
 )
 from fleet_wire.signals import StopFlag
 from fleet_wire.snapshots import SnapshotAssembler
-from fleet_wire.zsession import reliable_publisher, undeclare_all
+from fleet_wire.zsession import (
+    DEFAULT_CACHE,
+    DEFAULT_HEARTBEAT_S,
+    advanced_publisher,
+    reliable_publisher,
+    undeclare_all,
+)
 from gpp.learning.learners import PolicySnapshot
 from gpp.rollout import Rollout
 from gpp.train import TrainConfig, build_policy, make_config, make_problem
@@ -73,6 +82,8 @@ class ActorSettings:
     stats_ms: float = 500.0
     flush_s: float = 2.0  # on exit, wait this long for the learner's acknowledgement
     sync_timeout_s: float = 2.0  # in sync mode, re-query the learner after this long
+    cache: int = DEFAULT_CACHE  # batches the advanced publisher keeps for the learner
+    heartbeat_s: float = DEFAULT_HEARTBEAT_S  # its miss-detection heartbeat period
 
 
 class ScheduleShift:
@@ -374,7 +385,12 @@ class Actor:
             )
             self.control_sub = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(64))
             self._setup(reply)
-            self.pub = reliable_publisher(s, k.transitions(self.id))
+            self.pub = advanced_publisher(
+                s,
+                k.transitions(self.id),
+                cache=self.settings.cache,
+                heartbeat_s=self.settings.heartbeat_s,
+            )
             self.stats_pub = reliable_publisher(s, k.stats("actor", self.id))
             self._loop()
         finally:

@@ -14,7 +14,7 @@ ACTOR_LOCAL = ("batch", "seed")
 
 
 def _add_args(p: argparse.ArgumentParser) -> None:
-    from fleet_wire.zsession import add_zenoh_args
+    from fleet_wire.zsession import DEFAULT_CACHE, DEFAULT_HEARTBEAT_S, add_zenoh_args
     from gpp.cli_train import _add_train_args
 
     p.add_argument("--run", default="fleet", help="run name (default fleet)")
@@ -24,6 +24,19 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wait-s", type=float, default=30.0, help="how long to wait for a learner")
     p.add_argument("--stats-ms", type=float, default=500.0, help="ms between stats messages")
     p.add_argument("--summary", default=None, help="write a JSON summary here at the end")
+    p.add_argument(
+        "--cache",
+        type=int,
+        default=DEFAULT_CACHE,
+        metavar="N",
+        help=f"batches kept for a learner that joins late or misses some (default {DEFAULT_CACHE})",
+    )
+    p.add_argument(
+        "--heartbeat-s",
+        type=float,
+        default=DEFAULT_HEARTBEAT_S,
+        help=f"miss-detection heartbeat period (default {DEFAULT_HEARTBEAT_S:g} s)",
+    )
     add_zenoh_args(p, role="actor")
     _add_train_args(p)
 
@@ -79,6 +92,12 @@ def cmd_actor(args: argparse.Namespace) -> int:
         raise ParamError(f"parameter 'batch' = {batch} is out of range: must be >= 1")
     if args.max_batches is not None and args.max_batches < 0:
         raise ParamError("parameter 'max_batches' must be >= 0")
+    if args.cache < 1:
+        raise ParamError(f"parameter 'cache' = {args.cache} is out of range: must be >= 1")
+    if not args.heartbeat_s > 0:
+        raise ParamError(
+            f"parameter 'heartbeat_s' = {args.heartbeat_s} is out of range: must be > 0"
+        )
     settings = ActorSettings(
         run=args.run,
         actor_id=args.id,
@@ -88,6 +107,8 @@ def cmd_actor(args: argparse.Namespace) -> int:
         max_batches=args.max_batches,
         wait_s=args.wait_s,
         stats_ms=args.stats_ms,
+        cache=args.cache,
+        heartbeat_s=args.heartbeat_s,
     )
     check = config_checker(args)
     try:

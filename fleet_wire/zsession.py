@@ -15,6 +15,7 @@ import sys
 import time
 
 import zenoh
+import zenoh.ext
 
 from gpp.params import ParamError
 
@@ -123,9 +124,59 @@ def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     )
 
 
+DEFAULT_CACHE = 1024  # batches an actor's advanced publisher keeps for recovery and history
+DEFAULT_HEARTBEAT_S = 0.5  # period of its miss-detection heartbeat
+
+
+def advanced_publisher(
+    session: zenoh.Session,
+    key: str,
+    *,
+    cache: int = DEFAULT_CACHE,
+    heartbeat_s: float = DEFAULT_HEARTBEAT_S,
+) -> zenoh.ext.AdvancedPublisher:
+    """``reliable_publisher`` plus Zenoh's advanced features: the last ``cache`` samples
+    are kept for subscribers that join late or miss some (router restart, congestion),
+    a heartbeat every ``heartbeat_s`` seconds lets them detect a lost last sample, and a
+    liveliness token lets late subscribers find this publisher."""
+    return zenoh.ext.declare_advanced_publisher(
+        session,
+        key,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+        cache=zenoh.ext.CacheConfig(max_samples=int(cache)),
+        sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=float(heartbeat_s)),
+        publisher_detection=True,
+    )
+
+
+def advanced_subscriber(session: zenoh.Session, key: str, handler) -> zenoh.ext.AdvancedSubscriber:
+    """The subscriber side of ``advanced_publisher``: on declaration (and for every
+    publisher that appears later) it fetches the publishers' cached history, it recovers
+    samples it missed from their caches (gaps seen in sequence numbers or heartbeats), and
+    it announces itself to publishers. The receiver still de-duplicates: history and
+    recovery can deliver a sample it already has (for example one applied before a
+    checkpoint it resumed from)."""
+    return zenoh.ext.declare_advanced_subscriber(
+        session,
+        key,
+        handler,
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+        recovery=zenoh.ext.RecoveryConfig(heartbeat=True),
+        subscriber_detection=True,
+    )
+
+
+def source_label(source) -> str:
+    """A short, stable name for a Zenoh entity (``EntityGlobalId``): 'zid/eid'."""
+    return f"{source.zid}/{source.eid}"
+
+
 def undeclare_all(owner: object, names: tuple[str, ...]) -> None:
-    """Undeclare the Zenoh entities stored on ``owner`` under ``names`` (missing ones and
-    entities the closing session already dropped are skipped)."""
+    """Undeclare the Zenoh entities stored on ``owner`` under ``names`` in that order
+    (missing ones and entities the closing session already dropped are skipped). Advanced
+    entities and their miss listeners must be undeclared before the session closes, or the
+    interpreter can hang at exit; list a miss listener before its subscriber."""
     for name in names:
         obj = getattr(owner, name, None)
         if obj is not None:

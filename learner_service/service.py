@@ -4,14 +4,18 @@ All work happens in ``LearnerService.run``'s loop, never in a Zenoh callback: tr
 samples, queries, control messages and liveliness changes all arrive through pull
 channels and are handled between batches. FIFO for transitions matters: when the learner
 falls behind, the full channel blocks Zenoh's delivery, which (with the actors' BLOCK
-congestion control) slows the actors down instead of dropping data.
+congestion control) slows the actors down instead of dropping data. The subscriber is
+Zenoh's advanced subscriber: it receives the actors' cached batches as history when it
+(re)joins, recovers batches it missed from their caches, and reports what it could not
+recover to a miss listener that the loop polls (``zenoh_missed`` in the stats, per actor).
 
 Per batch: decode and validate (rejections are counted by reason, the table is untouched),
-de-duplicate by (actor, epoch, seq), apply ``Learner.update``, count episodes. Snapshots
-are broadcast every ``snapshot_every`` updates or ``snapshot_ms`` milliseconds (at once
-after a synchronous actor's batch), stats every ``stats_ms``, checkpoints every
-``checkpoint_s``; the run ends after ``config.episodes`` episodes, on control/stop, or on
-SIGTERM, with a final snapshot (``final``: actors stop) and a final checkpoint.
+de-duplicate by (actor, epoch, seq) (history and recovery can repeat a batch), apply
+``Learner.update``, count episodes. Snapshots are broadcast every ``snapshot_every``
+updates or ``snapshot_ms`` milliseconds (at once after a synchronous actor's batch), stats
+every ``stats_ms``, checkpoints every ``checkpoint_s``; the run ends after
+``config.episodes`` episodes, on control/stop, or on SIGTERM, with a final snapshot
+(``final``: actors stop) and a final checkpoint.
 """
 
 from __future__ import annotations
@@ -37,7 +41,12 @@ from fleet_wire.protocol import (
 )
 from fleet_wire.signals import StopFlag
 from fleet_wire.snapshots import SnapshotDiffer
-from fleet_wire.zsession import reliable_publisher, undeclare_all
+from fleet_wire.zsession import (
+    advanced_subscriber,
+    reliable_publisher,
+    source_label,
+    undeclare_all,
+)
 from gpp import evaluation as ev
 from gpp.learning.learners import Learner
 from gpp.problems.base import Problem
@@ -47,6 +56,7 @@ from learner_service.dedup import SequenceTracker
 from learner_service.human import OperatorInput
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
+MISS_DEPTH = 1024  # miss notifications buffered (dropped beyond: they are only counted)
 
 
 @dataclass
@@ -101,6 +111,10 @@ class LearnerService:
         self.differ = SnapshotDiffer((self.S, self.A))
         self.tracker = SequenceTracker()
         self.rejected: Counter[str] = Counter()
+        # Samples Zenoh reported missing and could not recover, per source (the actor id
+        # once a sample from that publisher has been seen, else its 'zid/eid').
+        self.zenoh_missed: Counter[str] = Counter()
+        self._sources: dict[str, str] = {}  # publisher 'zid/eid' -> actor id
         self.actors: dict[str, dict[str, Any]] = {}  # str(actor id) -> counters
         self.live: set[str] = set()
         self.episodes = 0
@@ -166,7 +180,10 @@ class LearnerService:
     # -- declarations -------------------------------------------------------------------------
     def _declare(self) -> None:
         s, k = self.session, self.keys
-        self.sub = s.declare_subscriber(k.transitions_all, zenoh.handlers.FifoChannel(FIFO_DEPTH))
+        # Advanced subscriber: history from actors already publishing (or that appear
+        # later), recovery of missed batches from their caches; the tracker de-duplicates.
+        self.sub = advanced_subscriber(s, k.transitions_all, zenoh.handlers.FifoChannel(FIFO_DEPTH))
+        self.miss = self.sub.sample_miss_listener(zenoh.handlers.FifoChannel(MISS_DEPTH))
         self.queryable = s.declare_queryable(k.policy_latest, zenoh.handlers.FifoChannel(64))
         self.control = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(256))
         self.human_sub = s.declare_subscriber(k.human_all, zenoh.handlers.FifoChannel(256))
@@ -185,7 +202,17 @@ class LearnerService:
     def _undeclare(self) -> None:
         undeclare_all(
             self,
-            ("token", "alive_sub", "control", "human_sub", "queryable", "sub", "pub", "stats_pub"),
+            (
+                "token",
+                "alive_sub",
+                "control",
+                "human_sub",
+                "queryable",
+                "miss",  # before its advanced subscriber, both before the session closes
+                "sub",
+                "pub",
+                "stats_pub",
+            ),
         )
 
     # -- the loop -----------------------------------------------------------------------------
@@ -216,6 +243,7 @@ class LearnerService:
                 self._serve_queries()
                 self._poll_control()
                 self._poll_liveliness()
+                self._poll_misses()
                 now = time.monotonic()
                 if changed_at is not None and (
                     sync
@@ -240,6 +268,7 @@ class LearnerService:
                     time.sleep(0.0005)
             self._broadcast(final=True)
             self._policy_test()
+            self._poll_misses()
             self._publish_stats(done=True)
             if st.checkpoint_dir is not None:
                 self.save_checkpoint()
@@ -255,12 +284,36 @@ class LearnerService:
             sample = self.sub.try_recv()
             if sample is None:
                 break
+            self._note_source(sample)
             ok, is_sync = self._apply(str(sample.key_expr), sample.payload.to_bytes())
             applied += ok
             sync |= is_sync and ok
             if self.episodes >= self.config.episodes:
                 break
         return applied, sync
+
+    def _note_source(self, sample: zenoh.Sample) -> None:
+        """Remember which actor a publisher belongs to (miss reports name publishers)."""
+        info = sample.source_info
+        if info is None:
+            return
+        label = source_label(info.source_id)
+        if label not in self._sources:
+            actor = self.keys.actor_of(str(sample.key_expr))
+            if actor is not None:
+                self._sources[label] = str(actor)
+
+    def _poll_misses(self) -> None:
+        """Count Zenoh's miss reports (samples its recovery could not get back)."""
+        while (miss := self.miss.try_recv()) is not None:
+            label = source_label(miss.source)
+            who = self._sources.get(label, label)
+            self.zenoh_missed[who] += int(miss.nb)
+            if sum(self.zenoh_missed.values()) <= 10 * int(miss.nb):  # do not flood the log
+                print(
+                    f"learner: zenoh reports {miss.nb} batches from {who} missed for good",
+                    file=sys.stderr,
+                )
 
     def _drain_after_stop(self) -> None:
         """Actors flushing on the same stop request still get their batches applied."""
@@ -464,6 +517,7 @@ class LearnerService:
             "rejected": dict(self.rejected),
             "duplicates": self.tracker.duplicates,
             "gaps": self.tracker.gaps,
+            "zenoh_missed": dict(self.zenoh_missed),
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
             "test_gap_to_greedy": finite_or_none(self.test_gap) if self.test_gap else None,
@@ -521,6 +575,7 @@ class LearnerService:
             "rejected": dict(self.rejected),
             "duplicates": self.tracker.duplicates,
             "gaps": self.tracker.gaps,
+            "zenoh_missed": dict(self.zenoh_missed),
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
             "test_gap_to_greedy": self.test_gap,

@@ -151,7 +151,8 @@ def client(fleet):
     deadline = time.monotonic() + 20
     while True:
         try:
-            c = ConsoleClient(zconf(fleet.port), RUN, sender="test-console")
+            # A generous ack timeout: a loaded CI machine can take seconds per round trip.
+            c = ConsoleClient(zconf(fleet.port), RUN, sender="test-console", ack_timeout=20.0)
             break
         except Exception:
             if time.monotonic() > deadline:
