@@ -168,7 +168,9 @@ class Browser:
 
     def _start(self, name: str, argv: list[str]) -> subprocess.Popen:
         out = open(self.tmp / f"{name}.log", "w")
-        p = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)
+        # Own session: `python -m rerun` runs the native viewer as a child, and chromium
+        # forks helpers; both must go when the test ends, so close() signals the group.
+        p = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
         self.procs.append(p)
         return p
 
@@ -195,16 +197,25 @@ class Browser:
                 time.sleep(0.2)
 
     def close(self) -> None:
+        # Each process leads the group it was started in (start_new_session), so the
+        # group id is its pid: this ends exactly what the test started, children included.
         for p in self.procs:
-            if p.poll() is None:
-                os.kill(p.pid, signal.SIGTERM)
+            _signal_group(p, signal.SIGTERM)
         for p in self.procs:
             try:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
-                os.kill(p.pid, signal.SIGKILL)
+                _signal_group(p, signal.SIGKILL)
                 p.wait()
+            _signal_group(p, signal.SIGKILL)  # children that outlived their parent
         shutil.rmtree(self.profile, ignore_errors=True)
+
+
+def _signal_group(p: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(p.pid, sig)
+    except ProcessLookupError:
+        pass
 
 
 def capture(rrd: Path, tmp: Path, settle_s: float = SETTLE_S) -> tuple[dict, list[bytes]]:
