@@ -7,15 +7,13 @@ pid in a finally block.
 import json
 import os
 import signal
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import zenoh
+from procs import Procs, free_port
 
 from actors.actor import fetch_latest
 from fleet_wire.protocol import (
@@ -28,51 +26,7 @@ from gpp.cli_train import DEFAULT_RUN, DEFAULT_VRP
 from gpp.train import load_checkpoint, make_config, train
 from gpp.transitions import Transitions
 
-ROOT = Path(__file__).resolve().parents[1]
-GPP = [sys.executable, "-m", "gpp.cli"]
 VRP22 = ["vrp", "m=2"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Procs:
-    """Processes started by one test; output captured to files; all stopped by pid."""
-
-    def __init__(self, tmp: Path):
-        self.tmp, self.procs = tmp, []
-
-    def start(self, name: str, *args: str) -> subprocess.Popen:
-        env = {**os.environ, "PYTHONPATH": str(ROOT)}
-        out = open(self.tmp / f"{name}.log", "w")
-        p = subprocess.Popen([*GPP, *args], stdout=out, stderr=subprocess.STDOUT, env=env)
-        p.name, p.logfile = name, out
-        self.procs.append(p)
-        return p
-
-    def log(self, name: str) -> str:
-        return (self.tmp / f"{name}.log").read_text()
-
-    def wait(self, p: subprocess.Popen, timeout: float) -> int:
-        try:
-            return p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"{p.name} did not finish in {timeout} s:\n{self.log(p.name)[-3000:]}")
-
-    def stop_all(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                os.kill(p.pid, signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.kill(p.pid, signal.SIGKILL)
-                p.wait()
-            p.logfile.close()
 
 
 @pytest.fixture

@@ -4,64 +4,16 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from procs import Procs, free_port
 from rerun.chunk import RrdReader
 
-ROOT = Path(__file__).resolve().parents[1]
-GPP = [sys.executable, "-m", "gpp.cli"]
 PROBLEM = ["vrp", "n=2", "m=2"]
 EPISODES = 3000
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Procs:
-    """Processes of one test, output to files, all stopped by pid at the end."""
-
-    def __init__(self, tmp: Path):
-        self.tmp, self.procs = tmp, []
-
-    def start(self, name: str, *args: str) -> subprocess.Popen:
-        env = {**os.environ, "PYTHONPATH": str(ROOT)}
-        out = open(self.tmp / f"{name}.log", "w")
-        p = subprocess.Popen([*GPP, *args], stdout=out, stderr=subprocess.STDOUT, env=env)
-        p.name, p.logfile = name, out
-        self.procs.append(p)
-        return p
-
-    def log(self, name: str) -> str:
-        return (self.tmp / f"{name}.log").read_text()
-
-    def wait(self, p: subprocess.Popen, timeout: float) -> int:
-        try:
-            return p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"{p.name} did not finish in {timeout} s:\n{self.log(p.name)[-3000:]}")
-
-    def stop_all(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                os.kill(p.pid, signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.kill(p.pid, signal.SIGKILL)
-                p.wait()
-            p.logfile.close()
 
 
 def record_fleet(tmp: Path, run: str = "rec") -> Path:

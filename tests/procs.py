@@ -1,0 +1,56 @@
+"""Real OS processes for the system tests: free loopback ports and a small supervisor that
+starts `gpp` subcommands with their output in files and stops every one by its pid."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GPP = [sys.executable, "-m", "gpp.cli"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Procs:
+    """Processes started by one test; output captured to files; all stopped by pid."""
+
+    def __init__(self, tmp: Path):
+        self.tmp, self.procs = tmp, []
+
+    def start(self, name: str, *args: str) -> subprocess.Popen:
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        out = open(self.tmp / f"{name}.log", "w")
+        p = subprocess.Popen([*GPP, *args], stdout=out, stderr=subprocess.STDOUT, env=env)
+        p.name, p.logfile = name, out
+        self.procs.append(p)
+        return p
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text()
+
+    def wait(self, p: subprocess.Popen, timeout: float) -> int:
+        try:
+            return p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{p.name} did not finish in {timeout} s:\n{self.log(p.name)[-3000:]}")
+
+    def stop_all(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.kill(p.pid, signal.SIGKILL)
+                p.wait()
+            p.logfile.close()
