@@ -128,6 +128,19 @@ class HumanChannel:
             self.rejections[reason] += 1
         return HumanInputError(reason, message)
 
+    def _check_value(self, value: float) -> float:
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise self._reject("non_finite", f"feedback value {value!r} is not a number") from None
+        if not math.isfinite(value):
+            raise self._reject("non_finite", f"feedback value {value!r} is not finite")
+        if abs(value) > self.value_bound:
+            raise self._reject(
+                "out_of_bounds", f"feedback value {value!r} is outside ±{self.value_bound:g}"
+            )
+        return value
+
     def _check_w(self, w: float) -> float:
         try:
             w = float(w)
@@ -151,16 +164,7 @@ class HumanChannel:
 
         See the module docstring for the exact increment. Raises ``HumanInputError``.
         """
-        try:
-            value = float(value)
-        except (TypeError, ValueError):
-            raise self._reject("non_finite", f"feedback value {value!r} is not a number") from None
-        if not math.isfinite(value):
-            raise self._reject("non_finite", f"feedback value {value!r} is not finite")
-        if abs(value) > self.value_bound:
-            raise self._reject(
-                "out_of_bounds", f"feedback value {value!r} is outside ±{self.value_bound:g}"
-            )
+        value = self._check_value(value)
         w = self._check_w(w)
         if not isinstance(window, (int, np.integer)) or window < 1:
             raise self._reject("bad_window", f"credit window {window!r} must be an integer >= 1")
@@ -186,16 +190,7 @@ class HumanChannel:
     def credit(self, s: int, a: int, value: float, *, w: float = 1.0) -> None:
         """Credit ``value`` to one explicit pair: Q(s, a) += alpha_h * w * value (queued
         like ``feedback``). Used for operator commands, whose (s, a) the sender knows."""
-        try:
-            value = float(value)
-        except (TypeError, ValueError):
-            raise self._reject("non_finite", f"feedback value {value!r} is not a number") from None
-        if not math.isfinite(value):
-            raise self._reject("non_finite", f"feedback value {value!r} is not finite")
-        if abs(value) > self.value_bound:
-            raise self._reject(
-                "out_of_bounds", f"feedback value {value!r} is outside ±{self.value_bound:g}"
-            )
+        value = self._check_value(value)
         w = self._check_w(w)
         if not (0 <= int(s) < self.n_states and 0 <= int(a) < self.n_actions):
             raise self._reject("unknown_state", f"pair ({s}, {a}) is outside the table")
