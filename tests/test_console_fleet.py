@@ -10,9 +10,7 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -20,6 +18,7 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
+from procs import GPP, ROOT, Procs, free_port
 
 from actors.actor import fetch_latest
 from fleet_wire.protocol import (
@@ -35,15 +34,7 @@ from fleet_wire.protocol import (
 from fleet_wire.snapshots import SnapshotAssembler
 from operator_console.client import ConsoleClient
 
-ROOT = Path(__file__).resolve().parents[1]
-GPP = [sys.executable, "-m", "gpp.cli"]
 RUN = "console"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def zconf(port: int) -> zenoh.Config:
@@ -64,20 +55,13 @@ def wait_for(pred, timeout: float, what: str):
     pytest.fail(f"timed out after {timeout} s waiting for {what}")
 
 
-class Fleet:
+class Fleet(Procs):
+    """The module's processes (see tests/procs.py) plus how to reach them."""
+
     def __init__(self, tmp: Path):
-        self.tmp, self.procs, self.port = tmp, [], free_port()
+        super().__init__(tmp)
+        self.port = free_port()
         self.env = {**os.environ, "PYTHONPATH": str(ROOT)}
-
-    def start(self, name: str, *args: str) -> subprocess.Popen:
-        out = open(self.tmp / f"{name}.log", "w")
-        p = subprocess.Popen([*GPP, *args], stdout=out, stderr=subprocess.STDOUT, env=self.env)
-        p.name, p.logfile = name, out
-        self.procs.append(p)
-        return p
-
-    def log(self, name: str) -> str:
-        return (self.tmp / f"{name}.log").read_text()
 
     @property
     def connect(self) -> list[str]:
@@ -91,18 +75,6 @@ class Fleet:
             env=self.env,
             timeout=timeout,
         )
-
-    def stop_all(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                os.kill(p.pid, signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.kill(p.pid, signal.SIGKILL)
-                p.wait()
-            p.logfile.close()
 
 
 @pytest.fixture(scope="module")
