@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -25,6 +26,24 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stats-ms", type=float, default=500.0, help="ms between stats messages")
     p.add_argument("--summary", default=None, help="write a JSON summary here at the end")
     p.add_argument("--bind-retry-s", type=float, default=0.0, help="retry opening this long")
+    p.add_argument(
+        "--human-bound",
+        type=float,
+        default=10.0,
+        help="largest |value| of operator feedback the learner accepts",
+    )
+    p.add_argument(
+        "--alpha-h",
+        type=float,
+        default=1.0,
+        help="step size of operator feedback: Q += alpha_h * w * value * decay^i",
+    )
+    p.add_argument(
+        "--autonomy",
+        type=float,
+        default=None,
+        help="initial autonomy weight w in [0, 1] (default: the run config's w)",
+    )
     add_zenoh_args(p, role="learner")
     _add_train_args(p)
 
@@ -94,8 +113,23 @@ def cmd_learner(args: argparse.Namespace) -> int:
         print(f"learner: no checkpoint in {ckdir}; starting fresh", flush=True)
     if learner is None:
         learner = build_learner(config, problem, problem.n_states, problem.n_actions)
+    for name, value, lo, hi, lo_open in (
+        ("human_bound", args.human_bound, 0.0, 1e6, True),
+        ("alpha_h", args.alpha_h, 0.0, 1e3, True),
+        ("autonomy", args.autonomy, 0.0, 1.0, False),
+    ):
+        if value is not None and not (
+            math.isfinite(value) and (lo < value if lo_open else lo <= value) and value <= hi
+        ):
+            left = "(" if lo_open else "["
+            raise ParamError(
+                f"parameter '{name}' = {value!r} is out of range: must be in {left}{lo:g}, {hi:g}]"
+            )
     settings = LearnerSettings(
         run=args.run,
+        human_bound=args.human_bound,
+        alpha_h=args.alpha_h,
+        autonomy=args.autonomy,
         snapshot_every=args.snapshot_every,
         snapshot_ms=args.snapshot_ms,
         stats_ms=args.stats_ms,

@@ -36,6 +36,8 @@ def test_policy_test_prints_greedy_and_optimal():
         (["policy-test", "maze", "w=2"], "parameter 'w'"),
         (["problems", "nosuch"], "unknown problem"),
         (["nosuchcommand"], "invalid choice"),
+        (["learner", "--autonomy", "2"], "parameter 'autonomy'"),
+        (["learner", "--human-bound", "-1"], "parameter 'human_bound'"),
     ],
 )
 def test_bad_input_gets_one_line_and_exit_2(args, needle):
