@@ -490,12 +490,27 @@ class LearnerService:
     def transitions_new(self) -> int:
         return self.transitions - self._transitions0
 
+    def _delivery(self) -> dict[str, Any]:
+        """Per-actor counts and delivery figures shared by the stats and the summary."""
+        return {
+            "actors": {
+                k: {**v, "gaps": self.tracker.gaps_of(int(k))} for k, v in self.actors.items()
+            },
+            "rejected": dict(self.rejected),
+            "duplicates": self.tracker.duplicates,
+            "gaps": self.tracker.gaps,
+            "zenoh_missed": dict(self.zenoh_missed),
+            "snapshots_full": self.differ.full_sent,
+            "snapshots_delta": self.differ.delta_sent,
+        }
+
     def _publish_stats(self, done: bool = False) -> None:
         now = time.monotonic()
         last_t, last_n = getattr(self, "_last_rate", (self.wall0, self.transitions))
         window = max(now - last_t, 1e-9)
         self._last_rate = (now, self.transitions)
         lags = [int(v.get("lag", 0)) for k, v in self.actors.items() if k in self.live]
+        rates = self.rates()
         values = {
             "run": self.settings.run,
             "done": done,
@@ -507,19 +522,11 @@ class LearnerService:
             "batches": self.batches,
             "updates": self.learner.total_updates,
             "transitions_per_s": (self.transitions - last_n) / window,
-            **{k: v for k, v in self.rates().items() if k != "transitions_per_s"},
-            "mean_transitions_per_s": self.rates()["transitions_per_s"],
+            **{k: v for k, v in rates.items() if k != "transitions_per_s"},
+            "mean_transitions_per_s": rates["transitions_per_s"],
             "worst_lag": max(lags) if lags else 0,
             "live_actors": sorted(self.live),
-            "actors": {
-                k: {**v, "gaps": self.tracker.gaps_of(int(k))} for k, v in self.actors.items()
-            },
-            "rejected": dict(self.rejected),
-            "duplicates": self.tracker.duplicates,
-            "gaps": self.tracker.gaps,
-            "zenoh_missed": dict(self.zenoh_missed),
-            "snapshots_full": self.differ.full_sent,
-            "snapshots_delta": self.differ.delta_sent,
+            **self._delivery(),
             "test_gap_to_greedy": finite_or_none(self.test_gap) if self.test_gap else None,
             "operator": self.operator.stats(),
         }
@@ -569,15 +576,7 @@ class LearnerService:
             "batches": self.batches,
             "updates": self.learner.total_updates,
             **self.rates(),
-            "actors": {
-                k: {**v, "gaps": self.tracker.gaps_of(int(k))} for k, v in self.actors.items()
-            },
-            "rejected": dict(self.rejected),
-            "duplicates": self.tracker.duplicates,
-            "gaps": self.tracker.gaps,
-            "zenoh_missed": dict(self.zenoh_missed),
-            "snapshots_full": self.differ.full_sent,
-            "snapshots_delta": self.differ.delta_sent,
+            **self._delivery(),
             "test_gap_to_greedy": self.test_gap,
             "operator": self.operator.stats(),
         }
