@@ -5,11 +5,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 from pathlib import Path
 
-from gpp.params import ParamError
+from gpp.params import ParamError, check_value
 
 
 def _add_args(p: argparse.ArgumentParser) -> None:
@@ -113,18 +112,14 @@ def cmd_learner(args: argparse.Namespace) -> int:
         print(f"learner: no checkpoint in {ckdir}; starting fresh", flush=True)
     if learner is None:
         learner = build_learner(config, problem, problem.n_states, problem.n_actions)
-    for name, value, lo, hi, lo_open in (
-        ("human_bound", args.human_bound, 0.0, 1e6, True),
-        ("alpha_h", args.alpha_h, 0.0, 1e3, True),
-        ("autonomy", args.autonomy, 0.0, 1.0, False),
+    # The operator bounds are range-checked like every other parameter (gpp.params).
+    for name, value, meta in (
+        ("human_bound", args.human_bound, {"lo": 0.0, "hi": 1e6, "lo_open": True}),
+        ("alpha_h", args.alpha_h, {"lo": 0.0, "hi": 1e3, "lo_open": True}),
+        ("autonomy", args.autonomy, {"lo": 0.0, "hi": 1.0}),
     ):
-        if value is not None and not (
-            math.isfinite(value) and (lo < value if lo_open else lo <= value) and value <= hi
-        ):
-            left = "(" if lo_open else "["
-            raise ParamError(
-                f"parameter '{name}' = {value!r} is out of range: must be in {left}{lo:g}, {hi:g}]"
-            )
+        if value is not None:
+            check_value(name, value, meta)
     settings = LearnerSettings(
         run=args.run,
         human_bound=args.human_bound,
