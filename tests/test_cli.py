@@ -38,6 +38,15 @@ def test_policy_test_prints_greedy_and_optimal():
         (["nosuchcommand"], "invalid choice"),
         (["learner", "--autonomy", "2"], "parameter 'autonomy'"),
         (["learner", "--human-bound", "-1"], "parameter 'human_bound'"),
+        # A name=value where the problem goes is a problem parameter of the default problem.
+        (["up", "m=-1"], "parameter 'm' = -1 is out of range"),
+        (["train", "m=-1"], "parameter 'm' = -1 is out of range"),
+        (["learner", "m=-1"], "parameter 'm' = -1 is out of range"),
+        (["actor", "--id", "0", "m=-1"], "parameter 'm' = -1 is out of range"),
+        (["policy-test", "m=-1"], "parameter 'm' = -1 is out of range"),
+        (["train", "--nosuch"], "unrecognized arguments: --nosuch"),
+        (["train", "vrp", "m=2", "oops"], "name=value"),
+        ([], "command"),
     ],
 )
 def test_bad_input_gets_one_line_and_exit_2(args, needle):
@@ -51,3 +60,27 @@ def test_problems_lists_parameters_with_ranges():
     r = gpp("problems", "vrp")
     assert r.returncode == 0
     assert "p_fail" in r.stdout and "[0, 1]" in r.stdout
+
+
+def test_arguments_in_any_order_of_the_usage_line():
+    """Options before, between and after the positionals all mean the same run."""
+    runs = [
+        ("policy-test", "vrp", "m=2", "--episodes", "5", "--json"),
+        ("policy-test", "--episodes", "5", "vrp", "m=2", "--json"),
+        ("policy-test", "vrp", "--episodes", "5", "m=2", "--json"),
+        ("policy-test", "m=2", "--episodes", "5", "--json"),
+    ]
+    seen = []
+    for args in runs:
+        r = gpp(*args)
+        assert r.returncode == 0, (args, r.stderr)
+        out = json.loads(r.stdout)
+        seen.append((out["problem"]["problem"], out["params"]["m"], out["episodes"]))
+    assert seen == [("vrp", 2, 5)] * len(runs)
+
+
+def test_version():
+    from gpp import __version__
+
+    r = gpp("--version")
+    assert r.returncode == 0 and r.stdout.strip() == f"gpp {__version__}"
