@@ -1,4 +1,4 @@
-"""A rollout actor: ``gpp.rollout.Rollout`` with a Zenoh sink and a Zenoh policy source.
+"""A rollout actor: ``gpp.loop.RolloutLoop`` with a Zenoh sink and a Zenoh policy source.
 
 Start-up: ask the learner's queryable (``policy/latest``) for the run config and the
 newest snapshot, so that actor and learner build the same problem and behaviour policy,
@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,7 +59,8 @@ from fleet_wire.zsession import (
     undeclare_all,
 )
 from gpp.learning.learners import PolicySnapshot
-from gpp.rollout import Rollout
+from gpp.loop import RolloutLoop
+from gpp.rollout import EpisodeRecord, Rollout
 from gpp.train import TrainConfig, build_policy, make_config, make_problem
 from gpp.transitions import Transitions
 
@@ -204,8 +205,10 @@ class Actor:
         self.policy.shift = max(0, msg.episodes - self.rollout.episodes_finished)
         self.final |= msg.final
 
-    def _adopt(self) -> None:
-        """Drain the latest-wins channel, applying messages in order (keyframes matter)."""
+    def latest(self) -> PolicySnapshot | None:
+        """The policy source: drain the latest-wins channel, applying messages in order
+        (keyframes matter); the newest complete snapshot, or None."""
+        newest = None
         while (sample := self.snap_sub.try_recv()) is not None:
             try:
                 msg = decode_snapshot(sample.payload.to_bytes(), self.rollout.snapshot.q.shape)
@@ -216,13 +219,19 @@ class Actor:
             self.newest = max(self.newest, msg.version)
             q = self.assembler.apply(msg)
             if q is not None:
-                self.rollout.set_snapshot(PolicySnapshot(msg.version, q, {}))
+                newest = PolicySnapshot(msg.version, q, {})
                 self.adopted += 1
                 if msg.sent:
                     self.latencies.append(max(0.0, time.time() - msg.sent))
             self._note(msg)
         if self.assembler.needs_resync:
             self._resync()
+        return newest
+
+    def _adopt(self) -> None:
+        snapshot = self.latest()
+        if snapshot is not None:
+            self.rollout.set_snapshot(snapshot)
 
     def _resync(self, reset: bool = False) -> None:
         """Fetch the newest snapshot by query (missed keyframe, or a restarted learner)."""
@@ -306,8 +315,9 @@ class Actor:
         }
 
     # -- publishing ---------------------------------------------------------------------------
-    def _publish(self, steps: list[Transitions], lengths: list[int], returns: list[float]):
-        batch = steps[0] if len(steps) == 1 else Transitions.concat(steps)
+    def write(self, batch: Transitions, finished: Sequence[EpisodeRecord]) -> None:
+        """The transition sink: publish one group, tagged (actor, epoch, seq); in sync mode
+        wait until a snapshot acknowledges it, as the in-process learner would have."""
         payload = encode_transitions(
             TransitionBatch(
                 actor=self.id,
@@ -316,8 +326,8 @@ class Actor:
                 batch=batch,
                 version=self.rollout.snapshot.version,
                 newest=self.newest,
-                lengths=np.asarray(lengths, dtype=np.int64),
-                returns=np.asarray(returns, dtype=np.float64),
+                lengths=np.asarray([r.length for r in finished], dtype=np.int64),
+                returns=np.asarray([r.ret for r in finished], dtype=np.float64),
                 sync=self.settings.sync,
             )
         )
@@ -326,6 +336,10 @@ class Actor:
         self.sent_batches += 1
         self.sent_transitions += len(batch)
         self.sent_bytes += len(payload)
+        if self.settings.sync:
+            while not self._wait_ack(self.seq - 1, 3600.0, self.settings.sync_timeout_s):
+                if self.stop or self.final:
+                    break
 
     def _wait_ack(self, seq: int, timeout: float, requery_s: float | None = None) -> bool:
         """Adopt snapshots until one acknowledges ``seq`` (or final, stop, timeout)."""
@@ -400,11 +414,15 @@ class Actor:
         return self.summary()
 
     def _loop(self) -> None:
-        st, ro = self.settings, self.rollout
-        every = self.config.update_every
-        steps: list[Transitions] = []
-        lengths: list[int] = []
-        returns: list[float] = []
+        st = self.settings
+        # In sync mode the episode budget ends the last group, as in gpp.train.train.
+        loop = RolloutLoop(
+            self.rollout,
+            self,
+            self,
+            update_every=self.config.update_every,
+            budget=self.config.episodes if st.sync else None,
+        )
         self.t0 = time.monotonic()
         next_stats = self.t0
         while True:
@@ -417,40 +435,24 @@ class Actor:
             if st.max_batches is not None and self.sent_batches >= st.max_batches:
                 self.exit_reason = f"sent {st.max_batches} batches"
                 break
-            self._adopt()
+            loop.adopt()
             self._poll_liveliness()
             self._poll_control()
             if self.paused:
                 # Publish what we hold first, so "paused" in the stats means "all sent".
-                if steps:
-                    self._publish(steps, lengths, returns)
-                    steps, lengths, returns = [], [], []
+                loop.flush()
                 if time.monotonic() >= next_stats:
                     self._publish_stats()
                     next_stats = time.monotonic() + st.stats_ms / 1000
                 time.sleep(0.01)
                 continue
             self._await_learner()
-            steps.append(ro.step())
-            for rec in ro.pop_finished():
-                lengths.append(rec.length)
-                returns.append(rec.ret)
-            # In sync mode mirror gpp.train.train: the last, partial group is sent as soon
-            # as the episode budget is reached.
-            last = st.sync and ro.episodes_finished >= self.config.episodes
-            if len(steps) >= every or last:
-                self._publish(steps, lengths, returns)
-                steps, lengths, returns = [], [], []
-                if st.sync:
-                    while not self._wait_ack(self.seq - 1, 3600.0, st.sync_timeout_s):
-                        if self.stop or self.final:
-                            break
+            loop.step()
             now = time.monotonic()
             if now >= next_stats:
                 self._publish_stats()
                 next_stats = now + st.stats_ms / 1000
-        if steps:  # flush what we hold
-            self._publish(steps, lengths, returns)
+        loop.flush()  # what we hold
         if self.sent_batches and not self.final:
             if not self._wait_ack(self.seq - 1, st.flush_s):
                 self._resync()

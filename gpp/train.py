@@ -13,138 +13,35 @@ import dataclasses
 import json
 import os
 import time
-import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+# The config lives in gpp.config; these names stay importable from here.
+from gpp.config import TrainConfig, make_config
+from gpp.config import load_experiment as load_experiment
 from gpp.learning.behaviour import make_policy
 from gpp.learning.learners import Learner, PolicySnapshot, make_learner
 from gpp.learning.metrics import Rate, VisitCounter, coverage, utility
 from gpp.learning.shaping import make_shaper
 from gpp.learning.sweeping import Sweeper
-from gpp.params import ParamError, build, param
+from gpp.loop import RolloutLoop
+from gpp.params import ParamError
 from gpp.problems.base import Problem
-from gpp.rollout import Rollout
+from gpp.rollout import EpisodeRecord, Rollout
 from gpp.transitions import Transitions
 
 CHECKPOINT_SCHEMA = 1
 
 
-@dataclass(frozen=True)
-class TrainConfig:
-    """Everything a training run needs (ranges after Table 4.4 of the thesis)."""
-
-    problem: str = param("maze", "problem name for gpp.problems.make")
-    overrides: Mapping[str, Any] | None = None  # problem parameters (validated by the problem)
-    learner: str = param(
-        "q_lambda", "learning algorithm", choices=("q_lambda", "sarsa_lambda", "smdp_q")
-    )
-    alpha: float = param(0.5, "learning rate alpha", lo=0, hi=1, lo_open=True)
-    alpha_d: float = param(
-        0.0, "learning decay rate: alpha / (1 + alpha_d n(s,a)); 0 = constant", lo=0, hi=1
-    )
-    gamma: float = param(0.99, "discount factor gamma", lo=0, hi=1, lo_open=True, hi_open=True)
-    lambda_: float = param(0.8, "eligibility trace parameter lambda", lo=0, hi=1)
-    traces: str = param("replacing", "trace kind", choices=("replacing", "accumulating"))
-    cut: str = param(
-        "both",
-        "Q(lambda) trace cut: exploratory per actor flag, learner table, or both",
-        choices=("actor", "learner", "both"),
-    )
-    max_trace: int = param(
-        128, "max trace entries kept per episode", lo=1, hi=1 << 16, integer=True
-    )
-    init: float = param(0.0, "initial Q value", lo=-1e6, hi=1e6)
-    policy: str = param(
-        "egreedy", "behaviour policy", choices=("egreedy", "linear", "decay", "pi3")
-    )
-    greedy_prob: float = param(
-        0.8, "thesis epsilon: probability of the GREEDY action (egreedy, decay)", lo=0, hi=1
-    )
-    epsilon_min: float = param(0.2, "greedy probability at episode 0 (linear, pi3)", lo=0, hi=1)
-    epsilon_max: float = param(0.8, "greedy probability at episode E (linear, pi3)", lo=0, hi=1)
-    epsilon_d: float = param(
-        1.0, "exploration decay rate: 1 - greedy_prob shrinks by this per episode", lo=0, hi=1
-    )
-    eta: float = param(0.5, "pi3 seeding weight: heuristic share of non-greedy actions", lo=0, hi=1)
-    episodes: int = param(1000, "number of learning episodes E", lo=1, hi=10**9, integer=True)
-    batch: int = param(16, "concurrent episodes B", lo=1, hi=1 << 16, integer=True)
-    t_max: int = param(
-        1000, "learning episode timeout (primitive steps)", lo=1, hi=10**9, integer=True
-    )
-    sweeping: bool = param(False, "prioritized sweeping on/off (pQ flag)")
-    pq_min: float = param(0.0, "priority queue threshold pQ_min", lo=0, hi=1)
-    shaping: str = param(
-        "none", "reward shaping", choices=("none", "subgoal", "potential", "human_sim")
-    )
-    bonus: float = param(0.5, "subgoal shaping bonus per task (Eq. 4.15)", lo=-100, hi=100)
-    w: float = param(0.0, "human reward weight w (Eq. 5.3)", lo=0, hi=1)
-    update_every: int = param(
-        1,
-        "rollout steps gathered per learner update (1 = fully online)",
-        lo=1,
-        hi=1 << 16,
-        integer=True,
-    )
-    seed: int = param(0, "random seed", lo=0, hi=2**63 - 1, integer=True)
-    record_every: int = param(
-        10, "finished episodes between metric records", lo=1, hi=10**9, integer=True
-    )
-
-    def check(self) -> None:
-        """Reject combinations the ranges alone cannot catch."""
-        if self.epsilon_min > self.epsilon_max:
-            raise ParamError(
-                f"parameter 'epsilon_min' = {self.epsilon_min} must be <= "
-                f"'epsilon_max' = {self.epsilon_max}"
-            )
-        if self.overrides is not None and not isinstance(self.overrides, Mapping):
-            raise ParamError("parameter 'overrides' must be a table of problem parameters")
-
-
-def make_config(overrides: Mapping[str, Any] | None = None, *, where: str = "") -> TrainConfig:
-    """A validated TrainConfig from defaults plus ``overrides``."""
-    return build(TrainConfig, overrides, where=where)
-
-
-def load_experiment(path: str | os.PathLike) -> TrainConfig:
-    """Read a TOML experiment file onto TrainConfig.
-
-    Top-level keys (or those of a ``[train]`` table) are TrainConfig fields; the
-    ``[overrides]`` table holds the problem's own parameters. Errors name the field.
-    """
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        raise ParamError(f"cannot read experiment file {path}: {e}") from None
-    if "train" in data:
-        train = dict(data.pop("train"))
-        if "overrides" in data:
-            train["overrides"] = data.pop("overrides")
-        data = {**data, **train}
-    if "lambda" in data:  # TOML users write the thesis name
-        data["lambda_"] = data.pop("lambda")
-    return make_config(data, where=f" in {path}")
-
-
 def make_problem(name: str, overrides: Mapping[str, Any] | None = None) -> Problem:
-    """The problem by name, through the ``gpp.problems.make`` registry when it exists."""
-    try:
-        from gpp.problems import make  # type: ignore[attr-defined]
-    except ImportError:
-        make = None
-    if make is not None:
-        return make(name, **dict(overrides or {}))
-    if name == "maze":
-        from gpp.problems.maze import Maze
+    """The problem by name, through the ``gpp.problems.make`` registry."""
+    from gpp.problems import make
 
-        return Maze(dict(overrides or {}))
-    raise ParamError(f"parameter 'problem' = {name!r} is unknown (no problem registry yet)")
+    return make(name, **dict(overrides or {}))
 
 
 @dataclass
@@ -206,6 +103,78 @@ def build_policy(config: TrainConfig, problem: Problem):
     )
 
 
+class _LearnerSink:
+    """The in-process sink: each group of steps is learned at once, and recorded."""
+
+    def __init__(self, config: TrainConfig, problem: Problem, learner, sweeper, progress):
+        self.config, self.learner, self.sweeper, self.progress = config, learner, sweeper, progress
+        self.visits = VisitCounter(problem.n_states)
+        self.valid = problem.free_cells() if hasattr(problem, "free_cells") else None
+        self.rate = Rate()
+        self.lengths: list[int] = []
+        self.returns: list[float] = []
+        self.log: dict[str, list[float]] = {k: [] for k in LOG_KEYS}
+        self.td_sum = self.td_max = 0.0
+        self.td_n = 0
+        self.next_record = config.record_every
+
+    def write(self, batch: Transitions, finished: Sequence[EpisodeRecord]) -> None:
+        learner = self.learner
+        self.visits.add(batch.s, batch.s2)
+        if self.sweeper is not None:
+            self.sweeper.prioritize(batch, learner.table, learner.shaper.shape(batch))
+        with self.rate.timing(len(batch)):
+            stats = learner.update(batch)
+        self.td_sum += stats["td_mean_abs"] * stats["updates"]
+        self.td_n += stats["updates"]
+        self.td_max = max(self.td_max, stats["td_max_abs"])
+        for rec in finished:
+            self.lengths.append(rec.length)
+            self.returns.append(rec.ret)
+        n = len(self.lengths)
+        if n >= self.next_record or n >= self.config.episodes:
+            self.record()
+
+    def record(self) -> None:
+        record = {
+            "episode": float(len(self.lengths)),
+            "utility": utility(self.learner.table.view(), self.visits.frequency()),
+            "td_mean_abs": self.td_sum / self.td_n if self.td_n else 0.0,
+            "td_max_abs": self.td_max,
+            "coverage": coverage(self.visits.seen, self.valid),
+            "length_mean": float(np.mean(self.lengths[-self.config.record_every :])),
+            "updates_per_second": self.rate.per_second,
+        }
+        for k, v in record.items():
+            self.log[k].append(v)
+        self.td_sum = self.td_max = 0.0
+        self.td_n = 0
+        self.next_record = len(self.lengths) + self.config.record_every
+        if self.progress is not None:
+            self.progress({f"charts/{k}": v for k, v in record.items()})
+
+
+class _LearnerSource:
+    """The in-process source: a read-only view of the learner's table (no copy)."""
+
+    def __init__(self, learner):
+        self.learner = learner
+
+    def latest(self) -> PolicySnapshot:
+        return self.learner.snapshot(copy=False)
+
+
+LOG_KEYS = (
+    "episode",
+    "utility",
+    "td_mean_abs",
+    "td_max_abs",
+    "coverage",
+    "length_mean",
+    "updates_per_second",
+)
+
+
 def train(
     config: TrainConfig,
     problem: Problem | None = None,
@@ -217,11 +186,10 @@ def train(
         problem = make_problem(config.problem, config.overrides)
     S, A = problem.n_states, problem.n_actions
     learner = build_learner(config, problem, S, A)
-    policy = build_policy(config, problem)
     sweeper = Sweeper(S, A, gamma=config.gamma, pq_min=config.pq_min) if config.sweeping else None
     rollout = Rollout(
         problem,
-        policy,
+        build_policy(config, problem),
         batch=config.batch,
         seed=config.seed,
         t_max=config.t_max,
@@ -229,82 +197,26 @@ def train(
         start=sweeper,
         snapshot=learner.snapshot(copy=False),
     )
-    visits = VisitCounter(S)
-    valid = problem.free_cells() if hasattr(problem, "free_cells") else None
-    rate = Rate()
-    lengths: list[int] = []
-    returns: list[float] = []
-    log: dict[str, list[float]] = {
-        k: []
-        for k in (
-            "episode",
-            "utility",
-            "td_mean_abs",
-            "td_max_abs",
-            "coverage",
-            "length_mean",
-            "updates_per_second",
-        )
-    }
-    td_sum = td_max = 0.0
-    td_n = 0
-    next_record = config.record_every
-    pending: list = []
-    while len(lengths) < config.episodes:
-        pending.append(rollout.step())
-        if len(pending) < config.update_every:
-            for rec in rollout.pop_finished():
-                lengths.append(rec.length)
-                returns.append(rec.ret)
-            continue
-        batch = pending[0] if len(pending) == 1 else Transitions.concat(pending)
-        pending = []
-        visits.add(batch.s, batch.s2)
-        if sweeper is not None:
-            sweeper.prioritize(batch, learner.table, learner.shaper.shape(batch))
-        with rate.timing(len(batch)):
-            stats = learner.update(batch)
-        rollout.set_snapshot(learner.snapshot(copy=False))
-        td_sum += stats["td_mean_abs"] * stats["updates"]
-        td_n += stats["updates"]
-        td_max = max(td_max, stats["td_max_abs"])
-        for rec in rollout.pop_finished():
-            lengths.append(rec.length)
-            returns.append(rec.ret)
-        if len(lengths) >= next_record or len(lengths) >= config.episodes:
-            q = learner.table.view()
-            record = {
-                "episode": float(len(lengths)),
-                "utility": utility(q, visits.frequency()),
-                "td_mean_abs": td_sum / td_n if td_n else 0.0,
-                "td_max_abs": td_max,
-                "coverage": coverage(visits.seen, valid),
-                "length_mean": float(np.mean(lengths[-config.record_every :])),
-                "updates_per_second": rate.per_second,
-            }
-            for k, v in record.items():
-                log[k].append(v)
-            td_sum = td_max = 0.0
-            td_n = 0
-            next_record = len(lengths) + config.record_every
-            if progress is not None:
-                progress({f"charts/{k}": v for k, v in record.items()})
-    if pending:  # steps gathered after the last record: learn from them too
-        batch = Transitions.concat(pending)
-        visits.add(batch.s, batch.s2)
-        with rate.timing(len(batch)):
-            learner.update(batch)
+    sink = _LearnerSink(config, problem, learner, sweeper, progress)
+    loop = RolloutLoop(
+        rollout,
+        sink,
+        _LearnerSource(learner),
+        update_every=config.update_every,
+        budget=config.episodes,
+    )
+    loop.run()
     n = config.episodes
     return TrainResult(
         config=config,
         learner=learner,
         snapshot=learner.snapshot(),
-        lengths=np.array(lengths[:n], dtype=np.int64),
-        returns=np.array(returns[:n]),
-        log={k: np.array(v) for k, v in log.items()},
-        updates_per_second=rate.per_second,
+        lengths=np.array(sink.lengths[:n], dtype=np.int64),
+        returns=np.array(sink.returns[:n]),
+        log={k: np.array(v) for k, v in sink.log.items()},
+        updates_per_second=sink.rate.per_second,
         wall_time=time.perf_counter() - t0,
-        visits=visits.counts.copy(),
+        visits=sink.visits.counts.copy(),
         extra=sweeper.stats() if sweeper is not None else {},
     )
 
