@@ -15,7 +15,7 @@ ACTOR_LOCAL = ("batch", "seed")
 
 def _add_args(p: argparse.ArgumentParser) -> None:
     from fleet_wire.zsession import DEFAULT_CACHE, DEFAULT_HEARTBEAT_S, add_zenoh_args
-    from gpp.cli_train import _add_train_args
+    from gpp.config import add_train_args
 
     p.add_argument("--run", default="fleet", help="run name (default fleet)")
     p.add_argument("--id", type=int, required=True, help="actor id, unique in the run")
@@ -37,23 +37,33 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         default=DEFAULT_HEARTBEAT_S,
         help=f"miss-detection heartbeat period (default {DEFAULT_HEARTBEAT_S:g} s)",
     )
+    p.add_argument(
+        "--batch", dest="cfg_batch", default=None, help="concurrent episodes (default: the run's)"
+    )
+    p.add_argument(
+        "--seed", dest="cfg_seed", default=None, help="random seed (default: the run's + id)"
+    )
     add_zenoh_args(p, role="actor")
-    _add_train_args(p)
+    add_train_args(p, local=ACTOR_LOCAL, follows="the learner's run config")
 
 
 def config_checker(args: argparse.Namespace):
     """A check that the learning flags given to the actor agree with the learner's run."""
-    from gpp.cli_train import _config_fields
+    from gpp.config import (
+        DEFAULT_PROBLEM,
+        check_problem,
+        given_learning_flags,
+        make_config,
+        problem_args,
+    )
     from gpp.params import parse_assignments
-    from gpp.train import make_config
 
-    given = {
-        f.name: getattr(args, f"cfg_{f.name}")
-        for f in _config_fields()
-        if getattr(args, f"cfg_{f.name}") is not None and f.name not in ACTOR_LOCAL
-    }
-    mine = make_config(parse_assignments([f"{k}={v}" for k, v in given.items()]))
-    overrides = parse_assignments(args.overrides or [])
+    given = {k: v for k, v in given_learning_flags(args).items() if k not in ACTOR_LOCAL}
+    mine = make_config(given)
+    problem, overrides = problem_args(args)
+    overrides = parse_assignments(overrides)
+    if problem is not None or overrides:  # bad values fail here, before the learner is asked
+        check_problem(make_config({"problem": problem or DEFAULT_PROBLEM, "overrides": overrides}))
 
     def check(config) -> None:
         for name in given:
@@ -62,10 +72,9 @@ def config_checker(args: argparse.Namespace):
                     f"parameter '{name}' = {getattr(mine, name)!r} differs from the learner's "
                     f"{getattr(config, name)!r}"
                 )
-        if args.problem is not None and args.problem != config.problem:
+        if problem is not None and problem != config.problem:
             raise ParamError(
-                f"parameter 'problem' = {args.problem!r} differs from the learner's "
-                f"{config.problem!r}"
+                f"parameter 'problem' = {problem!r} differs from the learner's {config.problem!r}"
             )
         for k, v in overrides.items():
             theirs = dict(config.overrides or {}).get(k)

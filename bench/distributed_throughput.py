@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gpp.cli_train import DEFAULT_RUN, DEFAULT_VRP  # noqa: E402
+from gpp.config import run_defaults  # noqa: E402
 from gpp.train import make_config, make_problem, train  # noqa: E402
 
 
@@ -40,7 +40,7 @@ def free_port() -> int:
 
 
 def in_process(episodes: int) -> dict[str, float]:
-    cfg = make_config({**DEFAULT_RUN, "overrides": dict(DEFAULT_VRP), "episodes": episodes})
+    cfg = make_config({**run_defaults("vrp"), "episodes": episodes})
     problem = make_problem(cfg.problem, cfg.overrides)
     t0 = time.perf_counter()
     result = train(cfg, problem=problem)
@@ -52,7 +52,7 @@ def in_process(episodes: int) -> dict[str, float]:
 def distributed(episodes: int, actors: int) -> dict[str, float]:
     port, run = free_port(), f"bench{actors}"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    gpp = [sys.executable, "-m", "gpp.cli"]
+    gpp = [sys.executable, "-m", "cli"]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         learner = subprocess.Popen(

@@ -10,7 +10,7 @@ from gpp.params import ParamError
 
 
 def _add_args(p: argparse.ArgumentParser) -> None:
-    from gpp.cli_train import _add_train_args
+    from gpp.config import add_test_args, add_train_args
 
     p.add_argument("--actors", type=int, default=2, help="actor processes (default 2)")
     p.add_argument("--run", default="fleet", help="run name (default fleet)")
@@ -32,23 +32,15 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-record", action="store_true", help="do not record to Rerun")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (--viewer web)")
     p.add_argument("--grpc-port", type=int, default=9876, help="viewer gRPC port on 127.0.0.1")
-    _add_train_args(p)
+    add_train_args(p)
+    add_test_args(p)
 
 
 def _learning_argv(args: argparse.Namespace) -> list[str]:
     """The learning flags given to `gpp up`, as argv for `gpp learner`."""
-    from gpp.cli_train import _config_fields
+    from gpp.config import learning_argv
 
-    out: list[str] = []
-    if args.problem is not None:
-        out.append(args.problem)
-    out += list(args.overrides or [])
-    if args.config:
-        out += ["--config", args.config]
-    for f in _config_fields():
-        v = getattr(args, f"cfg_{f.name}")
-        if v is not None:
-            out += ["--" + f.name.rstrip("_").replace("_", "-"), str(v)]
+    out = learning_argv(args)
     out += ["--test-episodes", str(args.test_episodes), "--test-seed", str(args.test_seed)]
     return out
 
@@ -57,7 +49,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     from fleet.launcher import Child, Progress, supervise
     from fleet_wire.protocol import check_run
     from fleet_wire.signals import StopFlag
-    from gpp.cli_train import _train_config
+    from gpp.config import check_problem, train_config
 
     stop = StopFlag()
     check_run(args.run)
@@ -65,9 +57,10 @@ def cmd_up(args: argparse.Namespace) -> int:
         raise ParamError(f"parameter 'actors' = {args.actors} is out of range: must be in [0, 256]")
     if not 1 <= args.port <= 65535:
         raise ParamError(f"parameter 'port' = {args.port} is out of range: must be in [1, 65535]")
-    _train_config(args)  # reject bad learning flags here, in one line, before any process
+    # Reject bad learning flags and problem parameters here, in one line, before any process.
+    check_problem(train_config(args))
     endpoint = f"tcp/127.0.0.1:{args.port}"
-    base = [sys.executable, "-m", "gpp.cli"]
+    base = [sys.executable, "-m", "cli"]
     largv = [*base, "learner", "--run", args.run, "--listen", endpoint, "--quiet"]
     if args.checkpoint_dir:
         largv += ["--checkpoint-dir", args.checkpoint_dir]
@@ -103,7 +96,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     if rrd is not None:
         how = f"rerun {rrd}"
         if args.viewer == "web":
-            from operator_console.recorder import web_url
+            from operator_console import web_url
 
             how += f"  (live: {web_url(args.web_port, args.grpc_port)})"
         print(f"gpp up: Rerun recording saved; open it with: {how}", flush=True)

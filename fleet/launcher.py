@@ -1,6 +1,6 @@
 """Start, supervise and stop one run's processes: a learner (with its router) and N actors.
 
-Children are real OS processes (``sys.executable -m gpp.cli ...``) in their own session,
+Children are real OS processes (``sys.executable -m cli ...``) in their own session,
 so a Ctrl-C reaches only the launcher, which then stops them in order: actors first (they
 flush), then the learner (it applies what they flushed and writes its final checkpoint).
 Each child is sent SIGTERM by pid, waited for, and SIGKILLed after a timeout. A crashed

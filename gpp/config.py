@@ -271,9 +271,13 @@ def add_train_args(
             default=None,
             metavar="X" if f.metadata.get("choices") is None else None,
             choices=_cli_choices(f),
-            help=f"{f.metadata['help']}; {describe_range(f.metadata)} "
+            help=f"{f.metadata['help']}; {_allowed(f)} "
             + (f"(must agree with {follows})" if follows else f"(default {shown_default(f.name)})"),
         )
+
+
+def _allowed(f: dataclasses.Field) -> str:
+    return "true or false" if isinstance(f.default, bool) else describe_range(f.metadata)
 
 
 def _cli_choices(f: dataclasses.Field):
@@ -305,6 +309,14 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
     base.update(given_learning_flags(args))
     where = f" in {args.config}" if args.config else ""
     return make_config(base, where=where)
+
+
+def check_problem(config: TrainConfig) -> None:
+    """Validate the config's problem parameters without building the problem (cheap: a
+    launcher checks them before it starts any process)."""
+    from gpp.problems import params_class
+
+    build(params_class(config.problem), config.overrides, where=f" for problem '{config.problem}'")
 
 
 def learning_argv(args: argparse.Namespace) -> list[str]:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gpp.params import ParamError
 from gpp.problems.base import Batch, Problem
 
 Policy = Callable[[Problem, Batch, np.ndarray], np.ndarray]
@@ -246,3 +247,18 @@ def format_table(rows: list[dict[str, object]]) -> str:
     ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
+
+
+def policy_report(problem: Problem, q, episodes: int, seed: int, reject_outliers: bool = True):
+    """Learned table vs greedy (vs the exact optimum where it is defined) on one set of
+    seeded test episodes: (tests, rows of ``compare``)."""
+    start = start_states(problem, episodes, seed)
+    tests = [
+        run_policy(problem, table_policy(q), start, name="learned", seed=seed),
+        run_policy(problem, greedy_policy, start, name="greedy", seed=seed),
+    ]
+    try:
+        tests.append(optimal_test(problem, start))
+    except ParamError as exc:
+        print(f"(no exact optimum: {exc})")
+    return tests, compare(tests, reject_outliers=reject_outliers)

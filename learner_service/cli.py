@@ -13,7 +13,7 @@ from gpp.params import ParamError, check_value
 
 def _add_args(p: argparse.ArgumentParser) -> None:
     from fleet_wire.zsession import add_zenoh_args
-    from gpp.cli_train import _add_train_args
+    from gpp.config import add_test_args, add_train_args
 
     p.add_argument("--run", default="fleet", help="run name (one key chunk; default fleet)")
     p.add_argument("--checkpoint-dir", default=None, help="checkpoint directory (runs/<run>)")
@@ -43,8 +43,11 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         default=None,
         help="initial autonomy weight w in [0, 1] (default: the run config's w)",
     )
+    p.add_argument("--out", default=None, help="same as --checkpoint-dir")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_zenoh_args(p, role="learner")
-    _add_train_args(p)
+    add_train_args(p)
+    add_test_args(p)
 
 
 def _positive(name: str, value: float) -> None:
@@ -54,9 +57,9 @@ def _positive(name: str, value: float) -> None:
 
 def _resume_config(args, config, saved):
     """The checkpoint's config, with --episodes as the only flag allowed to change it."""
-    from gpp.cli_train import _config_fields
+    from gpp.config import given_learning_flags
 
-    given = {f.name for f in _config_fields() if getattr(args, f"cfg_{f.name}") is not None}
+    given = set(given_learning_flags(args))
     for name in sorted(given - {"episodes"}):
         if getattr(config, name) != getattr(saved, name):
             raise ParamError(
@@ -72,8 +75,8 @@ def cmd_learner(args: argparse.Namespace) -> int:
     from fleet_wire.protocol import check_run
     from fleet_wire.signals import StopFlag
     from fleet_wire.zsession import SessionError, describe, open_session, zenoh_config
-    from gpp.cli_train import _train_config, policy_report
-    from gpp.evaluation import format_table
+    from gpp.config import train_config
+    from gpp.evaluation import format_table, policy_report
     from gpp.train import build_learner, make_problem
     from learner_service import checkpoints
     from learner_service.service import LearnerService, LearnerSettings
@@ -82,7 +85,7 @@ def cmd_learner(args: argparse.Namespace) -> int:
     check_run(args.run)
     for name in ("snapshot_every", "snapshot_ms", "stats_ms", "checkpoint_s"):
         _positive(name, getattr(args, name))
-    config = _train_config(args)
+    config = train_config(args)
     if config.sweeping:
         raise ParamError(
             "parameter 'sweeping' = True is not available in the distributed learner: "

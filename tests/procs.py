@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-GPP = [sys.executable, "-m", "gpp.cli"]
+GPP = [sys.executable, "-m", "cli"]
 
 
 def free_port() -> int:

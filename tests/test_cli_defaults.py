@@ -42,8 +42,14 @@ def help_defaults(command: str, problem: str | None = None) -> dict[str, object]
     """
     r = gpp(command, "--help")
     assert r.returncode == 0, r.stderr
+    entries: list[str] = []
+    for line in r.stdout.splitlines():  # a flag's help may start on the line below it
+        if re.match(r"\s{2}-", line) or not entries:
+            entries.append(line)
+        else:
+            entries[-1] += " " + line.strip()
     shown = {}
-    for line in r.stdout.splitlines():
+    for line in entries:
         m = re.match(r"\s+--([\w-]+)\b.*\(default ([^)]*)\)\s*$", line)
         if not m:
             continue
@@ -87,7 +93,10 @@ def test_train_help_defaults_are_the_ones_that_run(tmp_path, problem):
 def test_train_help_episode_budget_is_the_one_that_runs():
     """The budget itself: a default run announces it before it starts learning."""
     p = subprocess.Popen(
-        [*GPP, "train", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV,
+        [*GPP, "train", "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=ENV,
         text=True,
     )
     try:

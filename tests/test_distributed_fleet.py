@@ -22,7 +22,7 @@ from fleet_wire.protocol import (
     decode_stats,
     encode_transitions,
 )
-from gpp.cli_train import DEFAULT_RUN, DEFAULT_VRP
+from gpp.config import run_defaults
 from gpp.train import load_checkpoint, make_config, train
 from gpp.transitions import Transitions
 
@@ -206,10 +206,11 @@ def test_sync_actor_reproduces_the_single_process_trainer(procs, tmp_path):
     flags = ["--episodes", "3000", "--batch", "64", "--seed", "7"]
     learner = procs.start("learner", *learner_args(run, port, tmp_path, *flags, *VRP22))
     actor = procs.start("actor0", *actor_args(run, port, 0), "--sync")
+    tuned = run_defaults("vrp")
     cfg = make_config(
         {
-            **DEFAULT_RUN,
-            "overrides": {**DEFAULT_VRP, "m": 2},
+            **tuned,
+            "overrides": {**tuned["overrides"], "m": 2},
             "episodes": 3000,
             "batch": 64,
             "seed": 7,

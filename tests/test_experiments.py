@@ -6,8 +6,8 @@ import math
 
 import pytest
 
+from cli.experiment import register
 from gpp import experiments
-from gpp.cli_experiment import register
 from gpp.params import ParamError
 
 PNG = b"\x89PNG\r\n\x1a\n"

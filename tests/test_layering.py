@@ -87,7 +87,7 @@ def violations():
             why = "nothing imports the entry point"
         elif dst in PACKAGES and dst != src:
             private = [p for p in module.split(".") if p.startswith("_") and p != "__init__"]
-            private += [n for n in names if n.startswith("_")]
+            private += [n for n in names if n.startswith("_") and not n.endswith("__")]
             if private:
                 why = f"private {private} imported across packages"
         if why:

@@ -1,0 +1,76 @@
+"""The ``gpp`` command line: one entry point, one subcommand per job.
+
+Errors in what the user typed (an unknown problem, a parameter out of its Table 4.4
+range, an inconsistent combination) are printed as one line naming the parameter and
+what is allowed, with exit code 2 and no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from actors import cli as actor_cli
+from cli import experiment, problems, train
+from fleet import cli as fleet_cli
+from gpp import __version__
+from gpp.params import ParamError
+from learner_service import cli as learner_cli
+from operator_console import cli as console_cli
+from operator_console import cli_record, cli_run
+
+# In the order `gpp --help` lists them.
+SUBCOMMANDS = (
+    problems,
+    train,
+    experiment,
+    actor_cli,
+    learner_cli,
+    fleet_cli,
+    console_cli,
+    cli_record,
+    cli_run,
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, as for parameter errors
+        self.exit(2, f"gpp: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="gpp", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"gpp {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for module in SUBCOMMANDS:
+        module.register(sub)
+    return parser
+
+
+def parse(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> argparse.Namespace:
+    """Parse as in the usage line, in any order: a ``name=value`` that argparse could not
+    place because an option came between it and the problem is a problem parameter."""
+    args, extra = parser.parse_known_args(argv)
+    stray = [x for x in extra if x.startswith("-") or "=" not in x]
+    if stray or (extra and not hasattr(args, "overrides")):
+        parser.error(f"unrecognized arguments: {' '.join(stray or extra)}")
+    if extra:
+        args.overrides = [*(args.overrides or []), *extra]
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parse(parser, argv)
+    try:
+        return int(args.func(args) or 0)
+    except ParamError as exc:
+        print(f"gpp: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
