@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import zenoh
 from procs import Procs, free_port
+from test_cli_defaults import help_defaults
 
 from actors.actor import fetch_latest
 from fleet_wire.protocol import (
@@ -99,6 +100,11 @@ def test_two_actors_learn_vrp_2x2_to_the_greedy_baseline(procs, tmp_path):
     assert len(summary["actors"]) == 2
     log = procs.log("up")
     assert "vs greedy" in log and "optimal" in log
+    # What the fleet ran is what `gpp up --help` shows for every flag not given above.
+    ran = load_checkpoint(tmp_path / "ck" / "checkpoint.npz").config
+    shown = help_defaults("up", "vrp")
+    for name in ("learner", "policy", "alpha", "alpha_d", "batch", "epsilon_max", "seed"):
+        assert shown[name] == getattr(ran, name), name
 
 
 def bad_payloads(keys: Keys) -> list[tuple[str, bytes, str]]:
