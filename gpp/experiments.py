@@ -55,7 +55,7 @@ import numpy as np
 
 from gpp import evaluation as ev
 from gpp.params import ParamError, build, check_value, param
-from gpp.problems import make, params_class
+from gpp.problems import capabilities, make, params_class
 from gpp.problems.base import Problem
 from gpp.train import TrainConfig, TrainResult, make_config, train
 
@@ -385,8 +385,11 @@ def _baselines(problem: Problem, test: TestSpec) -> Baselines:
     optimal, note = None, ""
     if test.optimal is False:
         note = "not requested"
-    elif test.optimal == "auto" and problem.name != "vrp":
-        note = f"not applicable: {problem.name} is stochastic (no exact baseline)"
+    elif test.optimal == "auto" and not capabilities(problem.name).exact_optimum:
+        stochastic = not capabilities(problem.name).deterministic(problem.params)
+        note = f"not applicable: {problem.name} " + (
+            "is stochastic (no exact baseline)" if stochastic else "has no exact baseline"
+        )
     else:
         try:
             optimal = ev.optimal_test(problem, start, timeout)

@@ -15,7 +15,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from gpp.problems import make
+from gpp.config import DEFAULT_PROBLEM
+from gpp.problems import make, names
 
 
 class GppEnv(gymnasium.Env):
@@ -23,7 +24,9 @@ class GppEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["ansi"]}
 
-    def __init__(self, problem: str = "vrp", gamma: float = 1.0, render_mode=None, **params):
+    def __init__(
+        self, problem: str = DEFAULT_PROBLEM, gamma: float = 1.0, render_mode=None, **params
+    ):
         self.problem = make(problem, **params)
         self.gamma = gamma
         self.render_mode = render_mode
@@ -64,8 +67,8 @@ class GppEnv(gymnasium.Env):
 
 
 def register_envs() -> None:
-    """Register ``gpp/vrp-v0``, ``gpp/maze-v0`` and ``gpp/taxi-v0`` with Gymnasium."""
-    for name in ("vrp", "maze", "taxi"):
+    """Register ``gpp/<name>-v0`` for every registered problem with Gymnasium."""
+    for name in names():
         env_id = f"gpp/{name}-v0"
         if env_id not in gymnasium.registry:
             gymnasium.register(env_id, entry_point=GppEnv, kwargs={"problem": name})

@@ -8,45 +8,69 @@ import pytest
 from gpp.problems import capabilities, make, names
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+PACKAGES = ("gpp", "fleet_wire", "actors", "learner_service", "operator_console", "fleet", "cli")
 # Where a problem name is data rather than a test of identity: the registry itself, the
 # problems' own modules, and the config module's per-problem defaults.
 OWNERS = ("gpp/problems/", "gpp/config.py")
+# Code this change does not own, with who changes it; the last test keeps the list honest.
+ALLOWANCES = {
+    # housewire: `capabilities(name).world == "grid"` instead of `name == "maze"`.
+    "operator_console/recorder.py": "draws the maze world by name",
+}
 
 
-def docstrings(tree):
+def recognitions(tree, problems):
+    """Problem names compared with a problem's name (``problem.name == "maze"``) or listed
+    together (``("vrp", "maze", "taxi")``); a word that happens to be a problem's name, such
+    as the "taxi" agent dynamics model in ``kind == "taxi"``, is not a recognition."""
     for node in ast.walk(tree):
-        if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef):
-            body = node.body
-            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
-                yield body[0].value
-
-
-def test_the_core_recognises_no_problem_by_name():
-    problems = set(names())
-    found = []
-    for path in sorted((ROOT / "gpp").rglob("*.py")):
-        rel = path.relative_to(ROOT).as_posix()
-        if rel.startswith(OWNERS):
+        if isinstance(node, ast.Compare):
+            operands = [node.left, *node.comparators]
+            names_ = " ".join(ast.unparse(o) for o in operands if not isinstance(o, ast.Constant))
+            hits = [o for o in operands if isinstance(o, ast.Constant) and o.value in problems]
+            hits = hits if "name" in names_ or "problem" in names_ else []
+        elif isinstance(node, ast.Tuple | ast.List | ast.Set):
+            hits = [e for e in node.elts if isinstance(e, ast.Constant) and e.value in problems]
+            hits = hits if len(hits) > 1 else []
+        else:
             continue
-        tree = ast.parse(path.read_text())
-        skip = {id(d) for d in docstrings(tree)}
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Constant) and id(node) not in skip and node.value in problems:
-                found.append(f"{rel}:{node.lineno}: {node.value!r}")
-    assert found == []
+        yield from hits
+
+
+def found():
+    problems = set(names())
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            rel = path.relative_to(ROOT).as_posix()
+            if not rel.startswith(OWNERS):
+                for node in recognitions(ast.parse(path.read_text()), problems):
+                    yield rel, f"{rel}:{node.lineno}: {node.value!r}"
+
+
+def test_no_code_recognises_a_problem_by_name():
+    assert [where for rel, where in found() if rel not in ALLOWANCES] == []
+
+
+def test_every_allowance_is_still_needed():
+    assert set(ALLOWANCES) <= {rel for rel, _ in found()}
 
 
 @pytest.mark.parametrize("name", names())
 def test_capabilities_match_what_the_problem_does(name):
+    from gpp import evaluation as ev
+    from gpp.params import ParamError
+
     caps = capabilities(name)
     problem = make(name)
-    assert caps.value_iteration == hasattr(problem, "value_iteration")
+    assert caps.value_iteration == callable(getattr(problem, "value_iteration", None))
     assert caps.world in ("grid", "plane", None)
-    if caps.deterministic(problem.params) and caps.exact_optimum:
-        from gpp import evaluation as ev
-
-        start = ev.start_states(make(name, m=1) if "m" in vars(problem.params) else problem, 2, 0)
-        assert ev.optimal_test(make(name, m=1), start).completed.all()
+    small = make(name, m=1) if "m" in vars(problem.params) else problem
+    start = ev.start_states(small, 2, 0)
+    if caps.exact_optimum and caps.deterministic(small.params):
+        assert ev.optimal_test(small, start).completed.all()
+    elif not caps.exact_optimum:
+        with pytest.raises(ParamError):
+            ev.optimal_test(small, start)
 
 
 def test_unknown_problem_has_no_capabilities():

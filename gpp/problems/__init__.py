@@ -1,19 +1,47 @@
-"""Problem registry: ``make(name, **overrides)`` builds a validated problem."""
+"""Problem registry: ``make(name, **overrides)`` builds a validated problem, and
+``capabilities(name)`` says what it can do, so no caller has to recognise it by name."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from gpp.params import ParamError, build
 from gpp.problems.base import Batch, Decision, Problem
 
-_REGISTRY: dict[str, tuple[Callable[[], type], Callable[[], type]]] = {}
+
+def _never(params: Any) -> bool:
+    return False
 
 
-def register(name: str, params: Callable[[], type], problem: Callable[[], type]) -> None:
+@dataclass(frozen=True)
+class Capabilities:
+    """What a registered problem offers beyond the ``Problem`` interface."""
+
+    # True for the parameter values whose episodes depend on the start state only.
+    deterministic: Callable[[Any], bool] = _never
+    # gpp.baselines.optimal solves its deterministic SMDP instances exactly (policy-test,
+    # experiments' "optimal" column).
+    exact_optimum: bool = False
+    # problem.value_iteration() gives the exact Q* (ground truth for learning curves).
+    value_iteration: bool = False
+    # How a viewer draws its world: "grid" (maze cells) or "plane" (agents and tasks at
+    # coordinates); None: no world view.
+    world: str | None = None
+
+
+_REGISTRY: dict[str, tuple[Callable[[], type], Callable[[], type], Capabilities]] = {}
+
+
+def register(
+    name: str,
+    params: Callable[[], type],
+    problem: Callable[[], type],
+    capabilities: Capabilities | None = None,
+) -> None:
     """Register a problem; classes are given lazily so importing gpp stays cheap."""
-    _REGISTRY[name] = (params, problem)
+    _REGISTRY[name] = (params, problem, capabilities or Capabilities())
 
 
 def names() -> list[str]:
@@ -24,6 +52,11 @@ def params_class(name: str) -> type:
     if name not in _REGISTRY:
         raise ParamError(f"unknown problem '{name}': choose one of {', '.join(names())}")
     return _REGISTRY[name][0]()
+
+
+def capabilities(name: str) -> Capabilities:
+    params_class(name)  # the one "unknown problem" message
+    return _REGISTRY[name][2]
 
 
 def make(name: str, **overrides: Any) -> Problem:
@@ -68,8 +101,36 @@ def _taxi():
     return Taxi
 
 
-register("vrp", _vrp_params, _vrp)
-register("maze", _maze_params, _maze)
-register("taxi", _taxi_params, _taxi)
+def _static_fleet(p) -> bool:
+    return p.p_fail == 0 and p.env == "static" and p.task == "static"
 
-__all__ = ["Batch", "Decision", "Problem", "make", "names", "params_class", "register"]
+
+def _still_maze(p) -> bool:
+    return p.p_fail == 0
+
+
+register(
+    "vrp",
+    _vrp_params,
+    _vrp,
+    Capabilities(deterministic=_static_fleet, exact_optimum=True, world="plane"),
+)
+register(
+    "maze",
+    _maze_params,
+    _maze,
+    Capabilities(deterministic=_still_maze, value_iteration=True, world="grid"),
+)
+register("taxi", _taxi_params, _taxi, Capabilities(deterministic=_static_fleet, world="plane"))
+
+__all__ = [
+    "Batch",
+    "Capabilities",
+    "Decision",
+    "Problem",
+    "capabilities",
+    "make",
+    "names",
+    "params_class",
+    "register",
+]
