@@ -101,11 +101,23 @@ def _taxi():
     return Taxi
 
 
+def _chain_params():
+    from gpp.problems.chain import ChainParams
+
+    return ChainParams
+
+
+def _chain():
+    from gpp.problems.chain import Chain
+
+    return Chain
+
+
 def _static_fleet(p) -> bool:
     return p.p_fail == 0 and p.env == "static" and p.task == "static"
 
 
-def _still_maze(p) -> bool:
+def _p_fail_0(p) -> bool:
     return p.p_fail == 0
 
 
@@ -119,9 +131,12 @@ register(
     "maze",
     _maze_params,
     _maze,
-    Capabilities(deterministic=_still_maze, value_iteration=True, world="grid"),
+    Capabilities(deterministic=_p_fail_0, value_iteration=True, world="grid"),
 )
 register("taxi", _taxi_params, _taxi, Capabilities(deterministic=_static_fleet, world="plane"))
+register(
+    "chain", _chain_params, _chain, Capabilities(deterministic=_p_fail_0, value_iteration=True)
+)
 
 __all__ = [
     "Batch",
