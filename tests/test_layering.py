@@ -20,13 +20,16 @@ PACKAGES = ("gpp", "fleet_wire", "actors", "learner_service", "operator_console"
 ROLES = {"actors", "learner_service", "operator_console"}
 TRANSPORT_OR_UI = {"zenoh", "rerun", "msgpack", "curses"}
 
-# Known violations in code this change does not own, each named with who removes it. The
-# last test fails once an allowance is no longer needed, so the list cannot go stale.
+# Deliberate exceptions; the last test fails once one is no longer needed.
 ALLOWANCES = {
     # `python -m gpp.cli` keeps working for scripts written before the entry point moved;
     # the shim imports the entry point only when run as __main__.
     ("gpp/cli.py", "cli.main"): "compatibility shim for `python -m gpp.cli`",
-    # housewire moves fetch_latest into fleet_wire (issue 8, wire adapters).
+}
+# Violations in code another change is already removing (not checked for staleness, so
+# that the list does not break when that change lands first); delete each entry with it.
+PENDING = {
+    # fetch_latest moves from actors.actor to fleet_wire.adapters (issue 8, wire owner).
     ("operator_console/scripted.py", "actors.actor"): "fetch_latest moves to fleet_wire",
 }
 
@@ -99,7 +102,7 @@ def test_the_import_graph_obeys_the_layering():
     bad = [
         f"{rel}: {module} ({why})"
         for rel, module, why in violations()
-        if (rel, module) not in ALLOWANCES
+        if (rel, module) not in ALLOWANCES | PENDING
     ]
     assert bad == []
 
