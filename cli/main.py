@@ -34,7 +34,23 @@ SUBCOMMANDS = (
 )
 
 
+class _Help(argparse.HelpFormatter):
+    """Every option with a concrete default shows it, so --help never leaves one out."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        shown = "default" in text.lower() or f"({action.default})" in text
+        if action.option_strings and not shown and action.default not in (None, False, True):
+            if action.default is not argparse.SUPPRESS:
+                text += " (default %(default)s)"
+        return text
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _Help)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str) -> None:  # one line, exit 2, as for parameter errors
         self.exit(2, f"gpp: error: {message}\n")
 
