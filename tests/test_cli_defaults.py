@@ -76,9 +76,23 @@ def train_and_read_config(tmp_path, *args) -> dict:
     return json.loads((out / "metrics.json").read_text())["config"]
 
 
+@pytest.fixture(scope="module")
+def ran(tmp_path_factory):
+    """The config each problem's default `gpp train` ran with (None: no problem named)."""
+    cache = {}
+
+    def get(problem):
+        if problem not in cache:
+            tmp = tmp_path_factory.mktemp(problem or "default")
+            cache[problem] = train_and_read_config(tmp, *([problem] if problem else []))
+        return cache[problem]
+
+    return get
+
+
 @pytest.mark.parametrize("problem", [None, "maze"])
-def test_train_help_defaults_are_the_ones_that_run(tmp_path, problem):
-    config = train_and_read_config(tmp_path, *([problem] if problem else []))
+def test_train_help_defaults_are_the_ones_that_run(ran, problem):
+    config = ran(problem)
     shown = help_defaults("train", problem or "vrp")
     learning = {as_flag_name(k): v for k, v in config.items() if k not in ("problem", "overrides")}
     assert set(learning) - set(BUDGET) <= set(shown), "every learning flag shows its default"
@@ -111,8 +125,8 @@ def test_train_help_episode_budget_is_the_one_that_runs():
     assert shown["batch"] == int(m.group(2).replace(",", ""))
 
 
-def test_problems_shows_the_problem_parameters_train_runs_with(tmp_path):
-    config = train_and_read_config(tmp_path)
+def test_problems_shows_the_problem_parameters_train_runs_with(ran):
+    config = ran(None)
     r = gpp("problems", "vrp")
     assert r.returncode == 0, r.stderr
     shown = {}
