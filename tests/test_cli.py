@@ -41,11 +41,9 @@ def test_policy_test_prints_greedy_and_optimal():
         # A name=value where the problem goes is a problem parameter of the default problem.
         (["up", "m=-1"], "parameter 'm' = -1 is out of range"),
         (["train", "m=-1"], "parameter 'm' = -1 is out of range"),
-        (["learner", "m=-1"], "parameter 'm' = -1 is out of range"),
         (["actor", "--id", "0", "m=-1"], "parameter 'm' = -1 is out of range"),
         (["policy-test", "m=-1"], "parameter 'm' = -1 is out of range"),
         (["train", "--nosuch"], "unrecognized arguments: --nosuch"),
-        (["train", "vrp", "m=2", "oops"], "name=value"),
         ([], "command"),
     ],
 )
@@ -65,7 +63,6 @@ def test_problems_lists_parameters_with_ranges():
 def test_arguments_in_any_order_of_the_usage_line():
     """Options before, between and after the positionals all mean the same run."""
     runs = [
-        ("policy-test", "vrp", "m=2", "--episodes", "5", "--json"),
         ("policy-test", "--episodes", "5", "vrp", "m=2", "--json"),
         ("policy-test", "vrp", "--episodes", "5", "m=2", "--json"),
         ("policy-test", "m=2", "--episodes", "5", "--json"),

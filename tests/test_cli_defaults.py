@@ -1,6 +1,7 @@
 """Truthful interfaces: every default that `--help` (and `gpp problems`) prints is the value
 the command then runs with, read back from what the real process wrote."""
 
+import functools
 import json
 import os
 import re
@@ -34,16 +35,21 @@ def literal(text: str):
     return text
 
 
+@functools.cache
+def help_text(command: str) -> str:
+    r = gpp(command, "--help")
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
 def help_defaults(command: str, problem: str | None = None) -> dict[str, object]:
     """{dest name: default shown} for every `--flag ... (default X)` line of `--help`.
 
     A default that depends on the problem is shown as `default X; maze, taxi: Y`: X is the
     default problem's, Y that of the problems listed.
     """
-    r = gpp(command, "--help")
-    assert r.returncode == 0, r.stderr
     entries: list[str] = []
-    for line in r.stdout.splitlines():  # a flag's help may start on the line below it
+    for line in help_text(command).splitlines():  # a flag's help may start on the line below it
         if re.match(r"\s{2}-", line) or not entries:
             entries.append(line)
         else:
