@@ -144,18 +144,20 @@ def test_problems_shows_the_problem_parameters_train_runs_with(ran):
     assert wrong == {}, "parameter: (shown by gpp problems vrp for train, what ran)"
 
 
-def test_config_file_keeps_the_tuned_defaults_of_its_problem(tmp_path):
-    """A TOML file that names only the problem and a budget runs the problem's defaults."""
+def test_config_file_keeps_the_tuned_defaults_of_its_problem(tmp_path, ran):
+    """A TOML file that names only the problem and a budget runs what `gpp train` runs for
+    that problem in everything else."""
     exp = tmp_path / "exp.toml"
     exp.write_text('problem = "vrp"\nepisodes = 30\nrecord_every = 10\n[overrides]\nm = 2\n')
     out = tmp_path / "run"
     r = gpp("train", "--config", str(exp), *RUN_ONLY, "--out", str(out), timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     config = json.loads((out / "metrics.json").read_text())["config"]
-    shown = help_defaults("train", "vrp")
-    assert config["overrides"]["m"] == 2 and config["episodes"] == 30
-    for k in ("learner", "policy", "batch", "alpha_d"):
-        assert config[k] == shown[k], k
+    default = ran(None)
+    assert config["overrides"] == {**default["overrides"], "m": 2}
+    assert {k: v for k, v in config.items() if k != "overrides"} == {
+        k: v for k, v in default.items() if k != "overrides"
+    }
 
 
 @pytest.mark.parametrize("command", ["learner", "up"])
