@@ -5,7 +5,7 @@ import pathlib
 
 import pytest
 
-from gpp.problems import capabilities, make, names
+from gpp.problems import capabilities, make, names, params_class
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PACKAGES = ("gpp", "fleet_wire", "actors", "learner_service", "operator_console", "fleet", "cli")
@@ -76,3 +76,17 @@ def test_unknown_problem_has_no_capabilities():
 
     with pytest.raises(ParamError, match="unknown problem"):
         capabilities("nosuch")
+
+
+def test_the_fleet_problems_share_one_parameter_block():
+    """A parameter both fleet problems have is defined once, in their shared base (a
+    problem may redeclare it to change its default or wording, never its meaning)."""
+    import dataclasses
+
+    from gpp.problems.fleet_params import FleetParams
+
+    shared = {f.name for f in dataclasses.fields(FleetParams)}
+    fields = [{f.name for f in dataclasses.fields(params_class(n))} for n in ("vrp", "taxi")]
+    assert fields[0] & fields[1] == shared
+    for name in ("vrp", "taxi"):
+        assert issubclass(params_class(name), FleetParams)

@@ -58,11 +58,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from gpp import dynamics
-from gpp.costs import SCALES, CostParts, discretise
+from gpp.costs import CostParts, discretise
 from gpp.nyc import MPS_PER_MPH, NycCostModel
 from gpp.params import ParamError, param
 from gpp.problems.base import Batch
 from gpp.problems.fleet import FleetProblem
+from gpp.problems.fleet_params import FleetParams
 
 VARIANTS = ("loiter", "noloiter")
 COST_MODELS = ("time", "nyc")
@@ -96,14 +97,11 @@ def _per_item(name: str, value: object, count: int, what: str) -> tuple[float, .
 
 
 @dataclass(frozen=True)
-class TaxiParams:
+class TaxiParams(FleetParams):
     """Example 7 defaults; field names shared with VrpParams mean the same thing."""
 
     n: int = param(2, "number of agents (cabs)", lo=1, hi=8, integer=True)
     m: int = param(3, "number of pickup-and-delivery tasks (fares)", lo=1, hi=8, integer=True)
-    c: int = param(
-        3, "cost state resolution: levels per agent-task cost", lo=2, hi=16, integer=True
-    )
     w: float = param(5000.0, "w x w world size (m)", lo=1.0, hi=1e7)
     v: float = param(
         15.0,
@@ -118,7 +116,6 @@ class TaxiParams:
     v_T: float = param(
         1.0, "task velocity of wandering pickups (m/s)", lo=0.0, hi=1000.0, lo_open=True
     )
-    dt: float = param(10.0, "seconds per primitive step", lo=0.0, hi=3600.0, lo_open=True)
     p_fail: float = param(0.05, "action failure probability", lo=0.0, hi=1.0)
     done_radius: float = param(
         0.0,
@@ -143,7 +140,6 @@ class TaxiParams:
     speed_interval: float = param(
         300.0, "H: seconds between NYC speed resamples (nyc)", lo=60.0, hi=86400.0
     )
-    env: str = param("static", "environment dynamics model", choices=dynamics.ENVS)
     agent: str = param(
         "auto",
         "agent dynamics model; auto = line (loiter) or uav (noloiter)",
@@ -152,22 +148,7 @@ class TaxiParams:
     task: str = param(
         "static", "task dynamics model (wandering moves waiting pickups)", choices=dynamics.TASKS
     )
-    view: str = param(
-        "smdp", "decisions: options (smdp) or primitive moves (mdp)", choices=("smdp", "mdp")
-    )
-    cost_scale: str = param("absolute", "how J bins costs", choices=SCALES)
-    wind: float = param(5.0, "wind speed of the windy environment (m/s)", lo=0.0, hi=100.0)
-    gust: float = param(
-        1.0, "gust standard deviation of the windy environment (m/s)", lo=0.0, hi=100.0
-    )
     turn_rate: float = param(0.05, "uav turn rate (rad/s)", lo=0.0, hi=10.0, lo_open=True)
-    hour: float = param(
-        -1.0, "time of day at start (h); -1 draws it uniformly", lo=-1.0, hi=24.0, hi_open=True
-    )
-    t_max: int = param(1000, "episode timeout (primitive steps)", lo=1, hi=10**7, integer=True)
-    option_timeout: int = param(
-        10**6, "longest an option may run (primitive steps)", lo=1, hi=10**7, integer=True
-    )
     r_goal: float = param(3.0, "R_g: reward for delivering every fare", lo=-1e6, hi=1e6)
     r_time: float = param(-0.01, "R_t: reward per agent-second of travel", lo=-1e6, hi=1e6)
     r_nloiter: float = param(0.0, "per step with an avoidable idle cab (optional)", lo=-1e6, hi=1e6)
