@@ -296,18 +296,27 @@ def given_learning_flags(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def train_config(args: argparse.Namespace) -> TrainConfig:
-    """The config that ``add_train_args`` flags describe, resolved as the module says."""
+    """The config that ``add_train_args`` flags describe, resolved as the module says.
+
+    A problem named on the command line replaces the file's; the file's learning fields
+    still apply, its problem parameters (meant for its own problem) do not.
+    """
     problem, overrides = problem_args(args)
+    where = f" in {args.config}" if args.config else ""
     data = read_experiment(args.config) if args.config else {}
-    name = problem or data.get("problem") or DEFAULT_PROBLEM
+    file_problem = data.pop("problem", None)
+    file_overrides = data.pop("overrides", None) or {}
+    if file_problem is not None and not isinstance(file_problem, str):
+        raise ParamError(f"parameter 'problem' = {file_problem!r}{where} must be a name")
+    if not isinstance(file_overrides, Mapping):
+        raise ParamError(f"parameter 'overrides'{where} must be a table of problem parameters")
+    name = problem or file_problem or DEFAULT_PROBLEM
     base = run_defaults(name)
-    if data.get("problem", name) == name:
-        base.update({k: v for k, v in data.items() if k != "overrides"})
-        base["overrides"].update(dict(data.get("overrides") or {}))
-    base["problem"] = name
+    base.update(data)
+    if file_problem in (None, name):
+        base["overrides"].update(file_overrides)
     base["overrides"].update(parse_assignments(overrides))
     base.update(given_learning_flags(args))
-    where = f" in {args.config}" if args.config else ""
     return make_config(base, where=where)
 
 
