@@ -1,10 +1,10 @@
-"""Single-process trainer: one Rollout feeding one Learner, with checkpoints and TOML configs.
+"""Single-process trainer: one Rollout feeding one Learner, with checkpoints.
 
-The loop is the distributed system folded into one process: the actor (``Rollout``) makes
-transitions from the latest snapshot, the learner consumes them and publishes a new
-snapshot. In-process the snapshot is a read-only view of the learner's table (no copy);
-a distributed actor would receive copies instead. Metrics are recorded every
-``record_every`` finished episodes under namespaced keys.
+The distributed system folded into one process: ``gpp.loop.RolloutLoop``, the loop every
+actor process runs, with an in-memory sink (the learner learns each group at once) and an
+in-memory source (a read-only view of the learner's table, no copy; a distributed actor
+receives copies instead). Metrics are recorded every ``record_every`` finished episodes
+under namespaced keys. The config (``TrainConfig``) lives in ``gpp.config``.
 """
 
 from __future__ import annotations
