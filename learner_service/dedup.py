@@ -6,6 +6,14 @@ misbehaving sender can repeat or skip some. Per stream the tracker keeps ``next`
 seq below it has been applied) and the set of seqs applied above it, so a repeat is
 recognised wherever it falls and a gap is the count of seqs below the highest one seen
 that never arrived. ``ack`` (``next - 1``) is what synchronous and flushing actors wait for.
+
+Nothing a sender writes may move the tracker arbitrarily far: a seq is only admitted
+inside a window ahead of ``next``, a new epoch only a bounded step above the actor's
+newest, and only ``max_actors`` ids are tracked. Before these bounds one forged batch with
+seq 2**62 sat in the ``ahead`` set for ever (gaps read 4.6e18), and forged seqs far ahead
+could push ``next`` past the real stream, which was then dropped as duplicates; thousands
+of forged ids made every stats message and ack list grow without bound. Whatever breaks a
+bound is refused and named by one of ``REJECT_REASONS`` (the learner counts them).
 """
 
 from __future__ import annotations
@@ -14,6 +22,27 @@ from dataclasses import dataclass, field
 
 # Seqs kept above a gap before the gap is written off as lost (bounds memory).
 MAX_AHEAD = 4096
+# How far ahead of `next` a seq may be. A legitimate jump is what a crashed learner's
+# checkpoint missed minus what the actors' caches (1024 batches) replay: at most
+# checkpoint_s (30 s) of one actor's batches, i.e. 2,184 batches/s for 2**16; actors pause
+# publishing while the learner is gone, so the jump does not grow with the outage.
+WINDOW = 1 << 16
+# Actor ids tracked at once; `gpp up` starts at most 256 actors.
+MAX_ACTORS = 256
+# Epochs (incarnations) remembered per actor id: a restart takes newest + 1.
+EPOCHS_KEPT = 4
+# A new epoch may be at most this far above the actor's newest (restarts, not 2**62);
+# the first epoch of an id must lie below it.
+EPOCH_WINDOW = 1024
+
+REJECT_REASONS = (
+    "seq_window",  # seq at or beyond next + window of its stream
+    "epoch_window",  # epoch too far above the actor's newest (or too large for a new id)
+    "stale_epoch",  # epoch older than the oldest one still tracked for the actor
+    "actor_cap",  # a new actor id while max_actors ids are tracked
+)
+
+NEW, DUPLICATE = "new", "duplicate"
 
 
 @dataclass
@@ -30,17 +59,55 @@ class _Stream:
 
 
 class SequenceTracker:
-    """``observe`` says whether a batch is new; counts duplicates and gaps."""
+    """``admit`` says whether a batch is new, a duplicate or refused; counts both."""
 
-    def __init__(self):
-        self._streams: dict[tuple[int, int], _Stream] = {}
+    def __init__(
+        self,
+        *,
+        window: int = WINDOW,
+        max_actors: int = MAX_ACTORS,
+        epochs_kept: int = EPOCHS_KEPT,
+        epoch_window: int = EPOCH_WINDOW,
+    ):
+        self.window, self.max_actors = int(window), int(max_actors)
+        self.epochs_kept, self.epoch_window = int(epochs_kept), int(epoch_window)
+        self._actors: dict[int, dict[int, _Stream]] = {}
+        self._evicted_lost: dict[int, int] = {}  # gaps of epochs no longer tracked
         self.duplicates = 0
 
-    def observe(self, actor: int, epoch: int, seq: int) -> bool:
-        st = self._streams.setdefault((actor, epoch), _Stream())
+    def _stream(self, actor: int, epoch: int) -> _Stream | str:
+        epochs = self._actors.get(actor)
+        if epochs is None:
+            if len(self._actors) >= self.max_actors:
+                return "actor_cap"
+            if not 0 <= epoch < self.epoch_window:
+                return "epoch_window"
+            st = _Stream()
+            self._actors[actor] = {epoch: st}
+            return st
+        st = epochs.get(epoch)
+        if st is not None:
+            return st
+        if epoch > max(epochs) + self.epoch_window:
+            return "epoch_window"
+        if len(epochs) >= self.epochs_kept and epoch < min(epochs):
+            return "stale_epoch"
+        st = epochs[epoch] = _Stream()
+        while len(epochs) > self.epochs_kept:
+            old = min(epochs)
+            self._evicted_lost[actor] = self._evicted_lost.get(actor, 0) + epochs.pop(old).missing
+        return st
+
+    def admit(self, actor: int, epoch: int, seq: int) -> str:
+        """``"new"`` (recorded as applied), ``"duplicate"``, or a ``REJECT_REASONS`` word."""
+        st = self._stream(int(actor), int(epoch))
+        if isinstance(st, str):
+            return st
         if seq < st.next or seq in st.ahead:
             self.duplicates += 1
-            return False
+            return DUPLICATE
+        if seq >= st.next + self.window:
+            return "seq_window"
         if seq == st.next:
             st.next += 1
             while st.next in st.ahead:
@@ -55,37 +122,63 @@ class SequenceTracker:
                 while st.next in st.ahead:
                     st.ahead.discard(st.next)
                     st.next += 1
-        return True
+        return NEW
+
+    def observe(self, actor: int, epoch: int, seq: int) -> bool:
+        """True if the batch is new (and now recorded); False if repeated or refused."""
+        return self.admit(actor, epoch, seq) == NEW
+
+    def knows(self, actor: int) -> bool:
+        return int(actor) in self._actors
+
+    @property
+    def tracked_actors(self) -> int:
+        return len(self._actors)
 
     @property
     def gaps(self) -> int:
-        return sum(st.missing for st in self._streams.values())
+        return sum(self.gaps_of(a) for a in self._actors) + sum(
+            v for a, v in self._evicted_lost.items() if a not in self._actors
+        )
 
     def gaps_of(self, actor: int) -> int:
-        return sum(st.missing for (a, _), st in self._streams.items() if a == actor)
+        epochs = self._actors.get(int(actor), {})
+        return self._evicted_lost.get(int(actor), 0) + sum(st.missing for st in epochs.values())
 
     def ack(self, actor: int, epoch: int) -> int:
-        st = self._streams.get((actor, epoch))
+        st = self._actors.get(int(actor), {}).get(int(epoch))
         return -1 if st is None else st.next - 1
 
     def acks(self) -> list[tuple[int, int, int]]:
         """(actor, epoch, last contiguous seq) for the newest epoch of every actor."""
-        newest: dict[int, int] = {}
-        for a, e in self._streams:
-            newest[a] = max(newest.get(a, -1), e)
-        return [(a, e, self._streams[(a, e)].next - 1) for a, e in sorted(newest.items())]
+        out = []
+        for a in sorted(self._actors):
+            e = max(self._actors[a])
+            out.append((a, e, self._actors[a][e].next - 1))
+        return out
 
     def state_dict(self) -> list[list]:
         """JSON-able state for checkpoints."""
-        return [
-            [a, e, st.next, sorted(st.ahead), st.lost] for (a, e), st in self._streams.items()
-        ] + [["duplicates", self.duplicates]]
+        rows = [
+            [a, e, st.next, sorted(st.ahead), st.lost]
+            for a, epochs in self._actors.items()
+            for e, st in epochs.items()
+        ]
+        rows += [["evicted_lost", a, n] for a, n in self._evicted_lost.items()]
+        return rows + [["duplicates", self.duplicates]]
 
     def load_state_dict(self, state: list[list]) -> None:
-        self._streams.clear()
+        self._actors.clear()
+        self._evicted_lost.clear()
         for row in state:
             if row[0] == "duplicates":
                 self.duplicates = int(row[1])
                 continue
+            if row[0] == "evicted_lost":
+                self._evicted_lost[int(row[1])] = int(row[2])
+                continue
             a, e, nxt, ahead, lost = row
-            self._streams[(int(a), int(e))] = _Stream(int(nxt), set(map(int, ahead)), int(lost))
+            # Checkpoints are the learner's own state: loaded whole, caps apply to new ids.
+            self._actors.setdefault(int(a), {})[int(e)] = _Stream(
+                int(nxt), set(map(int, ahead)), int(lost)
+            )

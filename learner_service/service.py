@@ -52,7 +52,8 @@ from gpp.learning.learners import Learner
 from gpp.problems.base import Problem
 from gpp.train import TrainConfig
 from learner_service import checkpoints
-from learner_service.dedup import SequenceTracker
+from learner_service.dedup import DUPLICATE, NEW, SequenceTracker
+from learner_service.guards import GuardedTable, check_batch
 from learner_service.human import OperatorInput
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
@@ -78,6 +79,9 @@ class LearnerSettings:
     potential_bound: float = 1e6  # largest |Phi| of operator advice accepted
     alpha_h: float = 1.0  # step size of operator feedback: Q += alpha_h * w * value * ...
     autonomy: float | None = None  # initial w (Eq. 5.3); None: the run config's w
+    max_actors: int = 256  # actor ids tracked at once (forged ids beyond it are refused)
+    reward_bound: float = 1e6  # largest |r| of a transition accepted (see guards.py)
+    q_bound: float = 1e12  # no Q entry leaves [-q_bound, q_bound] (clipped, counted)
     quiet: bool = False  # no periodic progress lines
 
 
@@ -109,8 +113,13 @@ class LearnerService:
         self.stop = stop if stop is not None else StopFlag(install=False)
         self.S, self.A = problem.n_states, problem.n_actions
         self.differ = SnapshotDiffer((self.S, self.A))
-        self.tracker = SequenceTracker()
+        self.tracker = SequenceTracker(max_actors=settings.max_actors)
         self.rejected: Counter[str] = Counter()
+        # Every write into the table is checked (NaN or overflow would poison every
+        # snapshot); what the guard had to fix is counted in the stats as "guarded".
+        self.guarded: Counter[str] = Counter()
+        if not isinstance(learner.table, GuardedTable):
+            learner.table = GuardedTable(learner.table, settings.q_bound, self.guarded)
         # Samples Zenoh reported missing and could not recover, per source (the actor id
         # once a sample from that publisher has been seen, else its 'zid/eid').
         self.zenoh_missed: Counter[str] = Counter()
@@ -337,7 +346,24 @@ class LearnerService:
         except WireError as exc:
             self._reject(exc, key)
             return False, False
+        why = check_batch(msg, self.settings.reward_bound)
+        if why is not None:
+            bound = self.settings.reward_bound
+            self._reject(WireError("value_range", f"{why}: a reward beyond ±{bound:g}"), key, why)
+            return False, False
+        # The tracker decides before an actor entry exists: refused ids leave no trace.
+        verdict = self.tracker.admit(msg.actor, msg.epoch, msg.seq)
         aid = str(msg.actor)
+        if verdict == DUPLICATE:
+            if aid in self.actors:
+                self.actors[aid]["duplicates"] += 1
+            return False, False
+        if verdict != NEW:
+            self._reject(
+                WireError("header", f"{verdict}: actor {msg.actor} epoch {msg.epoch} "
+                          f"seq {msg.seq}"), key, verdict,
+            )
+            return False, False
         info = self.actors.get(aid)
         if info is None:
             info = self.actors[aid] = {
@@ -347,9 +373,6 @@ class LearnerService:
                 "episodes": 0,
                 "duplicates": 0,
             }
-        if not self.tracker.observe(msg.actor, msg.epoch, msg.seq):
-            info["duplicates"] += 1
-            return False, False
         lag = self.learner.version - msg.version
         t0 = time.perf_counter()
         try:
@@ -375,11 +398,17 @@ class LearnerService:
         info["newest"] = msg.newest
         return True, msg.sync
 
-    def _reject(self, exc: WireError, key: str) -> None:
-        self.rejected[exc.reason] += 1
+    def _reject(self, exc: WireError, key: str, reason: str | None = None) -> None:
+        # ``reason`` names refusals of learner_service (dedup, guards) that are not in
+        # fleet_wire's REJECT_REASONS; the counter and the log line use it.
+        reason = reason or exc.reason
+        self.rejected[reason] += 1
         total = sum(self.rejected.values())
         if total <= 10 or total % 1000 == 0:  # say so, without flooding the log
-            print(f"learner: rejected a batch on {key}: {exc} ({total} so far)", file=sys.stderr)
+            detail = str(exc) if reason == exc.reason else str(exc).split(": ", 1)[1]
+            print(
+                f"learner: rejected a batch on {key}: {detail} ({total} so far)", file=sys.stderr
+            )
 
     # -- snapshots ----------------------------------------------------------------------------
     def _meta(self) -> dict[str, Any]:
@@ -497,6 +526,7 @@ class LearnerService:
                 k: {**v, "gaps": self.tracker.gaps_of(int(k))} for k, v in self.actors.items()
             },
             "rejected": dict(self.rejected),
+            "guarded": dict(self.guarded),
             "duplicates": self.tracker.duplicates,
             "gaps": self.tracker.gaps,
             "zenoh_missed": dict(self.zenoh_missed),

@@ -1,0 +1,77 @@
+"""Finite, bounded values into the learning engine.
+
+The wire decoder only checks that rewards are finite, and 1.7e308 is finite: two such
+rewards in one TD error overflow to inf, inf - inf is NaN, and a NaN in the Q-table makes
+every later snapshot undecodable for the actors (no new actor could join). Two guards:
+
+- ``check_batch``: a batch whose reward or episode return exceeds a bound is refused
+  whole at ingest (reason ``reward_bound``), before the learner sees it;
+- ``GuardedTable``: every write the learner makes (TD updates, traces, human feedback)
+  is checked on the entries it touched; a non-finite increment is dropped and an entry
+  beyond ``q_bound`` is clipped back to it, each counted, so no entry ever becomes
+  non-finite whatever a learner's arithmetic does (accumulating traces can diverge too).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from fleet_wire.protocol import TransitionBatch
+
+# Per-row rewards of the shipped problems are below 100 (measured on 300 episodes of maze,
+# taxi and vrp: max |r| 1, 13 and 38); 1e6 leaves four orders of magnitude.
+REWARD_BOUND = 1e6
+# |Q| <= REWARD_BOUND / (1 - gamma) for gamma up to 1 - 1e-6, with room for shaping; far
+# from float64 overflow (1.8e308), so an update of two bounded terms cannot overflow.
+Q_BOUND = 1e12
+
+REJECT_REASONS = ("reward_bound",)  # a reward or return outside the learner's bound
+
+
+def check_batch(msg: TransitionBatch, reward_bound: float = REWARD_BOUND) -> str | None:
+    """The reason to refuse ``msg`` (None if its values are inside the bounds)."""
+    r = msg.batch.r
+    if len(r) and not float(np.abs(r).max()) <= reward_bound:
+        return "reward_bound"
+    if len(msg.returns):
+        # An episode's return is at most its length times the per-row bound.
+        limit = reward_bound * np.maximum(msg.lengths, 1)
+        if not (np.abs(msg.returns) <= limit).all():
+            return "reward_bound"
+    return None
+
+
+class GuardedTable:
+    """A ``ValueTable`` whose writes cannot leave a non-finite or out-of-bound entry.
+
+    Everything but ``add`` is the wrapped table's own (``__getattr__``), so checkpoints,
+    views and snapshots see the same array as before.
+    """
+
+    def __init__(self, inner, q_bound: float = Q_BOUND, counts: Counter | None = None):
+        self.inner, self.q_bound = inner, float(q_bound)
+        self.counts: Counter[str] = counts if counts is not None else Counter()
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def add(self, s: np.ndarray, a: np.ndarray, delta: np.ndarray) -> None:
+        delta = np.asarray(delta, dtype=np.float64)
+        bad = ~np.isfinite(delta)
+        if bad.any():
+            self.counts["nonfinite_update"] += int(bad.sum())
+            delta = np.where(bad, 0.0, delta)
+        self.inner.add(s, a, delta)
+        v = self.inner.get(s, a)
+        over = ~(np.abs(v) <= self.q_bound)  # NaN compares False: caught here too
+        if over.any():
+            self.counts["q_clipped"] += int(over.sum())
+            fixed = np.clip(
+                np.nan_to_num(v[over], nan=0.0, posinf=self.q_bound, neginf=-self.q_bound),
+                -self.q_bound,
+                self.q_bound,
+            )
+            s_, a_ = np.broadcast_arrays(np.asarray(s), np.asarray(a))
+            self.inner.assign(s_[over], a_[over], fixed)
