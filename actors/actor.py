@@ -103,15 +103,21 @@ class ScheduleShift:
 
 
 def fetch_latest(
-    session: zenoh.Session, keys: Keys, timeout: float = 1.0
+    session: zenoh.Session, keys: Keys, timeout: float = 1.0, learner_id: int | None = None
 ) -> SnapshotMessage | None:
-    """The learner's newest snapshot and config, or None if no learner answered."""
+    """The learner's newest snapshot and config, or None if no learner answered.
+
+    With ``learner_id``, only a reply from that learner counts (another queryable on the
+    key cannot hand the actor its table)."""
     for reply in session.get(keys.policy_latest, timeout=timeout):
         if reply.ok is not None:
             try:
-                return decode_snapshot(reply.ok.payload.to_bytes())
+                msg = decode_snapshot(reply.ok.payload.to_bytes())
             except WireError as exc:
                 print(f"actor: bad reply from the learner: {exc}", file=sys.stderr)
+                continue
+            if learner_id is None or msg.learner_id == learner_id:
+                return msg
     return None
 
 
@@ -213,8 +219,20 @@ class Actor:
                 self.bad_snapshots += 1
                 print(f"actor {self.id}: ignored a snapshot: {exc}", file=sys.stderr)
                 continue
-            self.newest = max(self.newest, msg.version)
+            # A final is checked before anything of it is adopted: a denied one is dropped.
+            if msg.final and self.assembler.vet(msg) is None and not self._final_confirmed():
+                continue
             q = self.assembler.apply(msg)
+            if self.assembler.last_rejected is not None:  # counted by the assembler
+                self.bad_snapshots += 1
+                if self.bad_snapshots <= 10:
+                    print(
+                        f"actor {self.id}: ignored a snapshot: {self.assembler.last_rejected} "
+                        f"(version {msg.version:,}, adopted {self.assembler.version:,})",
+                        file=sys.stderr,
+                    )
+                continue
+            self.newest = max(self.newest, msg.version)
             if q is not None:
                 self.rollout.set_snapshot(PolicySnapshot(msg.version, q, {}))
                 self.adopted += 1
@@ -224,15 +242,32 @@ class Actor:
         if self.assembler.needs_resync:
             self._resync()
 
+    def _final_confirmed(self) -> bool:
+        """A ``final`` broadcast ends the actor only if the learner's queryable agrees (its
+        replies say final once it has finished) or no longer answers; a learner that
+        answers "not final" shows the broadcast was not its own (counted, ignored)."""
+        reply = fetch_latest(self.session, self.keys, 1.0, self.assembler.learner_id)
+        if reply is None or reply.final:
+            return True
+        self.assembler.rejected["unconfirmed_final"] += 1
+        self.bad_snapshots += 1
+        print(f"actor {self.id}: ignored a final snapshot the learner denies", file=sys.stderr)
+        return False
+
     def _resync(self, reset: bool = False) -> None:
         """Fetch the newest snapshot by query (missed keyframe, or a restarted learner)."""
-        msg = fetch_latest(self.session, self.keys, timeout=1.0)
+        pinned = None if reset else self.assembler.learner_id
+        msg = fetch_latest(self.session, self.keys, 1.0, pinned)
         if msg is None:
             return
         self.resyncs += 1
         if reset:  # a resumed learner may be at a lower version than we have seen
+            rejected = self.assembler.rejected
             self.assembler = SnapshotAssembler()
-        q = self.assembler.apply(msg)
+            self.assembler.rejected = rejected
+        q = self.assembler.apply(msg, trusted=True)
+        if self.assembler.last_rejected is not None:
+            return
         if q is not None:
             snap = PolicySnapshot(msg.version, q, {})
             if reset:
@@ -474,6 +509,7 @@ class Actor:
             "adopted": self.adopted,
             "resyncs": self.resyncs,
             "bad_snapshots": self.bad_snapshots,
+            "snapshot_rejected": dict(self.assembler.rejected),
             "adoption_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else None,
             "adoption_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
         }

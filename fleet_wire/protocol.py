@@ -355,6 +355,9 @@ class SnapshotMessage:
     config: dict[str, Any] | None = None  # the run's TrainConfig (query replies only)
     sent: float = 0.0
     seq: int = 0  # broadcast counter (query replies use the last broadcast's)
+    # Random id of the learner process that sent it, new at every start (0: not given).
+    # Actors adopt snapshots, and honour ``final``, only from the learner they set up with.
+    learner_id: int = 0
 
     @property
     def is_delta(self) -> bool:
@@ -376,6 +379,7 @@ def encode_snapshot(msg: SnapshotMessage) -> bytes:
         "acks": [[int(a), int(e), int(s)] for a, e, s in msg.acks],
         "final": bool(msg.final),
         "sent": float(msg.sent or time.time()),
+        "learner_id": int(msg.learner_id),
     }
     if msg.q is not None:
         out["q"] = _wire(msg.q.reshape(-1), Q_DTYPE)
@@ -440,6 +444,7 @@ def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> Sna
         config=config,
         sent=float(msg.get("sent", 0.0)),
         seq=_int(msg, "seq"),
+        learner_id=_int(msg, "learner_id") if "learner_id" in msg else 0,
     )
 
 

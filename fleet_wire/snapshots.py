@@ -10,9 +10,20 @@ so a late joiner can apply the broadcast deltas that follow.
 
 The actor (``SnapshotAssembler``) rebuilds the exact float64 table (values are copied, not
 recomputed), which is what lets a synchronous actor reproduce the single-process trainer.
+
+The assembler adopts only what is consistent with what it has: messages from the learner
+it set up with (``learner_id``, a random id per learner process) and versions at most
+``window`` ahead of its own. Before that check one forged snapshot with version 2**62 froze
+every actor on the forger's table (no real version was newer again), and a forged
+``final`` made actors exit 0. A jump beyond the window is not adopted but sets
+``needs_resync``: the caller asks the learner's queryable, whose answer is adopted as the
+consistency check (``trusted=True``), so a real jump (an actor that was stopped for a long
+time) costs one query and a forged one changes nothing. Refusals are counted by reason.
 """
 
 from __future__ import annotations
+
+from collections import Counter
 
 import numpy as np
 
@@ -63,10 +74,26 @@ class SnapshotDiffer:
         )
 
 
+# How far ahead of the adopted version a broadcast may be and still be adopted directly.
+# The learner makes one version per applied batch (and per operator input); between two
+# loops of an actor it moves a handful, so 2**16 is only exceeded by an actor that was
+# stopped for a long while (then one query resynchronises it) or by a forged message.
+VERSION_WINDOW = 1 << 16
+
+REJECT_REASONS = (
+    "foreign_learner",  # learner_id differs from the learner this actor set up with
+    "version_jump",  # version (or base) beyond the adopted version + window
+)
+
+
 class SnapshotAssembler:
     """Actor side: applies messages in arrival order, returns the rebuilt table."""
 
-    def __init__(self):
+    def __init__(self, window: int = VERSION_WINDOW):
+        self.window = int(window)
+        self.learner_id: int | None = None  # pinned by the first message adopted
+        self.rejected: Counter[str] = Counter()
+        self.last_rejected: str | None = None  # why the last ``apply`` refused, or None
         self.key_version: int | None = None
         self.key_q: np.ndarray | None = None
         self.version = -1
@@ -74,12 +101,33 @@ class SnapshotAssembler:
         self.missed_keyframes = 0
         self.needs_resync = False
 
-    def apply(self, msg: SnapshotMessage) -> np.ndarray | None:
-        """The table of ``msg.version``, or None if it is not newer or the keyframe is
-        unknown (then ``needs_resync`` is True and the caller should query the learner)."""
+    def vet(self, msg: SnapshotMessage, *, trusted: bool = False) -> str | None:
+        """Why ``msg`` must not be adopted (a ``REJECT_REASONS`` word), or None."""
+        if self.learner_id is not None and msg.learner_id != self.learner_id:
+            return "foreign_learner"
+        if not trusted and self.version >= 0:
+            if max(msg.version, msg.base) > self.version + self.window:
+                return "version_jump"
+        return None
+
+    def apply(self, msg: SnapshotMessage, *, trusted: bool = False) -> np.ndarray | None:
+        """The table of ``msg.version``, or None if it is not newer, the keyframe is
+        unknown (then ``needs_resync`` is True and the caller should query the learner) or
+        the message is refused (``last_rejected`` says why; a version jump also asks for a
+        resync). ``trusted``: a query reply from the learner, exempt from the window."""
+        why = self.last_rejected = self.vet(msg, trusted=trusted)
+        if why is not None:
+            self.rejected[why] += 1
+            if why == "version_jump":
+                self.needs_resync = True
+            return None
+        if self.learner_id is None:
+            self.learner_id = msg.learner_id
         if msg.q is not None and (self.key_version is None or msg.base >= self.key_version):
             self.key_q, self.key_version = msg.q, msg.base
         if msg.version <= self.version:
+            if trusted and self.key_version == msg.base:
+                self.needs_resync = False  # asked and answered: nothing newer to adopt
             return None
         if self.key_version != msg.base:
             self.missed_keyframes += 1

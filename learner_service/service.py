@@ -21,6 +21,7 @@ every ``stats_ms``, checkpoints every ``checkpoint_s``; the run ends after
 from __future__ import annotations
 
 import dataclasses
+import secrets
 import sys
 import time
 from collections import Counter
@@ -113,6 +114,10 @@ class LearnerService:
         self.stop = stop if stop is not None else StopFlag(install=False)
         self.S, self.A = problem.n_states, problem.n_actions
         self.differ = SnapshotDiffer((self.S, self.A))
+        # In every snapshot: actors adopt only this process's tables and final (new per
+        # start, so a stale or forged sender is told apart from the learner they set up with).
+        self.learner_id = secrets.randbits(63)
+        self._finished = False  # query replies say final once the final broadcast went out
         self.tracker = SequenceTracker(max_actors=settings.max_actors)
         self.rejected: Counter[str] = Counter()
         # Every write into the table is checked (NaN or overflow would poison every
@@ -275,6 +280,7 @@ class LearnerService:
                     next_ckpt = now + st.checkpoint_s
                 if not applied:
                     time.sleep(0.0005)
+            self._finished = True
             self._broadcast(final=True)
             self._policy_test()
             self._poll_misses()
@@ -360,8 +366,11 @@ class LearnerService:
             return False, False
         if verdict != NEW:
             self._reject(
-                WireError("header", f"{verdict}: actor {msg.actor} epoch {msg.epoch} "
-                          f"seq {msg.seq}"), key, verdict,
+                WireError(
+                    "header", f"{verdict}: actor {msg.actor} epoch {msg.epoch} seq {msg.seq}"
+                ),
+                key,
+                verdict,
             )
             return False, False
         info = self.actors.get(aid)
@@ -406,9 +415,7 @@ class LearnerService:
         total = sum(self.rejected.values())
         if total <= 10 or total % 1000 == 0:  # say so, without flooding the log
             detail = str(exc) if reason == exc.reason else str(exc).split(": ", 1)[1]
-            print(
-                f"learner: rejected a batch on {key}: {detail} ({total} so far)", file=sys.stderr
-            )
+            print(f"learner: rejected a batch on {key}: {detail} ({total} so far)", file=sys.stderr)
 
     # -- snapshots ----------------------------------------------------------------------------
     def _meta(self) -> dict[str, Any]:
@@ -416,6 +423,7 @@ class LearnerService:
             "episodes": self.episodes,
             "updates": self.learner.total_updates,
             "acks": self.tracker.acks(),
+            "learner_id": self.learner_id,
         }
 
     def _broadcast(self, final: bool = False) -> None:
@@ -433,6 +441,7 @@ class LearnerService:
                     self.learner.table.view(), self.learner.version, **self._meta()
                 )
                 msg.config, msg.seq = config_dict(self.config), self.snap_seq
+                msg.final = self._finished
                 query.reply(self.keys.policy_latest, encode_snapshot(msg))
             except zenoh.ZError as exc:
                 print(f"learner: query reply failed: {exc}", file=sys.stderr)
