@@ -172,12 +172,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_test(args: argparse.Namespace) -> int:
     from gpp.train import load_checkpoint, make_problem
 
-    if not Path(args.checkpoint).is_file():
-        raise ParamError(f"checkpoint '{args.checkpoint}' does not exist")
-    try:
-        result = load_checkpoint(args.checkpoint)
-    except (OSError, ValueError, KeyError) as exc:
-        raise ParamError(f"checkpoint '{args.checkpoint}' cannot be read: {exc}") from None
+    result = load_checkpoint(args.checkpoint)  # CheckpointError: one line naming the file
     if args.episodes < 1:
         raise ParamError(f"parameter 'episodes' = {args.episodes} is out of range: must be >= 1")
     cfg = result.config

@@ -10,10 +10,12 @@ a distributed actor would receive copies instead. Metrics are recorded every
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import time
 import tomllib
+import zipfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +33,7 @@ from gpp.problems.base import Problem
 from gpp.rollout import Rollout
 from gpp.transitions import Transitions
 
-CHECKPOINT_SCHEMA = 1
+CHECKPOINT_SCHEMA = 2
 
 
 @dataclass(frozen=True)
@@ -310,18 +312,124 @@ def train(
 
 
 # -- checkpoints ------------------------------------------------------------------------------
-def save_checkpoint(path: str | os.PathLike, result: TrainResult) -> Path:
-    """Write ``result`` atomically as one .npz (arrays plus a JSON metadata entry)."""
+# Schema 2: members deflate-compressed (np.savez_compressed; a default vrp table of 64 MB is
+# mostly untouched states and shrinks to well under a megabyte), ``sha256`` of every array
+# in the metadata, ``episodes`` trained. Schema 1 files (uncompressed, no checksum) still load.
+READABLE_SCHEMAS = (1, 2)
+TMP_MARK = ".tmp-"  # temporary files are ".<name>.tmp-<pid>" next to the checkpoint
+
+
+class CheckpointError(ParamError):
+    """A checkpoint that cannot be read or must not be written; one line naming the file."""
+
+
+def _digest(arrays: Mapping[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.reshape(-1).view(np.uint8))
+    return h.hexdigest()
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def clean_stale_tmp(directory: str | os.PathLike) -> list[Path]:
+    """Remove ``.<name>.tmp-<pid>`` files of processes that no longer run (a kill during a
+    write leaves one; 20 kills left 315 MB); returns what was removed."""
+    removed = []
+    try:
+        entries = list(Path(directory).iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        name = p.name
+        if not name.startswith(".") or TMP_MARK not in name:
+            continue
+        pid = name.rsplit(TMP_MARK, 1)[1]
+        if not pid.isdigit() or int(pid) == os.getpid() or _pid_alive(int(pid)):
+            continue
+        try:
+            p.unlink()
+            removed.append(p)
+        except OSError:
+            pass
+    return removed
+
+
+def checkpoint_episodes(path: str | os.PathLike) -> int | None:
+    """Episodes trained by the checkpoint at ``path`` (None if there is no readable one);
+    reads only the metadata, not the tables."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            meta = json.loads(np.lib.format.read_array(z.open("meta.json.npy")).tobytes())
+            if "episodes" in meta:
+                return int(meta["episodes"])
+            with z.open("curve.lengths.npy") as f:  # schema 1: the curve's length
+                major, _ = np.lib.format.read_magic(f)
+                read = (
+                    np.lib.format.read_array_header_1_0
+                    if major == 1
+                    else np.lib.format.read_array_header_2_0
+                )
+                return int(read(f)[0][0])
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
+        return None
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make the rename durable: without it a power cut can bring back the old name."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    result: TrainResult,
+    *,
+    episodes: int | None = None,
+    overwrite_more_trained: bool = False,
+) -> Path:
+    """Write ``result`` atomically as one compressed .npz (arrays plus a JSON metadata
+    entry with a checksum): a temporary file in the same directory, fsynced, renamed over
+    ``path``, the directory fsynced. ``episodes``: how many episodes the result has trained
+    (default: its curve's length). A checkpoint at ``path`` that has trained more episodes
+    is not overwritten (``CheckpointError``) unless ``overwrite_more_trained``. ``OSError``
+    (disk full, read-only) propagates; no temporary file is left behind."""
     path = Path(path)
+    episodes = len(result.lengths) if episodes is None else int(episodes)
+    if not overwrite_more_trained:
+        held = checkpoint_episodes(path)
+        if held is not None and held > episodes:
+            raise CheckpointError(
+                f"checkpoint '{path}' holds {held:,} trained episodes, more than this run's "
+                f"{episodes:,}; it is not overwritten (resume it or write elsewhere)"
+            )
     arrays: dict[str, np.ndarray] = {}
     for k, v in result.learner.state_dict().items():
         arrays[f"learner.{k}"] = np.asarray(v)
-    arrays["curve.lengths"] = result.lengths
-    arrays["curve.returns"] = result.returns
+    arrays["curve.lengths"] = np.asarray(result.lengths)
+    arrays["curve.returns"] = np.asarray(result.returns)
     for k, v in result.log.items():
-        arrays[f"log.{k}"] = v
+        arrays[f"log.{k}"] = np.asarray(v)
     if result.visits is not None:
-        arrays["visits"] = result.visits
+        arrays["visits"] = np.asarray(result.visits)
     cfg = dataclasses.asdict(result.config)
     ov = result.config.overrides
     cfg["overrides"] = None if ov is None else dict(ov)
@@ -332,52 +440,106 @@ def save_checkpoint(path: str | os.PathLike, result: TrainResult) -> Path:
         "n_states": result.learner.n_states,
         "n_actions": result.learner.n_actions,
         "version": result.snapshot.version,
+        "episodes": episodes,
         "updates_per_second": result.updates_per_second,
         "wall_time": result.wall_time,
         "extra": result.extra,
+        "sha256": _digest(arrays),
     }
     arrays["meta.json"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    clean_stale_tmp(path.parent)
+    tmp = path.with_name(f".{path.name}{TMP_MARK}{os.getpid()}")
     try:
         with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+            np.savez_compressed(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
     finally:
-        if tmp.exists():
+        try:
             tmp.unlink()
+        except OSError:  # renamed (the normal case), or the directory refuses us
+            pass
     return path
+
+
+def _read_checkpoint(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Arrays and metadata of ``path``, or ``CheckpointError`` saying what is wrong."""
+
+    def bad(what: str) -> CheckpointError:
+        return CheckpointError(f"checkpoint '{path}' {what}")
+
+    if path.is_dir():
+        raise bad("is a directory, not a checkpoint file (give the checkpoint.npz inside it)")
+    if not path.exists():
+        raise bad("does not exist")
+    try:
+        size = path.stat().st_size
+        if size == 0:
+            raise bad("is empty (0 bytes): it was never completely written")
+        if not zipfile.is_zipfile(path):
+            with open(path, "rb") as f:
+                head = f.read(4)
+            if head.startswith(b"PK"):
+                raise bad(f"is truncated or corrupt ({size:,} bytes; the archive is incomplete)")
+            raise bad("is not a checkpoint (not an .npz archive written by gpp)")
+        with np.load(path, allow_pickle=False) as z:
+            if "meta.json" not in z.files:
+                raise bad("is an .npz archive but not a gpp checkpoint (no metadata)")
+            data = {k: z[k] for k in z.files}
+    except CheckpointError:
+        raise
+    except OSError as exc:
+        raise bad(f"cannot be read: {exc.strerror or exc}") from None
+    except (ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise bad(f"is truncated or corrupt ({why})") from None
+    try:
+        meta = json.loads(data.pop("meta.json").tobytes().decode())
+    except (ValueError, UnicodeDecodeError):
+        raise bad("has unreadable metadata (corrupt)") from None
+    if not isinstance(meta, dict) or meta.get("schema") not in READABLE_SCHEMAS:
+        schema = meta.get("schema") if isinstance(meta, dict) else None
+        raise bad(f"has schema {schema!r}; this gpp reads schemas {READABLE_SCHEMAS}")
+    if "sha256" in meta and _digest(data) != meta["sha256"]:
+        raise bad("fails its checksum (the file was changed or damaged after it was written)")
+    return data, meta
 
 
 def load_checkpoint(path: str | os.PathLike, problem: Problem | None = None) -> TrainResult:
     """Read a checkpoint written by ``save_checkpoint``.
 
     The learner is rebuilt from the saved config; pass ``problem`` to rebuild problem-derived
-    shaping too (needed only to continue training with shaping).
+    shaping too (needed only to continue training with shaping). Any problem with the file
+    (missing, a directory, empty, truncated, not a checkpoint, bad checksum) is one
+    ``CheckpointError`` line naming the file.
     """
-    with np.load(path, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
-    meta = json.loads(data.pop("meta.json").tobytes().decode())
-    if meta.get("schema") != CHECKPOINT_SCHEMA:
-        raise ValueError(
-            f"checkpoint {path} has schema {meta.get('schema')}, expected {CHECKPOINT_SCHEMA}"
+    path = Path(path)
+    data, meta = _read_checkpoint(path)
+    try:
+        config = make_config(meta["config"], where=f" in checkpoint {path}")
+        learner = build_learner(config, problem, meta["n_states"], meta["n_actions"])
+        learner.load_state_dict(
+            {k[len("learner.") :]: v for k, v in data.items() if k.startswith("learner.")}
         )
-    config = make_config(meta["config"], where=f" in checkpoint {path}")
-    learner = build_learner(config, problem, meta["n_states"], meta["n_actions"])
-    learner.load_state_dict(
-        {k[len("learner.") :]: v for k, v in data.items() if k.startswith("learner.")}
-    )
-    return TrainResult(
-        config=config,
-        learner=learner,
-        snapshot=learner.snapshot(),
-        lengths=data["curve.lengths"],
-        returns=data["curve.returns"],
-        log={k[len("log.") :]: v for k, v in data.items() if k.startswith("log.")},
-        updates_per_second=meta["updates_per_second"],
-        wall_time=meta["wall_time"],
-        visits=data.get("visits"),
-        extra=meta.get("extra", {}),
-    )
+        return TrainResult(
+            config=config,
+            learner=learner,
+            snapshot=learner.snapshot(),
+            lengths=data["curve.lengths"],
+            returns=data["curve.returns"],
+            log={k[len("log.") :]: v for k, v in data.items() if k.startswith("log.")},
+            updates_per_second=meta["updates_per_second"],
+            wall_time=meta["wall_time"],
+            visits=data.get("visits"),
+            extra=meta.get("extra", {}),
+        )
+    except CheckpointError:
+        raise
+    except (KeyError, ValueError, TypeError) as exc:
+        raise CheckpointError(
+            f"checkpoint '{path}' is incomplete or inconsistent ({type(exc).__name__}: "
+            f"{str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None

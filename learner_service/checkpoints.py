@@ -4,10 +4,16 @@ The file is an ordinary trainer checkpoint (``gpp test`` and ``gpp.train.load_ch
 read it); the de-duplication state, actor table and counters ride in its metadata under
 ``extra["service"]``, so one atomic ``os.replace`` covers the tables and the dedup state
 together (a crash can never pair new tables with old sequence numbers).
+
+Writing can fail (disk full, read-only, removed directory): the service reports it in one
+line, counts it and keeps learning; ``preflight`` says so at start-up already, and removes
+temporary files that killed writers left behind.
 """
 
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +21,18 @@ import numpy as np
 
 from gpp.learning.learners import Learner, PolicySnapshot
 from gpp.problems.base import Problem
-from gpp.train import TrainConfig, TrainResult, load_checkpoint, save_checkpoint
+from gpp.train import (
+    TMP_MARK,
+    CheckpointError,
+    TrainConfig,
+    TrainResult,
+    checkpoint_episodes,
+    clean_stale_tmp,
+    load_checkpoint,
+    save_checkpoint,
+)
+
+__all__ = ["CheckpointError", "checkpoint_path", "load", "preflight", "save"]
 
 FILENAME = "checkpoint.npz"
 
@@ -35,8 +52,10 @@ def save(
     log: dict[str, np.ndarray] | None = None,
     wall_time: float = 0.0,
     updates_per_second: float = 0.0,
+    episodes: int | None = None,
 ) -> Path:
-    """Write everything atomically (via ``save_checkpoint``)."""
+    """Write everything atomically (via ``save_checkpoint``); a checkpoint there that has
+    trained more ``episodes`` is kept (``CheckpointError``)."""
     result = TrainResult(
         config=config,
         learner=learner,
@@ -48,7 +67,7 @@ def save(
         wall_time=wall_time,
         extra={"service": service},
     )
-    return save_checkpoint(path, result)
+    return save_checkpoint(path, result, episodes=episodes)
 
 
 def load(path: Path, problem: Problem) -> tuple[TrainResult, dict[str, Any]]:
@@ -56,3 +75,53 @@ def load(path: Path, problem: Problem) -> tuple[TrainResult, dict[str, Any]]:
     result = load_checkpoint(path, problem)
     service = dict(result.extra.get("service", {})) if isinstance(result.extra, dict) else {}
     return result, service
+
+
+def preflight(directory: Path, need_bytes: int, episodes: int) -> list[str]:
+    """Problems with writing checkpoints to ``directory``, one line each (empty: none).
+
+    Removes stale temporary files first; then checks that the directory can be created and
+    written, that it has ``need_bytes`` free (the uncompressed state: an upper bound of one
+    checkpoint, which exists next to the old one while it is written), and whether the
+    checkpoint already there has trained more than ``episodes`` (then it is kept).
+    """
+    directory = Path(directory)
+    problems = []
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return [f"checkpoint directory '{directory}' cannot be created ({exc.strerror or exc})"]
+    for p in clean_stale_tmp(directory):
+        problems.append(f"removed '{p.name}', a temporary file a killed writer left behind")
+    probe = directory / f".{FILENAME}.probe{TMP_MARK}{os.getpid()}"
+    try:
+        with open(probe, "wb") as f:
+            f.write(b"\0")
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as exc:
+        problems.append(
+            f"checkpoint directory '{directory}' is not writable ({exc.strerror or exc})"
+        )
+    finally:
+        try:
+            probe.unlink()
+        except OSError:
+            pass
+    try:
+        free = shutil.disk_usage(directory).free
+    except OSError:
+        free = None
+    if free is not None and free < need_bytes:
+        problems.append(
+            f"checkpoint directory '{directory}' has {free / 1e6:,.1f} MB free; a checkpoint "
+            f"can need up to {need_bytes / 1e6:,.1f} MB"
+        )
+    held = checkpoint_episodes(checkpoint_path(directory))
+    if held is not None and held > episodes:
+        problems.append(
+            f"'{checkpoint_path(directory)}' holds {held:,} trained episodes, more than this "
+            f"run's {episodes:,}: it is kept until this run has trained more (use --resume to "
+            "continue it, or another --checkpoint-dir)"
+        )
+    return problems

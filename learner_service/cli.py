@@ -96,16 +96,13 @@ def cmd_learner(args: argparse.Namespace) -> int:
     learner = None
     if args.resume and ckdir is not None and checkpoints.checkpoint_path(ckdir).is_file():
         path = checkpoints.checkpoint_path(ckdir)
-        try:
-            result, state = checkpoints.load(path, problem)
-        except (OSError, ValueError, KeyError) as exc:
-            raise ParamError(f"checkpoint '{path}' cannot be read: {exc}") from None
+        result, state = checkpoints.load(path, problem)  # CheckpointError: one line
         config = _resume_config(args, config, result.config)
         problem = make_problem(config.problem, config.overrides)
         learner, lengths, returns = result.learner, result.lengths, result.returns
+        done = (state or {}).get("history", {}).get("episodes", len(lengths))  # ring: recent
         print(
-            f"learner: resuming {path} at version {learner.version:,}, "
-            f"{len(lengths):,} episodes done",
+            f"learner: resuming {path} at version {learner.version:,}, {done:,} episodes done",
             flush=True,
         )
     elif args.resume:

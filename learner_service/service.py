@@ -55,6 +55,7 @@ from gpp.train import TrainConfig
 from learner_service import checkpoints
 from learner_service.dedup import DUPLICATE, NEW, SequenceTracker
 from learner_service.guards import GuardedTable, check_batch
+from learner_service.history import EpisodeHistory, decimate
 from learner_service.human import OperatorInput
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
@@ -134,9 +135,13 @@ class LearnerService:
         self.episodes = 0
         self.transitions = 0
         self.batches = 0
-        self._lengths = [np.asarray(lengths if lengths is not None else [], np.int64)]
-        self._returns = [np.asarray(returns if returns is not None else [], np.float64)]
-        self.episodes = int(sum(len(x) for x in self._lengths))
+        # Recent episodes plus whole-run totals: memory and checkpoints stay flat.
+        self.history = EpisodeHistory.restore(
+            lengths, returns, (service_state or {}).get("history")
+        )
+        self.episodes = self.history.count
+        self.checkpoint_counts: Counter[str] = Counter()  # written, failed, withheld
+        self._checkpoint_said: set[str] = set()
         if service_state:
             self._load_state(service_state)
         self._transitions0 = self.transitions  # rates count this process's work only
@@ -182,6 +187,7 @@ class LearnerService:
             "rejected": dict(self.rejected),
             "dedup": self.tracker.state_dict(),
             "actors": self.actors,
+            "history": self.history.totals(),
         }
 
     def _load_state(self, st: dict[str, Any]) -> None:
@@ -231,6 +237,7 @@ class LearnerService:
 
     # -- the loop -----------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
+        self._checkpoint_preflight()
         self._declare()
         st = self.settings
         now = time.monotonic()
@@ -398,8 +405,7 @@ class LearnerService:
         self.transitions += n
         self.episodes += msg.episodes
         if msg.episodes:
-            self._lengths.append(msg.lengths)
-            self._returns.append(msg.returns)
+            self.history.add(msg.lengths, msg.returns)
         info["batches"] += 1
         info["transitions"] += n
         info["episodes"] += msg.episodes
@@ -539,6 +545,7 @@ class LearnerService:
             "duplicates": self.tracker.duplicates,
             "gaps": self.tracker.gaps,
             "zenoh_missed": dict(self.zenoh_missed),
+            "checkpoints": dict(self.checkpoint_counts),
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
         }
@@ -575,6 +582,7 @@ class LearnerService:
         self.log["episode"].append(float(self.episodes))
         self.log["version"].append(float(self.learner.version))
         self.log["transitions"].append(float(self.transitions))
+        decimate(self.log)
 
     def _progress(self) -> None:
         gap = "-" if self.test_gap is None else f"{100 * self.test_gap:+.1f}%"
@@ -586,24 +594,57 @@ class LearnerService:
         )
 
     def lengths(self) -> tuple[np.ndarray, np.ndarray]:
-        lengths, returns = np.concatenate(self._lengths), np.concatenate(self._returns)
-        self._lengths, self._returns = [lengths], [returns]
-        return lengths, returns
+        """The newest episodes' lengths and returns (at most history.CAPACITY)."""
+        return self.history.recent()
 
-    def save_checkpoint(self) -> Path:
+    def _checkpoint_note(self, key: str, line: str) -> None:
+        """One line per kind of checkpoint trouble, then every 10th occurrence."""
+        n = self.checkpoint_counts[key]
+        if key not in self._checkpoint_said or n % 10 == 0:
+            self._checkpoint_said.add(key)
+            print(f"learner: {line} ({key} {n}); learning continues", file=sys.stderr, flush=True)
+
+    def _checkpoint_preflight(self) -> None:
+        """Say at start-up what will go wrong with checkpoints (the run starts anyway)."""
+        d = self.settings.checkpoint_dir
+        if d is None:
+            return
+        need = self.learner.nbytes + 16 * self.history.capacity
+        for line in checkpoints.preflight(d, need, self.episodes):
+            print(f"learner: {line}", file=sys.stderr, flush=True)
+
+    def save_checkpoint(self) -> Path | None:
+        """Write a checkpoint; a failure (disk full, read-only, a more-trained checkpoint
+        in the way) is reported and counted, never raised: the run is worth more than
+        one checkpoint, and the next attempt may succeed."""
         lengths, returns = self.lengths()
         r = self.rates()
-        return checkpoints.save(
-            checkpoints.checkpoint_path(self.settings.checkpoint_dir),
-            self.config,
-            self.learner,
-            self.service_state(),
-            lengths,
-            returns,
-            log={k: np.asarray(v) for k, v in self.log.items()},
-            wall_time=r["wall_time"],
-            updates_per_second=r["updates_per_s"],
-        )
+        try:
+            path = checkpoints.save(
+                checkpoints.checkpoint_path(self.settings.checkpoint_dir),
+                self.config,
+                self.learner,
+                self.service_state(),
+                lengths,
+                returns,
+                log={k: np.asarray(v) for k, v in self.log.items()},
+                wall_time=r["wall_time"],
+                updates_per_second=r["updates_per_s"],
+                episodes=self.episodes,
+            )
+        except checkpoints.CheckpointError as exc:
+            self.checkpoint_counts["withheld"] += 1
+            self._checkpoint_note("withheld", str(exc))
+            return None
+        except OSError as exc:
+            self.checkpoint_counts["failed"] += 1
+            where = exc.filename or self.settings.checkpoint_dir
+            self._checkpoint_note(
+                "failed", f"checkpoint not written to '{where}': {exc.strerror or exc}"
+            )
+            return None
+        self.checkpoint_counts["written"] += 1
+        return path
 
     def summary(self) -> dict[str, Any]:
         return {
