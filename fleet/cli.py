@@ -61,8 +61,8 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     stop = StopFlag()
     check_run(args.run)
-    if not 0 <= args.actors <= 256:
-        raise ParamError(f"parameter 'actors' = {args.actors} is out of range: must be in [0, 256]")
+    if not 1 <= args.actors <= 256:  # with 0 nothing learns (and it used to overwrite the run)
+        raise ParamError(f"parameter 'actors' = {args.actors} is out of range: must be in [1, 256]")
     if not 1 <= args.port <= 65535:
         raise ParamError(f"parameter 'port' = {args.port} is out of range: must be in [1, 65535]")
     _train_config(args)  # reject bad learning flags here, in one line, before any process

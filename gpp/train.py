@@ -469,42 +469,42 @@ def _read_checkpoint(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]
     """Arrays and metadata of ``path``, or ``CheckpointError`` saying what is wrong."""
 
     def bad(what: str) -> CheckpointError:
-        return CheckpointError(f"checkpoint '{path}' {what}")
+        return CheckpointError(f"checkpoint '{path}' cannot be read: {what}")
 
     if path.is_dir():
-        raise bad("is a directory, not a checkpoint file (give the checkpoint.npz inside it)")
+        raise bad("it is a directory, not a checkpoint file (give the .npz file inside it)")
     if not path.exists():
-        raise bad("does not exist")
+        raise bad("it does not exist")
     try:
         size = path.stat().st_size
         if size == 0:
-            raise bad("is empty (0 bytes): it was never completely written")
+            raise bad("it is empty (0 bytes): it was never completely written")
         if not zipfile.is_zipfile(path):
             with open(path, "rb") as f:
                 head = f.read(4)
             if head.startswith(b"PK"):
-                raise bad(f"is truncated or corrupt ({size:,} bytes; the archive is incomplete)")
-            raise bad("is not a checkpoint (not an .npz archive written by gpp)")
+                raise bad(f"it is truncated or corrupt ({size:,} bytes, the archive is incomplete)")
+            raise bad("it is not a checkpoint (not an .npz archive written by gpp)")
         with np.load(path, allow_pickle=False) as z:
             if "meta.json" not in z.files:
-                raise bad("is an .npz archive but not a gpp checkpoint (no metadata)")
+                raise bad("it is an .npz archive but not a gpp checkpoint (no metadata)")
             data = {k: z[k] for k in z.files}
     except CheckpointError:
         raise
     except OSError as exc:
-        raise bad(f"cannot be read: {exc.strerror or exc}") from None
+        raise bad(f"{exc.strerror or exc}") from None
     except (ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
         why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise bad(f"is truncated or corrupt ({why})") from None
+        raise bad(f"it is truncated or corrupt ({why})") from None
     try:
         meta = json.loads(data.pop("meta.json").tobytes().decode())
     except (ValueError, UnicodeDecodeError):
-        raise bad("has unreadable metadata (corrupt)") from None
+        raise bad("its metadata is unreadable (corrupt)") from None
     if not isinstance(meta, dict) or meta.get("schema") not in READABLE_SCHEMAS:
         schema = meta.get("schema") if isinstance(meta, dict) else None
-        raise bad(f"has schema {schema!r}; this gpp reads schemas {READABLE_SCHEMAS}")
+        raise bad(f"it has schema {schema!r}; this gpp reads schemas {READABLE_SCHEMAS}")
     if "sha256" in meta and _digest(data) != meta["sha256"]:
-        raise bad("fails its checksum (the file was changed or damaged after it was written)")
+        raise bad("it fails its checksum (changed or damaged after it was written)")
     return data, meta
 
 
@@ -540,6 +540,6 @@ def load_checkpoint(path: str | os.PathLike, problem: Problem | None = None) -> 
         raise
     except (KeyError, ValueError, TypeError) as exc:
         raise CheckpointError(
-            f"checkpoint '{path}' is incomplete or inconsistent ({type(exc).__name__}: "
+            f"checkpoint '{path}' cannot be read: it is incomplete ({type(exc).__name__}: "
             f"{str(exc).splitlines()[0] if str(exc) else ''})"
         ) from None

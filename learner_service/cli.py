@@ -171,7 +171,13 @@ def cmd_learner(args: argparse.Namespace) -> int:
         flush=True,
     )
     if ckdir is not None:
-        print(f"learner: checkpoint {checkpoints.checkpoint_path(ckdir)}", flush=True)
+        last = summary.get("last_checkpoint")
+        print(
+            f"learner: checkpoint {last}"
+            if last
+            else f"learner: the last checkpoint to {ckdir} was not written (see above)",
+            flush=True,
+        )
     _, rows = policy_report(problem, learner.table.view(), args.test_episodes, args.test_seed)
     summary["policy_test"] = rows
     print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")

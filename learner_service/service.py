@@ -142,6 +142,7 @@ class LearnerService:
         self.episodes = self.history.count
         self.checkpoint_counts: Counter[str] = Counter()  # written, failed, withheld
         self._checkpoint_said: set[str] = set()
+        self.last_checkpoint: str | None = None  # path of the last write, None if it failed
         if service_state:
             self._load_state(service_state)
         self._transitions0 = self.transitions  # rates count this process's work only
@@ -546,6 +547,7 @@ class LearnerService:
             "gaps": self.tracker.gaps,
             "zenoh_missed": dict(self.zenoh_missed),
             "checkpoints": dict(self.checkpoint_counts),
+            "last_checkpoint": self.last_checkpoint,
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
         }
@@ -633,17 +635,20 @@ class LearnerService:
                 episodes=self.episodes,
             )
         except checkpoints.CheckpointError as exc:
+            self.last_checkpoint = None
             self.checkpoint_counts["withheld"] += 1
             self._checkpoint_note("withheld", str(exc))
             return None
         except OSError as exc:
             self.checkpoint_counts["failed"] += 1
-            where = exc.filename or self.settings.checkpoint_dir
+            where = checkpoints.checkpoint_path(self.settings.checkpoint_dir)
+            self.last_checkpoint = None
             self._checkpoint_note(
                 "failed", f"checkpoint not written to '{where}': {exc.strerror or exc}"
             )
             return None
         self.checkpoint_counts["written"] += 1
+        self.last_checkpoint = str(path)
         return path
 
     def summary(self) -> dict[str, Any]:
