@@ -33,6 +33,8 @@ def param(
 ) -> Any:
     """A dataclass field with a documented range, as in Table 4.4."""
     meta = dict(
+        # A field whose default is a bool takes only booleans (see check_value).
+        boolean=isinstance(default, bool) and choices is None and lo is None and hi is None,
         help=help,
         lo=lo,
         hi=hi,
@@ -45,6 +47,8 @@ def param(
 
 
 def describe_range(meta: Mapping[str, Any]) -> str:
+    if meta.get("boolean"):
+        return "true or false (or 1/0)"
     if meta.get("choices") is not None:
         return "one of {" + ", ".join(str(c) for c in meta["choices"]) + "}"
     lo, hi = meta.get("lo"), meta.get("hi")
@@ -56,9 +60,26 @@ def describe_range(meta: Mapping[str, Any]) -> str:
     return f"{kind}{left}{lo_s}, {hi_s}{right}"
 
 
+_BOOLEAN_WORDS = {"true": True, "1": True, "false": False, "0": False}
+
+
+def _boolean(name: str, value: Any, allowed: str) -> bool:
+    """True/False, 1/0, or the words true/false/1/0; anything else is an error (a
+    non-empty string such as 'maybe' used to be silently true)."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int) and value in (0, 1):
+        return bool(value)
+    if isinstance(value, str) and value.strip().lower() in _BOOLEAN_WORDS:
+        return _BOOLEAN_WORDS[value.strip().lower()]
+    raise ParamError(f"parameter '{name}' = {value!r} is not a boolean: must be {allowed}")
+
+
 def check_value(name: str, value: Any, meta: Mapping[str, Any]) -> Any:
     """Coerce and check one value; return the coerced value or raise ParamError."""
     allowed = describe_range(meta)
+    if meta.get("boolean"):
+        return _boolean(name, value, allowed)
     choices = meta.get("choices")
     if choices is not None:
         if isinstance(value, str) and True in choices:
@@ -133,10 +154,12 @@ def parse_assignments(items: list[str]) -> dict[str, Any]:
 
 
 def _literal(raw: str) -> Any:
+    # Only true/false are boolean words: 'yes', 'on', 'maybe' stay strings, so a boolean
+    # parameter rejects them in check_value instead of guessing.
     low = raw.lower()
-    if low in ("true", "on", "yes"):
+    if low == "true":
         return True
-    if low in ("false", "off", "no"):
+    if low == "false":
         return False
     try:
         return int(raw)
