@@ -10,6 +10,7 @@ Progress comes from the learner's stats topic, read through a Zenoh client sessi
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -72,14 +73,51 @@ def stop_children(children: list[Child], timeout: float) -> None:
             c.proc.wait()
 
 
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def progress_fields(s: dict) -> dict | None:
+    """The fields of a learner stats message the progress line shows, checked; None if
+    one is missing or malformed. Anyone on the stats key can publish (issue 10: a stats
+    message without 'episodes' crashed `gpp up` with a KeyError), so nothing is assumed."""
+    out = {}
+    for name, default in (
+        ("episodes", None),
+        ("version", None),
+        ("episodes_target", 1),
+        ("transitions_per_s", 0.0),
+        ("worst_lag", 0),
+    ):
+        v = s.get(name, default)
+        if v is None and default is not None:  # the learner sends None for "not yet"
+            v = default
+        if not _number(v):
+            return None
+        out[name] = v
+    gap = s.get("test_gap_to_greedy")
+    rejected = s.get("rejected", {})
+    if gap is not None and not _number(gap):
+        return None
+    if not isinstance(rejected, dict) or not all(_number(x) for x in rejected.values()):
+        return None
+    total = sum(rejected.values())
+    if not _number(total):  # 1e308 + 1e308
+        return None
+    out["gap"], out["rejected"] = gap, int(total)
+    return out
+
+
 class Progress:
-    """Learner stats from Zenoh (latest wins), printed as one line every ``every_s``."""
+    """Learner stats from Zenoh (latest wins), printed as one line every ``every_s``;
+    malformed stats are counted (``ignored``) and never replace the last good ones."""
 
     def __init__(self, run: str, endpoint: str, every_s: float = 2.0):
         self.run, self.endpoint, self.every_s = run, endpoint, every_s
         self.session = self.sub = None
         self.next_try = self.next_print = time.monotonic() + 1.0
         self.last: dict | None = None
+        self.ignored = 0
 
     def _open(self) -> None:
         import json
@@ -112,25 +150,32 @@ class Progress:
         sample = self.sub.try_recv()
         if sample is not None:
             try:
-                self.last = decode_stats(sample.payload.to_bytes())
+                fields = progress_fields(decode_stats(sample.payload.to_bytes()))
             except WireError:
-                pass
+                fields = None
+            if fields is None:
+                self.ignored += 1
+            else:
+                self.last = fields
         if self.last is None or now < self.next_print:
             return
         self.next_print = now + self.every_s
         s = self.last
-        gap = s.get("test_gap_to_greedy")
-        target = max(int(s.get("episodes_target") or 1), 1)
+        gap = s["gap"]
+        target = max(int(s["episodes_target"]), 1)
+        share = min(100.0, max(0.0, 100 * s["episodes"] / target))
         print(
-            f"gpp up: episode {s['episodes']:,}/{target:,} ({100 * s['episodes'] / target:.0f}%)  "
-            f"{s.get('transitions_per_s', 0):,.0f} transitions/s  version {s['version']:,}  "
-            f"worst lag {s.get('worst_lag', 0)}  vs greedy "
+            f"gpp up: episode {int(s['episodes']):,}/{target:,} ({share:.0f}%)  "
+            f"{s['transitions_per_s']:,.0f} transitions/s  version {int(s['version']):,}  "
+            f"worst lag {s['worst_lag']}  vs greedy "
             f"{'-' if gap is None else f'{100 * gap:+.1f}%'}  actors {actors_up}/{actors}  "
-            f"rejected {sum(s.get('rejected', {}).values())}",
+            f"rejected {s['rejected']}",
             flush=True,
         )
 
     def close(self) -> None:
+        if self.ignored:
+            print(f"gpp up: ignored {self.ignored} malformed learner stats messages", flush=True)
         if self.sub is not None:
             self.sub.undeclare()
         if self.session is not None:

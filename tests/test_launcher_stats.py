@@ -1,0 +1,75 @@
+"""`gpp up` reads the learner's stats key, on which anyone can publish: malformed stats
+are counted and ignored (a stats message without 'episodes' crashed it with a KeyError)."""
+
+import itertools
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import pytest
+from procs import Procs, free_port
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_distributed_fleet import VRP22, client  # noqa: E402
+
+from fleet.launcher import progress_fields  # noqa: E402
+from fleet_wire.protocol import Keys, encode_stats  # noqa: E402
+
+FORGED = [
+    {"version": 3},  # no episodes
+    {"episodes": "many", "version": 1},
+    {"episodes": 5, "version": 1, "rejected": [1, 2]},
+    {"episodes": 5, "version": 1, "rejected": {"a": 1e308, "b": 1e308}},
+    {"episodes": 5, "version": 1, "transitions_per_s": "fast"},
+    {"episodes": 5, "version": 1, "test_gap_to_greedy": "x"},
+    {"episodes": True, "version": 1},
+]
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = Procs(tmp_path)
+    try:
+        yield ps
+    finally:
+        ps.stop_all()
+
+
+@pytest.mark.parametrize("values", FORGED)
+def test_malformed_stats_have_no_progress_fields(values):
+    assert progress_fields(values) is None
+
+
+def test_progress_fields_of_real_stats():
+    got = progress_fields({"episodes": 10, "version": 4, "episodes_target": None})
+    assert got["episodes"] == 10 and got["episodes_target"] == 1 and got["rejected"] == 0
+
+
+def test_gpp_up_counts_and_ignores_forged_stats(procs, tmp_path):
+    port, run = free_port(), "forgedstats"
+    up = procs.start(
+        "up",
+        *["up", "--port", str(port), "--run", run, "--episodes", "400000", "--no-record"],
+        *["--checkpoint-dir", str(tmp_path / "ck"), *VRP22],
+    )
+    session = client(port)
+    key = Keys(run).stats("learner", 0)
+    try:
+        forged = itertools.cycle(
+            [encode_stats("learner", 0, i, v) for i, v in enumerate(FORGED)]
+            + [b"\xc1 not msgpack", msgpack.packb([1, 2, 3])]
+        )
+        deadline = time.monotonic() + 120
+        while up.poll() is None:
+            assert time.monotonic() < deadline, procs.log("up")[-3000:]
+            session.put(key, next(forged))
+            time.sleep(0.02)
+    finally:
+        session.close()
+    log = procs.log("up")
+    assert up.returncode == 0 and "Traceback" not in log, log[-3000:]
+    assert "gpp up: learner finished" in log
+    line = next(x for x in log.splitlines() if "malformed learner stats" in x)
+    assert int(line.split("ignored ", 1)[1].split()[0]) >= 1
+    assert "gpp up: episode" in log  # the real stats still made progress lines
