@@ -59,19 +59,22 @@ class GuardedTable:
 
     def add(self, s: np.ndarray, a: np.ndarray, delta: np.ndarray) -> None:
         delta = np.asarray(delta, dtype=np.float64)
-        bad = ~np.isfinite(delta)
-        if bad.any():
+        # Fast path first: max/min are single reductions and propagate NaN (so a NaN
+        # fails the comparison); the per-entry masks are only built when something is off.
+        if delta.size and not (-np.inf < delta.min() and delta.max() < np.inf):
+            bad = ~np.isfinite(delta)
             self.counts["nonfinite_update"] += int(bad.sum())
             delta = np.where(bad, 0.0, delta)
         self.inner.add(s, a, delta)
         v = self.inner.get(s, a)
+        if not v.size or (-self.q_bound <= v.min() and v.max() <= self.q_bound):
+            return
         over = ~(np.abs(v) <= self.q_bound)  # NaN compares False: caught here too
-        if over.any():
-            self.counts["q_clipped"] += int(over.sum())
-            fixed = np.clip(
-                np.nan_to_num(v[over], nan=0.0, posinf=self.q_bound, neginf=-self.q_bound),
-                -self.q_bound,
-                self.q_bound,
-            )
-            s_, a_ = np.broadcast_arrays(np.asarray(s), np.asarray(a))
-            self.inner.assign(s_[over], a_[over], fixed)
+        self.counts["q_clipped"] += int(over.sum())
+        fixed = np.clip(
+            np.nan_to_num(v[over], nan=0.0, posinf=self.q_bound, neginf=-self.q_bound),
+            -self.q_bound,
+            self.q_bound,
+        )
+        s_, a_ = np.broadcast_arrays(np.asarray(s), np.asarray(a))
+        self.inner.assign(s_[over], a_[over], fixed)
