@@ -12,6 +12,7 @@ temporary files that killed writers left behind.
 
 from __future__ import annotations
 
+import copy
 import os
 import shutil
 from pathlib import Path
@@ -32,13 +33,64 @@ from gpp.train import (
     save_checkpoint,
 )
 
-__all__ = ["CheckpointError", "checkpoint_path", "load", "preflight", "save"]
+__all__ = ["CheckpointError", "checkpoint_path", "freeze", "load", "preflight", "save", "write"]
 
 FILENAME = "checkpoint.npz"
 
 
 def checkpoint_path(directory: str | Path) -> Path:
     return Path(directory) / FILENAME
+
+
+class FrozenLearner:
+    """The learner's state at one instant, for a write on another thread: the learning
+    loop goes on while the checkpoint is compressed and written (about 1 s for the default
+    vrp table), and the file still pairs these tables with the dedup state of the same
+    instant. Quacks like ``Learner`` for ``save_checkpoint``."""
+
+    def __init__(self, learner: Learner):
+        self.kind, self.version = learner.kind, learner.version
+        self.n_states, self.n_actions = learner.n_states, learner.n_actions
+        # state_dict() copies the tables; anything it returns as a view is copied here.
+        self._state = {
+            k: v if isinstance(v, np.ndarray) and v.flags.owndata else np.array(v, copy=True)
+            for k, v in learner.state_dict().items()
+        }
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return self._state
+
+
+def freeze(
+    config: TrainConfig,
+    learner: Learner,
+    service: dict[str, Any],
+    lengths: np.ndarray,
+    returns: np.ndarray,
+    *,
+    log: dict[str, np.ndarray] | None = None,
+    wall_time: float = 0.0,
+    updates_per_second: float = 0.0,
+) -> TrainResult:
+    """Everything a checkpoint holds, copied now (the caller may go on changing it)."""
+    frozen = FrozenLearner(learner)
+    return TrainResult(
+        config=config,
+        learner=frozen,  # type: ignore[arg-type]
+        snapshot=PolicySnapshot(frozen.version, frozen.state_dict()["q"], {}),
+        lengths=np.array(lengths, dtype=np.int64),
+        returns=np.array(returns, dtype=np.float64),
+        log={k: np.array(v) for k, v in (log or {}).items()},
+        updates_per_second=updates_per_second,
+        wall_time=wall_time,
+        extra={"service": copy.deepcopy(service)},
+    )
+
+
+def write(path: Path, result: TrainResult, episodes: int | None = None) -> Path:
+    """Write a ``freeze`` result atomically (via ``save_checkpoint``); a checkpoint there
+    that has trained more ``episodes`` is kept (``CheckpointError``)."""
+    return save_checkpoint(path, result, episodes=episodes)
 
 
 def save(
@@ -54,20 +106,18 @@ def save(
     updates_per_second: float = 0.0,
     episodes: int | None = None,
 ) -> Path:
-    """Write everything atomically (via ``save_checkpoint``); a checkpoint there that has
-    trained more ``episodes`` is kept (``CheckpointError``)."""
-    result = TrainResult(
-        config=config,
-        learner=learner,
-        snapshot=PolicySnapshot(learner.version, learner.table.view(), {}),
-        lengths=np.asarray(lengths, dtype=np.int64),
-        returns=np.asarray(returns, dtype=np.float64),
-        log=dict(log or {}),
-        updates_per_second=updates_per_second,
+    """``freeze`` and ``write`` in one call."""
+    result = freeze(
+        config,
+        learner,
+        service,
+        lengths,
+        returns,
+        log=log,
         wall_time=wall_time,
-        extra={"service": service},
+        updates_per_second=updates_per_second,
     )
-    return save_checkpoint(path, result, episodes=episodes)
+    return write(path, result, episodes)
 
 
 def load(path: Path, problem: Problem) -> tuple[TrainResult, dict[str, Any]]:

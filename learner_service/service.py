@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import secrets
 import sys
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -143,6 +144,7 @@ class LearnerService:
         self.checkpoint_counts: Counter[str] = Counter()  # written, failed, withheld
         self._checkpoint_said: set[str] = set()
         self.last_checkpoint: str | None = None  # path of the last write, None if it failed
+        self._writer: threading.Thread | None = None  # the background checkpoint write
         if service_state:
             self._load_state(service_state)
         self._transitions0 = self.transitions  # rates count this process's work only
@@ -284,7 +286,7 @@ class LearnerService:
                     self._progress()
                     next_progress = now + 10.0
                 if st.checkpoint_dir is not None and now >= next_ckpt:
-                    self.save_checkpoint()
+                    self.save_checkpoint(wait=False)  # written off the loop
                     next_ckpt = now + st.checkpoint_s
                 if not applied:
                     time.sleep(0.0005)
@@ -615,36 +617,54 @@ class LearnerService:
         for line in checkpoints.preflight(d, need, self.episodes):
             print(f"learner: {line}", file=sys.stderr, flush=True)
 
-    def save_checkpoint(self) -> Path | None:
+    def save_checkpoint(self, wait: bool = True) -> Path | None:
         """Write a checkpoint; a failure (disk full, read-only, a more-trained checkpoint
         in the way) is reported and counted, never raised: the run is worth more than
-        one checkpoint, and the next attempt may succeed."""
+        one checkpoint, and the next attempt may succeed.
+
+        The state is copied here, on the loop's thread; ``wait=False`` compresses and
+        writes it on a background thread (the loop goes on; one write at a time, a period
+        that finds the previous write still running is skipped and counted as ``busy``)."""
+        writer = self._writer
+        if writer is not None and writer.is_alive():
+            if not wait:
+                self.checkpoint_counts["busy"] += 1
+                return None
+            writer.join()
         lengths, returns = self.lengths()
         r = self.rates()
+        result = checkpoints.freeze(
+            self.config,
+            self.learner,
+            self.service_state(),
+            lengths,
+            returns,
+            log={k: np.asarray(v) for k, v in self.log.items()},
+            wall_time=r["wall_time"],
+            updates_per_second=r["updates_per_s"],
+        )
+        if wait:
+            return self._write_checkpoint(result, self.episodes)
+        self._writer = threading.Thread(
+            target=self._write_checkpoint, args=(result, self.episodes), daemon=True
+        )
+        self._writer.start()
+        return None
+
+    def _write_checkpoint(self, result, episodes: int) -> Path | None:
+        path = checkpoints.checkpoint_path(self.settings.checkpoint_dir)
         try:
-            path = checkpoints.save(
-                checkpoints.checkpoint_path(self.settings.checkpoint_dir),
-                self.config,
-                self.learner,
-                self.service_state(),
-                lengths,
-                returns,
-                log={k: np.asarray(v) for k, v in self.log.items()},
-                wall_time=r["wall_time"],
-                updates_per_second=r["updates_per_s"],
-                episodes=self.episodes,
-            )
+            checkpoints.write(path, result, episodes)
         except checkpoints.CheckpointError as exc:
             self.last_checkpoint = None
             self.checkpoint_counts["withheld"] += 1
             self._checkpoint_note("withheld", str(exc))
             return None
         except OSError as exc:
-            self.checkpoint_counts["failed"] += 1
-            where = checkpoints.checkpoint_path(self.settings.checkpoint_dir)
             self.last_checkpoint = None
+            self.checkpoint_counts["failed"] += 1
             self._checkpoint_note(
-                "failed", f"checkpoint not written to '{where}': {exc.strerror or exc}"
+                "failed", f"checkpoint not written to '{path}': {exc.strerror or exc}"
             )
             return None
         self.checkpoint_counts["written"] += 1
