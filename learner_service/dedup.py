@@ -27,6 +27,12 @@ MAX_AHEAD = 4096
 # checkpoint_s (30 s) of one actor's batches, i.e. 2,184 batches/s for 2**16; actors pause
 # publishing while the learner is gone, so the jump does not grow with the outage.
 WINDOW = 1 << 16
+# A stream that has admitted nothing in this process (new, or loaded from a checkpoint)
+# re-anchors at a far seq after this many consecutive ones: a learner started without
+# --resume, or resumed from an old checkpoint, while actors kept their epoch and seqs
+# (PROMOTE - 1 batches are refused on the way, counted). A stream that admitted anything
+# here never moves this way, so forged far seqs cannot displace a live stream.
+PROMOTE = 8
 # Actor ids tracked at once; `gpp up` starts at most 256 actors.
 MAX_ACTORS = 256
 # Epochs (incarnations) remembered per actor id: a restart takes newest + 1.
@@ -50,6 +56,15 @@ class _Stream:
     next: int = 0
     ahead: set[int] = field(default_factory=set)
     lost: int = 0  # seqs written off
+    live: bool = False  # admitted a batch in this process
+    probe: tuple[int, int] = (-1, 0)  # (next expected, run length) of refused far seqs
+
+    def reanchor(self, seq: int) -> None:
+        """Write off everything below ``seq`` that never arrived; ``seq`` is next."""
+        below = sum(1 for x in self.ahead if x < seq)
+        self.lost += max(0, seq - self.next - below)
+        self.ahead = {x for x in self.ahead if x > seq}
+        self.next = seq
 
     @property
     def missing(self) -> int:
@@ -107,7 +122,15 @@ class SequenceTracker:
             self.duplicates += 1
             return DUPLICATE
         if seq >= st.next + self.window:
-            return "seq_window"
+            if st.live:
+                return "seq_window"
+            want, run = st.probe
+            run = run + 1 if seq == want else 1
+            st.probe = (seq + 1, run)
+            if run < PROMOTE:
+                return "seq_window"
+            st.reanchor(seq)
+        st.live = True
         if seq == st.next:
             st.next += 1
             while st.next in st.ahead:

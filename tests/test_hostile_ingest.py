@@ -13,7 +13,7 @@ import pytest
 from fleet_wire.protocol import Keys, TransitionBatch, encode_transitions
 from gpp.train import build_learner, make_config, make_problem
 from gpp.transitions import Transitions
-from learner_service.dedup import MAX_AHEAD, WINDOW, SequenceTracker
+from learner_service.dedup import MAX_AHEAD, PROMOTE, WINDOW, SequenceTracker
 from learner_service.service import LearnerService, LearnerSettings
 
 RUN = "hostile"
@@ -149,3 +149,34 @@ def test_tracker_state_round_trips_with_evictions():
     u = SequenceTracker(epochs_kept=2)
     u.load_state_dict(t.state_dict())
     assert u.gaps == 3 and u.acks() == [(1, 2, 0)] and u.admit(1, 2, WINDOW + 1) == "seq_window"
+
+
+def test_a_stream_new_to_this_learner_re_anchors_after_consecutive_far_seqs(service):
+    """A learner started without --resume while an actor keeps its epoch at seq 100,000:
+    PROMOTE - 1 batches are refused on the way, then the stream is followed again."""
+    far = 100_000
+    got = [
+        service._apply(KEYS.transitions(4), payload(service, 4, 3, far + i))[0] for i in range(20)
+    ]
+    assert got == [False] * (PROMOTE - 1) + [True] * (20 - PROMOTE + 1)
+    assert service.rejected["seq_window"] == PROMOTE - 1
+    assert service.tracker.ack(4, 3) == far + 19 and service.tracker.gaps == far + PROMOTE - 1
+
+
+def test_a_live_stream_never_re_anchors(service):
+    assert feed(service, 1, 0, range(3)) == 3
+    for i in range(1000):  # a forged consecutive run far ahead
+        service._apply(KEYS.transitions(1), empty(service, 1, 0, 2**40 + i))
+    assert service.rejected["seq_window"] == 1000
+    assert feed(service, 1, 0, range(3, 50)) == 47 and service.tracker.gaps == 0
+
+
+def test_a_stream_loaded_from_a_checkpoint_may_re_anchor_once():
+    t = SequenceTracker()
+    assert all(t.observe(1, 0, s) for s in range(10))
+    u = SequenceTracker()
+    u.load_state_dict(t.state_dict())  # resumed from an old checkpoint
+    far = 10 + WINDOW + 5
+    verdicts = [u.admit(1, 0, far + i) for i in range(PROMOTE)]
+    assert verdicts == ["seq_window"] * (PROMOTE - 1) + ["new"]
+    assert u.admit(1, 0, 2**50) == "seq_window"  # now live: no second jump
