@@ -159,6 +159,11 @@ class SequenceTracker:
         return len(self._actors)
 
     @property
+    def full(self) -> bool:
+        """No new actor id will be admitted."""
+        return len(self._actors) >= self.max_actors
+
+    @property
     def gaps(self) -> int:
         return sum(self.gaps_of(a) for a in self._actors) + sum(
             v for a, v in self._evicted_lost.items() if a not in self._actors

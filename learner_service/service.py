@@ -355,6 +355,12 @@ class LearnerService:
                 time.sleep(0.002)
 
     def _apply(self, key: str, payload: bytes) -> tuple[bool, bool]:
+        # At the id cap a new id is refused before decoding: decoding costs about 250 us,
+        # which let 20,000 forged ids stall the loop.
+        kid = self.keys.actor_of(key)
+        if kid is not None and self.tracker.full and not self.tracker.knows(kid):
+            self._reject(WireError("header", f"actor_cap: actor {kid}"), key, "actor_cap")
+            return False, False
         try:
             msg = decode_transitions(payload, self.S, self.A)
             if self.keys.actor_of(key) != msg.actor:

@@ -103,9 +103,9 @@ def test_forged_messages_change_nothing_for_the_real_actor(procs, tmp_path):
         epoch = s["actors"]["0"]["epoch"]
         put = lambda key, p: session.put(key, p, congestion_control=BLOCK)  # noqa: E731
         put(keys.transitions(0), batch(0, epoch, 2**62, rows(S, A, 0)))
+        put(keys.transitions(1), batch(1, 0, 0, rows(S, A, 4, r=1.7e308)))
         for ident in range(1000, 1600):
             put(keys.transitions(ident), batch(ident, 0, 0, rows(S, A, 1)))
-        put(keys.transitions(1), batch(1, 0, 0, rows(S, A, 4, r=1.7e308)))
         lid = reply.learner_id
         forged = np.full((S, A), 1e6)
         put(

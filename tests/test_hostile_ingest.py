@@ -135,7 +135,8 @@ def test_the_table_guard_clips_whatever_the_arithmetic_does(service):
     service.settings.reward_bound = float("inf")
     for seq in range(4):
         b = rows(service, seed=1, r=[1.7e308] * 8)
-        assert service._apply(KEYS.transitions(1), payload(service, 1, 0, seq, b))[0]
+        with np.errstate(over="ignore"):  # the learner's TD statistics overflow; Q must not
+            assert service._apply(KEYS.transitions(1), payload(service, 1, 0, seq, b))[0]
     q = service.learner.table.view()
     assert np.isfinite(q).all() and np.abs(q).max() <= service.settings.q_bound
     assert service.guarded["q_clipped"] > 0
