@@ -206,3 +206,40 @@ def test_learner_reports_an_unwritable_checkpoint_dir_and_keeps_learning(procs, 
         assert "Read-only file system" in log.split("is not writable", 1)[1]
     # One line per kind of trouble, not one per attempt.
     assert log.count("checkpoint not written") < summary["checkpoints"]["failed"] + 1
+
+
+def test_a_kill_during_a_write_leaves_the_old_checkpoint_and_the_next_start_cleans_up(
+    procs, tmp_path
+):
+    """SIGKILL the learner while it writes a checkpoint of the default vrp table (about
+    a second per write): the file it leaves is the previous complete checkpoint, and the
+    temporary file it was writing is removed when the next learner starts."""
+    port, run = free_port(), "killwrite"
+    ck = tmp_path / "ck"
+    args = ["--run", run, "--listen", f"tcp/127.0.0.1:{port}", "--quiet"]
+    args += ["--checkpoint-dir", str(ck), "--episodes", "100000000", "--test-episodes", "5"]
+    learner = procs.start("learner1", "learner", *args, "--checkpoint-s", "0.1")
+    procs.start(
+        "actor",
+        *["actor", "--run", run, "--id", "0", "--connect", f"tcp/127.0.0.1:{port}"],
+        *["--wait-s", "5"],
+    )
+    deadline = time.monotonic() + 120
+    tmp = None
+    while tmp is None:  # a write in progress after at least one complete checkpoint
+        assert time.monotonic() < deadline and learner.poll() is None, procs.log("learner1")
+        if (ck / "checkpoint.npz").exists():
+            tmp = next((p for p in ck.iterdir() if ".tmp-" in p.name), None)
+        time.sleep(0.005)
+    os.kill(learner.pid, signal.SIGKILL)
+    learner.wait()
+    assert tmp.exists()  # what every kill during a write used to leave for good
+    assert load_checkpoint(ck / "checkpoint.npz").snapshot.q.shape == (250000, 16)  # complete
+    port = free_port()
+    args[3] = f"tcp/127.0.0.1:{port}"
+    again = procs.start("learner2", "learner", *args, "--resume", "--checkpoint-s", "3600")
+    deadline = time.monotonic() + 60
+    while "removed" not in procs.log("learner2"):
+        assert time.monotonic() < deadline and again.poll() is None, procs.log("learner2")
+        time.sleep(0.05)
+    assert not tmp.exists() and f"removed '{tmp.name}'" in procs.log("learner2")
