@@ -1,0 +1,136 @@
+"""One owner per operator setting: the learner's operator state, read by everyone else.
+
+Real processes on 127.0.0.1. The values differ on every side (the run config's w, the
+learner's --autonomy, `gpp run`'s default) so that a copy that is not synchronised shows.
+"""
+
+import json
+import time
+
+import numpy as np
+import pytest
+from procs import Procs, free_port
+
+from gpp.cli_train import DEFAULT_RUN, DEFAULT_VRP
+from gpp.train import load_checkpoint, make_config, train
+
+CONFIG_W, AUTONOMY = 0.2, 0.7  # the run config's w and the learner's --autonomy
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = Procs(tmp_path)
+    try:
+        yield ps
+    finally:
+        ps.stop_all()
+
+
+def test_learner_autonomy_is_the_w_its_shaper_learns_with(procs, tmp_path):
+    """`gpp learner --autonomy 0.7` with shaping=human_sim: the simulated human's reward is
+    weighted by 0.7 from the first update, not by the run config's w until a control
+    message arrives. A --sync actor makes the table comparable bit for bit with the
+    single-process trainer's at w = 0.7."""
+    port, run = free_port(), "owner"
+    flags = ["--episodes", "1500", "--batch", "64", "--seed", "7", "--autonomy", str(AUTONOMY)]
+    learner = procs.start(
+        "learner",
+        "learner", "--run", run, "--listen", f"tcp/127.0.0.1:{port}",
+        "--checkpoint-dir", str(tmp_path / "ck"), "--summary", str(tmp_path / "learner.json"),
+        "--quiet", *flags, "--shaping", "human_sim", "--w", str(CONFIG_W), "vrp", "m=2",
+    )  # fmt: skip
+    actor = procs.start(
+        "actor", "actor", "--run", run, "--id", "0", "--connect", f"tcp/127.0.0.1:{port}", "--sync"
+    )
+    base = {**DEFAULT_RUN, "overrides": {**DEFAULT_VRP, "m": 2}}
+    base.update(episodes=1500, batch=64, seed=7, shaping="human_sim")
+    expected = train(make_config({**base, "w": AUTONOMY}))
+    assert procs.wait(learner, 90) == 0, procs.log("learner")
+    assert procs.wait(actor, 20) == 0, procs.log("actor")
+    got = load_checkpoint(tmp_path / "ck" / "checkpoint.npz")
+    assert got.snapshot.version == expected.snapshot.version
+    # The config's w would learn another table: the comparison can tell them apart.
+    assert not np.array_equal(
+        train(make_config({**base, "w": CONFIG_W})).snapshot.q, expected.snapshot.q
+    )
+    assert np.array_equal(got.snapshot.q, expected.snapshot.q)
+    summary = json.loads((tmp_path / "learner.json").read_text())
+    assert summary["operator"]["w"] == AUTONOMY
+
+
+@pytest.fixture(scope="module")
+def checkpoint_22(tmp_path_factory):
+    """A small vrp 2x2 table of the same problem as the learner below (`vrp m=2`)."""
+    from gpp.train import save_checkpoint
+
+    cfg = make_config(
+        {**DEFAULT_RUN, "overrides": {**DEFAULT_VRP, "m": 2}, "episodes": 300, "batch": 64}
+    )
+    return save_checkpoint(tmp_path_factory.mktemp("ck") / "vrp22.npz", train(cfg))
+
+
+def test_gpp_run_reads_w_from_the_learner_and_pair_feedback_carries_none(
+    procs, tmp_path, checkpoint_22
+):
+    """`gpp run` joining a fleet blends with the learner's w (not its own default 0.5),
+    and the pair feedback it sends carries no w of its own: the learner credits it with
+    its w, the only one."""
+    import msgpack
+    import zenoh
+
+    from fleet_wire.protocol import Keys, decode_stats
+
+    port, run = free_port(), "ownerrun"
+    learner = procs.start(
+        "learner",
+        "learner", "--run", run, "--listen", f"tcp/127.0.0.1:{port}", "--no-checkpoint",
+        "--quiet", "--episodes", "100000000", "--autonomy", str(AUTONOMY), "--w", str(CONFIG_W),
+        "vrp", "m=2",
+    )  # fmt: skip
+    log = tmp_path / "run.jsonl"
+    script = tmp_path / "commands.txt"
+    script.write_text("0 0 none 1\n")  # one command, so one pair feedback
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            session = zenoh.open(conf)
+            break
+        except zenoh.ZError:
+            assert time.monotonic() < deadline, procs.log("learner")
+            time.sleep(0.2)
+    keys = Keys(run)
+    stats = session.declare_subscriber(keys.stats("learner", 0), zenoh.handlers.RingChannel(1))
+    feedback = session.declare_subscriber(keys.human("pair_feedback"))
+    try:
+        run_proc = procs.start(
+            "run",
+            "run", "--checkpoint", str(checkpoint_22), "--run", run, "--episodes", "1",
+            "--pace", "0", "--commands", str(script), "--json-log", str(log),
+            "--connect", f"tcp/127.0.0.1:{port}",
+        )  # fmt: skip
+        assert procs.wait(run_proc, 60) == 0, procs.log("run")
+        rows = [json.loads(line) for line in log.read_text().splitlines()]
+        decisions = [r for r in rows if r["kind"] == "decision"]
+        assert decisions and {r["w"] for r in decisions} == {AUTONOMY}, procs.log("run")
+        op, deadline = None, time.monotonic() + 10
+        while time.monotonic() < deadline:
+            sample = stats.try_recv()
+            if sample is not None:
+                op = decode_stats(sample.payload.to_bytes()).values["operator"]
+                if op["accepted"].get("pair_feedback"):
+                    break
+            time.sleep(0.05)
+        assert op is not None and op["accepted"].get("pair_feedback") == 1, op
+        assert op["last"]["w"] == AUTONOMY
+        sent = []
+        while (sample := feedback.try_recv()) is not None:
+            sent.append(msgpack.unpackb(sample.payload.to_bytes()))
+        assert len(sent) == 1 and "w" not in sent[0], sent
+    finally:
+        feedback.undeclare()
+        stats.undeclare()
+        session.close()
