@@ -39,9 +39,15 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from fleet_wire.adapters import fetch_latest
 from fleet_wire.protocol import (
+    Explore,
     Keys,
+    Pause,
+    Resume,
     SnapshotMessage,
+    Stats,
+    Stop,
     TransitionBatch,
     WireError,
     decode_control,
@@ -102,19 +108,6 @@ class ScheduleShift:
         return self.inner.greedy_prob(self._e(np.asarray(episode)))
 
 
-def fetch_latest(
-    session: zenoh.Session, keys: Keys, timeout: float = 1.0
-) -> SnapshotMessage | None:
-    """The learner's newest snapshot and config, or None if no learner answered."""
-    for reply in session.get(keys.policy_latest, timeout=timeout):
-        if reply.ok is not None:
-            try:
-                return decode_snapshot(reply.ok.payload.to_bytes())
-            except WireError as exc:
-                print(f"actor: bad reply from the learner: {exc}", file=sys.stderr)
-    return None
-
-
 class Actor:
     """One actor process's work; ``run()`` returns its summary."""
 
@@ -151,7 +144,7 @@ class Actor:
         deadline = time.monotonic() + self.settings.wait_s
         said = False
         while True:
-            msg = fetch_latest(self.session, self.keys, timeout=1.0)
+            msg = fetch_latest(self.session, self.keys, timeout=1.0, who=f"actor {self.id}")
             if msg is not None and msg.config is not None:
                 return msg
             if self.stop:
@@ -226,7 +219,7 @@ class Actor:
 
     def _resync(self, reset: bool = False) -> None:
         """Fetch the newest snapshot by query (missed keyframe, or a restarted learner)."""
-        msg = fetch_latest(self.session, self.keys, timeout=1.0)
+        msg = fetch_latest(self.session, self.keys, timeout=1.0, who=f"actor {self.id}")
         if msg is None:
             return
         self.resyncs += 1
@@ -270,16 +263,15 @@ class Actor:
                 self.control_rejected += 1
                 print(f"actor {self.id}: ignored a control message: {exc}", file=sys.stderr)
                 continue
-            cmd = msg["command"]
-            if cmd == "pause" and not self.paused:
+            if isinstance(msg, Pause) and not self.paused:
                 self.paused = True
-                print(f"actor {self.id}: paused by {msg['sender']}", flush=True)
-            elif cmd == "resume" and self.paused:
+                print(f"actor {self.id}: paused by {msg.sender}", flush=True)
+            elif isinstance(msg, Resume) and self.paused:
                 self.paused = False
-                print(f"actor {self.id}: resumed by {msg['sender']}", flush=True)
-            elif cmd == "explore":
-                self._explore(msg["greedy_prob"], msg["eta"])
-            elif cmd == "stop":
+                print(f"actor {self.id}: resumed by {msg.sender}", flush=True)
+            elif isinstance(msg, Explore):
+                self._explore(msg.greedy_prob, msg.eta)
+            elif isinstance(msg, Stop):
                 self.stop.set("control/stop")
 
     def _explore(self, greedy_prob: float | None, eta: float | None) -> None:
@@ -347,25 +339,27 @@ class Actor:
         lat = np.asarray(self.latencies[-1000:]) if self.latencies else None
         self.stats_pub.put(
             encode_stats(
-                "actor",
-                self.id,
-                self.sent_batches,
-                {
-                    "epoch": self.epoch,
-                    "sent_batches": self.sent_batches,
-                    "sent_transitions": self.sent_transitions,
-                    "sent_bytes": self.sent_bytes,
-                    "acked": self.acked,
-                    "episodes": self.rollout.episodes_finished,
-                    "version": version,
-                    "newest": self.newest,
-                    "lag": max(0, self.newest - version),
-                    "sync": self.settings.sync,
-                    "adoption_ms_p50": None if lat is None else float(np.median(lat) * 1e3),
-                    "transitions_per_s": self.sent_transitions
-                    / max(time.monotonic() - self.t0, 1e-9),
-                    **self._settings(),
-                },
+                Stats(
+                    "actor",
+                    self.id,
+                    self.sent_batches,
+                    {
+                        "epoch": self.epoch,
+                        "sent_batches": self.sent_batches,
+                        "sent_transitions": self.sent_transitions,
+                        "sent_bytes": self.sent_bytes,
+                        "acked": self.acked,
+                        "episodes": self.rollout.episodes_finished,
+                        "version": version,
+                        "newest": self.newest,
+                        "lag": max(0, self.newest - version),
+                        "sync": self.settings.sync,
+                        "adoption_ms_p50": None if lat is None else float(np.median(lat) * 1e3),
+                        "transitions_per_s": self.sent_transitions
+                        / max(time.monotonic() - self.t0, 1e-9),
+                        **self._settings(),
+                    },
+                )
             )
         )
 

@@ -79,7 +79,8 @@ class Progress:
         self.run, self.endpoint, self.every_s = run, endpoint, every_s
         self.session = self.sub = None
         self.next_try = self.next_print = time.monotonic() + 1.0
-        self.last: dict | None = None
+        self.last = None  # the newest learner Stats
+        self.rejected = 0  # stats messages that did not decode
 
     def _open(self) -> None:
         import json
@@ -113,8 +114,10 @@ class Progress:
         if sample is not None:
             try:
                 self.last = decode_stats(sample.payload.to_bytes())
-            except WireError:
-                pass
+            except WireError as exc:  # checked against the wire schema: never a KeyError
+                self.rejected += 1
+                if self.rejected == 1:
+                    print(f"gpp up: ignored a learner stats message: {exc}", flush=True)
         if self.last is None or now < self.next_print:
             return
         self.next_print = now + self.every_s

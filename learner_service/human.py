@@ -32,6 +32,13 @@ from typing import Any
 import numpy as np
 
 from fleet_wire.protocol import (
+    Autonomy,
+    Control,
+    Explore,
+    Pause,
+    PolicyTest,
+    Resume,
+    Stop,
     WireError,
     decode_advice,
     decode_control,
@@ -45,6 +52,34 @@ from gpp.problems.base import Problem
 
 # HumanChannel's own reasons, mapped onto the wire's REJECT_REASONS.
 _CHANNEL_REASON = {"non_finite": "nonfinite", "bad_shape": "length"}
+
+
+class OperatorState:
+    """The run's operator settings: w, pause and exploration, each kept in one place.
+
+    Everything else reads them from here (feedback and advice crediting, the stats that
+    consoles, ``gpp run`` and the recorder read). w is stored in the learner's shaper
+    because the shaper applies it on every update (Eq. 5.3): a second copy is what let
+    ``--autonomy`` and the shaper disagree until the first control message.
+    """
+
+    def __init__(self, learner: Learner, w: float):
+        self._shaper = learner.shaper
+        self.w = w
+        self.paused = False
+        self.greedy_prob: float | None = None  # None: the run config's behaviour policy
+        self.eta: float | None = None
+
+    @property
+    def w(self) -> float:
+        return self._shaper.w
+
+    @w.setter
+    def w(self, value: float) -> None:
+        self._shaper.w = float(value)
+
+    def explore(self) -> dict[str, float | None]:
+        return {"greedy_prob": self.greedy_prob, "eta": self.eta}
 
 
 class OperatorInput:
@@ -73,9 +108,7 @@ class OperatorInput:
         self.learner.human.value_bound = self.value_bound
         self.learner.human.potential_bound = self.potential_bound
         self.learner.human.alpha_h = float(alpha_h)
-        self.w = float(w)
-        self.paused = False
-        self.explore: dict[str, float | None] = {"greedy_prob": None, "eta": None}
+        self.state = OperatorState(learner, w)
         self.run_policy_test, self.request_stop = policy_test, stop
         self.accepted: Counter[str] = Counter()  # by kind/command
         self.rejected: Counter[str] = Counter()  # by reason
@@ -97,7 +130,7 @@ class OperatorInput:
             elif kind == "pair_feedback":
                 self._pair_feedback(payload)
             elif kind == "control":
-                self._control(payload)
+                self._control(key, payload)
             else:
                 raise WireError("kind", f"no human message kind {kind!r}")
             return True
@@ -128,7 +161,7 @@ class OperatorInput:
         n = self.learner.human.feedback(
             fb.value,
             actor=index,
-            w=self.w,
+            w=self.state.w,
             window=fb.window,
             seconds=fb.seconds,
             decay=fb.decay,
@@ -145,7 +178,7 @@ class OperatorInput:
             "seq": fb.seq,
             "actor": fb.actor,
             "value": fb.value,
-            "w": self.w,
+            "w": self.state.w,
             "window": fb.window,
             "credited": n,
             "t": time.time(),
@@ -155,7 +188,7 @@ class OperatorInput:
         n_states, n_actions = self.problem.n_states, self.problem.n_actions
         fb = decode_pair_feedback(payload, n_states, n_actions, self.value_bound)
         self._ack(fb.sender, fb.seq)
-        self.learner.human.credit(fb.s, fb.a, fb.value, w=self.w)
+        self.learner.human.credit(fb.s, fb.a, fb.value, w=self.state.w)
         self.learner.apply_human()
         self.credited += 1
         self.reward_sum += fb.value
@@ -167,7 +200,7 @@ class OperatorInput:
             "s": fb.s,
             "a": fb.a,
             "value": fb.value,
-            "w": self.w,
+            "w": self.state.w,
             "credited": 1,
             "t": time.time(),
         }
@@ -182,7 +215,7 @@ class OperatorInput:
         else:
             phi = np.zeros(self.problem.n_states)
             phi[adv.states] = adv.values
-        self.learner.human.advise(phi, w=self.w)
+        self.learner.human.advise(phi, w=self.state.w)
         self.learner.apply_human()
         self.accepted["potential"] += 1
         self.last = {
@@ -192,7 +225,7 @@ class OperatorInput:
             "clear": adv.clear,
             "feature": adv.feature,
             "states": 0 if adv.states is None else len(adv.states),
-            "w": self.w,
+            "w": self.state.w,
             "t": time.time(),
         }
 
@@ -224,35 +257,57 @@ class OperatorInput:
         return phi
 
     # -- control ------------------------------------------------------------------------------
-    def _control(self, payload: bytes) -> None:
+    def _control(self, key: str, payload: bytes) -> None:
         msg = decode_control(payload)
-        self._ack(msg["sender"], msg["seq"])
-        cmd = msg["command"]
-        if cmd == "autonomy":
-            self.w = msg["w"]
-            # One w for every human source (Eq. 5.3): re-weight active advice too.
-            self.learner.shaper.w = self.w
-        elif cmd == "pause":
-            self.paused = True
-        elif cmd == "resume":
-            self.paused = False
-        elif cmd == "explore":
-            for name in ("greedy_prob", "eta"):
-                if msg[name] is not None:
-                    self.explore[name] = msg[name]
-        elif cmd == "policy_test":
-            self.last_test = {**self.run_policy_test(), "sender": msg["sender"], "seq": msg["seq"]}
-        elif cmd == "stop":
-            self.request_stop("control/stop")
-        self.accepted[cmd] += 1
-        self.last = {"kind": cmd, "sender": msg["sender"], "seq": msg["seq"], "t": time.time()}
+        self._ack(msg.sender, msg.seq)
+        # control/<command>: consoles and actors listen per key, so a message on another
+        # command's key would be seen by some receivers and not by others.
+        if key.rsplit("/", 1)[-1] != msg.command:
+            raise WireError("key_mismatch", f"a '{msg.command}' message on {key}")
+        handler = self._control_handlers.get(type(msg))
+        if handler is not None:  # others (operator commands) are only acknowledged
+            handler(msg)
+        self.accepted[msg.command] += 1
+        self.last = {"kind": msg.command, "sender": msg.sender, "seq": msg.seq, "t": time.time()}
+
+    def _autonomy(self, msg: Autonomy) -> None:
+        self.state.w = msg.w  # one w for every human source (Eq. 5.3)
+
+    def _pause(self, msg: Pause) -> None:
+        self.state.paused = True
+
+    def _resume(self, msg: Resume) -> None:
+        self.state.paused = False
+
+    def _explore(self, msg: Explore) -> None:
+        if msg.greedy_prob is not None:
+            self.state.greedy_prob = msg.greedy_prob
+        if msg.eta is not None:
+            self.state.eta = msg.eta
+
+    def _policy_test(self, msg: PolicyTest) -> None:
+        self.last_test = {**self.run_policy_test(), "sender": msg.sender, "seq": msg.seq}
+
+    def _stop(self, msg: Stop) -> None:
+        self.request_stop("control/stop")
+
+    @property
+    def _control_handlers(self) -> dict[type[Control], Callable[[Any], None]]:
+        return {
+            Autonomy: self._autonomy,
+            Pause: self._pause,
+            Resume: self._resume,
+            Explore: self._explore,
+            PolicyTest: self._policy_test,
+            Stop: self._stop,
+        }
 
     # -- stats --------------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
         return {
-            "w": self.w,
-            "paused": self.paused,
-            "explore": dict(self.explore),
+            "w": self.state.w,
+            "paused": self.state.paused,
+            "explore": self.state.explore(),
             "value_bound": self.value_bound,
             "potential_bound": self.potential_bound,
             "alpha_h": self.learner.human.alpha_h,

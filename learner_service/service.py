@@ -33,6 +33,7 @@ import zenoh
 
 from fleet_wire.protocol import (
     Keys,
+    Stats,
     WireError,
     decode_transitions,
     encode_snapshot,
@@ -140,11 +141,17 @@ class LearnerService:
         self._greedy = ev.run_policy(
             problem, ev.greedy_policy, self._start, name="greedy", seed=settings.test_seed
         )
+        if settings.autonomy is not None:
+            w = settings.autonomy
+        elif service_state:  # resumed: the w in effect when the checkpoint was written
+            w = learner.shaper.w
+        else:
+            w = config.w
         self.operator = OperatorInput(
             problem,
             learner,
             self._actor_index,
-            w=config.w if settings.autonomy is None else settings.autonomy,
+            w=w,
             value_bound=settings.human_bound,
             potential_bound=settings.potential_bound,
             alpha_h=settings.alpha_h,
@@ -531,7 +538,7 @@ class LearnerService:
             "operator": self.operator.stats(),
         }
         self._operator_news = False
-        self.stats_pub.put(encode_stats("learner", 0, self.stats_seq, values))
+        self.stats_pub.put(encode_stats(Stats("learner", 0, self.stats_seq, values)))
         self.stats_seq += 1
         self.log["episode"].append(float(self.episodes))
         self.log["version"].append(float(self.learner.version))

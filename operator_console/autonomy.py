@@ -1,8 +1,8 @@
 """Run-time adjustable autonomy: blend the learned policy with an operator's commands.
 
 Pure logic over one decision of a fleet problem in the SMDP view (options are joint
-allocations, ``problem.options``: per-agent choice 0 = none, j + 1 = task j). No transport;
-the wire form of a command (``encode_command``/``decode_command``) is plain msgpack.
+allocations, ``problem.options``: per-agent choice 0 = none, j + 1 = task j). No transport:
+a command travels as ``fleet_wire.messages.OperatorCommand`` (``to_wire``/``from_wire``).
 
 The rule (docs/autonomy.md)
 ---------------------------
@@ -48,10 +48,9 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-import msgpack
 import numpy as np
 
-from fleet_wire.protocol import SCHEMA_VERSION, WireError
+from fleet_wire.messages import OperatorCommand
 from gpp.params import ParamError
 
 
@@ -330,59 +329,13 @@ def parse_script(text: str, where: str = "commands") -> list[Timed]:
 
 
 # -- wire form ---------------------------------------------------------------------------------
-# Same envelope as fleet_wire.protocol.encode_control (schema, kind "control", command, seq,
-# sender, sent), published on Keys(run).control("command"). It lives here until the
-# protocol module lists "command" among its CONTROL_COMMANDS.
-def encode_command(cmd: Command, seq: int = 0, sender: str = "console") -> bytes:
-    """The msgpack payload of a command for ``gpp/<run>/control/command``."""
-    import time
-
-    return msgpack.packb(
-        {
-            "schema": SCHEMA_VERSION,
-            "kind": "control",
-            "command": "command",
-            "seq": int(seq),
-            "sender": sender,
-            "sent": time.time(),
-            "agent": int(cmd.agent),
-            "task": None if cmd.task is None else int(cmd.task),
-            "decisions": None if cmd.decisions is None else int(cmd.decisions),
-        },
-        use_bin_type=True,
+def to_wire(cmd: Command, seq: int = 0, sender: str = "console") -> OperatorCommand:
+    """The control message for ``gpp/<run>/control/command`` (encoded by fleet_wire)."""
+    return OperatorCommand(
+        seq=seq, sender=sender, agent=cmd.agent, task=cmd.task, decisions=cmd.decisions
     )
 
 
-def decode_command(payload: bytes) -> Command:
-    """Decode a command payload (not yet checked against a problem); raises ``WireError``."""
-    try:
-        msg = msgpack.unpackb(payload, raw=False)
-    except Exception as exc:  # msgpack raises several types; all mean "not a message"
-        raise WireError("undecodable", f"not msgpack ({type(exc).__name__})") from None
-    if not isinstance(msg, dict):
-        raise WireError("undecodable", "payload is not a map")
-    if msg.get("schema") != SCHEMA_VERSION:
-        raise WireError("schema", f"schema {msg.get('schema')!r}, expected {SCHEMA_VERSION}")
-    if msg.get("kind") != "control" or msg.get("command") != "command":
-        raise WireError("kind", f"expected a control 'command', got {msg.get('kind')!r}")
-
-    def _opt_int(name: str, lo: int) -> int | None:
-        v = msg.get(name)
-        if v is None:
-            return None
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise WireError("header", f"'{name}' = {v!r} must be an integer >= {lo} or nil")
-        return v
-
-    agent = _opt_int("agent", 0)
-    if agent is None:
-        raise WireError("header", "a command needs 'agent'")
-    seq = _opt_int("seq", 0) or 0
-    sender = msg.get("sender", "unknown")
-    return Command(
-        agent,
-        _opt_int("task", 0),
-        _opt_int("decisions", 1),
-        source=f"zenoh:{sender}",
-        seq=seq,
-    )
+def from_wire(msg: OperatorCommand) -> Command:
+    """A received command (not yet checked against a problem: see ``check_command``)."""
+    return Command(msg.agent, msg.task, msg.decisions, source=f"zenoh:{msg.sender}", seq=msg.seq)

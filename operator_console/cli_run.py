@@ -21,7 +21,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--checkpoint", required=True, metavar="PATH", help="a gpp train checkpoint")
     p.add_argument("--run", default="fleet", help="run name (one key chunk; default fleet)")
-    p.add_argument("--w", type=float, default=0.5, help="autonomy weight in [0, 1] (0.5)")
+    p.add_argument(
+        "--w",
+        type=float,
+        default=None,
+        help="autonomy weight in [0, 1]; default: the run's learner's w, or 0.5 without one "
+        "(given while a learner runs, it sets the learner's w)",
+    )
     p.add_argument("--episodes", type=int, default=1, help="episodes to run (1)")
     p.add_argument("--seed", type=int, default=0, help="start states' seed (0)")
     p.add_argument(

@@ -21,8 +21,16 @@ import zenoh
 
 from fleet_wire.protocol import (
     Advice,
+    Autonomy,
+    Control,
+    Explore,
     Feedback,
     Keys,
+    Pause,
+    PolicyTest,
+    Resume,
+    Stats,
+    Stop,
     WireError,
     decode_stats,
     encode_advice,
@@ -53,7 +61,8 @@ class ConsoleClient:
         self.seq = 0
         self.sent: dict[str, Any] = {"messages": 0, "rewards": 0, "reward_sum": 0.0}
         self.history: list[dict[str, Any]] = []  # what this console sent, newest last
-        self.stats: dict[str, dict[str, Any]] = {}  # "role/id" -> newest stats
+        self.stats: dict[str, Stats] = {}  # "role/id" -> newest stats
+        self.bad_stats = 0  # stats messages that did not decode (not the operator's problem)
         self._pubs: dict[str, zenoh.Publisher] = {}
         try:
             self.session = zenoh.open(zenoh_config)
@@ -87,11 +96,13 @@ class ConsoleClient:
             try:
                 msg = decode_stats(sample.payload.to_bytes())
             except WireError:
-                continue  # a bad stats message is not the operator's problem
-            self.stats[f"{msg['role']}/{msg.get('id')}"] = msg
+                self.bad_stats += 1
+                continue
+            self.stats[f"{msg.role}/{msg.ident}"] = msg
 
     @property
-    def learner(self) -> dict[str, Any]:
+    def learner(self) -> Stats | dict[str, Any]:
+        """The learner's newest stats (an empty map before the first arrives)."""
         self.poll()
         return self.stats.get("learner/0", {})
 
@@ -256,23 +267,24 @@ class ConsoleClient:
         what = {"kind": "potential", "feature": feature, "clear": clear}
         return self._send(self.keys.human("potential"), encode_advice(adv), what, wait)
 
-    def _control(self, command: str, wait: bool, **args: Any) -> dict[str, Any]:
+    def _control(self, kind: type[Control], wait: bool, **args: Any) -> dict[str, Any]:
         self._ready()
-        payload = encode_control(command, self.seq, self.sender, **args)
-        return self._send(self.keys.control(command), payload, {"kind": command, **args}, wait)
+        payload = encode_control(kind(seq=self.seq, sender=self.sender, **args))
+        record = {"kind": kind.command, **args}
+        return self._send(self.keys.control(kind.command), payload, record, wait)
 
     def autonomy(self, w: float, wait: bool = True) -> dict[str, Any]:
         """Set the human weight w of Eq. 5.3 (0 = autonomous, 1 = manual)."""
-        return self._control("autonomy", wait, w=c.check_unit("w", w))
+        return self._control(Autonomy, wait, w=c.check_unit("w", w))
 
     def pause(self, wait: bool = True) -> dict[str, Any]:
-        return self._control("pause", wait)
+        return self._control(Pause, wait)
 
     def resume(self, wait: bool = True) -> dict[str, Any]:
-        return self._control("resume", wait)
+        return self._control(Resume, wait)
 
     def stop(self, wait: bool = True) -> dict[str, Any]:
-        return self._control("stop", wait)
+        return self._control(Stop, wait)
 
     def explore(
         self, greedy_prob: float | None = None, eta: float | None = None, wait: bool = True
@@ -286,8 +298,8 @@ class ConsoleClient:
             else c.check_unit("greedy_prob", greedy_prob),
             "eta": None if eta is None else c.check_unit("eta", eta),
         }
-        return self._control("explore", wait, **args)
+        return self._control(Explore, wait, **args)
 
     def policy_test(self, wait: bool = True) -> dict[str, Any]:
         """Ask the learner for a policy test now; the result is in ``status()``."""
-        return self._control("policy_test", wait)
+        return self._control(PolicyTest, wait)

@@ -23,7 +23,9 @@ Every sample also carries the "wall" timeline (time.time()).
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import subprocess
 import sys
 import time
@@ -37,8 +39,14 @@ import rerun.blueprint as rrb
 import zenoh
 
 from fleet_wire.protocol import (
+    ACTOR_ID_LIMIT,
+    Feedback,
     Keys,
+    PairFeedback,
+    Stats,
     WireError,
+    decode_control,
+    decode_human,
     decode_snapshot,
     decode_stats,
     decode_transitions,
@@ -153,15 +161,13 @@ def start_sinks(sink: Sink, problem_name: str | None = None) -> subprocess.Popen
     return proc
 
 
-def _generic(payload: bytes) -> dict[str, Any]:
-    """Decode any msgpack map (human/control schemas evolve); non-maps become {'raw': ...}."""
-    import msgpack
-
-    try:
-        msg = msgpack.unpackb(payload, raw=False, strict_map_key=False)
-    except Exception:
-        return {"raw": payload[:80].hex()}
-    return msg if isinstance(msg, dict) else {"value": msg}
+def _describe(msg: Any) -> str:
+    """An operator message as ``name=value`` pairs (arrays by their length)."""
+    parts = []
+    for f in dataclasses.fields(msg):
+        v = getattr(msg, f.name)
+        parts.append(f"{f.name}={len(v)} values" if isinstance(v, np.ndarray) else f"{f.name}={v}")
+    return ", ".join(parts)
 
 
 def _flush_and_close() -> None:
@@ -194,7 +200,8 @@ class Recorder:
         self.watched = 0
         self.next_watch = 0.0
         self.next_test = 0.0
-        self.last_stats: dict[str, Any] | None = None
+        self.last_stats: Stats | None = None
+        self.rejected: dict[str, int] = {}  # messages that did not decode, by reason
         self.final_seen = False
         self.counts = {"stats": 0, "snapshots": 0, "batches": 0, "human": 0, "control": 0}
         self._viewer: subprocess.Popen | None = None
@@ -276,7 +283,12 @@ class Recorder:
             self._undeclare()
             self.session.close()
             _flush_and_close()
-        return {"dropped_batches": self.dropped, "episodes": self.episode, **self.counts}
+        return {
+            "dropped_batches": self.dropped,
+            "episodes": self.episode,
+            "rejected": dict(self.rejected),
+            **self.counts,
+        }
 
     def _poll(self) -> bool:
         busy = False
@@ -296,7 +308,13 @@ class Recorder:
                 try:
                     handle(sample)
                 except WireError as exc:
-                    print(f"recorder: ignored {sample.key_expr}: {exc}", file=sys.stderr)
+                    self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+                    total = sum(self.rejected.values())
+                    if total <= 10 or total % 1000 == 0:  # say so, without flooding the log
+                        print(
+                            f"recorder: ignored {sample.key_expr}: {exc} ({total} so far)",
+                            file=sys.stderr,
+                        )
         return busy
 
     # -- time ---------------------------------------------------------------------------------
@@ -344,10 +362,10 @@ class Recorder:
     def _on_stats(self, sample: zenoh.Sample) -> None:
         st = decode_stats(sample.payload.to_bytes())
         self.counts["stats"] += 1
-        role, ident = st.get("role"), st.get("id")
+        role, ident = st.role, st.ident
         if role != "learner":
             self._time(learner_step=self.version)
-            for name, v in st.items():
+            for name, v in st.values.items():
                 if (
                     isinstance(v, int | float)
                     and not isinstance(v, bool)
@@ -356,7 +374,7 @@ class Recorder:
                     rr.log(f"stats/{role}/{ident}/{name}", rr.Scalars(float(v)))
             return
         self.last_stats = st
-        self._time(learner_step=int(st.get("version", self.version)))
+        self._time(learner_step=st["version"])
         for name in ("transitions_per_s", "version", "episodes", "worst_lag", "updates"):
             if isinstance(st.get(name), int | float):
                 rr.log(f"fleet/{name}", rr.Scalars(float(st[name])))
@@ -388,23 +406,34 @@ class Recorder:
             self.final_seen = self.final_seen or False  # the final stats decide
 
     def _on_human(self, sample: zenoh.Sample) -> None:
-        self._log_generic(sample, "human")
+        key = str(sample.key_expr)
+        # An observer has no bounds of its own: the learner decides what it accepts.
+        S, A = (
+            (self.problem.n_states, self.problem.n_actions)
+            if self.problem is not None
+            else (ACTOR_ID_LIMIT, ACTOR_ID_LIMIT)
+        )
+        msg = decode_human(
+            key.rsplit("/", 1)[-1],
+            sample.payload.to_bytes(),
+            n_states=S,
+            n_actions=A,
+            value_bound=math.inf,
+            potential_bound=math.inf,
+        )
+        self._log_operator(key, "human", msg)
+        if isinstance(msg, Feedback | PairFeedback):
+            rr.log("human/value", rr.Scalars(float(msg.value)))
 
     def _on_control(self, sample: zenoh.Sample) -> None:
-        self._log_generic(sample, "control")
+        msg = decode_control(sample.payload.to_bytes())
+        self._log_operator(str(sample.key_expr), "control", msg)
 
-    def _log_generic(self, sample: zenoh.Sample, kind: str) -> None:
-        key = str(sample.key_expr)
-        msg = _generic(sample.payload.to_bytes())
+    def _log_operator(self, key: str, kind: str, msg: Any) -> None:
         self.counts[kind] += 1
         self._time(learner_step=self.version)
         short = key.split(f"/{kind}/", 1)[-1]
-        fields = {k: v for k, v in msg.items() if k not in ("schema",)}
-        text = f"{short}: " + ", ".join(f"{k}={v}" for k, v in fields.items())
-        rr.log(f"events/{kind}", rr.TextLog(text[:500]))
-        value = msg.get("value")
-        if kind == "human" and isinstance(value, int | float) and not isinstance(value, bool):
-            rr.log("human/value", rr.Scalars(float(value)))
+        rr.log(f"events/{kind}", rr.TextLog(f"{short}: {_describe(msg)}"[:500]))
 
     def _on_transitions(self, sample: zenoh.Sample) -> None:
         if self.problem is None:

@@ -27,9 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Protocol
 
-import msgpack
 import numpy as np
 
+from fleet_wire.messages import PairFeedback
 from gpp.params import ParamError
 from operator_console.autonomy import (
     Blend,
@@ -41,14 +41,18 @@ from operator_console.autonomy import (
     check_w,
 )
 
-FEEDBACK_KIND = "pair_feedback"
+DEFAULT_W = 0.5  # the autonomy weight when no learner is there to own it
+# How long to wait for a learner's stats (and its w): ten periods of the learner's
+# default --stats-ms 500.
+LEARNER_WAIT_S = 5.0
+PRESENCE_S = 1.0  # as long as the console's fleet() waits for liveliness replies
 
 
 @dataclass
 class LiveConfig:
     """What ``gpp run`` needs besides the problem and the Q table."""
 
-    w: float = 0.5  # autonomy weight (0 autonomous ... 1 manual)
+    w: float = DEFAULT_W  # autonomy weight (0 autonomous ... 1 manual)
     episodes: int = 1  # episodes to run, one after the other
     seed: int = 0  # start states as the policy test's (gpp.evaluation.start_states)
     pace: float = 0.02  # wall seconds per primitive step (0: as fast as possible)
@@ -72,14 +76,14 @@ class FeedbackSink(Protocol):
         """Whether a learner is there to receive feedback."""
         ...
 
-    def send(self, payload: bytes) -> None: ...
+    def send(self, feedback: PairFeedback) -> None: ...
 
 
 class Offline:
     """No operator link: scripted commands only, feedback kept in memory."""
 
     def __init__(self) -> None:
-        self.sent: list[bytes] = []
+        self.sent: list[PairFeedback] = []
 
     def poll(self) -> list[tuple[str, Any]]:
         return []
@@ -87,36 +91,8 @@ class Offline:
     def connected(self) -> bool:
         return False
 
-    def send(self, payload: bytes) -> None:
-        self.sent.append(payload)
-
-
-def encode_pair_feedback(
-    seq: int, sender: str, s: int, a: int, value: float, w: float, cmd: Command
-) -> bytes:
-    """Human reward for one commanded (s, a): Q(s, a) should gain ``value`` weighted by w.
-
-    msgpack map: schema, kind "pair_feedback", seq, sender, sent, s, a, value, w, agent,
-    task (nil = none). Published on ``gpp/<run>/human/pair_feedback``.
-    """
-    from fleet_wire.protocol import SCHEMA_VERSION
-
-    return msgpack.packb(
-        {
-            "schema": SCHEMA_VERSION,
-            "kind": FEEDBACK_KIND,
-            "seq": int(seq),
-            "sender": sender,
-            "sent": time.time(),
-            "s": int(s),
-            "a": int(a),
-            "value": float(value),
-            "w": float(w),
-            "agent": int(cmd.agent),
-            "task": None if cmd.task is None else int(cmd.task),
-        },
-        use_bin_type=True,
-    )
+    def send(self, feedback: PairFeedback) -> None:
+        self.sent.append(feedback)
 
 
 # -- reporting -------------------------------------------------------------------------------
@@ -286,8 +262,9 @@ def run_live(
                 if cfg.feedback == 0 or b.commanded is None:
                     continue
                 if sink.connected():
+                    # No w: the learner credits it with its own, the run's only w.
                     sink.send(
-                        encode_pair_feedback(fb_seq, sender, s, b.commanded, cfg.feedback, w, c)
+                        PairFeedback(s, b.commanded, cfg.feedback, fb_seq, sender, c.agent, c.task)
                     )
                     fb_seq += 1
                     summary["feedback_sent"] += 1
@@ -410,14 +387,15 @@ def load_policy(path: str | Path):
 class ZenohLink:
     """Inbox and FeedbackSink over one Zenoh session (FIFO channels, pulled by the loop).
 
-    Subscribes to control/command, control/autonomy, control/stop|pause|resume and to the
-    learner's liveliness token; publishes feedback on human/pair_feedback (reliable).
+    Subscribes to control/command, control/autonomy, control/stop|pause|resume, to the
+    learner's liveliness token and its stats (where the run's w is read); publishes
+    feedback on human/pair_feedback (reliable).
     """
 
     def __init__(self, session, run: str, report: Reporter):
         import zenoh
 
-        from fleet_wire.protocol import Keys
+        from fleet_wire.protocol import Autonomy, Keys, PairFeedback, Pause, Resume, Stop
         from fleet_wire.zsession import reliable_publisher
 
         self.session, self.report = session, report
@@ -425,36 +403,76 @@ class ZenohLink:
         fifo = zenoh.handlers.FifoChannel
         self.cmd_sub = session.declare_subscriber(k.control("command"), fifo(256))
         self.ctl_subs = [
-            session.declare_subscriber(k.control(c), fifo(64))
-            for c in ("autonomy", "stop", "pause", "resume")
+            session.declare_subscriber(k.control(c.command), fifo(64))
+            for c in (Autonomy, Stop, Pause, Resume)
         ]
         self.alive_sub = session.liveliness().declare_subscriber(
             k.alive("learner", "*"), fifo(64), history=True
         )
-        self.pub = reliable_publisher(session, f"{k.prefix}/human/{FEEDBACK_KIND}")
+        self.stats_sub = session.declare_subscriber(
+            k.stats("learner", 0), zenoh.handlers.RingChannel(1)
+        )
+        self.pub = reliable_publisher(session, k.human(PairFeedback.kind))
         self.learners: set[str] = set()
         self.keys = k
+        self.rejected = 0
+
+    def _reject(self, key, exc) -> None:
+        self.rejected += 1
+        self.report.event(f"rejected message on {key}: {exc} ({self.rejected} so far)")
 
     def poll(self) -> list[tuple[str, Any]]:
-        from fleet_wire.protocol import WireError, decode_control
-        from operator_console.autonomy import decode_command
+        from fleet_wire.protocol import Autonomy, OperatorCommand, WireError, decode_control
+        from operator_console.autonomy import from_wire
 
         out: list[tuple[str, Any]] = []
-        while (sample := self.cmd_sub.try_recv()) is not None:
-            try:
-                out.append(("command", decode_command(sample.payload.to_bytes())))
-            except WireError as exc:
-                self.report.event(f"rejected message on {sample.key_expr}: {exc}")
-        for sub in self.ctl_subs:
+        for sub in (self.cmd_sub, *self.ctl_subs):
             while (sample := sub.try_recv()) is not None:
+                key = str(sample.key_expr)
                 try:
                     msg = decode_control(sample.payload.to_bytes())
+                    if key.rsplit("/", 1)[-1] != msg.command:
+                        raise WireError("key_mismatch", f"a '{msg.command}' message on {key}")
                 except WireError as exc:
-                    self.report.event(f"rejected message on {sample.key_expr}: {exc}")
+                    self._reject(key, exc)
                     continue
-                cmd = msg["command"]
-                out.append((cmd, msg.get("w") if cmd == "autonomy" else None))
+                if isinstance(msg, OperatorCommand):
+                    out.append(("command", from_wire(msg)))
+                else:
+                    out.append((msg.command, msg.w if isinstance(msg, Autonomy) else None))
         return out
+
+    def learner_w(self, timeout: float) -> float | None:
+        """The w of the run's learner, which owns it (its stats carry it), or None when
+        no learner is there or none reports within ``timeout`` seconds."""
+        from fleet_wire.protocol import WireError, decode_stats
+
+        t0 = time.monotonic()
+        while time.monotonic() < t0 + timeout:
+            sample = self.stats_sub.try_recv()
+            if sample is None:
+                # Liveliness history arrives within milliseconds of subscribing; a
+                # moment without a learner token means there is no learner.
+                if time.monotonic() > t0 + PRESENCE_S and not self.connected():
+                    return None
+                time.sleep(0.05)
+                continue
+            try:
+                return float(decode_stats(sample.payload.to_bytes())["operator"]["w"])
+            except (WireError, KeyError, TypeError, ValueError) as exc:
+                self._reject(str(sample.key_expr), exc)
+        return None
+
+    def set_w(self, w: float, sender: str) -> None:
+        """Ask the learner, the owner of w, to change it (as a console does)."""
+        from fleet_wire.protocol import Autonomy, encode_control
+        from fleet_wire.zsession import reliable_publisher
+
+        pub = reliable_publisher(self.session, self.keys.control(Autonomy.command))
+        try:
+            pub.put(encode_control(Autonomy(sender=sender, w=w)))
+        finally:
+            pub.undeclare()
 
     def connected(self) -> bool:
         import zenoh
@@ -467,8 +485,10 @@ class ZenohLink:
                 self.learners.add(key)
         return bool(self.learners)
 
-    def send(self, payload: bytes) -> None:
-        self.pub.put(payload)
+    def send(self, feedback: PairFeedback) -> None:
+        from fleet_wire.protocol import encode_pair_feedback
+
+        self.pub.put(encode_pair_feedback(feedback))
 
     def close(self) -> None:
         from fleet_wire.zsession import undeclare_all
@@ -478,7 +498,7 @@ class ZenohLink:
                 sub.undeclare()
             except Exception:  # the session may already have dropped it
                 pass
-        undeclare_all(self, ("cmd_sub", "alive_sub", "pub"))
+        undeclare_all(self, ("cmd_sub", "alive_sub", "stats_sub", "pub"))
 
 
 def main(args) -> int:
@@ -488,7 +508,8 @@ def main(args) -> int:
     from operator_console.autonomy import parse_script
 
     check_run(args.run)
-    w = check_w(args.w)
+    w_flag = None if args.w is None else check_w(args.w)
+    w = DEFAULT_W if w_flag is None else w_flag
     if args.episodes < 1:
         raise ParamError(f"parameter 'episodes' = {args.episodes} is out of range: must be >= 1")
     if not (math.isfinite(args.pace) and args.pace >= 0):
@@ -541,6 +562,10 @@ def main(args) -> int:
 
             session = open_session(zenoh_config(args, role="run"), "gpp run")
             link = ZenohLink(session, args.run, report)
+            w, w_source = _run_w(link, w_flag, sender=f"run-{args.run}-w")
+            cfg.w = w
+        else:
+            w_source = "--w" if w_flag is not None else "default"
         d = problem.describe()
         where = (
             "offline"
@@ -548,7 +573,7 @@ def main(args) -> int:
             else f"listening on {link.keys.control('command')} and control/autonomy"
         )
         report.event(
-            f"{d['problem']} n={problem.n_agents} m={problem.n_tasks}, w = {w:g}, "
+            f"{d['problem']} n={problem.n_agents} m={problem.n_tasks}, w = {w:g} ({w_source}), "
             f"{args.episodes} episode(s), pace {args.pace:g} s/step, "
             f"{len(script)} scripted command(s); {where}"
         )
@@ -578,6 +603,22 @@ def main(args) -> int:
 
             rr.disconnect()
     return 0
+
+
+def _run_w(link: ZenohLink, w_flag: float | None, sender: str) -> tuple[float, str]:
+    """The autonomy weight to start with, and where it came from.
+
+    The run's learner owns w: without --w, `gpp run` takes the learner's; with --w it
+    sets the learner's (every reader follows the same control message). Without a
+    learner, --w or the default.
+    """
+    owner = link.learner_w(LEARNER_WAIT_S)
+    if owner is None:
+        return (DEFAULT_W, "default") if w_flag is None else (w_flag, "--w")
+    if w_flag is None or w_flag == owner:
+        return owner, "the learner's"
+    link.set_w(w_flag, sender)
+    return w_flag, f"--w, sent to the learner (it had {owner:g})"
 
 
 def _start_rerun(args) -> bool:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from actors.actor import fetch_latest
+from fleet_wire.adapters import fetch_latest
 from fleet_wire.protocol import WireError, decode_transitions
 from gpp.learning.shaping import frobenius_potential
 from gpp.train import make_config, make_problem
@@ -123,7 +123,7 @@ class SimulatedHuman:
 
     def __init__(self, client: ConsoleClient, actor: int):
         self.client, self.actor = client, int(actor)
-        reply = fetch_latest(client.session, client.keys, timeout=2.0)
+        reply = fetch_latest(client.session, client.keys, timeout=2.0, who="simulated human")
         if reply is None or reply.config is None:
             raise ConsoleError(f"no learner answered on {client.keys.policy_latest}")
         config = make_config(reply.config, where=" in the learner's run config")

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from fleet_wire.protocol import WireError
+from fleet_wire.protocol import WireError, decode_control, encode_control
 from gpp.params import ParamError
 from gpp.state_map import JointIndex
 from operator_console.autonomy import (
@@ -19,11 +19,11 @@ from operator_console.autonomy import (
     blend,
     check_command,
     check_w,
-    decode_command,
-    encode_command,
+    from_wire,
     learned_values,
     parse_script,
     satisfying,
+    to_wire,
 )
 
 OPTS = JointIndex(2, 3)
@@ -223,20 +223,20 @@ def test_script_parsing():
 
 
 def test_command_wire_round_trip_and_rejects():
-    cmd = decode_command(encode_command(Command(1, None, decisions=3), seq=4, sender="con"))
+    payload = encode_control(to_wire(Command(1, None, decisions=3), seq=4, sender="con"))
+    cmd = from_wire(decode_control(payload))
     assert (cmd.agent, cmd.task, cmd.decisions, cmd.seq, cmd.source) == (1, None, 3, 4, "zenoh:con")
     import msgpack
 
+    head = {"schema": 1, "kind": "control", "seq": 0, "sender": "t"}
     for payload, reason in (
         (b"\xc1", "undecodable"),
-        (msgpack.packb({"schema": 9, "kind": "control", "command": "command"}), "schema"),
-        (msgpack.packb({"schema": 1, "kind": "control", "command": "stop"}), "kind"),
-        (msgpack.packb({"schema": 1, "kind": "control", "command": "command"}), "header"),
-        (
-            msgpack.packb({"schema": 1, "kind": "control", "command": "command", "agent": -1}),
-            "header",
-        ),
+        (msgpack.packb({**head, "schema": 9, "command": "command"}), "schema"),
+        (msgpack.packb({**head, "kind": "stats", "command": "command"}), "kind"),
+        (msgpack.packb({**head, "command": "command"}), "header"),
+        (msgpack.packb({**head, "command": "command", "agent": -1}), "header"),
+        (msgpack.packb({**head, "command": "command", "agent": 0, "sender": "a/b"}), "sender"),
     ):
         with pytest.raises(WireError) as err:
-            decode_command(payload)
+            decode_control(payload)
         assert err.value.reason == reason

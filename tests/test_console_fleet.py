@@ -20,16 +20,20 @@ import pytest
 import zenoh
 from procs import GPP, ROOT, Procs, free_port
 
-from actors.actor import fetch_latest
+from fleet_wire.adapters import fetch_latest
 from fleet_wire.protocol import (
     SCHEMA_VERSION,
     Advice,
+    Autonomy,
     Feedback,
     Keys,
+    PairFeedback,
+    Pause,
     decode_transitions,
     encode_advice,
     encode_control,
     encode_feedback,
+    encode_pair_feedback,
 )
 from fleet_wire.snapshots import SnapshotAssembler
 from operator_console.client import ConsoleClient
@@ -190,8 +194,9 @@ def test_learner_rejects_hand_crafted_bad_messages_with_counted_reasons(fleet, c
         (fb, b"\xc1not msgpack", "undecodable"),
         (fb, _raw("feedback", **{**good, "value": 1.0, "sender": "a/b"}), "sender"),
         (fb, encode_feedback(Feedback(0, 1.0, sender="raw"))[:-3], "undecodable"),
-        (ctl, encode_control("autonomy", 0, "raw", w=2.0), "bad_weight"),
-        (ctl, encode_control("autonomy", 0, "raw", w=math.nan), "nonfinite"),
+        (ctl, encode_control(Autonomy(0, "raw", w=2.0)), "bad_weight"),
+        (ctl, encode_control(Autonomy(0, "raw", w=math.nan)), "nonfinite"),
+        (ctl, encode_control(Pause(0, "raw")), "key_mismatch"),
         (
             pot,
             encode_advice(Advice(states=np.array([10**7]), values=np.array([1.0]), sender="raw")),
@@ -364,8 +369,6 @@ def test_interactive_console_keys_reach_the_learner(fleet, client):
 
 def test_commanded_pair_feedback_moves_exactly_that_q_value(fleet, client):
     """`gpp run` credits each operator command to its (s, a) on human/pair_feedback."""
-    from operator_console.autonomy import Command
-    from operator_console.run_live import encode_pair_feedback
 
     keys, value = Keys(RUN), 1.5
     client.pause()
@@ -375,7 +378,7 @@ def test_commanded_pair_feedback_moves_exactly_that_q_value(fleet, client):
         s, a = 7 % shape[0], 3 % shape[1]
         accepted0, rejected0 = operator_counts(client)
         q0 = table(client)
-        payload = encode_pair_feedback(0, "run-test", s, a, value, 0.5, Command(0, 1))
+        payload = encode_pair_feedback(PairFeedback(s, a, value, 0, "run-test", 0, 1))
         client.session.put(
             keys.human("pair_feedback"), payload, congestion_control=zenoh.CongestionControl.BLOCK
         )
@@ -391,7 +394,7 @@ def test_commanded_pair_feedback_moves_exactly_that_q_value(fleet, client):
         expected[s, a] += alpha_h * 0.5 * value
         assert np.array_equal(q1, expected)
         # Out of the table: rejected and counted, Q untouched.
-        bad = encode_pair_feedback(1, "run-test", shape[0] + 5, a, value, 0.5, Command(0, 1))
+        bad = encode_pair_feedback(PairFeedback(shape[0] + 5, a, value, 1, "run-test", 0, 1))
         client.session.put(
             keys.human("pair_feedback"), bad, congestion_control=zenoh.CongestionControl.BLOCK
         )

@@ -15,7 +15,7 @@ import pytest
 import zenoh
 from procs import Procs, free_port
 
-from actors.actor import fetch_latest
+from fleet_wire.adapters import fetch_latest
 from fleet_wire.protocol import (
     Keys,
     TransitionBatch,

@@ -106,6 +106,10 @@ def test_gpp_run_reads_w_from_the_learner_and_pair_feedback_carries_none(
     stats = session.declare_subscriber(keys.stats("learner", 0), zenoh.handlers.RingChannel(1))
     feedback = session.declare_subscriber(keys.human("pair_feedback"))
     try:
+        deadline = time.monotonic() + 30
+        while stats.try_recv() is None:  # gpp run joins a running fleet
+            assert time.monotonic() < deadline, procs.log("learner")
+            time.sleep(0.1)
         run_proc = procs.start(
             "run",
             "run", "--checkpoint", str(checkpoint_22), "--run", run, "--episodes", "1",
@@ -130,6 +134,7 @@ def test_gpp_run_reads_w_from_the_learner_and_pair_feedback_carries_none(
         while (sample := feedback.try_recv()) is not None:
             sent.append(msgpack.unpackb(sample.payload.to_bytes()))
         assert len(sent) == 1 and "w" not in sent[0], sent
+        assert learner.poll() is None, procs.log("learner")
     finally:
         feedback.undeclare()
         stats.undeclare()

@@ -245,8 +245,8 @@ def wait_for(pred, timeout: float, what: str, poll=None):
 def test_zenoh_command_reaches_a_running_gpp_run(checkpoint, tmp_path):
     import zenoh
 
-    from fleet_wire.protocol import Keys, encode_control
-    from operator_console.autonomy import Command, encode_command
+    from fleet_wire.protocol import Autonomy, Keys, Stop, encode_control
+    from operator_console.autonomy import Command, to_wire
 
     port, run = free_port(), "live"
     conf = zenoh.Config()
@@ -272,16 +272,16 @@ def test_zenoh_command_reaches_a_running_gpp_run(checkpoint, tmp_path):
         def send():
             router.put(
                 keys.control("command"),
-                encode_command(Command(0, None, decisions=1), seq=next(seq), sender="test"),
+                encode_control(to_wire(Command(0, None, decisions=1), next(seq), "test")),
             )
 
         def received():
             return log_path.exists() and '"source": "zenoh:test"' in log_path.read_text()
 
         wait_for(received, 15, "the command to arrive", poll=send)
-        router.put(keys.control("autonomy"), encode_control("autonomy", 1, "test", w=0.25))
+        router.put(keys.control("autonomy"), encode_control(Autonomy(1, "test", w=0.25)))
         wait_for(lambda: "autonomy w = 0.25" in out_path.read_text(), 10, "w to change")
-        router.put(keys.control("stop"), encode_control("stop", 2, "test"))
+        router.put(keys.control("stop"), encode_control(Stop(2, "test")))
         assert p.wait(timeout=15) == 0, out_path.read_text()[-2000:]
         log = read_log(log_path)
         mine = [

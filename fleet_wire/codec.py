@@ -1,0 +1,623 @@
+"""Every encode and decode of the gpp wire: msgpack maps with packed numpy buffers.
+
+Every message is a msgpack map with ``schema`` (``SCHEMA_VERSION``) and ``kind``; streams
+that can lose or repeat messages also carry ``seq``. Arrays travel as ``[dtype, raw
+bytes]`` pairs (little-endian numpy buffers), never as lists of Python objects, so a batch
+of 1024 transitions is ten memcpys on each side. The message types are the dataclasses
+of ``fleet_wire.messages``; nothing outside this module packs or unpacks a payload.
+
+Decoding validates everything a sender could get wrong (schema version, kind, field set,
+dtypes, buffer lengths, finite rewards, state and action ranges against the receiver's
+table) and raises ``WireError`` whose ``reason`` is one word from ``REJECT_REASONS`` (what
+the receivers count) and whose message is one line.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from fleet_wire.keys import ACTOR_ID_LIMIT, ROLE_NAME
+from fleet_wire.messages import (
+    CONTROL_TYPES,
+    NAMED_FEATURES,
+    STATS_FIELDS,
+    Advice,
+    Autonomy,
+    Control,
+    Explore,
+    Feedback,
+    OperatorCommand,
+    PairFeedback,
+    SnapshotMessage,
+    Stats,
+    Stop,
+    TransitionBatch,
+)
+from gpp.transitions import SCHEMA, Transitions
+
+SCHEMA_VERSION = 1
+
+# Why a message was rejected; the learner's stats count these.
+REJECT_REASONS = (
+    "undecodable",  # not msgpack, or not a map
+    "schema",  # missing or different schema version
+    "kind",  # wrong message kind for the key
+    "header",  # a header field is missing or has the wrong type or range
+    "key_mismatch",  # the actor id in the key differs from the one in the payload
+    "fields",  # the transition field set differs from gpp.transitions.SCHEMA
+    "dtype",  # an array has a different dtype than the schema says
+    "length",  # a buffer is truncated or its row count differs from n
+    "nonfinite",  # NaN or inf in rewards (or in snapshot values)
+    "state_range",  # s or s2 outside [0, n_states)
+    "action_range",  # a outside [0, n_actions)
+    "value_range",  # another field outside its range (k < 0, step < 0, ...)
+    "finished",  # the finished-episode summary disagrees with the batch
+    "apply_error",  # the learner raised while applying a valid-looking batch
+    # operator (human/control) messages, re-validated by the learner:
+    "sender",  # missing or malformed sender id
+    "bad_weight",  # w (or a probability such as greedy_prob, eta) not in [0, 1]
+    "out_of_bounds",  # a human value or potential outside the learner's configured bound
+    "unknown_actor",  # feedback for an actor the learner has no transitions from
+    "unknown_state",  # advice for state ids outside [0, n_states)
+    "unknown_feature",  # a named advice feature that does not exist for this problem
+    "bad_window",  # credit window, seconds or decay out of range
+    "no_history",  # the actor has no recent decisions to credit
+)
+
+
+class WireError(ValueError):
+    """A message that does not satisfy the protocol; ``reason`` is in ``REJECT_REASONS``."""
+
+    def __init__(self, reason: str, detail: str):
+        assert reason in REJECT_REASONS, reason
+        self.reason = reason
+        super().__init__(f"{reason}: {detail}")
+
+
+# -- helpers -----------------------------------------------------------------------------------
+def _pack(msg: dict[str, Any]) -> bytes:
+    return msgpack.packb(msg, use_bin_type=True)
+
+
+def _unpack(payload: bytes, kind: str) -> dict[str, Any]:
+    try:
+        msg = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several types; all mean "not a message"
+        raise WireError("undecodable", f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(msg, dict):
+        raise WireError("undecodable", f"payload is a {type(msg).__name__}, not a map")
+    if msg.get("schema") != SCHEMA_VERSION:
+        raise WireError(
+            "schema", f"schema {msg.get('schema')!r}, this build speaks {SCHEMA_VERSION}"
+        )
+    if msg.get("kind") != kind:
+        raise WireError("kind", f"kind {msg.get('kind')!r}, expected {kind!r}")
+    return msg
+
+
+def _int(msg: dict, name: str, lo: int = 0, hi: int = 1 << 63) -> int:
+    v = msg.get(name)
+    if not isinstance(v, int) or isinstance(v, bool) or not lo <= v < hi:
+        raise WireError("header", f"'{name}' = {v!r} must be an integer in [{lo}, {hi})")
+    return v
+
+
+def _array(name: str, item: Any, dtype: np.dtype, n: int | None = None) -> np.ndarray:
+    """Decode one ``[dtype, bytes]`` pair, checking dtype and length."""
+    if (
+        not isinstance(item, list | tuple)
+        or len(item) != 2
+        or not isinstance(item[0], str)
+        or not isinstance(item[1], bytes)
+    ):
+        raise WireError("header", f"array '{name}' must be [dtype, bytes]")
+    if item[0] != dtype.str:
+        raise WireError("dtype", f"'{name}' has dtype {item[0]!r}, expected {dtype.str!r}")
+    raw = item[1]
+    if len(raw) % dtype.itemsize:
+        raise WireError("length", f"'{name}' buffer of {len(raw)} bytes is truncated")
+    rows = len(raw) // dtype.itemsize
+    if n is not None and rows != n:
+        raise WireError("length", f"'{name}' has {rows} rows, expected {n}")
+    return np.frombuffer(raw, dtype=dtype)
+
+
+def _wire(arr: np.ndarray, dtype: np.dtype) -> list:
+    a = np.ascontiguousarray(arr, dtype=dtype)
+    return [dtype.str, a.tobytes()]
+
+
+# -- transitions -------------------------------------------------------------------------------
+LENGTH_DTYPE = np.dtype("<i8")
+RETURN_DTYPE = np.dtype("<f8")
+
+
+def encode_transitions(msg: TransitionBatch) -> bytes:
+    b = msg.batch
+    return _pack(
+        {
+            "schema": SCHEMA_VERSION,
+            "kind": "transitions",
+            "actor": int(msg.actor),
+            "epoch": int(msg.epoch),
+            "seq": int(msg.seq),
+            "n": len(b),
+            "version": int(msg.version),
+            "newest": int(msg.newest),
+            "sync": bool(msg.sync),
+            "sent": float(msg.sent or time.time()),
+            "fields": {name: _wire(getattr(b, name), dt) for name, dt in SCHEMA.items()},
+            "finished": {
+                "length": _wire(msg.lengths, LENGTH_DTYPE),
+                "ret": _wire(msg.returns, RETURN_DTYPE),
+            },
+        }
+    )
+
+
+def decode_transitions(
+    payload: bytes, n_states: int, n_actions: int, *, max_rows: int = 1 << 22
+) -> TransitionBatch:
+    """Decode and validate a transitions message against a (n_states, n_actions) table."""
+    msg = _unpack(payload, "transitions")
+    actor = _int(msg, "actor", 0, ACTOR_ID_LIMIT)
+    epoch = _int(msg, "epoch")
+    seq = _int(msg, "seq")
+    n = _int(msg, "n", 0, max_rows + 1)
+    version = _int(msg, "version", -1)
+    newest = _int(msg, "newest", -1)
+    sync = msg.get("sync", False)
+    sent = msg.get("sent", 0.0)
+    if not isinstance(sync, bool) or not isinstance(sent, float | int):
+        raise WireError("header", "'sync' must be a bool and 'sent' a number")
+    fields_ = msg.get("fields")
+    if not isinstance(fields_, dict):
+        raise WireError("fields", "'fields' must be a map of arrays")
+    if set(fields_) != set(SCHEMA):
+        missing = sorted(set(SCHEMA) - set(fields_))
+        extra = sorted(set(fields_) - set(SCHEMA))
+        raise WireError("fields", f"field set differs (missing {missing}, unknown {extra})")
+    arrays = {name: _array(name, fields_[name], dt, n) for name, dt in SCHEMA.items()}
+    if n:
+        if not np.isfinite(arrays["r"]).all():
+            raise WireError("nonfinite", "reward 'r' has NaN or inf")
+        for name in ("s", "s2"):
+            lo, hi = int(arrays[name].min()), int(arrays[name].max())
+            if lo < 0 or hi >= n_states:
+                raise WireError(
+                    "state_range", f"'{name}' spans [{lo}, {hi}], table has {n_states} states"
+                )
+        lo, hi = int(arrays["a"].min()), int(arrays["a"].max())
+        if lo < 0 or hi >= n_actions:
+            raise WireError(
+                "action_range", f"'a' spans [{lo}, {hi}], table has {n_actions} actions"
+            )
+        # k = 0 is what Problem.decide reports for an episode that is already done.
+        if int(arrays["k"].min()) < 0:
+            raise WireError("value_range", "duration 'k' must be >= 0")
+        if int(arrays["step"].min()) < 0 or int(arrays["episode"].min()) < 0:
+            raise WireError("value_range", "'episode' and 'step' must be >= 0")
+    fin = msg.get("finished")
+    if not isinstance(fin, dict) or set(fin) != {"length", "ret"}:
+        raise WireError("finished", "'finished' must map 'length' and 'ret' to arrays")
+    lengths = _array("finished.length", fin["length"], LENGTH_DTYPE)
+    returns = _array("finished.ret", fin["ret"], RETURN_DTYPE, len(lengths))
+    ended = int((arrays["terminated"] | arrays["truncated"]).sum()) if n else 0
+    if len(lengths) != ended:
+        raise WireError("finished", f"{len(lengths)} finished episodes but {ended} ended rows")
+    if len(lengths) and (lengths.min() < 0 or not np.isfinite(returns).all()):
+        raise WireError("finished", "episode lengths must be >= 0 and returns finite")
+    return TransitionBatch(
+        actor=actor,
+        epoch=epoch,
+        seq=seq,
+        batch=Transitions(**arrays),
+        version=version,
+        newest=newest,
+        lengths=lengths,
+        returns=returns,
+        sync=sync,
+        sent=float(sent),
+    )
+
+
+Q_DTYPE = np.dtype("<f8")
+
+
+def index_dtype(size: int) -> np.dtype:
+    return np.dtype("<i4") if size < (1 << 31) else np.dtype("<i8")
+
+
+def encode_snapshot(msg: SnapshotMessage) -> bytes:
+    S, A = msg.shape
+    idt = index_dtype(S * A)
+    out: dict[str, Any] = {
+        "schema": SCHEMA_VERSION,
+        "kind": "snapshot",
+        "seq": int(msg.seq),
+        "version": int(msg.version),
+        "base": int(msg.base),
+        "shape": [int(S), int(A)],
+        "episodes": int(msg.episodes),
+        "updates": int(msg.updates),
+        "acks": [[int(a), int(e), int(s)] for a, e, s in msg.acks],
+        "final": bool(msg.final),
+        "sent": float(msg.sent or time.time()),
+    }
+    if msg.q is not None:
+        out["q"] = _wire(msg.q.reshape(-1), Q_DTYPE)
+    index = msg.index if msg.index is not None else np.empty(0, np.int64)
+    values = msg.values if msg.values is not None else np.empty(0)
+    out["index"] = _wire(index, idt)
+    out["values"] = _wire(values, Q_DTYPE)
+    if msg.config is not None:
+        out["config"] = msg.config
+    return _pack(out)
+
+
+def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> SnapshotMessage:
+    """Decode and validate a snapshot (against ``shape`` when the receiver knows it)."""
+    msg = _unpack(payload, "snapshot")
+    version = _int(msg, "version")
+    base = _int(msg, "base")
+    if base > version:
+        raise WireError("header", f"base {base} is newer than version {version}")
+    sh = msg.get("shape")
+    if (
+        not isinstance(sh, list)
+        or len(sh) != 2
+        or not all(isinstance(x, int) and x > 0 for x in sh)
+    ):
+        raise WireError("header", "'shape' must be [n_states, n_actions]")
+    S, A = sh
+    if shape is not None and (S, A) != tuple(shape):
+        raise WireError("length", f"snapshot shape {S}x{A}, expected {shape[0]}x{shape[1]}")
+    q = None
+    if "q" in msg:
+        q = _array("q", msg["q"], Q_DTYPE, S * A).reshape(S, A)
+        if not np.isfinite(q).all():
+            raise WireError("nonfinite", "snapshot values have NaN or inf")
+    elif base == version:
+        raise WireError("header", "a snapshot without 'q' must be a delta (base < version)")
+    index = _array("index", msg.get("index"), index_dtype(S * A))
+    values = _array("values", msg.get("values"), Q_DTYPE, len(index))
+    if len(index) and (int(index.min()) < 0 or int(index.max()) >= S * A):
+        raise WireError("value_range", "delta index outside the table")
+    if not np.isfinite(values).all():
+        raise WireError("nonfinite", "delta values have NaN or inf")
+    acks = msg.get("acks", [])
+    if not isinstance(acks, list) or not all(
+        isinstance(t, list) and len(t) == 3 and all(isinstance(x, int) for x in t) for t in acks
+    ):
+        raise WireError("header", "'acks' must be a list of [actor, epoch, seq]")
+    config = msg.get("config")
+    if config is not None and not isinstance(config, dict):
+        raise WireError("header", "'config' must be a map")
+    return SnapshotMessage(
+        version=version,
+        base=base,
+        shape=(S, A),
+        q=q,
+        index=index,
+        values=values,
+        episodes=_int(msg, "episodes"),
+        updates=_int(msg, "updates"),
+        acks=[tuple(t) for t in acks],
+        final=bool(msg.get("final", False)),
+        config=config,
+        sent=float(msg.get("sent", 0.0)),
+        seq=_int(msg, "seq"),
+    )
+
+
+# -- stats -------------------------------------------------------------------------------------
+_ENVELOPE = ("schema", "kind", "role", "id", "seq", "t")
+
+
+def encode_stats(msg: Stats) -> bytes:
+    """Stats of one process; ``values`` is a JSON-like map of numbers, strings, maps."""
+    return _pack(
+        {
+            "schema": SCHEMA_VERSION,
+            "kind": "stats",
+            "role": msg.role,
+            "id": msg.ident,
+            "seq": int(msg.seq),
+            "t": msg.t or time.time(),
+            **{k: v for k, v in msg.values.items() if k not in _ENVELOPE},
+        }
+    )
+
+
+def decode_stats(payload: bytes) -> Stats:
+    """Decode stats, checking the fields its role must carry (``STATS_FIELDS``)."""
+    msg = _unpack(payload, "stats")
+    role = msg.get("role")
+    if not isinstance(role, str) or not ROLE_NAME.match(role):
+        raise WireError("header", f"stats 'role' = {role!r} must be a role name")
+    ident = msg.get("id")
+    if isinstance(ident, bool) or not isinstance(ident, int | str):
+        raise WireError("header", f"stats 'id' = {ident!r} must be an integer or a name")
+    seq = _int(msg, "seq")
+    t = msg.get("t", 0.0)
+    if isinstance(t, bool) or not isinstance(t, int | float):
+        raise WireError("header", f"stats 't' = {t!r} must be a number")
+    for name, types in STATS_FIELDS.get(role, {}).items():
+        v = msg.get(name)
+        if (
+            name not in msg
+            or (isinstance(v, bool) and bool not in types)
+            or not isinstance(v, types)
+        ):
+            raise WireError("header", f"{role} stats field '{name}' = {v!r} is missing or mistyped")
+    values = {k: v for k, v in msg.items() if k not in _ENVELOPE}
+    return Stats(role, ident, seq, values, float(t))
+
+
+# -- operator messages: control and human input -----------------------------------------------
+# Every operator message carries schema, kind, seq (per sender, 0, 1, 2, ...) and sender (a
+# short id of the console that sent it), so a receiver can order, count and acknowledge it.
+_SENDER = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
+MAX_WINDOW = 1 << 16
+MAX_ADVICE_STATES = 1 << 24
+
+
+def _header(msg: dict[str, Any]) -> tuple[int, str]:
+    seq = _int(msg, "seq")
+    sender = msg.get("sender")
+    if not isinstance(sender, str) or not _SENDER.match(sender):
+        raise WireError("sender", f"'sender' = {sender!r} must be 1-64 letters, digits, _.:-")
+    return seq, sender
+
+
+def _number(msg: dict, name: str, *, optional: bool = False) -> float | None:
+    """A finite float field (ints accepted, bools not)."""
+    v = msg.get(name)
+    if v is None and optional:
+        return None
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        raise WireError("header", f"'{name}' = {v!r} must be a number")
+    if not math.isfinite(v):
+        raise WireError("nonfinite", f"'{name}' = {v!r} is not finite")
+    return float(v)
+
+
+def _unit(msg: dict, name: str, *, optional: bool = False) -> float | None:
+    v = _number(msg, name, optional=optional)
+    if v is not None and not 0.0 <= v <= 1.0:
+        raise WireError("bad_weight", f"'{name}' = {v!r} must be in [0, 1]")
+    return v
+
+
+def _opt_int(msg: dict, name: str, lo: int) -> int | None:
+    v = msg.get(name)
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        raise WireError("header", f"'{name}' = {v!r} must be an integer >= {lo} or nil")
+    return v
+
+
+def _envelope(kind: str, seq: int, sender: str) -> dict[str, Any]:
+    return {
+        "schema": SCHEMA_VERSION,
+        "kind": kind,
+        "seq": int(seq),
+        "sender": sender,
+        "sent": time.time(),
+    }
+
+
+def encode_control(msg: Control) -> bytes:
+    """A control command (any ``Control`` subclass; its ``command`` is the tag)."""
+    if type(msg) not in CONTROL_TYPES.values():
+        raise ValueError(f"{type(msg).__name__} is not a control command")
+    out = {**_envelope("control", msg.seq, msg.sender), "command": msg.command}
+    if isinstance(msg, Autonomy):
+        out["w"] = float(msg.w)
+    elif isinstance(msg, Explore):
+        out["greedy_prob"] = None if msg.greedy_prob is None else float(msg.greedy_prob)
+        out["eta"] = None if msg.eta is None else float(msg.eta)
+    elif isinstance(msg, OperatorCommand):
+        out["agent"] = int(msg.agent)
+        out["task"] = None if msg.task is None else int(msg.task)
+        out["decisions"] = None if msg.decisions is None else int(msg.decisions)
+    return _pack(out)
+
+
+def decode_control(payload: bytes) -> Control:
+    """Decode and validate a control command (arguments included); raises ``WireError``."""
+    msg = _unpack(payload, "control")
+    command = msg.get("command")
+    if command not in CONTROL_TYPES:
+        raise WireError("header", f"unknown control command {command!r}")
+    # Older senders (schema 1 before the console existed) sent stop without a sender.
+    if command == Stop.command and "sender" not in msg:
+        msg["sender"] = "unknown"
+    seq, sender = _header(msg)
+    sent = _number(msg, "sent", optional=True) or 0.0
+    env = {"seq": seq, "sender": sender, "sent": sent}
+    if command == Autonomy.command:
+        return Autonomy(**env, w=_unit(msg, "w"))
+    if command == Explore.command:
+        greedy_prob = _unit(msg, "greedy_prob", optional=True)
+        eta = _unit(msg, "eta", optional=True)
+        if greedy_prob is None and eta is None:
+            raise WireError("header", "explore needs 'greedy_prob' and/or 'eta'")
+        return Explore(**env, greedy_prob=greedy_prob, eta=eta)
+    if command == OperatorCommand.command:
+        agent = _opt_int(msg, "agent", 0)
+        if agent is None:
+            raise WireError("header", "a command needs 'agent'")
+        return OperatorCommand(
+            **env,
+            agent=agent,
+            task=_opt_int(msg, "task", 0),
+            decisions=_opt_int(msg, "decisions", 1),
+        )
+    return CONTROL_TYPES[command](**env)
+
+
+def encode_feedback(fb: Feedback) -> bytes:
+    return _pack(
+        {
+            **_envelope("feedback", fb.seq, fb.sender),
+            "actor": int(fb.actor),
+            "value": float(fb.value),
+            "window": int(fb.window),
+            "seconds": None if fb.seconds is None else float(fb.seconds),
+            "decay": float(fb.decay),
+        }
+    )
+
+
+def decode_feedback(payload: bytes, value_bound: float) -> Feedback:
+    """Decode and validate feedback (|value| <= ``value_bound``); raises ``WireError``."""
+    msg = _unpack(payload, "feedback")
+    seq, sender = _header(msg)
+    actor = _int(msg, "actor", 0, ACTOR_ID_LIMIT)
+    value = _number(msg, "value")
+    if abs(value) > value_bound:
+        raise WireError("out_of_bounds", f"value {value:g} is outside ±{value_bound:g}")
+    window = msg.get("window", 1)
+    if not isinstance(window, int) or isinstance(window, bool) or not 1 <= window <= MAX_WINDOW:
+        raise WireError("bad_window", f"'window' = {window!r} must be an integer in [1, 65536]")
+    seconds = _number(msg, "seconds", optional=True)
+    if seconds is not None and seconds <= 0:
+        raise WireError("bad_window", f"'seconds' = {seconds:g} must be > 0")
+    decay = _number(msg, "decay", optional=True)
+    decay = 1.0 if decay is None else decay
+    if not 0.0 < decay <= 1.0:
+        raise WireError("bad_window", f"'decay' = {decay:g} must be in (0, 1]")
+    return Feedback(actor, value, window, seconds, decay, seq, sender)
+
+
+def encode_pair_feedback(fb: PairFeedback) -> bytes:
+    """Pair feedback; no w: the learner credits it with its own (the one w of the run)."""
+    return _pack(
+        {
+            **_envelope("pair_feedback", fb.seq, fb.sender),
+            "s": int(fb.s),
+            "a": int(fb.a),
+            "value": float(fb.value),
+            "agent": None if fb.agent is None else int(fb.agent),
+            "task": None if fb.task is None else int(fb.task),
+        }
+    )
+
+
+def decode_pair_feedback(
+    payload: bytes, n_states: int, n_actions: int, value_bound: float
+) -> PairFeedback:
+    """Decode and validate pair feedback against the table's shape; raises ``WireError``."""
+    msg = _unpack(payload, "pair_feedback")
+    seq, sender = _header(msg)
+    s = msg.get("s")
+    a = msg.get("a")
+    if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < n_states:
+        raise WireError("unknown_state", f"'s' = {s!r} is not a state in [0, {n_states})")
+    if isinstance(a, bool) or not isinstance(a, int) or not 0 <= a < n_actions:
+        raise WireError("action_range", f"'a' = {a!r} is not an action in [0, {n_actions})")
+    value = _number(msg, "value")
+    if abs(value) > value_bound:
+        raise WireError("out_of_bounds", f"value {value:g} is outside ±{value_bound:g}")
+    agent, task = _opt_int(msg, "agent", 0), _opt_int(msg, "task", 0)
+    return PairFeedback(s, a, value, seq, sender, agent, task)
+
+
+ADVICE_STATE_DTYPE = np.dtype("<i8")
+
+
+def encode_advice(adv: Advice) -> bytes:
+    out: dict[str, Any] = {
+        **_envelope("potential", adv.seq, adv.sender),
+        "clear": bool(adv.clear),
+    }
+    if adv.states is not None:
+        out["states"] = _wire(adv.states, ADVICE_STATE_DTYPE)
+        out["values"] = _wire(adv.values, Q_DTYPE)
+    if adv.feature is not None:
+        out["feature"] = dict(adv.feature)
+    return _pack(out)
+
+
+def decode_advice(payload: bytes, n_states: int, bound: float) -> Advice:
+    """Decode and validate advice against the receiver's state count and value bound.
+
+    Named features: ``near`` (agent i, task j, scale v: Phi(s) = -v * J_ij(s), so with
+    v > 0 states where agent i is close to task j are worth more) and ``frobenius``
+    (scale v: Phi(s) = -v * ||J(s)||_F, the potential form of the simulated human, Eq. 5.4).
+    Agent and task indices are checked by the learner, which knows the problem.
+    """
+    msg = _unpack(payload, "potential")
+    seq, sender = _header(msg)
+    clear = msg.get("clear", False)
+    if not isinstance(clear, bool):
+        raise WireError("header", "'clear' must be a bool")
+    adv = Advice(clear=clear, seq=seq, sender=sender)
+    has_states, feature = "states" in msg, msg.get("feature")
+    if clear:
+        return adv
+    if has_states == (feature is not None):
+        raise WireError("header", "advice needs exactly one of 'states'/'values' or 'feature'")
+    if has_states:
+        states = _array("states", msg["states"], ADVICE_STATE_DTYPE)
+        values = _array("values", msg.get("values"), Q_DTYPE, len(states))
+        if len(states) > MAX_ADVICE_STATES:
+            raise WireError("length", f"{len(states)} advice states is too many")
+        if len(states) and (int(states.min()) < 0 or int(states.max()) >= n_states):
+            raise WireError(
+                "unknown_state",
+                f"advice states span [{int(states.min())}, {int(states.max())}], "
+                f"the table has {n_states}",
+            )
+        if not np.isfinite(values).all():
+            raise WireError("nonfinite", "advice values have NaN or inf")
+        if len(values) and float(np.abs(values).max()) > bound:
+            raise WireError("out_of_bounds", f"advice values exceed ±{bound:g}")
+        adv.states, adv.values = states, values
+        return adv
+    if not isinstance(feature, dict) or feature.get("name") not in NAMED_FEATURES:
+        name = feature.get("name") if isinstance(feature, dict) else feature
+        raise WireError(
+            "unknown_feature", f"advice feature {name!r} is not one of {', '.join(NAMED_FEATURES)}"
+        )
+    scale = _number(feature, "scale")
+    if abs(scale) > bound:
+        raise WireError("out_of_bounds", f"advice scale {scale:g} exceeds ±{bound:g}")
+    out = {"name": feature["name"], "scale": scale}
+    if feature["name"] == "near":
+        out["agent"] = _int(feature, "agent", 0, 1 << 16)
+        out["task"] = _int(feature, "task", 0, 1 << 16)
+    adv.feature = out
+    return adv
+
+
+def finite_or_none(x: float) -> float | None:
+    """Stats carry None for undefined numbers (msgpack has NaN, JSON consumers do not)."""
+    return x if isinstance(x, int | float) and math.isfinite(x) else None
+
+
+def decode_human(
+    kind: str,
+    payload: bytes,
+    *,
+    n_states: int,
+    n_actions: int,
+    value_bound: float,
+    potential_bound: float,
+) -> Feedback | PairFeedback | Advice:
+    """Decode a message of ``human/<kind>`` against the receiver's table and bounds."""
+    if kind == Feedback.kind:
+        return decode_feedback(payload, value_bound)
+    if kind == PairFeedback.kind:
+        return decode_pair_feedback(payload, n_states, n_actions, value_bound)
+    if kind == Advice.kind:
+        return decode_advice(payload, n_states, potential_bound)
+    raise WireError("kind", f"no human message kind {kind!r}")
