@@ -462,6 +462,7 @@ class Actor:
             "sent_bytes": self.sent_bytes,
             "acked": self.acked,
             "all_acked": self.acked == self.seq - 1,
+            "learner_finished": self.final,
             "episodes": ro.episodes_finished if ro else 0,
             "version": ro.snapshot.version if ro else -1,
             "newest": self.newest,

@@ -129,11 +129,16 @@ def cmd_actor(args: argparse.Namespace) -> int:
         return 1
     finally:
         session.close()
+    if summary["all_acked"]:
+        acks = "all acknowledged"
+    elif summary["learner_finished"]:  # batches past its budget are not applied: expected
+        acks = f"{summary['sent_batches'] - 1 - summary['acked']:,} sent after the learner's end"
+    else:
+        acks = "last batches unacknowledged"
     print(
         f"actor {args.id}: {summary['reason']}: sent {summary['sent_batches']:,} batches, "
         f"{summary['sent_transitions']:,} transitions, {summary['episodes']:,} episodes; "
-        f"acted on version {summary['version']:,} (newest {summary['newest']:,}); "
-        f"{'all acknowledged' if summary['all_acked'] else 'last batches unacknowledged'}",
+        f"acted on version {summary['version']:,} (newest {summary['newest']:,}); {acks}",
         flush=True,
     )
     if args.summary:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 import time
 
 import zenoh
@@ -95,18 +96,31 @@ def _first_line(exc: BaseException) -> str:
 def open_session(
     conf: zenoh.Config, what: str, *, retry_s: float = 0.0, should_stop=None
 ) -> zenoh.Session:
-    """Open a session; on failure print one line and retry for ``retry_s`` seconds, then
-    raise ``SessionError`` (one line, for exit code 1)."""
-    deadline = time.monotonic() + retry_s
+    """Open a session, retrying for ``retry_s`` seconds, then raise ``SessionError`` (one
+    line, for exit code 1).
+
+    Retrying is the normal start-up race (an actor started with its learner, whose
+    router is not listening yet), so it is quiet; one line says so once half of
+    ``retry_s`` has passed without success."""
+    t0 = time.monotonic()
+    deadline = t0 + retry_s
     delay = 0.2
+    noted = False
     while True:
         try:
             return zenoh.open(conf)
         except zenoh.ZError as exc:
             msg = f"{what}: {_first_line(exc)}"
-            if time.monotonic() + delay > deadline or (should_stop and should_stop()):
+            now = time.monotonic()
+            if now + delay > deadline or (should_stop and should_stop()):
                 raise SessionError(msg) from None
-            print(f"gpp: {msg}; retrying in {delay:.1f} s", file=sys.stderr, flush=True)
+            if not noted and now - t0 >= retry_s / 2:
+                noted = True
+                print(
+                    f"gpp: {msg}; still retrying (for up to {retry_s:g} s)",
+                    file=sys.stderr,
+                    flush=True,
+                )
             time.sleep(delay)
             delay = min(2 * delay, 2.0)
 
@@ -184,3 +198,35 @@ def undeclare_all(owner: object, names: tuple[str, ...]) -> None:
                 obj.undeclare()
             except zenoh.ZError:
                 pass
+
+
+def undeclare_draining(owner: object, names: tuple[str, ...], drain: str) -> None:
+    """``undeclare_all(owner, names)`` while another thread empties the channel of the
+    subscriber ``owner.<drain>`` (its samples are dropped).
+
+    Zenoh delivers into a full FIFO channel by blocking its receive thread, which holds
+    the advanced subscriber's lock; undeclaring the subscriber or its miss listener waits
+    for that lock. A receiver that has stopped reading (the learner at its episode
+    budget, with actors still sending) would wait forever.
+    """
+    sub = getattr(owner, drain, None)
+    if sub is None:
+        undeclare_all(owner, names)
+        return
+    done = threading.Event()
+
+    def empty() -> None:
+        while not done.is_set():
+            try:
+                if sub.try_recv() is None:
+                    done.wait(0.001)
+            except zenoh.ZError:  # the channel closes with the subscriber
+                return
+
+    drainer = threading.Thread(target=empty, name=f"drain-{drain}", daemon=True)
+    drainer.start()
+    try:
+        undeclare_all(owner, names)
+    finally:
+        done.set()
+        drainer.join()

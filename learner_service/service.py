@@ -47,6 +47,7 @@ from fleet_wire.zsession import (
     reliable_publisher,
     source_label,
     undeclare_all,
+    undeclare_draining,
 )
 from gpp import evaluation as ev
 from gpp.learning.learners import Learner
@@ -136,6 +137,7 @@ class LearnerService:
         self.stats_seq = 0
         self.test_gap: float | None = None
         self.finish_reason = ""
+        self.after_end = 0  # batches that arrived after the end (not applied)
         self.log: dict[str, list[float]] = {"episode": [], "version": [], "transitions": []}
         self._start = ev.start_states(problem, settings.test_episodes, settings.test_seed)
         self._greedy = ev.run_policy(
@@ -207,20 +209,11 @@ class LearnerService:
         self.token = s.liveliness().declare_token(k.alive("learner", 0))
 
     def _undeclare(self) -> None:
-        undeclare_all(
-            self,
-            (
-                "token",
-                "alive_sub",
-                "control",
-                "human_sub",
-                "queryable",
-                "miss",  # before its advanced subscriber, both before the session closes
-                "sub",
-                "pub",
-                "stats_pub",
-            ),
-        )
+        undeclare_all(self, ("token", "alive_sub", "control", "human_sub", "queryable"))
+        # The miss listener before its advanced subscriber, both before the session
+        # closes; the subscriber's channel may be full of batches that came too late.
+        undeclare_draining(self, ("miss", "sub"), drain="sub")
+        undeclare_all(self, ("pub", "stats_pub"))
 
     # -- the loop -----------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -459,9 +452,17 @@ class LearnerService:
         """Give actors that got the final snapshot time to leave while the router is up."""
         deadline = time.monotonic() + self.settings.linger_s
         while self.live and time.monotonic() < deadline:
+            self._discard_late()
             self._serve_queries()
             self._poll_liveliness()
             time.sleep(0.01)
+        self._discard_late()
+
+    def _discard_late(self) -> None:
+        """Take batches that arrive after the end without applying them: an actor whose
+        put is blocked on the learner's full channel cannot see the final snapshot."""
+        while self.sub.try_recv() is not None:
+            self.after_end += 1
 
     # -- stats, tests, checkpoints ------------------------------------------------------------
     def _policy_test(self) -> None:
@@ -507,6 +508,7 @@ class LearnerService:
             "duplicates": self.tracker.duplicates,
             "gaps": self.tracker.gaps,
             "zenoh_missed": dict(self.zenoh_missed),
+            "after_end": self.after_end,
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
         }
