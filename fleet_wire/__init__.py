@@ -1,9 +1,12 @@
-"""The wire between the gpp processes: key expressions, message encoding, Zenoh sessions.
+"""The wire between the gpp processes: key expressions, messages, their encoding, Zenoh.
 
-``fleet_wire.protocol`` is the one module that owns key expressions and message
-encoding/decoding (msgpack with packed numpy buffers, a schema version in every message);
-``fleet_wire.snapshots`` keeps the keyframe state for full/delta policy snapshots;
-``fleet_wire.zsession`` turns --mode/--connect/--listen flags into a ``zenoh.Config``;
-``fleet_wire.signals`` gives every service the same clean-shutdown flag. The core package
-``gpp`` never imports any of this (tests/test_core_isolation.py enforces that).
+``keys`` spells every key expression, ``messages`` holds every message as a typed
+dataclass (control as a tagged union), ``codec`` is the one module that encodes and
+decodes them (msgpack with packed numpy buffers, a schema version in every message), and
+``protocol`` re-exports the three (docs/protocol.md; tests/test_protocol_doc.py keeps the
+two in step). ``adapters`` has the Zenoh helpers every role shares (``fetch_latest``),
+``snapshots`` the keyframe state for full/delta policy snapshots, ``zsession`` turns
+--mode/--connect/--listen flags into a ``zenoh.Config``, and ``signals`` gives every
+service the same clean-shutdown flag. The core package ``gpp`` never imports any of this
+(tests/test_core_isolation.py enforces that).
 """

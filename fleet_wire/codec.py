@@ -49,7 +49,7 @@ REJECT_REASONS = (
     "schema",  # missing or different schema version
     "kind",  # wrong message kind for the key
     "header",  # a header field is missing or has the wrong type or range
-    "key_mismatch",  # the actor id in the key differs from the one in the payload
+    "key_mismatch",  # the actor id (or control command) in the key differs from the payload
     "fields",  # the transition field set differs from gpp.transitions.SCHEMA
     "dtype",  # an array has a different dtype than the schema says
     "length",  # a buffer is truncated or its row count differs from n
