@@ -258,7 +258,7 @@ class Actor:
     def _poll_control(self) -> None:
         while (sample := self.control_sub.try_recv()) is not None:
             try:
-                msg = decode_control(sample.payload.to_bytes())
+                msg = decode_control(sample.payload.to_bytes(), str(sample.key_expr))
             except WireError as exc:
                 self.control_rejected += 1
                 print(f"actor {self.id}: ignored a control message: {exc}", file=sys.stderr)

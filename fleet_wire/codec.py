@@ -431,12 +431,17 @@ def encode_control(msg: Control) -> bytes:
     return _pack(out)
 
 
-def decode_control(payload: bytes) -> Control:
-    """Decode and validate a control command (arguments included); raises ``WireError``."""
+def decode_control(payload: bytes, key: str | None = None) -> Control:
+    """Decode and validate a control command (arguments included) received on ``key``
+    (``.../control/<command>``, checked when given); raises ``WireError``."""
     msg = _unpack(payload, "control")
     command = msg.get("command")
     if command not in CONTROL_TYPES:
         raise WireError("header", f"unknown control command {command!r}")
+    # Receivers subscribe per key (control/** or single commands): a message on another
+    # command's key would be obeyed by some of them and not seen by others.
+    if key is not None and key.rsplit("/", 1)[-1] != command:
+        raise WireError("key_mismatch", f"a '{command}' message on {key}")
     # Older senders (schema 1 before the console existed) sent stop without a sender.
     if command == Stop.command and "sender" not in msg:
         msg["sender"] = "unknown"

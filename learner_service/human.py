@@ -258,12 +258,8 @@ class OperatorInput:
 
     # -- control ------------------------------------------------------------------------------
     def _control(self, key: str, payload: bytes) -> None:
-        msg = decode_control(payload)
+        msg = decode_control(payload, key)
         self._ack(msg.sender, msg.seq)
-        # control/<command>: consoles and actors listen per key, so a message on another
-        # command's key would be seen by some receivers and not by others.
-        if key.rsplit("/", 1)[-1] != msg.command:
-            raise WireError("key_mismatch", f"a '{msg.command}' message on {key}")
         handler = self._control_handlers.get(type(msg))
         if handler is not None:  # others (operator commands) are only acknowledged
             handler(msg)

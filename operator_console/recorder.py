@@ -426,7 +426,7 @@ class Recorder:
             rr.log("human/value", rr.Scalars(float(msg.value)))
 
     def _on_control(self, sample: zenoh.Sample) -> None:
-        msg = decode_control(sample.payload.to_bytes())
+        msg = decode_control(sample.payload.to_bytes(), str(sample.key_expr))
         self._log_operator(str(sample.key_expr), "control", msg)
 
     def _log_operator(self, key: str, kind: str, msg: Any) -> None:

@@ -430,9 +430,7 @@ class ZenohLink:
             while (sample := sub.try_recv()) is not None:
                 key = str(sample.key_expr)
                 try:
-                    msg = decode_control(sample.payload.to_bytes())
-                    if key.rsplit("/", 1)[-1] != msg.command:
-                        raise WireError("key_mismatch", f"a '{msg.command}' message on {key}")
+                    msg = decode_control(sample.payload.to_bytes(), key)
                 except WireError as exc:
                     self._reject(key, exc)
                     continue
