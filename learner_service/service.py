@@ -55,7 +55,7 @@ from gpp.problems.base import Problem
 from gpp.train import TrainConfig
 from learner_service import checkpoints
 from learner_service.dedup import SequenceTracker
-from learner_service.human import OperatorInput
+from learner_service.operator import OperatorInput
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
 MISS_DEPTH = 1024  # miss notifications buffered (dropped beyond: they are only counted)

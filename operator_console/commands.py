@@ -2,7 +2,7 @@
 
 Every check raises ``ConsoleError`` with a one-line message; the CLI prints it and exits
 with code 2, the terminal UI shows it on its message line. The learner validates every
-message again on arrival (learner_service/human.py): the console's checks are for the
+message again on arrival (learner_service/operator.py): the console's checks are for the
 operator's benefit, not the system's safety.
 
 Which advice is safe (shown by the console next to every send):

@@ -32,18 +32,20 @@ from typing import Any
 import numpy as np
 
 from fleet_wire.protocol import (
+    Advice,
     Autonomy,
     Control,
     Explore,
+    Feedback,
+    OperatorCommand,
+    PairFeedback,
     Pause,
     PolicyTest,
     Resume,
     Stop,
     WireError,
-    decode_advice,
     decode_control,
-    decode_feedback,
-    decode_pair_feedback,
+    decode_human,
 )
 from gpp.learning.human import HumanInputError
 from gpp.learning.learners import Learner
@@ -121,18 +123,26 @@ class OperatorInput:
 
     # -- dispatch -----------------------------------------------------------------------------
     def handle(self, key: str, payload: bytes, kind: str) -> bool:
-        """Handle one message from ``key`` (``kind`` = feedback, potential or control)."""
+        """Handle one message from ``key`` (``kind``: control, or the human/<kind> chunk)."""
         try:
-            if kind == "feedback":
-                self._feedback(payload)
-            elif kind == "potential":
-                self._advice(payload)
-            elif kind == "pair_feedback":
-                self._pair_feedback(payload)
-            elif kind == "control":
-                self._control(key, payload)
+            if kind == Control.kind:
+                msg = decode_control(payload, key)
             else:
-                raise WireError("kind", f"no human message kind {kind!r}")
+                msg = decode_human(
+                    kind,
+                    payload,
+                    n_states=self.problem.n_states,
+                    n_actions=self.problem.n_actions,
+                    value_bound=self.value_bound,
+                    potential_bound=self.potential_bound,
+                )
+            # Acknowledged once decoded, whatever follows: the sender waits for it.
+            self._ack(msg.sender, msg.seq)
+            self._handlers[type(msg)](msg)
+            name = msg.command if isinstance(msg, Control) else msg.kind
+            self.accepted[name] += 1
+            if isinstance(msg, Control):
+                self.last = {"kind": name, "sender": msg.sender, "seq": msg.seq, "t": time.time()}
             return True
         except WireError as exc:
             self._reject(exc.reason, str(exc), key)
@@ -141,6 +151,22 @@ class OperatorInput:
         except Exception as exc:  # the learner must survive anything an operator sends
             self._reject("apply_error", f"{type(exc).__name__}: {exc}", key)
         return False
+
+    @property
+    def _handlers(self) -> dict[type, Callable[[Any], None]]:
+        """What each message type does; every type the decoders return is here."""
+        return {
+            Feedback: self._feedback,
+            PairFeedback: self._pair_feedback,
+            Advice: self._advice,
+            Autonomy: self._autonomy,
+            Pause: self._pause,
+            Resume: self._resume,
+            Explore: self._explore,
+            PolicyTest: self._policy_test,
+            Stop: self._stop,
+            OperatorCommand: self._command,
+        }
 
     def _reject(self, reason: str, text: str, key: str) -> None:
         self.rejected[reason] += 1
@@ -152,9 +178,7 @@ class OperatorInput:
         self.acks[sender] = max(seq, self.acks.get(sender, -1))
 
     # -- human input --------------------------------------------------------------------------
-    def _feedback(self, payload: bytes) -> None:
-        fb = decode_feedback(payload, self.value_bound)
-        self._ack(fb.sender, fb.seq)
+    def _feedback(self, fb: Feedback) -> None:
         index = self.actor_index(fb.actor)
         if index is None:
             raise WireError("unknown_actor", f"actor {fb.actor} has sent no transitions")
@@ -171,7 +195,6 @@ class OperatorInput:
         self.learner.apply_human()
         self.credited += n
         self.reward_sum += fb.value
-        self.accepted["feedback"] += 1
         self.last = {
             "kind": "feedback",
             "sender": fb.sender,
@@ -184,15 +207,11 @@ class OperatorInput:
             "t": time.time(),
         }
 
-    def _pair_feedback(self, payload: bytes) -> None:
-        n_states, n_actions = self.problem.n_states, self.problem.n_actions
-        fb = decode_pair_feedback(payload, n_states, n_actions, self.value_bound)
-        self._ack(fb.sender, fb.seq)
+    def _pair_feedback(self, fb: PairFeedback) -> None:
         self.learner.human.credit(fb.s, fb.a, fb.value, w=self.state.w)
         self.learner.apply_human()
         self.credited += 1
         self.reward_sum += fb.value
-        self.accepted["pair_feedback"] += 1
         self.last = {
             "kind": "pair_feedback",
             "sender": fb.sender,
@@ -205,9 +224,7 @@ class OperatorInput:
             "t": time.time(),
         }
 
-    def _advice(self, payload: bytes) -> None:
-        adv = decode_advice(payload, self.problem.n_states, self.potential_bound)
-        self._ack(adv.sender, adv.seq)
+    def _advice(self, adv: Advice) -> None:
         if adv.clear:
             phi = None
         elif adv.feature is not None:
@@ -217,7 +234,6 @@ class OperatorInput:
             phi[adv.states] = adv.values
         self.learner.human.advise(phi, w=self.state.w)
         self.learner.apply_human()
-        self.accepted["potential"] += 1
         self.last = {
             "kind": "potential",
             "sender": adv.sender,
@@ -257,15 +273,6 @@ class OperatorInput:
         return phi
 
     # -- control ------------------------------------------------------------------------------
-    def _control(self, key: str, payload: bytes) -> None:
-        msg = decode_control(payload, key)
-        self._ack(msg.sender, msg.seq)
-        handler = self._control_handlers.get(type(msg))
-        if handler is not None:  # others (operator commands) are only acknowledged
-            handler(msg)
-        self.accepted[msg.command] += 1
-        self.last = {"kind": msg.command, "sender": msg.sender, "seq": msg.seq, "t": time.time()}
-
     def _autonomy(self, msg: Autonomy) -> None:
         self.state.w = msg.w  # one w for every human source (Eq. 5.3)
 
@@ -287,16 +294,8 @@ class OperatorInput:
     def _stop(self, msg: Stop) -> None:
         self.request_stop("control/stop")
 
-    @property
-    def _control_handlers(self) -> dict[type[Control], Callable[[Any], None]]:
-        return {
-            Autonomy: self._autonomy,
-            Pause: self._pause,
-            Resume: self._resume,
-            Explore: self._explore,
-            PolicyTest: self._policy_test,
-            Stop: self._stop,
-        }
+    def _command(self, msg: OperatorCommand) -> None:
+        """For `gpp run`: the learner only acknowledges it."""
 
     # -- stats --------------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
