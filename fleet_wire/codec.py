@@ -25,6 +25,9 @@ import numpy as np
 from fleet_wire.keys import ACTOR_ID_LIMIT, ROLE_NAME
 from fleet_wire.messages import (
     CONTROL_TYPES,
+    MAX_ADVICE_STATES,
+    MAX_INDEX,
+    MAX_WINDOW,
     NAMED_FEATURES,
     STATS_FIELDS,
     Advice,
@@ -364,8 +367,6 @@ def decode_stats(payload: bytes) -> Stats:
 # Every operator message carries schema, kind, seq (per sender, 0, 1, 2, ...) and sender (a
 # short id of the console that sent it), so a receiver can order, count and acknowledge it.
 _SENDER = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
-MAX_WINDOW = 1 << 16
-MAX_ADVICE_STATES = 1 << 24
 
 
 def _header(msg: dict[str, Any]) -> tuple[int, str]:
@@ -492,7 +493,9 @@ def decode_feedback(payload: bytes, value_bound: float) -> Feedback:
         raise WireError("out_of_bounds", f"value {value:g} is outside ±{value_bound:g}")
     window = msg.get("window", 1)
     if not isinstance(window, int) or isinstance(window, bool) or not 1 <= window <= MAX_WINDOW:
-        raise WireError("bad_window", f"'window' = {window!r} must be an integer in [1, 65536]")
+        raise WireError(
+            "bad_window", f"'window' = {window!r} must be an integer in [1, {MAX_WINDOW}]"
+        )
     seconds = _number(msg, "seconds", optional=True)
     if seconds is not None and seconds <= 0:
         raise WireError("bad_window", f"'seconds' = {seconds:g} must be > 0")
@@ -598,8 +601,8 @@ def decode_advice(payload: bytes, n_states: int, bound: float) -> Advice:
         raise WireError("out_of_bounds", f"advice scale {scale:g} exceeds ±{bound:g}")
     out = {"name": feature["name"], "scale": scale}
     if feature["name"] == "near":
-        out["agent"] = _int(feature, "agent", 0, 1 << 16)
-        out["task"] = _int(feature, "task", 0, 1 << 16)
+        out["agent"] = _int(feature, "agent", 0, MAX_INDEX)
+        out["task"] = _int(feature, "task", 0, MAX_INDEX)
     adv.feature = out
     return adv
 

@@ -210,6 +210,13 @@ CONTROL_COMMANDS = tuple(CONTROL_TYPES)
 
 
 # -- operator -> learner: human input ----------------------------------------------------------
+# Limits every sender and receiver of operator messages shares.
+DEFAULT_HUMAN_BOUND = 10.0  # largest |value| of feedback a learner accepts unless told
+MAX_WINDOW = 1 << 16  # credit window of feedback, in decisions
+MAX_ADVICE_STATES = 1 << 24  # states in one sparse potential
+MAX_INDEX = 1 << 16  # agent and task indices in a named advice feature
+
+
 @dataclass
 class Feedback:
     """Transition feedback: ``value`` credited to ``actor``'s last ``window`` decisions

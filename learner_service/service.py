@@ -32,6 +32,7 @@ import numpy as np
 import zenoh
 
 from fleet_wire.protocol import (
+    DEFAULT_HUMAN_BOUND,
     Keys,
     Stats,
     WireError,
@@ -76,7 +77,7 @@ class LearnerSettings:
     test_every_s: float = 5.0
     drain_s: float = 0.5  # on a stop request, keep applying what still arrives this long
     linger_s: float = 2.0  # after the final snapshot, wait this long for actors to leave
-    human_bound: float = 10.0  # largest |value| of operator feedback accepted
+    human_bound: float = DEFAULT_HUMAN_BOUND  # largest |value| of operator feedback accepted
     potential_bound: float = 1e6  # largest |Phi| of operator advice accepted
     alpha_h: float = 1.0  # step size of operator feedback: Q += alpha_h * w * value * ...
     autonomy: float | None = None  # initial w (Eq. 5.3); None: the run config's w

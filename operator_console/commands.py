@@ -17,13 +17,14 @@ from __future__ import annotations
 
 import math
 
+from fleet_wire.messages import DEFAULT_HUMAN_BOUND, MAX_WINDOW
 from gpp.params import ParamError
 
 SAFE_NOTE = {
     "feedback": "transition feedback is NOT policy-invariant: it can change the learned policy",
     "potential": "potential advice is policy-invariant (Ng, Harada, Russell): safe",
 }
-DEFAULT_VALUE_BOUND = 10.0
+DEFAULT_VALUE_BOUND = DEFAULT_HUMAN_BOUND  # until the learner's stats say otherwise
 
 
 class ConsoleError(ParamError):
@@ -60,8 +61,8 @@ def check_unit(name: str, value: object) -> float:
 
 
 def check_window(window: object) -> int:
-    if isinstance(window, bool) or not isinstance(window, int) or not 1 <= window <= 1 << 16:
-        raise ConsoleError(f"credit window {window!r} must be an integer in [1, 65536]")
+    if isinstance(window, bool) or not isinstance(window, int) or not 1 <= window <= MAX_WINDOW:
+        raise ConsoleError(f"credit window {window!r} must be an integer in [1, {MAX_WINDOW}]")
     return window
 
 

@@ -14,6 +14,7 @@ import curses
 import time
 from typing import Any
 
+from fleet_wire.messages import MAX_WINDOW
 from operator_console.client import ConsoleClient
 from operator_console.commands import SAFE_NOTE, ConsoleError
 
@@ -91,7 +92,7 @@ class ConsoleUI:
             self.window = max(1, self.window - 1)
             self.message = f"credit window {self.window} decisions"
         elif ch == "]":
-            self.window = min(1 << 16, self.window + 1)
+            self.window = min(MAX_WINDOW, self.window + 1)
             self.message = f"credit window {self.window} decisions"
         elif ch == "w":
             if self.buffer:
