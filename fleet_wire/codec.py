@@ -44,6 +44,33 @@ from fleet_wire.messages import (
 )
 from gpp.transitions import SCHEMA, Transitions
 
+__all__ = [
+    "ADVICE_STATE_DTYPE",
+    "LENGTH_DTYPE",
+    "Q_DTYPE",
+    "REJECT_REASONS",
+    "RETURN_DTYPE",
+    "SCHEMA_VERSION",
+    "WireError",
+    "decode_advice",
+    "decode_control",
+    "decode_feedback",
+    "decode_human",
+    "decode_pair_feedback",
+    "decode_snapshot",
+    "decode_stats",
+    "decode_transitions",
+    "encode_advice",
+    "encode_control",
+    "encode_feedback",
+    "encode_pair_feedback",
+    "encode_snapshot",
+    "encode_stats",
+    "encode_transitions",
+    "finite_or_none",
+    "index_dtype",
+]
+
 SCHEMA_VERSION = 1
 
 # Why a message was rejected; the learner's stats count these.
@@ -389,6 +416,14 @@ def _number(msg: dict, name: str, *, optional: bool = False) -> float | None:
     return float(v)
 
 
+def _bounded(msg: dict, name: str, bound: float) -> float:
+    """A finite number within ±``bound`` (the receiver's configured bound)."""
+    v = _number(msg, name)
+    if abs(v) > bound:
+        raise WireError("out_of_bounds", f"{name} {v:g} is outside ±{bound:g}")
+    return v
+
+
 def _unit(msg: dict, name: str, *, optional: bool = False) -> float | None:
     v = _number(msg, name, optional=optional)
     if v is not None and not 0.0 <= v <= 1.0:
@@ -488,9 +523,7 @@ def decode_feedback(payload: bytes, value_bound: float) -> Feedback:
     msg = _unpack(payload, "feedback")
     seq, sender = _header(msg)
     actor = _int(msg, "actor", 0, ACTOR_ID_LIMIT)
-    value = _number(msg, "value")
-    if abs(value) > value_bound:
-        raise WireError("out_of_bounds", f"value {value:g} is outside ±{value_bound:g}")
+    value = _bounded(msg, "value", value_bound)
     window = msg.get("window", 1)
     if not isinstance(window, int) or isinstance(window, bool) or not 1 <= window <= MAX_WINDOW:
         raise WireError(
@@ -532,9 +565,7 @@ def decode_pair_feedback(
         raise WireError("unknown_state", f"'s' = {s!r} is not a state in [0, {n_states})")
     if isinstance(a, bool) or not isinstance(a, int) or not 0 <= a < n_actions:
         raise WireError("action_range", f"'a' = {a!r} is not an action in [0, {n_actions})")
-    value = _number(msg, "value")
-    if abs(value) > value_bound:
-        raise WireError("out_of_bounds", f"value {value:g} is outside ±{value_bound:g}")
+    value = _bounded(msg, "value", value_bound)
     agent, task = _opt_int(msg, "agent", 0), _opt_int(msg, "task", 0)
     return PairFeedback(s, a, value, seq, sender, agent, task)
 
@@ -596,9 +627,7 @@ def decode_advice(payload: bytes, n_states: int, bound: float) -> Advice:
         raise WireError(
             "unknown_feature", f"advice feature {name!r} is not one of {', '.join(NAMED_FEATURES)}"
         )
-    scale = _number(feature, "scale")
-    if abs(scale) > bound:
-        raise WireError("out_of_bounds", f"advice scale {scale:g} exceeds ±{bound:g}")
+    scale = _bounded(feature, "scale", bound)
     out = {"name": feature["name"], "scale": scale}
     if feature["name"] == "near":
         out["agent"] = _int(feature, "agent", 0, MAX_INDEX)

@@ -11,6 +11,17 @@ import re
 
 from gpp.params import ParamError
 
+__all__ = [
+    "ACTOR_ID_LIMIT",
+    "HUMAN_KINDS",
+    "Keys",
+    "ROLE_NAME",
+    "ROOT",
+    "check_actor_id",
+    "check_run",
+]
+
+
 ROOT = "gpp"
 ACTOR_ID_LIMIT = 1 << 32  # actor ids are uint32 on the wire (deploy/ derives them by CRC)
 # Operator input to the learner on human/<kind>: feedback credited to an actor's recent
@@ -73,10 +84,13 @@ class Keys:
         """Queryable: the newest full snapshot plus the run config."""
         return f"{self.prefix}/policy/latest"
 
-    def stats(self, role: str, ident: int | str) -> str:
+    def _of(self, topic: str, role: str, ident: int | str) -> str:
         if not ROLE_NAME.match(role):
             raise ValueError(f"role {role!r} is not a key chunk")
-        return f"{self.prefix}/stats/{role}/{ident}"
+        return f"{self.prefix}/{topic}/{role}/{ident}"
+
+    def stats(self, role: str, ident: int | str) -> str:
+        return self._of("stats", role, ident)
 
     @property
     def stats_all(self) -> str:
@@ -84,9 +98,7 @@ class Keys:
 
     def alive(self, role: str, ident: int | str) -> str:
         """Liveliness token of one process."""
-        if not ROLE_NAME.match(role):
-            raise ValueError(f"role {role!r} is not a key chunk")
-        return f"{self.prefix}/alive/{role}/{ident}"
+        return self._of("alive", role, ident)
 
     @property
     def alive_all(self) -> str:

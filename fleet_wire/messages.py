@@ -14,6 +14,32 @@ import numpy as np
 
 from gpp.transitions import Transitions
 
+__all__ = [
+    "Advice",
+    "Autonomy",
+    "CONTROL_COMMANDS",
+    "CONTROL_TYPES",
+    "Control",
+    "DEFAULT_HUMAN_BOUND",
+    "Explore",
+    "Feedback",
+    "MAX_ADVICE_STATES",
+    "MAX_INDEX",
+    "MAX_WINDOW",
+    "MESSAGE_TYPES",
+    "NAMED_FEATURES",
+    "OperatorCommand",
+    "PairFeedback",
+    "Pause",
+    "PolicyTest",
+    "Resume",
+    "STATS_FIELDS",
+    "SnapshotMessage",
+    "Stats",
+    "Stop",
+    "TransitionBatch",
+]
+
 
 # -- actor -> learner --------------------------------------------------------------------------
 @dataclass

@@ -31,22 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from fleet_wire.protocol import (
-    Advice,
-    Autonomy,
-    Control,
-    Explore,
-    Feedback,
-    OperatorCommand,
-    PairFeedback,
-    Pause,
-    PolicyTest,
-    Resume,
-    Stop,
-    WireError,
-    decode_control,
-    decode_human,
-)
+from fleet_wire import messages as m
+from fleet_wire.codec import WireError, decode_control, decode_human
 from gpp.learning.human import HumanInputError
 from gpp.learning.learners import Learner
 from gpp.learning.shaping import frobenius_potential, state_table
@@ -125,7 +111,7 @@ class OperatorInput:
     def handle(self, key: str, payload: bytes, kind: str) -> bool:
         """Handle one message from ``key`` (``kind``: control, or the human/<kind> chunk)."""
         try:
-            if kind == Control.kind:
+            if kind == m.Control.kind:
                 msg = decode_control(payload, key)
             else:
                 msg = decode_human(
@@ -139,9 +125,9 @@ class OperatorInput:
             # Acknowledged once decoded, whatever follows: the sender waits for it.
             self._ack(msg.sender, msg.seq)
             self._handlers[type(msg)](msg)
-            name = msg.command if isinstance(msg, Control) else msg.kind
+            name = msg.command if isinstance(msg, m.Control) else msg.kind
             self.accepted[name] += 1
-            if isinstance(msg, Control):
+            if isinstance(msg, m.Control):
                 self.last = {"kind": name, "sender": msg.sender, "seq": msg.seq, "t": time.time()}
             return True
         except WireError as exc:
@@ -156,16 +142,16 @@ class OperatorInput:
     def _handlers(self) -> dict[type, Callable[[Any], None]]:
         """What each message type does; every type the decoders return is here."""
         return {
-            Feedback: self._feedback,
-            PairFeedback: self._pair_feedback,
-            Advice: self._advice,
-            Autonomy: self._autonomy,
-            Pause: self._pause,
-            Resume: self._resume,
-            Explore: self._explore,
-            PolicyTest: self._policy_test,
-            Stop: self._stop,
-            OperatorCommand: self._command,
+            m.Feedback: self._feedback,
+            m.PairFeedback: self._pair_feedback,
+            m.Advice: self._advice,
+            m.Autonomy: self._autonomy,
+            m.Pause: self._pause,
+            m.Resume: self._resume,
+            m.Explore: self._explore,
+            m.PolicyTest: self._policy_test,
+            m.Stop: self._stop,
+            m.OperatorCommand: self._command,
         }
 
     def _reject(self, reason: str, text: str, key: str) -> None:
@@ -178,7 +164,7 @@ class OperatorInput:
         self.acks[sender] = max(seq, self.acks.get(sender, -1))
 
     # -- human input --------------------------------------------------------------------------
-    def _feedback(self, fb: Feedback) -> None:
+    def _feedback(self, fb: m.Feedback) -> None:
         index = self.actor_index(fb.actor)
         if index is None:
             raise WireError("unknown_actor", f"actor {fb.actor} has sent no transitions")
@@ -193,38 +179,29 @@ class OperatorInput:
         # Apply now: the operator judged the table as it is, and a paused fleet sends no
         # batches that would otherwise trigger the application.
         self.learner.apply_human()
+        self._credited(fb, n, actor=fb.actor, window=fb.window)
+
+    def _pair_feedback(self, fb: m.PairFeedback) -> None:
+        self.learner.human.credit(fb.s, fb.a, fb.value, w=self.state.w)
+        self.learner.apply_human()
+        self._credited(fb, 1, s=fb.s, a=fb.a)
+
+    def _credited(self, fb: m.Feedback | m.PairFeedback, n: int, **what: Any) -> None:
+        """Count ``n`` credited pairs of ``fb`` and remember it for the stats."""
         self.credited += n
         self.reward_sum += fb.value
         self.last = {
-            "kind": "feedback",
+            "kind": fb.kind,
             "sender": fb.sender,
             "seq": fb.seq,
-            "actor": fb.actor,
+            **what,
             "value": fb.value,
             "w": self.state.w,
-            "window": fb.window,
             "credited": n,
             "t": time.time(),
         }
 
-    def _pair_feedback(self, fb: PairFeedback) -> None:
-        self.learner.human.credit(fb.s, fb.a, fb.value, w=self.state.w)
-        self.learner.apply_human()
-        self.credited += 1
-        self.reward_sum += fb.value
-        self.last = {
-            "kind": "pair_feedback",
-            "sender": fb.sender,
-            "seq": fb.seq,
-            "s": fb.s,
-            "a": fb.a,
-            "value": fb.value,
-            "w": self.state.w,
-            "credited": 1,
-            "t": time.time(),
-        }
-
-    def _advice(self, adv: Advice) -> None:
+    def _advice(self, adv: m.Advice) -> None:
         if adv.clear:
             phi = None
         elif adv.feature is not None:
@@ -273,28 +250,28 @@ class OperatorInput:
         return phi
 
     # -- control ------------------------------------------------------------------------------
-    def _autonomy(self, msg: Autonomy) -> None:
+    def _autonomy(self, msg: m.Autonomy) -> None:
         self.state.w = msg.w  # one w for every human source (Eq. 5.3)
 
-    def _pause(self, msg: Pause) -> None:
+    def _pause(self, msg: m.Pause) -> None:
         self.state.paused = True
 
-    def _resume(self, msg: Resume) -> None:
+    def _resume(self, msg: m.Resume) -> None:
         self.state.paused = False
 
-    def _explore(self, msg: Explore) -> None:
+    def _explore(self, msg: m.Explore) -> None:
         if msg.greedy_prob is not None:
             self.state.greedy_prob = msg.greedy_prob
         if msg.eta is not None:
             self.state.eta = msg.eta
 
-    def _policy_test(self, msg: PolicyTest) -> None:
+    def _policy_test(self, msg: m.PolicyTest) -> None:
         self.last_test = {**self.run_policy_test(), "sender": msg.sender, "seq": msg.seq}
 
-    def _stop(self, msg: Stop) -> None:
+    def _stop(self, msg: m.Stop) -> None:
         self.request_stop("control/stop")
 
-    def _command(self, msg: OperatorCommand) -> None:
+    def _command(self, msg: m.OperatorCommand) -> None:
         """For `gpp run`: the learner only acknowledges it."""
 
     # -- stats --------------------------------------------------------------------------------

@@ -105,17 +105,9 @@ class ConsoleUI:
             getattr(c, name)(wait=False)
             self.message = f"{name} sent"
         elif ch in "eE":
-            gp = self._current("greedy_prob", 0.8) + (STEP if ch == "E" else -STEP)
-            gp = round(min(1.0, max(0.0, gp)), 4)
-            c.explore(greedy_prob=gp, wait=False)
-            self.greedy_prob = gp
-            self.message = f"greedy_prob (epsilon) -> {gp:g} sent"
+            self._nudge("greedy_prob", 0.8, ch == "E", "greedy_prob (epsilon)")
         elif ch in "hH":
-            eta = self._current("eta", 0.5) + (STEP if ch == "H" else -STEP)
-            eta = round(min(1.0, max(0.0, eta)), 4)
-            c.explore(eta=eta, wait=False)
-            self.eta = eta
-            self.message = f"eta -> {eta:g} sent"
+            self._nudge("eta", 0.5, ch == "H", "eta")
         elif ch == "t":
             c.policy_test(wait=False)
             self.message = "policy test requested"
@@ -134,6 +126,14 @@ class ConsoleUI:
         st = self.client.stats.get(f"actor/{self.watch}", {})
         v = st.get(name)
         return float(v) if isinstance(v, int | float) else default
+
+    def _nudge(self, name: str, default: float, up: bool, label: str) -> None:
+        """Move an exploration setting one STEP up or down (clipped to [0, 1]) and send it."""
+        v = self._current(name, default) + (STEP if up else -STEP)
+        v = round(min(1.0, max(0.0, v)), 4)
+        self.client.explore(**{name: v}, wait=False)
+        setattr(self, name, v)
+        self.message = f"{label} -> {v:g} sent"
 
     # -- screen -------------------------------------------------------------------------------
     def refresh(self) -> None:
