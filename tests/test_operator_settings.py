@@ -139,3 +139,61 @@ def test_gpp_run_reads_w_from_the_learner_and_pair_feedback_carries_none(
         feedback.undeclare()
         stats.undeclare()
         session.close()
+
+
+def test_an_actor_that_joins_a_paused_fleet_takes_the_learners_settings(procs, tmp_path):
+    """Pause and exploration are the learner's too: an actor that starts (or restarts)
+    after `pause` and `explore` sends nothing and reports the console's greedy_prob,
+    instead of running with its own defaults until the next control message."""
+    import zenoh
+
+    from fleet_wire.protocol import Keys, decode_stats
+    from operator_console.client import ConsoleClient
+
+    port, run = free_port(), "latejoin"
+    learner = procs.start(
+        "learner",
+        "learner", "--run", run, "--listen", f"tcp/127.0.0.1:{port}", "--no-checkpoint",
+        "--quiet", "--stats-ms", "200", "--episodes", "100000000", "vrp", "m=2",
+    )  # fmt: skip
+    actor_args = ["--run", run, "--connect", f"tcp/127.0.0.1:{port}", "--stats-ms", "200"]
+    procs.start("actor0", "actor", "--id", "0", *actor_args)
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            client = ConsoleClient(conf, run)
+            break
+        except Exception:
+            assert time.monotonic() < deadline, procs.log("learner")
+            time.sleep(0.2)
+    stats = client.session.declare_subscriber(
+        Keys(run).stats("actor", 1), zenoh.handlers.FifoChannel(256)
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while not (client.learner.get("batches") and client.fleet()["learner"]):
+            assert time.monotonic() < deadline, procs.log("actor0")
+            time.sleep(0.1)
+        assert client.explore(greedy_prob=0.3)["acked"]
+        assert client.pause()["acked"]
+        procs.start("actor1", "actor", "--id", "1", *actor_args)
+        seen = []
+        deadline = time.monotonic() + 20
+        while len(seen) < 5 and time.monotonic() < deadline:
+            sample = stats.try_recv()
+            if sample is None:
+                time.sleep(0.05)
+                continue
+            seen.append(decode_stats(sample.payload.to_bytes()))
+        assert len(seen) >= 5, procs.log("actor1")
+        assert all(s["paused"] for s in seen), [s["paused"] for s in seen]
+        assert all(s["sent_batches"] == 0 for s in seen), [s["sent_batches"] for s in seen]
+        assert seen[-1]["greedy_prob"] == 0.3, seen[-1].values
+        assert learner.poll() is None
+    finally:
+        stats.undeclare()
+        client.close()
