@@ -187,6 +187,7 @@ class Actor:
         )
         self.newest = reply.version
         self._note(reply)
+        self._adopt_operator(reply)
 
     # -- snapshots ----------------------------------------------------------------------------
     def _note(self, msg: SnapshotMessage) -> None:
@@ -234,6 +235,7 @@ class Actor:
                 self.rollout.set_snapshot(snap)
         self.newest = msg.version if reset else max(self.newest, msg.version)
         self._note(msg)
+        self._adopt_operator(msg)
 
     def _poll_liveliness(self) -> None:
         while (sample := self.alive_sub.try_recv()) is not None:
@@ -273,6 +275,19 @@ class Actor:
                 self._explore(msg.greedy_prob, msg.eta)
             elif isinstance(msg, Stop):
                 self.stop.set("control/stop")
+
+    def _adopt_operator(self, reply: SnapshotMessage) -> None:
+        """Pause and exploration as the learner, their owner, has them (a query reply):
+        an actor that starts or resynchronises during a pause stays paused."""
+        op = reply.operator
+        if op is None:
+            return
+        if op["paused"] != self.paused:
+            self.paused = op["paused"]
+            state = "paused" if self.paused else "running"
+            print(f"actor {self.id}: {state}, as the learner's operator state says", flush=True)
+        if op["greedy_prob"] is not None or op["eta"] is not None:
+            self._explore(op["greedy_prob"], op["eta"])
 
     def _explore(self, greedy_prob: float | None, eta: float | None) -> None:
         """Change the behaviour policy in place (the next decision uses it)."""
@@ -368,6 +383,8 @@ class Actor:
         k, s = self.keys, self.session
         self.token = s.liveliness().declare_token(k.alive("actor", self.id))
         try:
+            # Control first: what the learner's reply does not include yet arrives here.
+            self.control_sub = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(64))
             try:
                 reply = self._wait_for_learner()
             except _Stopped:
@@ -377,7 +394,6 @@ class Actor:
             self.alive_sub = s.liveliness().declare_subscriber(
                 k.alive("learner", "*"), zenoh.handlers.FifoChannel(64), history=True
             )
-            self.control_sub = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(64))
             self._setup(reply)
             self.pub = advanced_publisher(
                 s,

@@ -288,6 +288,8 @@ def encode_snapshot(msg: SnapshotMessage) -> bytes:
     out["values"] = _wire(values, Q_DTYPE)
     if msg.config is not None:
         out["config"] = msg.config
+    if msg.operator is not None:
+        out["operator"] = dict(msg.operator)
     return _pack(out)
 
 
@@ -329,6 +331,9 @@ def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> Sna
     config = msg.get("config")
     if config is not None and not isinstance(config, dict):
         raise WireError("header", "'config' must be a map")
+    operator = msg.get("operator")
+    if operator is not None:
+        operator = _operator_state(operator)
     return SnapshotMessage(
         version=version,
         base=base,
@@ -341,9 +346,22 @@ def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> Sna
         acks=[tuple(t) for t in acks],
         final=bool(msg.get("final", False)),
         config=config,
+        operator=operator,
         sent=float(msg.get("sent", 0.0)),
         seq=_int(msg, "seq"),
     )
+
+
+def _operator_state(op: Any) -> dict[str, Any]:
+    """The learner's operator state in a snapshot: w, paused, greedy_prob, eta."""
+    if not isinstance(op, dict) or not isinstance(op.get("paused"), bool):
+        raise WireError("header", "'operator' must be a map with a bool 'paused'")
+    return {
+        "w": _unit(op, "w"),
+        "paused": op["paused"],
+        "greedy_prob": _unit(op, "greedy_prob", optional=True),
+        "eta": _unit(op, "eta", optional=True),
+    }
 
 
 # -- stats -------------------------------------------------------------------------------------

@@ -86,6 +86,9 @@ class SnapshotMessage:
     acks: list[tuple[int, int, int]] = field(default_factory=list)  # (actor, epoch, last seq)
     final: bool = False  # the learner has finished: actors should stop
     config: dict[str, Any] | None = None  # the run's TrainConfig (query replies only)
+    # The learner's operator state (w, paused, greedy_prob, eta; query replies only), so a
+    # process that joins late starts with the fleet's settings.
+    operator: dict[str, Any] | None = None
     sent: float = 0.0
     seq: int = 0  # broadcast counter (query replies use the last broadcast's)
 

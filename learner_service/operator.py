@@ -69,6 +69,10 @@ class OperatorState:
     def explore(self) -> dict[str, float | None]:
         return {"greedy_prob": self.greedy_prob, "eta": self.eta}
 
+    def wire(self) -> dict[str, Any]:
+        """What a snapshot reply carries (``SnapshotMessage.operator``)."""
+        return {"w": self.w, "paused": self.paused, **self.explore()}
+
 
 class OperatorInput:
     """Validates and applies operator messages for one ``LearnerService``.

@@ -405,6 +405,7 @@ class LearnerService:
                     self.learner.table.view(), self.learner.version, **self._meta()
                 )
                 msg.config, msg.seq = config_dict(self.config), self.snap_seq
+                msg.operator = self.operator.state.wire()
                 query.reply(self.keys.policy_latest, encode_snapshot(msg))
             except zenoh.ZError as exc:
                 print(f"learner: query reply failed: {exc}", file=sys.stderr)

@@ -61,6 +61,9 @@ def test_control_commands_table_matches_the_tagged_union():
         assert f"`{cls.__name__}`" in text, command
 
 
+OPERATOR = {"w": 0.0, "paused": False, "greedy_prob": None, "eta": None}
+
+
 def sample_payloads() -> dict[str, list[bytes]]:
     """One encoded message of each kind (every optional field present)."""
     n = 2
@@ -72,7 +75,9 @@ def sample_payloads() -> dict[str, list[bytes]]:
         ],
         "snapshot": [
             codec.encode_snapshot(
-                messages.SnapshotMessage(1, 1, (2, 2), q=np.zeros((2, 2)), config={"a": 1})
+                messages.SnapshotMessage(
+                    1, 1, (2, 2), q=np.zeros((2, 2)), config={"a": 1}, operator=OPERATOR
+                )
             )
         ],
         "stats": [codec.encode_stats(messages.Stats("actor", 0, 0, {}))],
