@@ -134,6 +134,23 @@ def test_gpp_run_reads_w_from_the_learner_and_pair_feedback_carries_none(
         while (sample := feedback.try_recv()) is not None:
             sent.append(msgpack.unpackb(sample.payload.to_bytes()))
         assert len(sent) == 1 and "w" not in sent[0], sent
+        # --w while the learner runs sets the learner's w (one owner), not a private copy.
+        run2 = procs.start(
+            "run2",
+            "run", "--checkpoint", str(checkpoint_22), "--run", run, "--episodes", "1",
+            "--pace", "0", "--w", "0.3", "--json-log", str(tmp_path / "run2.jsonl"),
+            "--connect", f"tcp/127.0.0.1:{port}",
+        )  # fmt: skip
+        assert procs.wait(run2, 60) == 0, procs.log("run2")
+        rows = [json.loads(line) for line in (tmp_path / "run2.jsonl").read_text().splitlines()]
+        assert {r["w"] for r in rows if r["kind"] == "decision"} == {0.3}
+        w, deadline = None, time.monotonic() + 10
+        while w != 0.3 and time.monotonic() < deadline:
+            sample = stats.try_recv()
+            if sample is not None:
+                w = decode_stats(sample.payload.to_bytes())["operator"]["w"]
+            time.sleep(0.05)
+        assert w == 0.3, procs.log("run2")
         assert learner.poll() is None, procs.log("learner")
     finally:
         feedback.undeclare()
