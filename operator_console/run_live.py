@@ -42,9 +42,9 @@ from operator_console.autonomy import (
 )
 
 DEFAULT_W = 0.5  # the autonomy weight when no learner is there to own it
-# How long to wait for a learner's stats (and its w): ten periods of the learner's
-# default --stats-ms 500.
-LEARNER_WAIT_S = 5.0
+# How long to wait for a running learner's stats (and its w). A learner publishes them
+# every --stats-ms (500 by default), so one arrives within a period; this is four.
+LEARNER_WAIT_S = 2.0
 PRESENCE_S = 1.0  # as long as the console's fleet() waits for liveliness replies
 
 
