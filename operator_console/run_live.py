@@ -179,158 +179,184 @@ def run_live(
     should_stop: Callable[[], bool] = lambda: False,
 ) -> dict[str, Any]:
     """Run ``cfg.episodes`` episodes; returns a summary (decisions, obeyed, feedback, ...)."""
-    from gpp import evaluation as ev
+    return LiveRun(problem, q, cfg, inbox, sink, report, sender, should_stop).run()
 
-    if not getattr(problem, "smdp", False) or not hasattr(problem, "options"):
-        raise ParamError(
-            f"gpp run needs a fleet problem in the smdp view (options are allocations); "
-            f"the checkpoint's problem is {problem.name} ({'smdp' if problem.smdp else 'mdp'})"
-        )
-    n, m = problem.n_agents, problem.n_tasks
-    for t in cfg.script:
-        check_command(t.command, n, m)
-    w = check_w(cfg.w)
-    timeout = problem.t_max if cfg.timeout is None else int(cfg.timeout)
-    start = ev.start_states(problem, cfg.episodes, cfg.seed)
-    pending = list(cfg.script)  # in file order; issued when due
-    k = 0  # global decision index
-    fb_seq = 0
-    summary = {
-        "decisions": 0,
-        "commanded": 0,
-        "obeyed": 0,
-        "feedback_sent": 0,
-        "feedback_unsent": 0,
-        "episodes": 0,
-        "completed": 0,
-        "stopped": "",
-    }
-    paused = False
 
-    def take_input(book: CommandBook) -> None:
-        nonlocal w, paused
-        for t in [t for t in pending if t.due(k, e, step)]:
-            pending.remove(t)
-            _issue(book, t.command, report)
-        for what, value in inbox.poll():
-            if what == "command":
-                try:
-                    check_command(value, n, m)
-                except ParamError as exc:
-                    report.event(f"rejected command: {exc}")
-                    continue
-                _issue(book, value, report)
-            elif what == "autonomy":
-                w = value
-                report.event(f"autonomy w = {w:g}", w=w)
-            elif what == "pause":
-                paused = True
-                report.event("paused")
-            elif what == "resume":
-                paused = False
-                report.event("resumed")
-            elif what == "stop":
-                summary["stopped"] = "operator"
+class LiveRun:
+    """The state of one ``run_live``: the current w, pause, pending scripted commands,
+    the global decision index and the summary counters."""
 
-    for e in range(cfg.episodes):
-        state = start.take(np.array([e]))
-        rng = np.random.default_rng([cfg.seed, 1, e])
-        book = CommandBook(n, m)
+    def __init__(self, problem, q, cfg, inbox, sink, report, sender, should_stop):
+        if not getattr(problem, "smdp", False) or not hasattr(problem, "options"):
+            raise ParamError(
+                f"gpp run needs a fleet problem in the smdp view (options are allocations); "
+                f"the checkpoint's problem is {problem.name} "
+                f"({'smdp' if problem.smdp else 'mdp'})"
+            )
+        self.problem, self.q, self.cfg = problem, q, cfg
+        self.inbox, self.sink, self.report = inbox, sink, report
+        self.sender, self.should_stop = sender, should_stop
+        self.n, self.m = problem.n_agents, problem.n_tasks
+        for t in cfg.script:
+            check_command(t.command, self.n, self.m)
+        self.w = check_w(cfg.w)
+        self.paused = False
+        self.timeout = problem.t_max if cfg.timeout is None else int(cfg.timeout)
+        self.pending = list(cfg.script)  # in file order; issued when due
+        self.k = 0  # global decision index
+        self.fb_seq = 0
+        self.summary: dict[str, Any] = {
+            "decisions": 0,
+            "commanded": 0,
+            "obeyed": 0,
+            "feedback_sent": 0,
+            "feedback_unsent": 0,
+            "episodes": 0,
+            "completed": 0,
+            "stopped": "",
+        }
+
+    def run(self) -> dict[str, Any]:
+        from gpp import evaluation as ev
+
+        start = ev.start_states(self.problem, self.cfg.episodes, self.cfg.seed)
+        for e in range(self.cfg.episodes):
+            self._episode(e, start.take(np.array([e])))
+            if self.summary["stopped"]:
+                break
+        return self.summary
+
+    # -- one episode --------------------------------------------------------------------------
+    def _episode(self, e: int, state) -> None:
+        problem, report = self.problem, self.report
+        rng = np.random.default_rng([self.cfg.seed, 1, e])
+        book = CommandBook(self.n, self.m)
         step = 0
-        report.world(state, k, new_episode=True)
+        report.world(state, self.k, new_episode=True)
         while True:
-            budget = np.maximum(timeout - state["t"], 0)
+            budget = np.maximum(self.timeout - state["t"], 0)
             if problem.done(state)[0] or budget[0] <= 0:
                 break  # before taking input: a command at k belongs to decision k
-            take_input(book)
-            while paused and not summary["stopped"] and not should_stop():
+            self._take_input(book, e, step)
+            while self.paused and not self.summary["stopped"] and not self.should_stop():
                 time.sleep(0.05)
-                take_input(book)
-            if should_stop() and not summary["stopped"]:
-                summary["stopped"] = "signal"
-            if summary["stopped"]:
+                self._take_input(book, e, step)
+            if self.should_stop() and not self.summary["stopped"]:
+                self.summary["stopped"] = "signal"
+            if self.summary["stopped"]:
                 break
-            for c in book.expire_done(state["done"][0]):
-                report.event(f"command done: {c.describe()}")
-            s = int(problem.observe(state)[0])
-            valid = problem.valid_actions(np.array([s]))[0]
-            heuristic = int(problem.greedy(state)[0])
-            active = book.active()
-            b = blend(q[s], valid, problem.options, active, w, heuristic)
-            for c in book.fresh():
-                # Each command becomes human reward once, for the (s, o) that obeys it.
-                if cfg.feedback == 0 or b.commanded is None:
-                    continue
-                if sink.connected():
-                    # No w: the learner credits it with its own, the run's only w.
-                    sink.send(
-                        PairFeedback(s, b.commanded, cfg.feedback, fb_seq, sender, c.agent, c.task)
-                    )
-                    fb_seq += 1
-                    summary["feedback_sent"] += 1
-                else:
-                    summary["feedback_unsent"] += 1
-            t_step, t0 = int(state["t"][0]), time.monotonic()
-            d = problem.decide(state, np.array([b.choice]), rng, budget=budget)
-            dur = int(d.duration[0])
-            rec = {
-                "kind": "decision",
-                "episode": e,
-                "k": k,
-                "step": step,
-                "t": t_step,
-                "s": s,
-                "w": w,
-                "valid": [int(x) for x in np.flatnonzero(valid)],
-                "heuristic": heuristic,
-                "commands": [
-                    {
-                        "agent": c.agent,
-                        "task": c.task,
-                        "decisions": c.decisions,
-                        "source": c.source,
-                        "text": _short(c),
-                    }
-                    for c in active
-                ],
-                "learned": b.learned,
-                "commanded": b.commanded,
-                "choice": b.choice,
-                "alloc": [int(x) - 1 for x in problem.options.decode([b.choice])[0]],
-                "obeyed": bool(active) and b.obeyed,
-                "loss": b.loss,
-                "reward": float(d.reward[0]),
-                "duration": dur,
-                "terminated": bool(d.terminated[0]),
-                "truncated": bool(d.truncated[0]),
-            }
-            report.decision(rec, b)
-            summary["decisions"] += 1
-            summary["commanded"] += bool(active)
-            summary["obeyed"] += bool(active) and b.obeyed
-            for c in book.tick():
-                report.event(f"command expired: {c.describe()}")
-            k += 1
+            self._decide(state, book, rng, budget, e, step)
+            self.k += 1
             step += 1
-            report.world(state, k, new_episode=False)
-            _pace(cfg.pace * dur - (time.monotonic() - t0), should_stop)
-        for t in [t for t in pending if t.missed(e + 1)]:
-            pending.remove(t)
+            report.world(state, self.k, new_episode=False)
+        for t in [t for t in self.pending if t.missed(e + 1)]:
+            self.pending.remove(t)
             report.event(f"scripted command not issued (episode {e} ended): {t.command.describe()}")
         for c in book.clear():
             report.event(f"command ended with the episode: {c.describe()}")
-        summary["episodes"] += 1
-        summary["completed"] += bool(problem.done(state)[0])
+        done = bool(problem.done(state)[0])
+        self.summary["episodes"] += 1
+        self.summary["completed"] += done
+        steps = int(state["t"][0])
         report.event(
-            f"episode {e} {'done' if problem.done(state)[0] else 'ended'} after "
-            f"{int(state['t'][0])} steps",
+            f"episode {e} {'done' if done else 'ended'} after {steps} steps",
             episode=e,
-            steps=int(state["t"][0]),
-            completed=bool(problem.done(state)[0]),
+            steps=steps,
+            completed=done,
         )
-        if summary["stopped"]:
-            break
-    return summary
+
+    def _take_input(self, book: CommandBook, e: int, step: int) -> None:
+        """Scripted commands that are due, then operator input from the inbox."""
+        for t in [t for t in self.pending if t.due(self.k, e, step)]:
+            self.pending.remove(t)
+            _issue(book, t.command, self.report)
+        for what, value in self.inbox.poll():
+            if what == "command":
+                try:
+                    check_command(value, self.n, self.m)
+                except ParamError as exc:
+                    self.report.event(f"rejected command: {exc}")
+                    continue
+                _issue(book, value, self.report)
+            elif what == "autonomy":
+                self.w = value
+                self.report.event(f"autonomy w = {value:g}", w=value)
+            elif what in ("pause", "resume"):
+                self.paused = what == "pause"
+                self.report.event("paused" if self.paused else "resumed")
+            elif what == "stop":
+                self.summary["stopped"] = "operator"
+
+    # -- one decision -------------------------------------------------------------------------
+    def _decide(self, state, book: CommandBook, rng, budget, e: int, step: int) -> None:
+        """Blend, send the fresh commands' feedback, execute, report, pace."""
+        problem = self.problem
+        for c in book.expire_done(state["done"][0]):
+            self.report.event(f"command done: {c.describe()}")
+        s = int(problem.observe(state)[0])
+        valid = problem.valid_actions(np.array([s]))[0]
+        heuristic = int(problem.greedy(state)[0])
+        active = book.active()
+        b = blend(self.q[s], valid, problem.options, active, self.w, heuristic)
+        self._feedback(book, s, b)
+        t_step, t0 = int(state["t"][0]), time.monotonic()
+        d = problem.decide(state, np.array([b.choice]), rng, budget=budget)
+        dur = int(d.duration[0])
+        rec = {
+            "kind": "decision",
+            "episode": e,
+            "k": self.k,
+            "step": step,
+            "t": t_step,
+            "s": s,
+            "w": self.w,
+            "valid": [int(x) for x in np.flatnonzero(valid)],
+            "heuristic": heuristic,
+            "commands": [
+                {
+                    "agent": c.agent,
+                    "task": c.task,
+                    "decisions": c.decisions,
+                    "source": c.source,
+                    "text": _short(c),
+                }
+                for c in active
+            ],
+            "learned": b.learned,
+            "commanded": b.commanded,
+            "choice": b.choice,
+            "alloc": [int(x) - 1 for x in problem.options.decode([b.choice])[0]],
+            "obeyed": bool(active) and b.obeyed,
+            "loss": b.loss,
+            "reward": float(d.reward[0]),
+            "duration": dur,
+            "terminated": bool(d.terminated[0]),
+            "truncated": bool(d.truncated[0]),
+        }
+        self.report.decision(rec, b)
+        self.summary["decisions"] += 1
+        self.summary["commanded"] += bool(active)
+        self.summary["obeyed"] += bool(active) and b.obeyed
+        for c in book.tick():
+            self.report.event(f"command expired: {c.describe()}")
+        _pace(self.cfg.pace * dur - (time.monotonic() - t0), self.should_stop)
+
+    def _feedback(self, book: CommandBook, s: int, b: Blend) -> None:
+        """Each command becomes human reward once, for the (s, o) that obeys it."""
+        if self.cfg.feedback == 0 or b.commanded is None:
+            return
+        for c in book.fresh():
+            if not self.sink.connected():
+                self.summary["feedback_unsent"] += 1
+                continue
+            # No w: the learner credits it with its own, the run's only w.
+            self.sink.send(
+                PairFeedback(
+                    s, b.commanded, self.cfg.feedback, self.fb_seq, self.sender, c.agent, c.task
+                )
+            )
+            self.fb_seq += 1
+            self.summary["feedback_sent"] += 1
 
 
 def _short(c: Command) -> str:
