@@ -58,6 +58,7 @@ class LiveConfig:
     pace: float = 0.02  # wall seconds per primitive step (0: as fast as possible)
     timeout: int | None = None  # primitive steps per episode (None: the problem's t_max)
     feedback: float = 1.0  # human reward per command (0: send none)
+    paused: bool = False  # start paused (the fleet is), until a resume arrives
     script: list[Timed] = field(default_factory=list)
 
 
@@ -200,7 +201,7 @@ class LiveRun:
         for t in cfg.script:
             check_command(t.command, self.n, self.m)
         self.w = check_w(cfg.w)
-        self.paused = False
+        self.paused = cfg.paused
         self.timeout = problem.t_max if cfg.timeout is None else int(cfg.timeout)
         self.pending = list(cfg.script)  # in file order; issued when due
         self.k = 0  # global decision index
@@ -466,9 +467,10 @@ class ZenohLink:
                     out.append((msg.command, msg.w if isinstance(msg, Autonomy) else None))
         return out
 
-    def learner_w(self, timeout: float) -> float | None:
-        """The w of the run's learner, which owns it (its stats carry it), or None when
-        no learner is there or none reports within ``timeout`` seconds."""
+    def learner_operator(self, timeout: float) -> dict[str, Any] | None:
+        """The operator state (w, paused, ...) of the run's learner, which owns it (its
+        stats carry it), or None when no learner is there or none reports within
+        ``timeout`` seconds."""
         from fleet_wire.protocol import WireError, decode_stats
 
         t0 = time.monotonic()
@@ -482,7 +484,8 @@ class ZenohLink:
                 time.sleep(0.05)
                 continue
             try:
-                return float(decode_stats(sample.payload.to_bytes())["operator"]["w"])
+                op = decode_stats(sample.payload.to_bytes())["operator"]
+                return {"w": float(op["w"]), "paused": bool(op["paused"])}
             except (WireError, KeyError, TypeError, ValueError) as exc:
                 self._reject(str(sample.key_expr), exc)
         return None
@@ -586,7 +589,7 @@ def main(args) -> int:
 
             session = open_session(zenoh_config(args, role="run"), "gpp run")
             link = ZenohLink(session, args.run, report)
-            w, w_source = _run_w(link, w_flag, sender=f"run-{args.run}-w")
+            w, cfg.paused, w_source = _run_w(link, w_flag, sender=f"run-{args.run}-w")
             cfg.w = w
         else:
             w_source = "--w" if w_flag is not None else "default"
@@ -601,6 +604,8 @@ def main(args) -> int:
             f"{args.episodes} episode(s), pace {args.pace:g} s/step, "
             f"{len(script)} scripted command(s); {where}"
         )
+        if cfg.paused:
+            report.event("paused: the fleet is paused; waiting for resume")
         summary = run_live(
             problem,
             q,
@@ -629,20 +634,22 @@ def main(args) -> int:
     return 0
 
 
-def _run_w(link: ZenohLink, w_flag: float | None, sender: str) -> tuple[float, str]:
-    """The autonomy weight to start with, and where it came from.
+def _run_w(link: ZenohLink, w_flag: float | None, sender: str) -> tuple[float, bool, str]:
+    """The autonomy weight to start with, whether the fleet is paused, and where w came
+    from.
 
-    The run's learner owns w: without --w, `gpp run` takes the learner's; with --w it
-    sets the learner's (every reader follows the same control message). Without a
-    learner, --w or the default.
+    The run's learner owns both: without --w, `gpp run` takes the learner's w; with --w
+    it sets the learner's (every reader follows the same control message). Without a
+    learner, --w or the default, unpaused.
     """
-    owner = link.learner_w(LEARNER_WAIT_S)
-    if owner is None:
-        return (DEFAULT_W, "default") if w_flag is None else (w_flag, "--w")
+    op = link.learner_operator(LEARNER_WAIT_S)
+    if op is None:
+        return (DEFAULT_W, False, "default") if w_flag is None else (w_flag, False, "--w")
+    owner, paused = op["w"], op["paused"]
     if w_flag is None or w_flag == owner:
-        return owner, "the learner's"
+        return owner, paused, "the learner's"
     link.set_w(w_flag, sender)
-    return w_flag, f"--w, sent to the learner (it had {owner:g})"
+    return w_flag, paused, f"--w, sent to the learner (it had {owner:g})"
 
 
 def _start_rerun(args) -> bool:

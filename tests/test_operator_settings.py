@@ -158,10 +158,13 @@ def test_gpp_run_reads_w_from_the_learner_and_pair_feedback_carries_none(
         session.close()
 
 
-def test_an_actor_that_joins_a_paused_fleet_takes_the_learners_settings(procs, tmp_path):
+def test_an_actor_that_joins_a_paused_fleet_takes_the_learners_settings(
+    procs, tmp_path, checkpoint_22
+):
     """Pause and exploration are the learner's too: an actor that starts (or restarts)
     after `pause` and `explore` sends nothing and reports the console's greedy_prob,
-    instead of running with its own defaults until the next control message."""
+    instead of running with its own defaults until the next control message; `gpp run`
+    started during the pause holds until resume."""
     import zenoh
 
     from fleet_wire.protocol import Keys, decode_stats
@@ -210,6 +213,21 @@ def test_an_actor_that_joins_a_paused_fleet_takes_the_learners_settings(procs, t
         assert all(s["paused"] for s in seen), [s["paused"] for s in seen]
         assert all(s["sent_batches"] == 0 for s in seen), [s["sent_batches"] for s in seen]
         assert seen[-1]["greedy_prob"] == 0.3, seen[-1].values
+        log = tmp_path / "run.jsonl"
+        run_proc = procs.start(
+            "run",
+            "run", "--checkpoint", str(checkpoint_22), "--run", run, "--episodes", "1",
+            "--pace", "0", "--json-log", str(log), "--connect", f"tcp/127.0.0.1:{port}",
+        )  # fmt: skip
+        deadline = time.monotonic() + 20
+        while "paused" not in procs.log("run"):
+            assert run_proc.poll() is None and time.monotonic() < deadline, procs.log("run")
+            time.sleep(0.1)
+        time.sleep(1.0)  # it would have run its episode by now (it takes well under 1 s)
+        assert '"kind": "decision"' not in log.read_text(), procs.log("run")
+        assert client.resume()["acked"]
+        assert procs.wait(run_proc, 30) == 0, procs.log("run")
+        assert '"kind": "decision"' in log.read_text()
         assert learner.poll() is None
     finally:
         stats.undeclare()
