@@ -232,3 +232,25 @@ def test_an_actor_that_joins_a_paused_fleet_takes_the_learners_settings(
     finally:
         stats.undeclare()
         client.close()
+
+
+def test_resume_keeps_the_w_in_effect_at_the_checkpoint(procs, tmp_path):
+    """--resume without --autonomy continues with the w the run had (saved with the
+    shaper), not the run config's: feedback and the shaper agree after a restart too."""
+    port, run = free_port(), "resumew"
+    common = ["--run", run, "--listen", f"tcp/127.0.0.1:{port}", "--quiet"]
+    common += ["--checkpoint-dir", str(tmp_path / "ck"), "--summary", str(tmp_path / "s.json")]
+    flags = ["--batch", "64", "--w", str(CONFIG_W), "vrp", "m=2"]
+    actor = ["actor", "--run", run, "--id", "0", "--connect", f"tcp/127.0.0.1:{port}"]
+    first = procs.start(
+        "learner1", "learner", *common, "--episodes", "300", "--autonomy", str(AUTONOMY), *flags
+    )
+    procs.start("actor1", *actor)
+    assert procs.wait(first, 60) == 0, procs.log("learner1")
+    saved = load_checkpoint(tmp_path / "ck" / "checkpoint.npz")
+    second = procs.start("learner2", "learner", *common, "--resume", "--episodes", "600", *flags)
+    procs.start("actor2", *actor)
+    assert procs.wait(second, 60) == 0, procs.log("learner2")
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["episodes"] > len(saved.lengths), summary["episodes"]
+    assert summary["operator"]["w"] == AUTONOMY, procs.log("learner2")
