@@ -132,7 +132,8 @@ def cmd_actor(args: argparse.Namespace) -> int:
     if summary["all_acked"]:
         acks = "all acknowledged"
     elif summary["learner_finished"]:  # batches past its budget are not applied: expected
-        acks = f"{summary['sent_batches'] - 1 - summary['acked']:,} sent after the learner's end"
+        late = summary["sent_batches"] - 1 - summary["acked"]
+        acks = f"{late:,} not needed (the learner had finished)"
     else:
         acks = "last batches unacknowledged"
     print(
