@@ -41,7 +41,8 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         "--autonomy",
         type=float,
         default=None,
-        help="initial autonomy weight w in [0, 1] (default: the run config's w)",
+        help="initial autonomy weight w in [0, 1] (default: the run config's w; with "
+        "--resume, the w in effect when the checkpoint was written)",
     )
     add_zenoh_args(p, role="learner")
     _add_train_args(p)

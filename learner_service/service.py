@@ -80,7 +80,7 @@ class LearnerSettings:
     human_bound: float = DEFAULT_HUMAN_BOUND  # largest |value| of operator feedback accepted
     potential_bound: float = 1e6  # largest |Phi| of operator advice accepted
     alpha_h: float = 1.0  # step size of operator feedback: Q += alpha_h * w * value * ...
-    autonomy: float | None = None  # initial w (Eq. 5.3); None: the run config's w
+    autonomy: float | None = None  # initial w (Eq. 5.3); None: the config's (resumed: saved)
     quiet: bool = False  # no periodic progress lines
 
 
