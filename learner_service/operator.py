@@ -7,8 +7,14 @@ and a bad one is rejected with a counted reason (``OperatorInput.rejected``, in 
 learner's stats under ``operator.rejected``). Nothing an operator sends can raise out of
 the learner's loop.
 
-Semantics (docs/protocol.md, "Human input"):
+``OperatorState`` is the one copy of the operator settings (w, pause, exploration);
+``OperatorInput.handle`` decodes a message with ``fleet_wire.codec`` and dispatches it by
+its type through one table.
 
+Semantics (docs/protocol.md, "Operator messages"):
+
+* pair_feedback: ``Q(s, a) += alpha_h * w * value`` for the one (s, a) it names (from
+  `gpp run`, with the learner's w).
 * feedback: ``value`` is credited to the actor's most recent decisions over the credit
   window (humans react late, TAMER-style), retroactively, with the current autonomy w
   (Eq. 5.3): ``Q(s_i, a_i) += alpha_h * w * value * decay**i`` for the i-th newest
