@@ -151,6 +151,7 @@ class ConsoleClient:
             "human_accepted": op.get("accepted", {}),
             "human_rejected": op.get("rejected", {}),
             "rejected": st.get("rejected", {}),
+            "stats_rejected": self.bad_stats,  # stats messages this console could not decode
             "sent": dict(self.sent),
             "actors": {
                 k.split("/")[1]: {
