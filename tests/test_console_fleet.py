@@ -232,6 +232,9 @@ def test_human_reward_moves_q_of_credited_pairs_by_the_exact_amount(fleet, clien
     keys, K, value, decay = Keys(RUN), 6, 2.0, 0.5
     watch = client.session.declare_subscriber(keys.transitions(1), zenoh.handlers.RingChannel(4))
     try:
+        # A batch must reach the watcher before the pause: one sent just before it
+        # subscribed would leave it with nothing to credit (a race seen on a48c670).
+        first = wait_for(watch.try_recv, 15, "a batch from actor 1")
         client.pause()
 
         def settled():
@@ -241,7 +244,7 @@ def test_human_reward_moves_q_of_credited_pairs_by_the_exact_amount(fleet, clien
             return all(a.get("paused") for a in actors) and st.get("transitions") == sent
 
         wait_for(settled, 15, "a paused fleet whose transitions are all applied")
-        last = None
+        last = first
         while (sample := watch.try_recv()) is not None:
             last = sample
         problem_shape = fetch_latest(client.session, keys).shape
