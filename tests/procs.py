@@ -54,3 +54,30 @@ class Procs:
                 os.kill(p.pid, signal.SIGKILL)
                 p.wait()
             p.logfile.close()
+
+
+def client_config(port: int):
+    """A Zenoh client config for the router on 127.0.0.1:``port`` (no scouting)."""
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def open_when_up(open_, timeout: float, log: str = ""):
+    """``open_()`` retried until the router a test process starts is listening."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return open_()
+        except Exception:
+            if time.monotonic() > deadline:
+                pytest.fail(f"nothing to connect to after {timeout} s:\n{log}")
+            time.sleep(0.2)

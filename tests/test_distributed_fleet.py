@@ -11,9 +11,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 import zenoh
-from procs import Procs, free_port
+from procs import free_port
 
 from fleet_wire.adapters import fetch_latest
 from fleet_wire.protocol import (
@@ -27,15 +26,6 @@ from gpp.train import load_checkpoint, make_config, train
 from gpp.transitions import Transitions
 
 VRP22 = ["vrp", "m=2"]
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = Procs(tmp_path)
-    try:
-        yield ps
-    finally:
-        ps.stop_all()
 
 
 def client(port: int) -> zenoh.Session:

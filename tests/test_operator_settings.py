@@ -9,21 +9,12 @@ import time
 
 import numpy as np
 import pytest
-from procs import Procs, free_port
+from procs import client_config, free_port, open_when_up
 
 from gpp.cli_train import DEFAULT_RUN, DEFAULT_VRP
 from gpp.train import load_checkpoint, make_config, train
 
 CONFIG_W, AUTONOMY = 0.2, 0.7  # the run config's w and the learner's --autonomy
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = Procs(tmp_path)
-    try:
-        yield ps
-    finally:
-        ps.stop_all()
 
 
 def test_learner_autonomy_is_the_w_its_shaper_learns_with(procs, tmp_path):
@@ -90,18 +81,7 @@ def test_gpp_run_reads_w_from_the_learner_and_pair_feedback_carries_none(
     log = tmp_path / "run.jsonl"
     script = tmp_path / "commands.txt"
     script.write_text("0 0 none 1\n")  # one command, so one pair feedback
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    deadline = time.monotonic() + 30
-    while True:
-        try:
-            session = zenoh.open(conf)
-            break
-        except zenoh.ZError:
-            assert time.monotonic() < deadline, procs.log("learner")
-            time.sleep(0.2)
+    session = open_when_up(lambda: zenoh.open(client_config(port)), 30, procs.log("learner"))
     keys = Keys(run)
     stats = session.declare_subscriber(keys.stats("learner", 0), zenoh.handlers.RingChannel(1))
     feedback = session.declare_subscriber(keys.human("pair_feedback"))
@@ -178,18 +158,7 @@ def test_an_actor_that_joins_a_paused_fleet_takes_the_learners_settings(
     )  # fmt: skip
     actor_args = ["--run", run, "--connect", f"tcp/127.0.0.1:{port}", "--stats-ms", "200"]
     procs.start("actor0", "actor", "--id", "0", *actor_args)
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    deadline = time.monotonic() + 30
-    while True:
-        try:
-            client = ConsoleClient(conf, run)
-            break
-        except Exception:
-            assert time.monotonic() < deadline, procs.log("learner")
-            time.sleep(0.2)
+    client = open_when_up(lambda: ConsoleClient(client_config(port), run), 30)
     stats = client.session.declare_subscriber(
         Keys(run).stats("actor", 1), zenoh.handlers.FifoChannel(256)
     )

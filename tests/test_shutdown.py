@@ -8,8 +8,7 @@ in the subscriber's undeclare (Zenoh's delivery thread blocked on the full chann
 
 import time
 
-import pytest
-from procs import Procs, free_port
+from procs import free_port
 
 # docs/rerun.md's maze fleet, at a budget the learner reaches in a few seconds here.
 MAZE = ["maze", "--learner", "q_lambda", "--policy", "egreedy", "--greedy-prob", "0.5"]
@@ -17,15 +16,6 @@ MAZE += ["--alpha", "0.5", "--batch", "32"]
 # A healthy run of this measured 3-9 s here (2 cores shared with other work); the hang
 # never ends.
 BOUND_S = 60
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = Procs(tmp_path)
-    try:
-        yield ps
-    finally:
-        ps.stop_all()
 
 
 def test_maze_fleet_at_its_budget_exits_by_itself_without_alarms(procs, tmp_path):

@@ -1,14 +1,13 @@
 """Typed messages through the one codec: round trips, the control union, per-role stats
 schema, and forged stats against a real `gpp up` (launcher and recorder)."""
 
-import json
 import math
 import time
 
 import msgpack
 import numpy as np
 import pytest
-from procs import Procs, free_port
+from procs import client_config, free_port, open_when_up
 
 from fleet_wire import codec, messages
 from fleet_wire.codec import WireError
@@ -106,15 +105,6 @@ def test_snapshot_operator_state_is_validated():
         assert reason_of(codec.decode_snapshot, codec.encode_snapshot(snap)) == reason
 
 
-@pytest.fixture
-def procs(tmp_path):
-    ps = Procs(tmp_path)
-    try:
-        yield ps
-    finally:
-        ps.stop_all()
-
-
 def test_forged_learner_stats_are_rejected_by_gpp_up_and_its_recorder(procs, tmp_path):
     """Issue 10: `gpp up` died with a KeyError (and the recorder with it) on a stats
     message lacking a field. Both now decode against the wire schema and count it."""
@@ -128,18 +118,7 @@ def test_forged_learner_stats_are_rejected_by_gpp_up_and_its_recorder(procs, tmp
         "up", "vrp", "m=2", "--episodes", "3000000", "--port", str(port), "--run", run,
         "--checkpoint-dir", str(tmp_path / "ck"), "--rrd", str(tmp_path / "run.rrd"),
     )  # fmt: skip
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    deadline = time.monotonic() + 30
-    while True:
-        try:
-            session = zenoh.open(conf)
-            break
-        except zenoh.ZError:
-            assert time.monotonic() < deadline, procs.log("up")
-            time.sleep(0.2)
+    session = open_when_up(lambda: zenoh.open(client_config(port)), 30, procs.log("up"))
     forged = [
         msgpack.packb({"schema": 1, "kind": "stats", "role": "learner", "id": 0, "seq": 0}),
         codec.encode_stats(messages.Stats("learner", 0, 1, learner_values(version="x"))),
