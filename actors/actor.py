@@ -39,9 +39,15 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from fleet_wire.adapters import fetch_latest
 from fleet_wire.protocol import (
+    Explore,
     Keys,
+    Pause,
+    Resume,
     SnapshotMessage,
+    Stats,
+    Stop,
     TransitionBatch,
     WireError,
     decode_control,
@@ -103,25 +109,6 @@ class ScheduleShift:
         return self.inner.greedy_prob(self._e(np.asarray(episode)))
 
 
-def fetch_latest(
-    session: zenoh.Session, keys: Keys, timeout: float = 1.0, learner_id: int | None = None
-) -> SnapshotMessage | None:
-    """The learner's newest snapshot and config, or None if no learner answered.
-
-    With ``learner_id``, only a reply from that learner counts (another queryable on the
-    key cannot hand the actor its table)."""
-    for reply in session.get(keys.policy_latest, timeout=timeout):
-        if reply.ok is not None:
-            try:
-                msg = decode_snapshot(reply.ok.payload.to_bytes())
-            except WireError as exc:
-                print(f"actor: bad reply from the learner: {exc}", file=sys.stderr)
-                continue
-            if learner_id is None or msg.learner_id == learner_id:
-                return msg
-    return None
-
-
 class Actor:
     """One actor process's work; ``run()`` returns its summary."""
 
@@ -158,7 +145,7 @@ class Actor:
         deadline = time.monotonic() + self.settings.wait_s
         said = False
         while True:
-            msg = fetch_latest(self.session, self.keys, timeout=1.0)
+            msg = fetch_latest(self.session, self.keys, timeout=1.0, who=f"actor {self.id}")
             if msg is not None and msg.config is not None:
                 return msg
             if self.stop:
@@ -201,6 +188,7 @@ class Actor:
         )
         self.newest = reply.version
         self._note(reply)
+        self._adopt_operator(reply)
 
     # -- snapshots ----------------------------------------------------------------------------
     def _note(self, msg: SnapshotMessage) -> None:
@@ -255,7 +243,9 @@ class Actor:
         """A ``final`` broadcast ends the actor only if the learner's queryable agrees (its
         replies say final once it has finished) or no longer answers; a learner that
         answers "not final" shows the broadcast was not its own (counted, ignored)."""
-        reply = fetch_latest(self.session, self.keys, 1.0, self.assembler.learner_id)
+        reply = fetch_latest(
+            self.session, self.keys, 1.0, self.assembler.learner_id, who=f"actor {self.id}"
+        )
         if reply is None or reply.final:
             return True
         self.assembler.rejected["unconfirmed_final"] += 1
@@ -266,7 +256,7 @@ class Actor:
     def _resync(self, reset: bool = False) -> None:
         """Fetch the newest snapshot by query (missed keyframe, or a restarted learner)."""
         pinned = None if reset else self.assembler.learner_id
-        msg = fetch_latest(self.session, self.keys, 1.0, pinned)
+        msg = fetch_latest(self.session, self.keys, 1.0, pinned, who=f"actor {self.id}")
         if msg is None:
             return
         self.resyncs += 1
@@ -285,6 +275,7 @@ class Actor:
                 self.rollout.set_snapshot(snap)
         self.newest = msg.version if reset else max(self.newest, msg.version)
         self._note(msg)
+        self._adopt_operator(msg)
 
     def _poll_liveliness(self) -> None:
         while (sample := self.alive_sub.try_recv()) is not None:
@@ -309,22 +300,34 @@ class Actor:
     def _poll_control(self) -> None:
         while (sample := self.control_sub.try_recv()) is not None:
             try:
-                msg = decode_control(sample.payload.to_bytes())
+                msg = decode_control(sample.payload.to_bytes(), str(sample.key_expr))
             except WireError as exc:
                 self.control_rejected += 1
                 print(f"actor {self.id}: ignored a control message: {exc}", file=sys.stderr)
                 continue
-            cmd = msg["command"]
-            if cmd == "pause" and not self.paused:
+            if isinstance(msg, Pause) and not self.paused:
                 self.paused = True
-                print(f"actor {self.id}: paused by {msg['sender']}", flush=True)
-            elif cmd == "resume" and self.paused:
+                print(f"actor {self.id}: paused by {msg.sender}", flush=True)
+            elif isinstance(msg, Resume) and self.paused:
                 self.paused = False
-                print(f"actor {self.id}: resumed by {msg['sender']}", flush=True)
-            elif cmd == "explore":
-                self._explore(msg["greedy_prob"], msg["eta"])
-            elif cmd == "stop":
+                print(f"actor {self.id}: resumed by {msg.sender}", flush=True)
+            elif isinstance(msg, Explore):
+                self._explore(msg.greedy_prob, msg.eta)
+            elif isinstance(msg, Stop):
                 self.stop.set("control/stop")
+
+    def _adopt_operator(self, reply: SnapshotMessage) -> None:
+        """Pause and exploration as the learner, their owner, has them (a query reply):
+        an actor that starts or resynchronises during a pause stays paused."""
+        op = reply.operator
+        if op is None:
+            return
+        if op["paused"] != self.paused:
+            self.paused = op["paused"]
+            state = "paused" if self.paused else "running"
+            print(f"actor {self.id}: {state}, as the learner's operator state says", flush=True)
+        if op["greedy_prob"] is not None or op["eta"] is not None:
+            self._explore(op["greedy_prob"], op["eta"])
 
     def _explore(self, greedy_prob: float | None, eta: float | None) -> None:
         """Change the behaviour policy in place (the next decision uses it)."""
@@ -396,25 +399,27 @@ class Actor:
         lat = np.asarray(self.latencies[-1000:]) if self.latencies else None
         self.stats_pub.put(
             encode_stats(
-                "actor",
-                self.id,
-                self.sent_batches,
-                {
-                    "epoch": self.epoch,
-                    "sent_batches": self.sent_batches,
-                    "sent_transitions": self.sent_transitions,
-                    "sent_bytes": self.sent_bytes,
-                    "acked": self.acked,
-                    "episodes": self.rollout.episodes_finished,
-                    "version": version,
-                    "newest": self.newest,
-                    "lag": max(0, self.newest - version),
-                    "sync": self.settings.sync,
-                    "adoption_ms_p50": None if lat is None else float(np.median(lat) * 1e3),
-                    "transitions_per_s": self.sent_transitions
-                    / max(time.monotonic() - self.t0, 1e-9),
-                    **self._settings(),
-                },
+                Stats(
+                    "actor",
+                    self.id,
+                    self.sent_batches,
+                    {
+                        "epoch": self.epoch,
+                        "sent_batches": self.sent_batches,
+                        "sent_transitions": self.sent_transitions,
+                        "sent_bytes": self.sent_bytes,
+                        "acked": self.acked,
+                        "episodes": self.rollout.episodes_finished,
+                        "version": version,
+                        "newest": self.newest,
+                        "lag": max(0, self.newest - version),
+                        "sync": self.settings.sync,
+                        "adoption_ms_p50": None if lat is None else float(np.median(lat) * 1e3),
+                        "transitions_per_s": self.sent_transitions
+                        / max(time.monotonic() - self.t0, 1e-9),
+                        **self._settings(),
+                    },
+                )
             )
         )
 
@@ -423,6 +428,8 @@ class Actor:
         k, s = self.keys, self.session
         self.token = s.liveliness().declare_token(k.alive("actor", self.id))
         try:
+            # Control first: what the learner's reply does not include yet arrives here.
+            self.control_sub = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(64))
             try:
                 reply = self._wait_for_learner()
             except _Stopped:
@@ -432,7 +439,6 @@ class Actor:
             self.alive_sub = s.liveliness().declare_subscriber(
                 k.alive("learner", "*"), zenoh.handlers.FifoChannel(64), history=True
             )
-            self.control_sub = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(64))
             self._setup(reply)
             self.pub = advanced_publisher(
                 s,
@@ -505,6 +511,7 @@ class Actor:
             "sent_bytes": self.sent_bytes,
             "acked": self.acked,
             "all_acked": self.acked == self.seq - 1,
+            "learner_finished": self.final,
             "episodes": ro.episodes_finished if ro else 0,
             "version": ro.snapshot.version if ro else -1,
             "newest": self.newest,

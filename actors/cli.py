@@ -138,11 +138,17 @@ def cmd_actor(args: argparse.Namespace) -> int:
         return 1
     finally:
         session.close()
+    if summary["all_acked"]:
+        acks = "all acknowledged"
+    elif summary["learner_finished"]:  # batches past its budget are not applied: expected
+        late = summary["sent_batches"] - 1 - summary["acked"]
+        acks = f"{late:,} not needed (the learner had finished)"
+    else:
+        acks = "last batches unacknowledged"
     print(
         f"actor {args.id}: {summary['reason']}: sent {summary['sent_batches']:,} batches, "
         f"{summary['sent_transitions']:,} transitions, {summary['episodes']:,} episodes; "
-        f"acted on version {summary['version']:,} (newest {summary['newest']:,}); "
-        f"{'all acknowledged' if summary['all_acked'] else 'last batches unacknowledged'}",
+        f"acted on version {summary['version']:,} (newest {summary['newest']:,}); {acks}",
         flush=True,
     )
     if args.summary:

@@ -116,8 +116,8 @@ class Progress:
         self.run, self.endpoint, self.every_s = run, endpoint, every_s
         self.session = self.sub = None
         self.next_try = self.next_print = time.monotonic() + 1.0
-        self.last: dict | None = None
-        self.ignored = 0
+        self.last: dict | None = None  # the newest well-formed learner stats
+        self.ignored = 0  # stats messages that did not decode or were malformed
 
     def _open(self) -> None:
         import json
@@ -151,8 +151,10 @@ class Progress:
         if sample is not None:
             try:
                 fields = progress_fields(decode_stats(sample.payload.to_bytes()))
-            except WireError:
+            except WireError as exc:  # checked against the wire schema: never a KeyError
                 fields = None
+                if self.ignored == 0:
+                    print(f"gpp up: ignored a learner stats message: {exc}", flush=True)
             if fields is None:
                 self.ignored += 1
             else:

@@ -34,7 +34,9 @@ import numpy as np
 import zenoh
 
 from fleet_wire.protocol import (
+    DEFAULT_HUMAN_BOUND,
     Keys,
+    Stats,
     WireError,
     decode_transitions,
     encode_snapshot,
@@ -48,6 +50,7 @@ from fleet_wire.zsession import (
     reliable_publisher,
     source_label,
     undeclare_all,
+    undeclare_draining,
 )
 from gpp import evaluation as ev
 from gpp.learning.learners import Learner
@@ -57,7 +60,7 @@ from learner_service import checkpoints
 from learner_service.dedup import DUPLICATE, NEW, SequenceTracker
 from learner_service.guards import GuardedTable, check_batch
 from learner_service.history import EpisodeHistory, decimate
-from learner_service.human import OperatorInput
+from learner_service.operator import OperatorInput
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
 MISS_DEPTH = 1024  # miss notifications buffered (dropped beyond: they are only counted)
@@ -78,10 +81,10 @@ class LearnerSettings:
     test_every_s: float = 5.0
     drain_s: float = 0.5  # on a stop request, keep applying what still arrives this long
     linger_s: float = 2.0  # after the final snapshot, wait this long for actors to leave
-    human_bound: float = 10.0  # largest |value| of operator feedback accepted
+    human_bound: float = DEFAULT_HUMAN_BOUND  # largest |value| of operator feedback accepted
     potential_bound: float = 1e6  # largest |Phi| of operator advice accepted
     alpha_h: float = 1.0  # step size of operator feedback: Q += alpha_h * w * value * ...
-    autonomy: float | None = None  # initial w (Eq. 5.3); None: the run config's w
+    autonomy: float | None = None  # initial w (Eq. 5.3); None: the config's (resumed: saved)
     max_actors: int = 256  # actor ids tracked at once (forged ids beyond it are refused)
     reward_bound: float = 1e6  # largest |r| of a transition accepted (see guards.py)
     q_bound: float = 1e12  # no Q entry leaves [-q_bound, q_bound] (clipped, counted)
@@ -157,16 +160,23 @@ class LearnerService:
         self.stats_seq = 0
         self.test_gap: float | None = None
         self.finish_reason = ""
+        self.after_end = 0  # batches that arrived after the end (not applied)
         self.log: dict[str, list[float]] = {"episode": [], "version": [], "transitions": []}
         self._start = ev.start_states(problem, settings.test_episodes, settings.test_seed)
         self._greedy = ev.run_policy(
             problem, ev.greedy_policy, self._start, name="greedy", seed=settings.test_seed
         )
+        if settings.autonomy is not None:
+            w = settings.autonomy
+        elif service_state:  # resumed: the w in effect when the checkpoint was written
+            w = learner.shaper.w
+        else:
+            w = config.w
         self.operator = OperatorInput(
             problem,
             learner,
             self._actor_index,
-            w=config.w if settings.autonomy is None else settings.autonomy,
+            w=w,
             value_bound=settings.human_bound,
             potential_bound=settings.potential_bound,
             alpha_h=settings.alpha_h,
@@ -223,20 +233,11 @@ class LearnerService:
         self.token = s.liveliness().declare_token(k.alive("learner", 0))
 
     def _undeclare(self) -> None:
-        undeclare_all(
-            self,
-            (
-                "token",
-                "alive_sub",
-                "control",
-                "human_sub",
-                "queryable",
-                "miss",  # before its advanced subscriber, both before the session closes
-                "sub",
-                "pub",
-                "stats_pub",
-            ),
-        )
+        undeclare_all(self, ("token", "alive_sub", "control", "human_sub", "queryable"))
+        # The miss listener before its advanced subscriber, both before the session
+        # closes; the subscriber's channel may be full of batches that came too late.
+        undeclare_draining(self, ("miss", "sub"), drain="sub")
+        undeclare_all(self, ("pub", "stats_pub"))
 
     # -- the loop -----------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -457,6 +458,7 @@ class LearnerService:
                 )
                 msg.config, msg.seq = config_dict(self.config), self.snap_seq
                 msg.final = self._finished
+                msg.operator = self.operator.state.wire()
                 query.reply(self.keys.policy_latest, encode_snapshot(msg))
             except zenoh.ZError as exc:
                 print(f"learner: query reply failed: {exc}", file=sys.stderr)
@@ -505,9 +507,17 @@ class LearnerService:
         """Give actors that got the final snapshot time to leave while the router is up."""
         deadline = time.monotonic() + self.settings.linger_s
         while self.live and time.monotonic() < deadline:
+            self._discard_late()
             self._serve_queries()
             self._poll_liveliness()
             time.sleep(0.01)
+        self._discard_late()
+
+    def _discard_late(self) -> None:
+        """Take batches that arrive after the end without applying them: an actor whose
+        put is blocked on the learner's full channel cannot see the final snapshot."""
+        while self.sub.try_recv() is not None:
+            self.after_end += 1
 
     # -- stats, tests, checkpoints ------------------------------------------------------------
     def _policy_test(self) -> None:
@@ -556,6 +566,7 @@ class LearnerService:
             "zenoh_missed": dict(self.zenoh_missed),
             "checkpoints": dict(self.checkpoint_counts),
             "last_checkpoint": self.last_checkpoint,
+            "after_end": self.after_end,
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
         }
@@ -587,7 +598,7 @@ class LearnerService:
             "operator": self.operator.stats(),
         }
         self._operator_news = False
-        self.stats_pub.put(encode_stats("learner", 0, self.stats_seq, values))
+        self.stats_pub.put(encode_stats(Stats("learner", 0, self.stats_seq, values)))
         self.stats_seq += 1
         self.log["episode"].append(float(self.episodes))
         self.log["version"].append(float(self.learner.version))

@@ -27,9 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Protocol
 
-import msgpack
 import numpy as np
 
+from fleet_wire.messages import PairFeedback
 from gpp.params import ParamError
 from operator_console.autonomy import (
     Blend,
@@ -41,19 +41,24 @@ from operator_console.autonomy import (
     check_w,
 )
 
-FEEDBACK_KIND = "pair_feedback"
+DEFAULT_W = 0.5  # the autonomy weight when no learner is there to own it
+# How long to wait for a running learner's stats (and its w). A learner publishes them
+# every --stats-ms (500 by default), so one arrives within a period; this is four.
+LEARNER_WAIT_S = 2.0
+PRESENCE_S = 1.0  # as long as the console's fleet() waits for liveliness replies
 
 
 @dataclass
 class LiveConfig:
     """What ``gpp run`` needs besides the problem and the Q table."""
 
-    w: float = 0.5  # autonomy weight (0 autonomous ... 1 manual)
+    w: float = DEFAULT_W  # autonomy weight (0 autonomous ... 1 manual)
     episodes: int = 1  # episodes to run, one after the other
     seed: int = 0  # start states as the policy test's (gpp.evaluation.start_states)
     pace: float = 0.02  # wall seconds per primitive step (0: as fast as possible)
     timeout: int | None = None  # primitive steps per episode (None: the problem's t_max)
     feedback: float = 1.0  # human reward per command (0: send none)
+    paused: bool = False  # start paused (the fleet is), until a resume arrives
     script: list[Timed] = field(default_factory=list)
 
 
@@ -72,14 +77,14 @@ class FeedbackSink(Protocol):
         """Whether a learner is there to receive feedback."""
         ...
 
-    def send(self, payload: bytes) -> None: ...
+    def send(self, feedback: PairFeedback) -> None: ...
 
 
 class Offline:
     """No operator link: scripted commands only, feedback kept in memory."""
 
     def __init__(self) -> None:
-        self.sent: list[bytes] = []
+        self.sent: list[PairFeedback] = []
 
     def poll(self) -> list[tuple[str, Any]]:
         return []
@@ -87,36 +92,8 @@ class Offline:
     def connected(self) -> bool:
         return False
 
-    def send(self, payload: bytes) -> None:
-        self.sent.append(payload)
-
-
-def encode_pair_feedback(
-    seq: int, sender: str, s: int, a: int, value: float, w: float, cmd: Command
-) -> bytes:
-    """Human reward for one commanded (s, a): Q(s, a) should gain ``value`` weighted by w.
-
-    msgpack map: schema, kind "pair_feedback", seq, sender, sent, s, a, value, w, agent,
-    task (nil = none). Published on ``gpp/<run>/human/pair_feedback``.
-    """
-    from fleet_wire.protocol import SCHEMA_VERSION
-
-    return msgpack.packb(
-        {
-            "schema": SCHEMA_VERSION,
-            "kind": FEEDBACK_KIND,
-            "seq": int(seq),
-            "sender": sender,
-            "sent": time.time(),
-            "s": int(s),
-            "a": int(a),
-            "value": float(value),
-            "w": float(w),
-            "agent": int(cmd.agent),
-            "task": None if cmd.task is None else int(cmd.task),
-        },
-        use_bin_type=True,
-    )
+    def send(self, feedback: PairFeedback) -> None:
+        self.sent.append(feedback)
 
 
 # -- reporting -------------------------------------------------------------------------------
@@ -203,157 +180,184 @@ def run_live(
     should_stop: Callable[[], bool] = lambda: False,
 ) -> dict[str, Any]:
     """Run ``cfg.episodes`` episodes; returns a summary (decisions, obeyed, feedback, ...)."""
-    from gpp import evaluation as ev
+    return LiveRun(problem, q, cfg, inbox, sink, report, sender, should_stop).run()
 
-    if not getattr(problem, "smdp", False) or not hasattr(problem, "options"):
-        raise ParamError(
-            f"gpp run needs a fleet problem in the smdp view (options are allocations); "
-            f"the checkpoint's problem is {problem.name} ({'smdp' if problem.smdp else 'mdp'})"
-        )
-    n, m = problem.n_agents, problem.n_tasks
-    for t in cfg.script:
-        check_command(t.command, n, m)
-    w = check_w(cfg.w)
-    timeout = problem.t_max if cfg.timeout is None else int(cfg.timeout)
-    start = ev.start_states(problem, cfg.episodes, cfg.seed)
-    pending = list(cfg.script)  # in file order; issued when due
-    k = 0  # global decision index
-    fb_seq = 0
-    summary = {
-        "decisions": 0,
-        "commanded": 0,
-        "obeyed": 0,
-        "feedback_sent": 0,
-        "feedback_unsent": 0,
-        "episodes": 0,
-        "completed": 0,
-        "stopped": "",
-    }
-    paused = False
 
-    def take_input(book: CommandBook) -> None:
-        nonlocal w, paused
-        for t in [t for t in pending if t.due(k, e, step)]:
-            pending.remove(t)
-            _issue(book, t.command, report)
-        for what, value in inbox.poll():
-            if what == "command":
-                try:
-                    check_command(value, n, m)
-                except ParamError as exc:
-                    report.event(f"rejected command: {exc}")
-                    continue
-                _issue(book, value, report)
-            elif what == "autonomy":
-                w = value
-                report.event(f"autonomy w = {w:g}", w=w)
-            elif what == "pause":
-                paused = True
-                report.event("paused")
-            elif what == "resume":
-                paused = False
-                report.event("resumed")
-            elif what == "stop":
-                summary["stopped"] = "operator"
+class LiveRun:
+    """The state of one ``run_live``: the current w, pause, pending scripted commands,
+    the global decision index and the summary counters."""
 
-    for e in range(cfg.episodes):
-        state = start.take(np.array([e]))
-        rng = np.random.default_rng([cfg.seed, 1, e])
-        book = CommandBook(n, m)
+    def __init__(self, problem, q, cfg, inbox, sink, report, sender, should_stop):
+        if not getattr(problem, "smdp", False) or not hasattr(problem, "options"):
+            raise ParamError(
+                f"gpp run needs a fleet problem in the smdp view (options are allocations); "
+                f"the checkpoint's problem is {problem.name} "
+                f"({'smdp' if problem.smdp else 'mdp'})"
+            )
+        self.problem, self.q, self.cfg = problem, q, cfg
+        self.inbox, self.sink, self.report = inbox, sink, report
+        self.sender, self.should_stop = sender, should_stop
+        self.n, self.m = problem.n_agents, problem.n_tasks
+        for t in cfg.script:
+            check_command(t.command, self.n, self.m)
+        self.w = check_w(cfg.w)
+        self.paused = cfg.paused
+        self.timeout = problem.t_max if cfg.timeout is None else int(cfg.timeout)
+        self.pending = list(cfg.script)  # in file order; issued when due
+        self.k = 0  # global decision index
+        self.fb_seq = 0
+        self.summary: dict[str, Any] = {
+            "decisions": 0,
+            "commanded": 0,
+            "obeyed": 0,
+            "feedback_sent": 0,
+            "feedback_unsent": 0,
+            "episodes": 0,
+            "completed": 0,
+            "stopped": "",
+        }
+
+    def run(self) -> dict[str, Any]:
+        from gpp import evaluation as ev
+
+        start = ev.start_states(self.problem, self.cfg.episodes, self.cfg.seed)
+        for e in range(self.cfg.episodes):
+            self._episode(e, start.take(np.array([e])))
+            if self.summary["stopped"]:
+                break
+        return self.summary
+
+    # -- one episode --------------------------------------------------------------------------
+    def _episode(self, e: int, state) -> None:
+        problem, report = self.problem, self.report
+        rng = np.random.default_rng([self.cfg.seed, 1, e])
+        book = CommandBook(self.n, self.m)
         step = 0
-        report.world(state, k, new_episode=True)
+        report.world(state, self.k, new_episode=True)
         while True:
-            budget = np.maximum(timeout - state["t"], 0)
+            budget = np.maximum(self.timeout - state["t"], 0)
             if problem.done(state)[0] or budget[0] <= 0:
                 break  # before taking input: a command at k belongs to decision k
-            take_input(book)
-            while paused and not summary["stopped"] and not should_stop():
+            self._take_input(book, e, step)
+            while self.paused and not self.summary["stopped"] and not self.should_stop():
                 time.sleep(0.05)
-                take_input(book)
-            if should_stop() and not summary["stopped"]:
-                summary["stopped"] = "signal"
-            if summary["stopped"]:
+                self._take_input(book, e, step)
+            if self.should_stop() and not self.summary["stopped"]:
+                self.summary["stopped"] = "signal"
+            if self.summary["stopped"]:
                 break
-            for c in book.expire_done(state["done"][0]):
-                report.event(f"command done: {c.describe()}")
-            s = int(problem.observe(state)[0])
-            valid = problem.valid_actions(np.array([s]))[0]
-            heuristic = int(problem.greedy(state)[0])
-            active = book.active()
-            b = blend(q[s], valid, problem.options, active, w, heuristic)
-            for c in book.fresh():
-                # Each command becomes human reward once, for the (s, o) that obeys it.
-                if cfg.feedback == 0 or b.commanded is None:
-                    continue
-                if sink.connected():
-                    sink.send(
-                        encode_pair_feedback(fb_seq, sender, s, b.commanded, cfg.feedback, w, c)
-                    )
-                    fb_seq += 1
-                    summary["feedback_sent"] += 1
-                else:
-                    summary["feedback_unsent"] += 1
-            t_step, t0 = int(state["t"][0]), time.monotonic()
-            d = problem.decide(state, np.array([b.choice]), rng, budget=budget)
-            dur = int(d.duration[0])
-            rec = {
-                "kind": "decision",
-                "episode": e,
-                "k": k,
-                "step": step,
-                "t": t_step,
-                "s": s,
-                "w": w,
-                "valid": [int(x) for x in np.flatnonzero(valid)],
-                "heuristic": heuristic,
-                "commands": [
-                    {
-                        "agent": c.agent,
-                        "task": c.task,
-                        "decisions": c.decisions,
-                        "source": c.source,
-                        "text": _short(c),
-                    }
-                    for c in active
-                ],
-                "learned": b.learned,
-                "commanded": b.commanded,
-                "choice": b.choice,
-                "alloc": [int(x) - 1 for x in problem.options.decode([b.choice])[0]],
-                "obeyed": bool(active) and b.obeyed,
-                "loss": b.loss,
-                "reward": float(d.reward[0]),
-                "duration": dur,
-                "terminated": bool(d.terminated[0]),
-                "truncated": bool(d.truncated[0]),
-            }
-            report.decision(rec, b)
-            summary["decisions"] += 1
-            summary["commanded"] += bool(active)
-            summary["obeyed"] += bool(active) and b.obeyed
-            for c in book.tick():
-                report.event(f"command expired: {c.describe()}")
-            k += 1
+            self._decide(state, book, rng, budget, e, step)
+            self.k += 1
             step += 1
-            report.world(state, k, new_episode=False)
-            _pace(cfg.pace * dur - (time.monotonic() - t0), should_stop)
-        for t in [t for t in pending if t.missed(e + 1)]:
-            pending.remove(t)
+            report.world(state, self.k, new_episode=False)
+        for t in [t for t in self.pending if t.missed(e + 1)]:
+            self.pending.remove(t)
             report.event(f"scripted command not issued (episode {e} ended): {t.command.describe()}")
         for c in book.clear():
             report.event(f"command ended with the episode: {c.describe()}")
-        summary["episodes"] += 1
-        summary["completed"] += bool(problem.done(state)[0])
+        done = bool(problem.done(state)[0])
+        self.summary["episodes"] += 1
+        self.summary["completed"] += done
+        steps = int(state["t"][0])
         report.event(
-            f"episode {e} {'done' if problem.done(state)[0] else 'ended'} after "
-            f"{int(state['t'][0])} steps",
+            f"episode {e} {'done' if done else 'ended'} after {steps} steps",
             episode=e,
-            steps=int(state["t"][0]),
-            completed=bool(problem.done(state)[0]),
+            steps=steps,
+            completed=done,
         )
-        if summary["stopped"]:
-            break
-    return summary
+
+    def _take_input(self, book: CommandBook, e: int, step: int) -> None:
+        """Scripted commands that are due, then operator input from the inbox."""
+        for t in [t for t in self.pending if t.due(self.k, e, step)]:
+            self.pending.remove(t)
+            _issue(book, t.command, self.report)
+        for what, value in self.inbox.poll():
+            if what == "command":
+                try:
+                    check_command(value, self.n, self.m)
+                except ParamError as exc:
+                    self.report.event(f"rejected command: {exc}")
+                    continue
+                _issue(book, value, self.report)
+            elif what == "autonomy":
+                self.w = value
+                self.report.event(f"autonomy w = {value:g}", w=value)
+            elif what in ("pause", "resume"):
+                self.paused = what == "pause"
+                self.report.event("paused" if self.paused else "resumed")
+            elif what == "stop":
+                self.summary["stopped"] = "operator"
+
+    # -- one decision -------------------------------------------------------------------------
+    def _decide(self, state, book: CommandBook, rng, budget, e: int, step: int) -> None:
+        """Blend, send the fresh commands' feedback, execute, report, pace."""
+        problem = self.problem
+        for c in book.expire_done(state["done"][0]):
+            self.report.event(f"command done: {c.describe()}")
+        s = int(problem.observe(state)[0])
+        valid = problem.valid_actions(np.array([s]))[0]
+        heuristic = int(problem.greedy(state)[0])
+        active = book.active()
+        b = blend(self.q[s], valid, problem.options, active, self.w, heuristic)
+        self._feedback(book, s, b)
+        t_step, t0 = int(state["t"][0]), time.monotonic()
+        d = problem.decide(state, np.array([b.choice]), rng, budget=budget)
+        dur = int(d.duration[0])
+        rec = {
+            "kind": "decision",
+            "episode": e,
+            "k": self.k,
+            "step": step,
+            "t": t_step,
+            "s": s,
+            "w": self.w,
+            "valid": [int(x) for x in np.flatnonzero(valid)],
+            "heuristic": heuristic,
+            "commands": [
+                {
+                    "agent": c.agent,
+                    "task": c.task,
+                    "decisions": c.decisions,
+                    "source": c.source,
+                    "text": _short(c),
+                }
+                for c in active
+            ],
+            "learned": b.learned,
+            "commanded": b.commanded,
+            "choice": b.choice,
+            "alloc": [int(x) - 1 for x in problem.options.decode([b.choice])[0]],
+            "obeyed": bool(active) and b.obeyed,
+            "loss": b.loss,
+            "reward": float(d.reward[0]),
+            "duration": dur,
+            "terminated": bool(d.terminated[0]),
+            "truncated": bool(d.truncated[0]),
+        }
+        self.report.decision(rec, b)
+        self.summary["decisions"] += 1
+        self.summary["commanded"] += bool(active)
+        self.summary["obeyed"] += bool(active) and b.obeyed
+        for c in book.tick():
+            self.report.event(f"command expired: {c.describe()}")
+        _pace(self.cfg.pace * dur - (time.monotonic() - t0), self.should_stop)
+
+    def _feedback(self, book: CommandBook, s: int, b: Blend) -> None:
+        """Each command becomes human reward once, for the (s, o) that obeys it."""
+        if self.cfg.feedback == 0 or b.commanded is None:
+            return
+        for c in book.fresh():
+            if not self.sink.connected():
+                self.summary["feedback_unsent"] += 1
+                continue
+            # No w: the learner credits it with its own, the run's only w.
+            self.sink.send(
+                PairFeedback(
+                    s, b.commanded, self.cfg.feedback, self.fb_seq, self.sender, c.agent, c.task
+                )
+            )
+            self.fb_seq += 1
+            self.summary["feedback_sent"] += 1
 
 
 def _short(c: Command) -> str:
@@ -410,14 +414,15 @@ def load_policy(path: str | Path):
 class ZenohLink:
     """Inbox and FeedbackSink over one Zenoh session (FIFO channels, pulled by the loop).
 
-    Subscribes to control/command, control/autonomy, control/stop|pause|resume and to the
-    learner's liveliness token; publishes feedback on human/pair_feedback (reliable).
+    Subscribes to control/command, control/autonomy, control/stop|pause|resume, to the
+    learner's liveliness token and its stats (where the run's w is read); publishes
+    feedback on human/pair_feedback (reliable).
     """
 
     def __init__(self, session, run: str, report: Reporter):
         import zenoh
 
-        from fleet_wire.protocol import Keys
+        from fleet_wire.protocol import Autonomy, Keys, PairFeedback, Pause, Resume, Stop
         from fleet_wire.zsession import reliable_publisher
 
         self.session, self.report = session, report
@@ -425,36 +430,76 @@ class ZenohLink:
         fifo = zenoh.handlers.FifoChannel
         self.cmd_sub = session.declare_subscriber(k.control("command"), fifo(256))
         self.ctl_subs = [
-            session.declare_subscriber(k.control(c), fifo(64))
-            for c in ("autonomy", "stop", "pause", "resume")
+            session.declare_subscriber(k.control(c.command), fifo(64))
+            for c in (Autonomy, Stop, Pause, Resume)
         ]
         self.alive_sub = session.liveliness().declare_subscriber(
             k.alive("learner", "*"), fifo(64), history=True
         )
-        self.pub = reliable_publisher(session, f"{k.prefix}/human/{FEEDBACK_KIND}")
+        self.stats_sub = session.declare_subscriber(
+            k.stats("learner", 0), zenoh.handlers.RingChannel(1)
+        )
+        self.pub = reliable_publisher(session, k.human(PairFeedback.kind))
         self.learners: set[str] = set()
         self.keys = k
+        self.rejected = 0
+
+    def _reject(self, key, exc) -> None:
+        self.rejected += 1
+        self.report.event(f"rejected message on {key}: {exc} ({self.rejected} so far)")
 
     def poll(self) -> list[tuple[str, Any]]:
-        from fleet_wire.protocol import WireError, decode_control
-        from operator_console.autonomy import decode_command
+        from fleet_wire.protocol import Autonomy, OperatorCommand, WireError, decode_control
+        from operator_console.autonomy import from_wire
 
         out: list[tuple[str, Any]] = []
-        while (sample := self.cmd_sub.try_recv()) is not None:
-            try:
-                out.append(("command", decode_command(sample.payload.to_bytes())))
-            except WireError as exc:
-                self.report.event(f"rejected message on {sample.key_expr}: {exc}")
-        for sub in self.ctl_subs:
+        for sub in (self.cmd_sub, *self.ctl_subs):
             while (sample := sub.try_recv()) is not None:
+                key = str(sample.key_expr)
                 try:
-                    msg = decode_control(sample.payload.to_bytes())
+                    msg = decode_control(sample.payload.to_bytes(), key)
                 except WireError as exc:
-                    self.report.event(f"rejected message on {sample.key_expr}: {exc}")
+                    self._reject(key, exc)
                     continue
-                cmd = msg["command"]
-                out.append((cmd, msg.get("w") if cmd == "autonomy" else None))
+                if isinstance(msg, OperatorCommand):
+                    out.append(("command", from_wire(msg)))
+                else:
+                    out.append((msg.command, msg.w if isinstance(msg, Autonomy) else None))
         return out
+
+    def learner_operator(self, timeout: float) -> dict[str, Any] | None:
+        """The operator state (w, paused, ...) of the run's learner, which owns it (its
+        stats carry it), or None when no learner is there or none reports within
+        ``timeout`` seconds."""
+        from fleet_wire.protocol import WireError, decode_stats
+
+        t0 = time.monotonic()
+        while time.monotonic() < t0 + timeout:
+            sample = self.stats_sub.try_recv()
+            if sample is None:
+                # Liveliness history arrives within milliseconds of subscribing; a
+                # moment without a learner token means there is no learner.
+                if time.monotonic() > t0 + PRESENCE_S and not self.connected():
+                    return None
+                time.sleep(0.05)
+                continue
+            try:
+                op = decode_stats(sample.payload.to_bytes())["operator"]
+                return {"w": float(op["w"]), "paused": bool(op["paused"])}
+            except (WireError, KeyError, TypeError, ValueError) as exc:
+                self._reject(str(sample.key_expr), exc)
+        return None
+
+    def set_w(self, w: float, sender: str) -> None:
+        """Ask the learner, the owner of w, to change it (as a console does)."""
+        from fleet_wire.protocol import Autonomy, encode_control
+        from fleet_wire.zsession import reliable_publisher
+
+        pub = reliable_publisher(self.session, self.keys.control(Autonomy.command))
+        try:
+            pub.put(encode_control(Autonomy(sender=sender, w=w)))
+        finally:
+            pub.undeclare()
 
     def connected(self) -> bool:
         import zenoh
@@ -467,8 +512,10 @@ class ZenohLink:
                 self.learners.add(key)
         return bool(self.learners)
 
-    def send(self, payload: bytes) -> None:
-        self.pub.put(payload)
+    def send(self, feedback: PairFeedback) -> None:
+        from fleet_wire.protocol import encode_pair_feedback
+
+        self.pub.put(encode_pair_feedback(feedback))
 
     def close(self) -> None:
         from fleet_wire.zsession import undeclare_all
@@ -478,7 +525,7 @@ class ZenohLink:
                 sub.undeclare()
             except Exception:  # the session may already have dropped it
                 pass
-        undeclare_all(self, ("cmd_sub", "alive_sub", "pub"))
+        undeclare_all(self, ("cmd_sub", "alive_sub", "stats_sub", "pub"))
 
 
 def main(args) -> int:
@@ -488,7 +535,8 @@ def main(args) -> int:
     from operator_console.autonomy import parse_script
 
     check_run(args.run)
-    w = check_w(args.w)
+    w_flag = None if args.w is None else check_w(args.w)
+    w = DEFAULT_W if w_flag is None else w_flag
     if args.episodes < 1:
         raise ParamError(f"parameter 'episodes' = {args.episodes} is out of range: must be >= 1")
     if not (math.isfinite(args.pace) and args.pace >= 0):
@@ -541,6 +589,10 @@ def main(args) -> int:
 
             session = open_session(zenoh_config(args, role="run"), "gpp run")
             link = ZenohLink(session, args.run, report)
+            w, cfg.paused, w_source = _run_w(link, w_flag, sender=f"run-{args.run}-w")
+            cfg.w = w
+        else:
+            w_source = "--w" if w_flag is not None else "default"
         d = problem.describe()
         where = (
             "offline"
@@ -548,10 +600,12 @@ def main(args) -> int:
             else f"listening on {link.keys.control('command')} and control/autonomy"
         )
         report.event(
-            f"{d['problem']} n={problem.n_agents} m={problem.n_tasks}, w = {w:g}, "
+            f"{d['problem']} n={problem.n_agents} m={problem.n_tasks}, w = {w:g} ({w_source}), "
             f"{args.episodes} episode(s), pace {args.pace:g} s/step, "
             f"{len(script)} scripted command(s); {where}"
         )
+        if cfg.paused:
+            report.event("paused: the fleet is paused; waiting for resume")
         summary = run_live(
             problem,
             q,
@@ -578,6 +632,24 @@ def main(args) -> int:
 
             rr.disconnect()
     return 0
+
+
+def _run_w(link: ZenohLink, w_flag: float | None, sender: str) -> tuple[float, bool, str]:
+    """The autonomy weight to start with, whether the fleet is paused, and where w came
+    from.
+
+    The run's learner owns both: without --w, `gpp run` takes the learner's w; with --w
+    it sets the learner's (every reader follows the same control message). Without a
+    learner, --w or the default, unpaused.
+    """
+    op = link.learner_operator(LEARNER_WAIT_S)
+    if op is None:
+        return (DEFAULT_W, False, "default") if w_flag is None else (w_flag, False, "--w")
+    owner, paused = op["w"], op["paused"]
+    if w_flag is None or w_flag == owner:
+        return owner, paused, "the learner's"
+    link.set_w(w_flag, sender)
+    return w_flag, paused, f"--w, sent to the learner (it had {owner:g})"
 
 
 def _start_rerun(args) -> bool:

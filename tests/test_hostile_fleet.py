@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from procs import Procs, free_port  # noqa: E402
 from test_distributed_fleet import VRP22, actor_args, client, learner_args  # noqa: E402
 
-from actors.actor import fetch_latest  # noqa: E402
+from fleet_wire.adapters import fetch_latest  # noqa: E402
 from fleet_wire.protocol import (  # noqa: E402
     Keys,
     SnapshotMessage,

@@ -7,8 +7,14 @@ and a bad one is rejected with a counted reason (``OperatorInput.rejected``, in 
 learner's stats under ``operator.rejected``). Nothing an operator sends can raise out of
 the learner's loop.
 
-Semantics (docs/protocol.md, "Human input"):
+``OperatorState`` is the one copy of the operator settings (w, pause, exploration);
+``OperatorInput.handle`` decodes a message with ``fleet_wire.codec`` and dispatches it by
+its type through one table.
 
+Semantics (docs/protocol.md, "Operator messages"):
+
+* pair_feedback: ``Q(s, a) += alpha_h * w * value`` for the one (s, a) it names (from
+  `gpp run`, with the learner's w).
 * feedback: ``value`` is credited to the actor's most recent decisions over the credit
   window (humans react late, TAMER-style), retroactively, with the current autonomy w
   (Eq. 5.3): ``Q(s_i, a_i) += alpha_h * w * value * decay**i`` for the i-th newest
@@ -31,13 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from fleet_wire.protocol import (
-    WireError,
-    decode_advice,
-    decode_control,
-    decode_feedback,
-    decode_pair_feedback,
-)
+from fleet_wire import messages as m
+from fleet_wire.codec import WireError, decode_control, decode_human
 from gpp.learning.human import HumanInputError
 from gpp.learning.learners import Learner
 from gpp.learning.shaping import frobenius_potential, state_table
@@ -45,6 +46,38 @@ from gpp.problems.base import Problem
 
 # HumanChannel's own reasons, mapped onto the wire's REJECT_REASONS.
 _CHANNEL_REASON = {"non_finite": "nonfinite", "bad_shape": "length"}
+
+
+class OperatorState:
+    """The run's operator settings: w, pause and exploration, each kept in one place.
+
+    Everything else reads them from here (feedback and advice crediting, the stats that
+    consoles, ``gpp run`` and the recorder read). w is stored in the learner's shaper
+    because the shaper applies it on every update (Eq. 5.3): a second copy is what let
+    ``--autonomy`` and the shaper disagree until the first control message.
+    """
+
+    def __init__(self, learner: Learner, w: float):
+        self._shaper = learner.shaper
+        self.w = w
+        self.paused = False
+        self.greedy_prob: float | None = None  # None: the run config's behaviour policy
+        self.eta: float | None = None
+
+    @property
+    def w(self) -> float:
+        return self._shaper.w
+
+    @w.setter
+    def w(self, value: float) -> None:
+        self._shaper.w = float(value)
+
+    def explore(self) -> dict[str, float | None]:
+        return {"greedy_prob": self.greedy_prob, "eta": self.eta}
+
+    def wire(self) -> dict[str, Any]:
+        """What a snapshot reply carries (``SnapshotMessage.operator``)."""
+        return {"w": self.w, "paused": self.paused, **self.explore()}
 
 
 class OperatorInput:
@@ -73,9 +106,7 @@ class OperatorInput:
         self.learner.human.value_bound = self.value_bound
         self.learner.human.potential_bound = self.potential_bound
         self.learner.human.alpha_h = float(alpha_h)
-        self.w = float(w)
-        self.paused = False
-        self.explore: dict[str, float | None] = {"greedy_prob": None, "eta": None}
+        self.state = OperatorState(learner, w)
         self.run_policy_test, self.request_stop = policy_test, stop
         self.accepted: Counter[str] = Counter()  # by kind/command
         self.rejected: Counter[str] = Counter()  # by reason
@@ -88,18 +119,26 @@ class OperatorInput:
 
     # -- dispatch -----------------------------------------------------------------------------
     def handle(self, key: str, payload: bytes, kind: str) -> bool:
-        """Handle one message from ``key`` (``kind`` = feedback, potential or control)."""
+        """Handle one message from ``key`` (``kind``: control, or the human/<kind> chunk)."""
         try:
-            if kind == "feedback":
-                self._feedback(payload)
-            elif kind == "potential":
-                self._advice(payload)
-            elif kind == "pair_feedback":
-                self._pair_feedback(payload)
-            elif kind == "control":
-                self._control(payload)
+            if kind == m.Control.kind:
+                msg = decode_control(payload, key)
             else:
-                raise WireError("kind", f"no human message kind {kind!r}")
+                msg = decode_human(
+                    kind,
+                    payload,
+                    n_states=self.problem.n_states,
+                    n_actions=self.problem.n_actions,
+                    value_bound=self.value_bound,
+                    potential_bound=self.potential_bound,
+                )
+            # Acknowledged once decoded, whatever follows: the sender waits for it.
+            self._ack(msg.sender, msg.seq)
+            self._handlers[type(msg)](msg)
+            name = msg.command if isinstance(msg, m.Control) else msg.kind
+            self.accepted[name] += 1
+            if isinstance(msg, m.Control):
+                self.last = {"kind": name, "sender": msg.sender, "seq": msg.seq, "t": time.time()}
             return True
         except WireError as exc:
             self._reject(exc.reason, str(exc), key)
@@ -108,6 +147,22 @@ class OperatorInput:
         except Exception as exc:  # the learner must survive anything an operator sends
             self._reject("apply_error", f"{type(exc).__name__}: {exc}", key)
         return False
+
+    @property
+    def _handlers(self) -> dict[type, Callable[[Any], None]]:
+        """What each message type does; every type the decoders return is here."""
+        return {
+            m.Feedback: self._feedback,
+            m.PairFeedback: self._pair_feedback,
+            m.Advice: self._advice,
+            m.Autonomy: self._autonomy,
+            m.Pause: self._pause,
+            m.Resume: self._resume,
+            m.Explore: self._explore,
+            m.PolicyTest: self._policy_test,
+            m.Stop: self._stop,
+            m.OperatorCommand: self._command,
+        }
 
     def _reject(self, reason: str, text: str, key: str) -> None:
         self.rejected[reason] += 1
@@ -119,16 +174,14 @@ class OperatorInput:
         self.acks[sender] = max(seq, self.acks.get(sender, -1))
 
     # -- human input --------------------------------------------------------------------------
-    def _feedback(self, payload: bytes) -> None:
-        fb = decode_feedback(payload, self.value_bound)
-        self._ack(fb.sender, fb.seq)
+    def _feedback(self, fb: m.Feedback) -> None:
         index = self.actor_index(fb.actor)
         if index is None:
             raise WireError("unknown_actor", f"actor {fb.actor} has sent no transitions")
         n = self.learner.human.feedback(
             fb.value,
             actor=index,
-            w=self.w,
+            w=self.state.w,
             window=fb.window,
             seconds=fb.seconds,
             decay=fb.decay,
@@ -136,45 +189,29 @@ class OperatorInput:
         # Apply now: the operator judged the table as it is, and a paused fleet sends no
         # batches that would otherwise trigger the application.
         self.learner.apply_human()
+        self._credited(fb, n, actor=fb.actor, window=fb.window)
+
+    def _pair_feedback(self, fb: m.PairFeedback) -> None:
+        self.learner.human.credit(fb.s, fb.a, fb.value, w=self.state.w)
+        self.learner.apply_human()
+        self._credited(fb, 1, s=fb.s, a=fb.a)
+
+    def _credited(self, fb: m.Feedback | m.PairFeedback, n: int, **what: Any) -> None:
+        """Count ``n`` credited pairs of ``fb`` and remember it for the stats."""
         self.credited += n
         self.reward_sum += fb.value
-        self.accepted["feedback"] += 1
         self.last = {
-            "kind": "feedback",
+            "kind": fb.kind,
             "sender": fb.sender,
             "seq": fb.seq,
-            "actor": fb.actor,
+            **what,
             "value": fb.value,
-            "w": self.w,
-            "window": fb.window,
+            "w": self.state.w,
             "credited": n,
             "t": time.time(),
         }
 
-    def _pair_feedback(self, payload: bytes) -> None:
-        n_states, n_actions = self.problem.n_states, self.problem.n_actions
-        fb = decode_pair_feedback(payload, n_states, n_actions, self.value_bound)
-        self._ack(fb.sender, fb.seq)
-        self.learner.human.credit(fb.s, fb.a, fb.value, w=self.w)
-        self.learner.apply_human()
-        self.credited += 1
-        self.reward_sum += fb.value
-        self.accepted["pair_feedback"] += 1
-        self.last = {
-            "kind": "pair_feedback",
-            "sender": fb.sender,
-            "seq": fb.seq,
-            "s": fb.s,
-            "a": fb.a,
-            "value": fb.value,
-            "w": self.w,
-            "credited": 1,
-            "t": time.time(),
-        }
-
-    def _advice(self, payload: bytes) -> None:
-        adv = decode_advice(payload, self.problem.n_states, self.potential_bound)
-        self._ack(adv.sender, adv.seq)
+    def _advice(self, adv: m.Advice) -> None:
         if adv.clear:
             phi = None
         elif adv.feature is not None:
@@ -182,9 +219,8 @@ class OperatorInput:
         else:
             phi = np.zeros(self.problem.n_states)
             phi[adv.states] = adv.values
-        self.learner.human.advise(phi, w=self.w)
+        self.learner.human.advise(phi, w=self.state.w)
         self.learner.apply_human()
-        self.accepted["potential"] += 1
         self.last = {
             "kind": "potential",
             "sender": adv.sender,
@@ -192,7 +228,7 @@ class OperatorInput:
             "clear": adv.clear,
             "feature": adv.feature,
             "states": 0 if adv.states is None else len(adv.states),
-            "w": self.w,
+            "w": self.state.w,
             "t": time.time(),
         }
 
@@ -224,35 +260,36 @@ class OperatorInput:
         return phi
 
     # -- control ------------------------------------------------------------------------------
-    def _control(self, payload: bytes) -> None:
-        msg = decode_control(payload)
-        self._ack(msg["sender"], msg["seq"])
-        cmd = msg["command"]
-        if cmd == "autonomy":
-            self.w = msg["w"]
-            # One w for every human source (Eq. 5.3): re-weight active advice too.
-            self.learner.shaper.w = self.w
-        elif cmd == "pause":
-            self.paused = True
-        elif cmd == "resume":
-            self.paused = False
-        elif cmd == "explore":
-            for name in ("greedy_prob", "eta"):
-                if msg[name] is not None:
-                    self.explore[name] = msg[name]
-        elif cmd == "policy_test":
-            self.last_test = {**self.run_policy_test(), "sender": msg["sender"], "seq": msg["seq"]}
-        elif cmd == "stop":
-            self.request_stop("control/stop")
-        self.accepted[cmd] += 1
-        self.last = {"kind": cmd, "sender": msg["sender"], "seq": msg["seq"], "t": time.time()}
+    def _autonomy(self, msg: m.Autonomy) -> None:
+        self.state.w = msg.w  # one w for every human source (Eq. 5.3)
+
+    def _pause(self, msg: m.Pause) -> None:
+        self.state.paused = True
+
+    def _resume(self, msg: m.Resume) -> None:
+        self.state.paused = False
+
+    def _explore(self, msg: m.Explore) -> None:
+        if msg.greedy_prob is not None:
+            self.state.greedy_prob = msg.greedy_prob
+        if msg.eta is not None:
+            self.state.eta = msg.eta
+
+    def _policy_test(self, msg: m.PolicyTest) -> None:
+        self.last_test = {**self.run_policy_test(), "sender": msg.sender, "seq": msg.seq}
+
+    def _stop(self, msg: m.Stop) -> None:
+        self.request_stop("control/stop")
+
+    def _command(self, msg: m.OperatorCommand) -> None:
+        """For `gpp run`: the learner only acknowledges it."""
 
     # -- stats --------------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
         return {
-            "w": self.w,
-            "paused": self.paused,
-            "explore": dict(self.explore),
+            "w": self.state.w,
+            "paused": self.state.paused,
+            "explore": self.state.explore(),
             "value_bound": self.value_bound,
             "potential_bound": self.potential_bound,
             "alpha_h": self.learner.human.alpha_h,
