@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_distributed_fleet import VRP22, client  # noqa: E402
 
 from fleet.launcher import progress_fields  # noqa: E402
-from fleet_wire.protocol import Keys, encode_stats  # noqa: E402
+from fleet_wire.protocol import Keys, Stats, encode_stats  # noqa: E402
 
 FORGED = [
     {"version": 3},  # no episodes
@@ -57,7 +57,7 @@ def test_gpp_up_counts_and_ignores_forged_stats(procs, tmp_path):
     key = Keys(run).stats("learner", 0)
     try:
         forged = itertools.cycle(
-            [encode_stats("learner", 0, i, v) for i, v in enumerate(FORGED)]
+            [encode_stats(Stats("learner", 0, i, v)) for i, v in enumerate(FORGED)]
             + [b"\xc1 not msgpack", msgpack.packb([1, 2, 3])]
         )
         deadline = time.monotonic() + 120

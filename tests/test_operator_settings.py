@@ -9,10 +9,12 @@ import time
 
 import numpy as np
 import pytest
-from gpp.cli_train import DEFAULT_RUN, DEFAULT_VRP
 from procs import client_config, free_port, open_when_up
 
+from gpp.config import run_defaults
 from gpp.train import load_checkpoint, make_config, train
+
+RUN = run_defaults("vrp")
 
 CONFIG_W, AUTONOMY = 0.2, 0.7  # the run config's w and the learner's --autonomy
 
@@ -33,7 +35,7 @@ def test_learner_autonomy_is_the_w_its_shaper_learns_with(procs, tmp_path):
     actor = procs.start(
         "actor", "actor", "--run", run, "--id", "0", "--connect", f"tcp/127.0.0.1:{port}", "--sync"
     )
-    base = {**DEFAULT_RUN, "overrides": {**DEFAULT_VRP, "m": 2}}
+    base = {**RUN, "overrides": {**RUN["overrides"], "m": 2}}
     base.update(episodes=1500, batch=64, seed=7, shaping="human_sim")
     expected = train(make_config({**base, "w": AUTONOMY}))
     assert procs.wait(learner, 90) == 0, procs.log("learner")
@@ -55,7 +57,7 @@ def checkpoint_22(tmp_path_factory):
     from gpp.train import save_checkpoint
 
     cfg = make_config(
-        {**DEFAULT_RUN, "overrides": {**DEFAULT_VRP, "m": 2}, "episodes": 300, "batch": 64}
+        {**RUN, "overrides": {**RUN["overrides"], "m": 2}, "episodes": 300, "batch": 64}
     )
     return save_checkpoint(tmp_path_factory.mktemp("ck") / "vrp22.npz", train(cfg))
 
