@@ -15,7 +15,8 @@ from pathlib import Path
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_distributed_fleet import VRP22, Procs, free_port  # noqa: E402
+from procs import Procs, free_port  # noqa: E402
+from test_distributed_fleet import VRP22  # noqa: E402
 
 from fleet_wire.protocol import Keys, decode_stats  # noqa: E402
 from gpp.train import load_checkpoint  # noqa: E402
