@@ -75,6 +75,7 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
     from gpp import evaluation as ev
 
     problem = make_problem(args)
+    planner = _planner_spec(args, problem)  # before any work: bad input is one line, exit 2
     if args.episodes < 1:
         raise ParamError(f"parameter 'episodes' = {args.episodes} is out of range: must be >= 1")
     if args.timeout is not None and args.timeout < 1:
@@ -96,6 +97,10 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
                     timeout=args.timeout,
                 )
             )
+        elif name == "planner":
+            tests.append(
+                ev.planner_test(problem, start, planner, seed=args.seed, timeout=args.timeout)
+            )
         elif name == "random":
             tests.append(
                 ev.run_policy(
@@ -109,8 +114,8 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
             )
         else:
             raise ParamError(
-                f"parameter 'policies' has unknown policy '{name}': must be greedy, optimal "
-                "or random"
+                f"parameter 'policies' has unknown policy '{name}': must be greedy, optimal, "
+                "planner or random"
             )
     rows = ev.compare(tests, reject_outliers=args.reject_outliers)
     if args.json:
@@ -135,6 +140,17 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
     return 0
 
 
+def _planner_spec(args: argparse.Namespace, problem):
+    """The planner baseline's settings if it was asked for (OR-Tools there, problem fits)."""
+    if "planner" not in [n.strip() for n in args.policies.split(",")]:
+        return None
+    from gpp.baselines.planner import check_problem, parse_spec, require_ortools
+
+    require_ortools()
+    check_problem(problem)
+    return parse_spec(args.planner)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="gpp", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -146,7 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("policy-test", help="test baseline policies on seeded episodes")
     add_problem_args(p)
     p.add_argument(
-        "--policies", default="greedy,optimal", help="comma-separated: greedy, optimal, random"
+        "--policies",
+        default="greedy,optimal",
+        help="comma-separated: greedy, optimal, planner (OR-Tools, optional extra), random",
     )
     p.add_argument("--episodes", type=int, default=100, help="test episodes h")
     p.add_argument("--seed", type=int, default=0)
@@ -157,6 +175,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="also report means after 2-sigma outlier rejection",
     )
     p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--planner",
+        default="",
+        metavar="name=value,...",
+        help="settings of the planner baseline: time (s per plan, default 1), episodes "
+        "(first N test episodes, 0 = all), search (gls|tabu), replan (auto|always|never)",
+    )
     p.set_defaults(func=cmd_policy_test)
 
     for module in EXTENSIONS:

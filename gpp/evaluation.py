@@ -8,6 +8,8 @@ thesis's 2-sigma outlier rejection is available and reported next to the raw fig
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -122,17 +124,35 @@ def run_policy(
     timeout = problem.t_max if timeout is None else int(timeout)
     state = start.copy()
     rng = np.random.default_rng([seed, 1])
+    # Decision latency: a batched policy decides for every live episode in one call, so
+    # each of those decisions is charged the call's time divided by their number.
+    call_seconds, call_decisions = [], []
     while True:
         budget = np.maximum(timeout - state["t"], 0)
         live = ~problem.done(state) & (budget > 0)
         if not live.any():
             break
-        action = np.asarray(policy(problem, state, problem.observe(state)), dtype=np.int64)
+        s = problem.observe(state)
+        t0 = time.perf_counter()
+        action = np.asarray(policy(problem, state, s), dtype=np.int64)
+        call_seconds.append(time.perf_counter() - t0)
+        call_decisions.append(int(live.sum()))
         problem.decide(state, action, rng, budget=budget)
     metrics = problem.episode_metrics(state)
-    extra = {}
+    extra: dict[str, object] = {}
     if isinstance(policy, table_policy):
         extra = {"decisions": policy.decisions, "fallbacks": policy.fallbacks}
+    own = getattr(policy, "decision_seconds", None)
+    if own is not None:  # a per-episode policy timed each of its decisions itself
+        per_decision = np.asarray(own, np.float64)
+        extra["latency_kind"] = "per episode"
+    else:
+        per_decision = np.repeat(
+            np.asarray(call_seconds) / np.maximum(call_decisions, 1), call_decisions
+        )
+        extra["latency_kind"] = "batched"
+    extra["latency_ms_median"], extra["latency_ms_p95"] = latency_ms(per_decision)
+    extra["decisions_timed"] = int(per_decision.size)
     return PolicyTest(
         policy=name,
         steps=metrics["steps"],
@@ -142,6 +162,45 @@ def run_policy(
         timeout=timeout,
         extra=extra,
     )
+
+
+def latency_ms(seconds) -> tuple[float, float]:
+    """Median and 95th percentile of per-decision times, in ms (NaN if there are none)."""
+    x = np.asarray(seconds, np.float64) * 1000.0
+    if x.size == 0:
+        return float("nan"), float("nan")
+    return float(np.median(x)), float(np.percentile(x, 95))
+
+
+def planner_test(
+    problem: Problem,
+    start: Batch,
+    spec=None,
+    *,
+    seed: int = 0,
+    timeout: int | None = None,
+) -> PolicyTest:
+    """The OR-Tools planner baseline (gpp/baselines/planner.py) on the first
+    ``spec.episodes`` start states (all if 0): it plans one episode at a time for up to
+    ``spec.time`` seconds, so it may be given fewer episodes than the batched policies."""
+    from gpp.baselines.planner import PlannerPolicy, PlannerSpec, check_problem
+
+    spec = spec or PlannerSpec()
+    check_problem(problem)
+    episodes = len(start) if spec.episodes == 0 else min(spec.episodes, len(start))
+    sub = start.take(np.arange(episodes))
+    policy = PlannerPolicy(spec)
+    test = run_policy(problem, policy, sub, name="planner", seed=seed, timeout=timeout)
+    plan_median, plan_p95 = latency_ms(policy.plan_seconds)
+    test.extra.update(
+        replans=policy.replans,
+        decisions=policy.decisions,
+        plan_ms_median=plan_median,
+        plan_ms_p95=plan_p95,
+        description=policy.describe(),
+        spec=dataclasses.asdict(spec),
+    )
+    return test
 
 
 def optimal_test(problem: Problem, start: Batch, timeout: int | None = None) -> PolicyTest:
@@ -177,17 +236,26 @@ def compare(
             episodes=len(t.completed),
             timeouts=t.timeouts,
         )
-        if t.extra.get("decisions"):
+        if t.extra.get("decisions") and "fallbacks" in t.extra:
             row["fallback_share"] = t.extra["fallbacks"] / t.extra["decisions"]
+        if "latency_ms_median" in t.extra:
+            row["latency_ms_median"] = t.extra["latency_ms_median"]
+            row["latency_ms_p95"] = t.extra["latency_ms_p95"]
+        if "replans" in t.extra:
+            row["replans"] = t.extra["replans"]
+            row["plan_ms_median"] = t.extra["plan_ms_median"]
         if reject_outliers:
             robust = t.summary("length", reject_outliers=True)
             row.update(length_mean_2sigma=robust["mean"], rejected_2sigma=robust["rejected"])
         for ref in (reference, "greedy"):
             if ref in by_name and ref != t.policy:
                 other = by_name[ref]
-                both = t.completed & other.completed
+                # A policy tested on fewer episodes (the planner) ran the first ones of
+                # the same start states: pair on that prefix.
+                k = min(len(t.completed), len(other.completed))
+                both = t.completed[:k] & other.completed[:k]
                 if both.any():
-                    gap = t.length[both].mean() / other.length[both].mean() - 1.0
+                    gap = t.length[:k][both].mean() / other.length[:k][both].mean() - 1.0
                     row[f"gap_to_{ref}"] = float(gap)
         rows.append(row)
     return rows
@@ -208,6 +276,10 @@ def format_table(rows: list[dict[str, object]]) -> str:
             "episodes",
             "timeouts",
             "fallback_share",
+            "latency_ms_median",
+            "latency_ms_p95",
+            "replans",
+            "plan_ms_median",
             "gap_to_optimal",
             "gap_to_greedy",
         )
@@ -223,6 +295,9 @@ def format_table(rows: list[dict[str, object]]) -> str:
         "gap_to_optimal": "vs optimal",
         "gap_to_greedy": "vs greedy",
         "fallback_share": "unlearned",
+        "latency_ms_median": "ms/decision",
+        "latency_ms_p95": "p95 ms",
+        "plan_ms_median": "ms/plan",
     }
 
     def fmt(c: str, v: object) -> str:
@@ -230,6 +305,8 @@ def format_table(rows: list[dict[str, object]]) -> str:
             return "-"
         if c.startswith("gap") or c == "fallback_share":
             return f"{100 * float(v):+.2f}%"
+        if c.startswith("latency") or c.startswith("plan_ms"):
+            return f"{float(v):.3g}"
         if isinstance(v, float):
             return f"{v:.4f}"
         return str(v)
