@@ -27,10 +27,14 @@ An experiment is a TOML file (the bundled ones live in ``gpp/experiments/``)::
     seed = 0
     reject_outliers = true
     optimal = "auto"            # true | false | "auto" (deterministic vrp only)
+    planner = "auto"            # OR-Tools baseline: true | false | "auto" (if installed)
+    planner_time = 1.0          # seconds of local search per plan
+    planner_episodes = 30       # the planner runs the first N test episodes (0 = all)
     metrics = ["length"]        # and/or "distance"
 
 ``run_experiment`` trains every run, policy-tests the learned greedy table policy, the
-hand-coded greedy policy and (where defined) the exact optimum on the same start states,
+hand-coded greedy policy, (where defined) the exact optimum and (where OR-Tools is
+installed) the routing planner of gpp/baselines/planner.py on the same start states,
 and writes ``results.md``, ``results.json`` and PNG figures to ``<out>/<name>/``.
 """
 
@@ -83,6 +87,24 @@ class TestSpec:
         "auto",
         "exact optimum baseline: auto = deterministic vrp only",
         choices=(True, False, "auto"),
+    )
+    planner: Any = param(
+        "auto",
+        "OR-Tools planner baseline: auto = when the ortools extra is installed",
+        choices=(True, False, "auto"),
+    )
+    planner_time: float = param(
+        1.0, "planner: seconds of local search per plan", lo=0.0, hi=3600.0, lo_open=True
+    )
+    planner_episodes: int = param(
+        30,
+        "planner: runs the first N test episodes (it plans one at a time); 0 = all",
+        lo=0,
+        hi=100_000,
+        integer=True,
+    )
+    planner_search: str = param(
+        "gls", "planner metaheuristic: gls (guided local search) or tabu", choices=("gls", "tabu")
     )
     metrics: tuple[str, ...] = ("length",)  # checked in _test_spec
 
@@ -314,12 +336,15 @@ def _describe_changes(changes: Mapping[str, Any]) -> str:
 # -- running -----------------------------------------------------------------------------------
 @dataclass
 class Baselines:
-    """Greedy and (if defined) optimal policy tests on one problem config's start states."""
+    """Greedy, (if defined) optimal and (if installed) planner policy tests on one problem
+    config's start states."""
 
     start: Any
     greedy: ev.PolicyTest
     optimal: ev.PolicyTest | None
     optimal_note: str  # why the optimum is missing, or ""
+    planner: ev.PolicyTest | None = None
+    planner_note: str = ""
 
 
 @dataclass
@@ -396,7 +421,28 @@ def _baselines(problem: Problem, test: TestSpec) -> Baselines:
                     f"parameter 'optimal' = true in [test] is not possible: {e}"
                 ) from None
             note = f"not applicable: {e}"
-    return Baselines(start, greedy, optimal, note)
+    planner, planner_note = _planner_baseline(problem, test, start, timeout)
+    return Baselines(start, greedy, optimal, note, planner, planner_note)
+
+
+def _planner_baseline(
+    problem: Problem, test: TestSpec, start: Any, timeout: int | None
+) -> tuple[ev.PolicyTest | None, str]:
+    from gpp.baselines import planner as pl
+
+    if test.planner is False:
+        return None, "not requested"
+    try:
+        pl.require_ortools()
+        pl.check_problem(problem)
+    except ParamError as e:
+        if test.planner is True:
+            raise ParamError(f"parameter 'planner' = true in [test] is not possible: {e}") from None
+        return None, f"not applicable: {e}"
+    spec = pl.PlannerSpec(
+        time=test.planner_time, episodes=test.planner_episodes, search=test.planner_search
+    )
+    return ev.planner_test(problem, start, spec, seed=test.seed, timeout=timeout), ""
 
 
 def _train_budget(config: Mapping[str, Any], scale: float) -> dict[str, Any]:
@@ -466,16 +512,24 @@ def run_experiment(
     return result
 
 
-def _gap(test: ev.PolicyTest, ref: ev.PolicyTest | None, metric: str) -> float:
-    """Relative gap of the means on the episodes both policies completed (paired)."""
+def _gap(
+    test: ev.PolicyTest, ref: ev.PolicyTest | None, metric: str, per_seed: int | None = None
+) -> float:
+    """Relative gap of the means on the episodes both policies completed (paired).
+
+    ``test`` pools seeds of ``per_seed`` episodes each; a baseline run on fewer episodes
+    (the planner) ran the first ones, so each seed's block is cut to that prefix."""
     if ref is None:
         return float("nan")
-    k = len(test.completed) // len(ref.completed)  # the baseline repeats for every seed
-    ref_values, ref_done = np.tile(getattr(ref, metric), k), np.tile(ref.completed, k)
-    both = test.completed & ref_done
+    per_seed = per_seed or len(ref.completed)
+    seeds = len(test.completed) // per_seed
+    n = len(ref.completed)
+    idx = (np.arange(seeds)[:, None] * per_seed + np.arange(n)[None, :]).ravel()
+    ref_values, ref_done = np.tile(getattr(ref, metric), seeds), np.tile(ref.completed, seeds)
+    both = test.completed[idx] & ref_done
     if not both.any():
         return float("nan")
-    return float(getattr(test, metric)[both].mean() / ref_values[both].mean() - 1.0)
+    return float(getattr(test, metric)[idx][both].mean() / ref_values[both].mean() - 1.0)
 
 
 def score(test: ev.PolicyTest, metric: str) -> float:
@@ -511,11 +565,21 @@ def _row(run: RunResult, test: TestSpec) -> dict[str, Any]:
         )
         row[f"gap_to_greedy_{metric}"] = _gap(pooled, base.greedy, metric)
         row[f"gap_to_optimal_{metric}"] = _gap(pooled, base.optimal, metric)
+        row[f"planner_{metric}"] = (
+            base.planner.summary(metric)["mean"] if base.planner is not None else float("nan")
+        )
+        row[f"gap_to_planner_{metric}"] = _gap(
+            pooled, base.planner, metric, per_seed=len(base.greedy.completed)
+        )
     row.update(
         completed=int(pooled.completed.sum()),
         timeouts=pooled.timeouts,
         seeds=len(run.tests),
         greedy_timeouts=base.greedy.timeouts,
+        planner_episodes=len(base.planner.completed) if base.planner is not None else 0,
+        latency_ms_median=float(
+            np.median([t.extra.get("latency_ms_median", np.nan) for t in run.tests])
+        ),
         episodes=int(run.config.episodes),
         wall_time=run.wall_time,
         updates_per_second=run.updates_per_second,
@@ -578,6 +642,7 @@ def _finite(obj: Any) -> Any:
 def _test_json(test: ev.PolicyTest) -> dict[str, Any]:
     return {
         "policy": test.policy,
+        "extra": test.extra,
         "timeout": test.timeout,
         "timeouts": test.timeouts,
         "summary": {m: test.summary(m, reject_outliers=True) for m in METRICS},
@@ -646,6 +711,8 @@ def write_json(result: ExperimentResult, path: Path, files: list[Path]) -> Path:
                 "greedy": _test_json(b.greedy),
                 "optimal": _test_json(b.optimal) if b.optimal is not None else None,
                 "optimal_note": b.optimal_note,
+                "planner": _test_json(b.planner) if b.planner is not None else None,
+                "planner_note": b.planner_note,
             }
             for key, b in seen.items()
         ],
@@ -664,6 +731,8 @@ def _f(v: Any, pct: bool = False) -> str:
 def _metric_table(result: ExperimentResult, metric: str) -> list[str]:
     exp = result.experiment
     param_head = exp.sweep_param or "changes"
+    # The planner columns appear when some run has a planner row (OR-Tools installed).
+    planned = any(r.baselines.planner is not None for r in result.runs)
     heads = [
         "run",
         param_head,
@@ -679,7 +748,11 @@ def _metric_table(result: ExperimentResult, metric: str) -> list[str]:
         "episodes",
         "train s",
         "updates/s",
+        "ms/decision",
     ]
+    if planned:
+        heads[heads.index("vs greedy") : heads.index("vs greedy")] = ["planner (episodes)"]
+        heads[heads.index("episodes") : heads.index("episodes")] = ["vs planner"]
     lines = ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
     for row in result.rows:
         two_sigma = (
@@ -702,7 +775,14 @@ def _metric_table(result: ExperimentResult, metric: str) -> list[str]:
             str(row["episodes"]),
             f"{row['wall_time']:.1f}",
             f"{row['updates_per_second']:,.0f}",
+            f"{row['latency_ms_median']:.3g}",
         ]
+        if planned:
+            cells.insert(
+                heads.index("planner (episodes)"),
+                f"{_f(row[f'planner_{metric}'])} ({row['planner_episodes']})",
+            )
+            cells.insert(heads.index("vs planner"), _f(row[f"gap_to_planner_{metric}"], pct=True))
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -718,7 +798,7 @@ def _baseline_lines(result: ExperimentResult) -> list[str]:
         if len(seen) > 1:
             lines.append(f"Problem config of run '{label}' ({where}):")
             lines.append("")
-        for test in (b.greedy, b.optimal):
+        for test in (b.greedy, b.optimal, b.planner):
             if test is None:
                 continue
             parts = []
@@ -728,11 +808,33 @@ def _baseline_lines(result: ExperimentResult) -> list[str]:
                     f"{m} {_f(s['mean'])} ± {_f(s['std'])} (median {_f(s['median'])}, "
                     f"2σ mean {_f(robust['mean'])})"
                 )
-            lines.append(f"- {test.policy}: {'; '.join(parts)}; {test.timeouts} timeouts")
+            lines.append(
+                f"- {test.policy}: {'; '.join(parts)}; {test.timeouts} timeouts"
+                + _latency_note(test)
+            )
         if b.optimal is None:
             lines.append(f"- optimal: {b.optimal_note}")
+        if b.planner is None:
+            lines.append(f"- planner: {b.planner_note}")
         lines.append("")
     return lines
+
+
+def _latency_note(test: ev.PolicyTest) -> str:
+    """Episodes used and decision latency of a baseline (the planner's description too)."""
+    x = test.extra
+    if "latency_ms_median" not in x:
+        return ""
+    out = (
+        f"; {len(test.completed)} episodes; decision latency median "
+        f"{x['latency_ms_median']:.3g} ms, p95 {x['latency_ms_p95']:.3g} ms ({x['latency_kind']})"
+    )
+    if "replans" in x:
+        out += (
+            f"; {x['replans']} plans of median {x['plan_ms_median']:.3g} ms over "
+            f"{x['decisions']} decisions; {x['description']}"
+        )
+    return out
 
 
 def write_markdown(result: ExperimentResult, path: Path, figures: list[Path]) -> Path:
@@ -780,7 +882,10 @@ def write_markdown(result: ExperimentResult, path: Path, figures: list[Path]) ->
         "'2σ mean' drops values beyond two standard deviations (the "
         "thesis's outlier rejection). 'vs greedy' / 'vs optimal' compare means on the episodes "
         "both policies completed. Training wall time includes rollouts; updates/s counts "
-        "learner updates only.",
+        "learner updates only. 'ms/decision' is the learned policy's median decision latency "
+        "(batched over the test episodes: one call's time over the decisions it made). "
+        "'planner' is OR-Tools routing (see Baselines for its settings), run on the first "
+        "test episodes only (how many in brackets; 'vs planner' pairs on those).",
         "",
         f"Best run: **{best.spec.label}** (lowest mean {exp.test.metrics[0]} over all test "
         "episodes, timeouts counted at the value they reached).",

@@ -36,6 +36,8 @@ values = [0.2, 0.8]
 [test]
 episodes = 20
 optimal = "auto"
+planner_time = 0.05
+planner_episodes = 4
 """
 
 
@@ -101,6 +103,8 @@ overrides = { variant = "noloiter" }
 episodes = 8
 timeout = 300
 metrics = ["length", "distance"]
+planner_time = 0.05
+planner_episodes = 2
 """
 
 
@@ -139,6 +143,7 @@ overrides = { m = 3 }
 [test]
 episodes = 10
 optimal = false
+planner = false
 """
     result = experiments.run_experiment(
         write(tmp_path, runs), out_dir=tmp_path, scale=0.2, progress=None

@@ -213,3 +213,43 @@ def test_planner_refuses_problems_it_cannot_plan(ortools):
         pl.check_problem(make("vrp", view="mdp"))
     with pytest.raises(ParamError, match="vrp and taxi"):
         pl.check_problem(make("maze"))
+
+
+EXPERIMENT = """
+[experiment]
+name = "tiny_planner"
+problem = "vrp"
+[base]
+episodes = 100
+batch = 32
+[base.overrides]
+m = 2
+[[run]]
+label = "default"
+[test]
+episodes = 6
+planner_time = 0.05
+planner_episodes = 3
+"""
+
+
+def test_experiment_tables_gain_the_planner_column(ortools, tmp_path):
+    from gpp import experiments
+
+    path = tmp_path / "exp.toml"
+    path.write_text(EXPERIMENT)
+    result = experiments.run_experiment(path, out_dir=tmp_path, progress=None)
+    row = result.rows[0]
+    assert row["planner_episodes"] == 3
+    assert np.isfinite(row["planner_length"]) and np.isfinite(row["gap_to_planner_length"])
+    base = result.runs[0].baselines
+    # the gap is paired on the planner's 3 episodes
+    learned = result.runs[0].test.length[:3]
+    assert row["gap_to_planner_length"] == pytest.approx(
+        learned.mean() / base.planner.length.mean() - 1.0
+    )
+    md = (result.out_dir / "results.md").read_text()
+    head = next(line for line in md.splitlines() if line.startswith("| run"))
+    assert "planner (episodes)" in head and "vs planner" in head and "ms/decision" in head
+    planner_line = next(line for line in md.splitlines() if line.startswith("- planner:"))
+    assert "3 episodes" in planner_line and "guided local search 0.05 s" in planner_line
