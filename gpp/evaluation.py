@@ -194,6 +194,7 @@ def planner_test(
     plan_median, plan_p95 = latency_ms(policy.plan_seconds)
     test.extra.update(
         replans=policy.replans,
+        plan_fallbacks=policy.fallbacks,
         decisions=policy.decisions,
         plan_ms_median=plan_median,
         plan_ms_p95=plan_p95,
@@ -244,6 +245,7 @@ def compare(
         if "replans" in t.extra:
             row["replans"] = t.extra["replans"]
             row["plan_ms_median"] = t.extra["plan_ms_median"]
+            row["plan_fallbacks"] = t.extra["plan_fallbacks"]
         if reject_outliers:
             robust = t.summary("length", reject_outliers=True)
             row.update(length_mean_2sigma=robust["mean"], rejected_2sigma=robust["rejected"])
@@ -257,6 +259,8 @@ def compare(
                 if both.any():
                     gap = t.length[:k][both].mean() / other.length[:k][both].mean() - 1.0
                     row[f"gap_to_{ref}"] = float(gap)
+                    dist = t.distance[:k][both].mean() / other.distance[:k][both].mean()
+                    row[f"distance_gap_to_{ref}"] = float(dist - 1.0)
         rows.append(row)
     return rows
 

@@ -253,3 +253,21 @@ def test_experiment_tables_gain_the_planner_column(ortools, tmp_path):
     assert "planner (episodes)" in head and "vs planner" in head and "ms/decision" in head
     planner_line = next(line for line in md.splitlines() if line.startswith("- planner:"))
     assert "3 episodes" in planner_line and "guided local search 0.05 s" in planner_line
+
+
+def test_without_a_first_solution_the_search_starts_from_built_routes(ortools, monkeypatch):
+    # On a loaded machine the first-solution heuristic can miss a short time limit.
+    from ortools.constraint_solver import pywrapcp
+
+    p = make("taxi", n=2, m=3, capacity="1,2", weight="2,1,1")
+    state = ev.start_states(p, 1, 9)
+    inst, _ = pl.observe_instance(p, state, 0)
+    built = pl._initial_routes(inst)
+    assert 0 in built[1] and 0 not in built[0]  # fare 0 only fits cab 1
+    for route in built:  # each pickup directly followed by its delivery
+        assert all(route[i + 1] == route[i] + 3 for i in range(0, len(route), 2))
+    monkeypatch.setattr(pywrapcp.RoutingModel, "SolveWithParameters", lambda *a: None)
+    plan = pl.solve(inst, 0.05)
+    assert plan.fallback
+    assert sorted(j for r in plan.routes for j in r) == [0, 1, 2]
+    assert 0 in plan.routes[1]

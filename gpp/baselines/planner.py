@@ -49,9 +49,9 @@ EXTRA = "ortools"
 ARC_UNITS = 10_000  # integer arc units per world-width crossing time
 SPAN_COEFFICIENT = 1000  # global span cost: makespan dominates total travel time
 DEFAULT_TIME_LIMIT = 1.0  # seconds of guided local search per plan
-# The metaheuristics offered: guided local search is OR-Tools' recommended default for
-# routing; tabu search is kept because it was measured to find the exact optimum on small
-# instances where guided local search stalls (docs/results/planner.md).
+# The metaheuristics offered: guided local search, the one OR-Tools' routing examples use;
+# tabu search because on small instances it found optima where guided local search
+# stalled, though it did worse at 4 agents x 6 tasks (docs/results/planner.md).
 SEARCHES = {"gls": "GUIDED_LOCAL_SEARCH", "tabu": "TABU_SEARCH"}
 
 
@@ -119,6 +119,7 @@ class Plan:
     makespan: float  # planned latest route end (s), continuous straight-line model
     travel: float  # planned total travel time (s)
     solve_seconds: float
+    fallback: bool = False  # the search started from built routes (no first solution)
 
 
 def solve(instance: Instance, time_limit: float = DEFAULT_TIME_LIMIT, search: str = "gls") -> Plan:
@@ -197,8 +198,16 @@ def solve(instance: Instance, time_limit: float = DEFAULT_TIME_LIMIT, search: st
     params.local_search_metaheuristic = getattr(enums.LocalSearchMetaheuristic, SEARCHES[search])
     params.time_limit.FromMilliseconds(max(1, int(round(time_limit * 1000))))
     solution = routing.SolveWithParameters(params)
+    fallback = solution is None
+    if fallback:
+        # No first solution within the limit (seen on a loaded machine with pickup and
+        # delivery pairs): search again from routes built here, which always exist.
+        start = routing.ReadAssignmentFromRoutes(
+            [[manager.NodeToIndex(v) for v in r] for r in _initial_routes(instance)], True
+        )
+        solution = routing.SolveFromAssignmentWithParameters(start, params) or start
     if solution is None:
-        raise RuntimeError(f"OR-Tools found no routes (status {routing.status()})")
+        raise RuntimeError(f"OR-Tools rejected feasible routes (status {routing.status()})")
     routes, ends, travel = [], [], 0.0
     for i in range(n):
         idx, route = routing.Start(i), []
@@ -210,7 +219,19 @@ def solve(instance: Instance, time_limit: float = DEFAULT_TIME_LIMIT, search: st
                 route.append(node(idx))
         routes.append(route)
         ends.append(solution.Value(clock.CumulVar(idx)) * unit)
-    return Plan(routes, float(max(ends)), travel, time.perf_counter() - t0)
+    return Plan(routes, float(max(ends)), travel, time.perf_counter() - t0, fallback)
+
+
+def _initial_routes(instance: Instance) -> list[list[int]]:
+    """Feasible routes (node ids of ``solve``): each task in turn to the allowed agent
+    with the fewest so far, a pickup followed at once by its delivery."""
+    n, k = len(instance.starts), len(instance.tasks)
+    allowed = np.ones((n, k), bool) if instance.allowed is None else instance.allowed
+    routes: list[list[int]] = [[] for _ in range(n)]
+    for j in range(k):
+        i = min(np.flatnonzero(allowed[:, j]), key=lambda a: len(routes[a]))
+        routes[i] += [j, k + j] if instance.deliveries is not None else [j]
+    return routes
 
 
 # -- the problems' observable state as instances -------------------------------------------------
@@ -341,6 +362,7 @@ class PlannerPolicy:
         self.decision_seconds: list[float] = []
         self.plan_seconds: list[float] = []
         self.replans = 0
+        self.fallbacks = 0  # plans searched from built routes (no first solution in time)
         self.decisions = 0
         self._held: dict[int, _Held] = {}
 
@@ -362,6 +384,7 @@ class PlannerPolicy:
             return _Held([[] for _ in range(problem.n_agents)], int(state["t"][b]))
         plan = solve(inst, self.spec.time, self.spec.search)
         self.replans += 1
+        self.fallbacks += plan.fallback
         self.plan_seconds.append(plan.solve_seconds)
         return _Held([[int(ids[j]) for j in r] for r in plan.routes], int(state["t"][b]))
 
