@@ -180,7 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
         default="",
         metavar="name=value,...",
         help="settings of the planner baseline: time (s per plan, default 1), episodes "
-        "(first N test episodes, 0 = all), search (gls|tabu), replan (auto|always|never)",
+        "(first N test episodes, 0 = all), search (gls|tabu), solutions (stop a plan after "
+        "N solutions, 0 = time only), replan (auto|always|never)",
     )
     p.set_defaults(func=cmd_policy_test)
 

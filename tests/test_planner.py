@@ -1,6 +1,7 @@
 """The OR-Tools planner baseline: optimal where the plan search can check it, never a dual
 allocation, re-planning at every event on dynamic instances, one line when it is missing."""
 
+import dataclasses
 import sys
 
 import numpy as np
@@ -14,6 +15,10 @@ from gpp.params import ParamError
 from gpp.problems import make
 
 FAST = pl.PlannerSpec(time=0.05)
+# Where the test needs the best plan: tabu search stopped after 20 solutions, found the
+# optimum on every instance below; a solution count, unlike the clock, does not depend on
+# how loaded the machine is (the time limit is only a backstop).
+EXACT = pl.PlannerSpec(time=30.0, search="tabu", solutions=20)
 
 
 @pytest.fixture
@@ -74,7 +79,7 @@ def test_planned_routes_are_the_continuous_optimum_on_2x3(ortools):
     for b in range(len(start)):
         inst, ids = pl.observe_instance(p, start, b)
         assert ids.tolist() == list(range(3))
-        plan = pl.solve(inst, 0.05, "tabu")
+        plan = pl.solve(inst, EXACT.time, EXACT.search, EXACT.solutions)
         best = min(continuous_makespan(inst.starts, inst.tasks, r, p.params.v) for r in plans)
         mine = continuous_makespan(inst.starts, inst.tasks, plan.routes, p.params.v)
         # arcs are integers of 1/10,000 of a world crossing: that is the tolerance
@@ -88,8 +93,7 @@ def test_executed_plan_equals_the_plan_search_optimum_on_2x3(ortools):
     # the planner solves; the plan search then has the same optimum in steps.
     p = make("vrp", n=2, m=3, dt=1.0, done_radius=1.0, t_max=100_000)
     start = ev.start_states(p, 30, 1)
-    spec = pl.PlannerSpec(time=0.05, search="tabu")
-    planner = ev.planner_test(p, start, spec)
+    planner = ev.planner_test(p, start, EXACT)
     optimal = ev.optimal_test(p, start)
     assert planner.completed.all()
     assert np.array_equal(planner.steps, optimal.steps)
@@ -99,7 +103,7 @@ def test_executed_plan_equals_the_plan_search_optimum_on_2x3(ortools):
 def test_executed_plan_is_never_better_than_the_optimum_at_the_default_step(ortools):
     p = make("vrp", n=2, m=3)
     start = ev.start_states(p, 30, 2)
-    planner = ev.planner_test(p, start, FAST)
+    planner = ev.planner_test(p, start, EXACT)
     optimal = ev.optimal_test(p, start)
     greedy = ev.run_policy(p, ev.greedy_policy, start, name="greedy")
     assert (planner.steps >= optimal.steps).all()
@@ -159,8 +163,8 @@ def test_rolling_horizon_replans_at_each_event_on_wandering_tasks(ortools):
 def test_replan_always_on_a_static_instance_gives_the_same_makespan(ortools):
     p = make("vrp", n=2, m=3)
     start = ev.start_states(p, 10, 8)
-    once = ev.planner_test(p, start, pl.PlannerSpec(time=0.05, search="tabu"))
-    every = ev.planner_test(p, start, pl.PlannerSpec(time=0.05, search="tabu", replan="always"))
+    once = ev.planner_test(p, start, EXACT)
+    every = ev.planner_test(p, start, dataclasses.replace(EXACT, replan="always"))
     assert every.extra["replans"] > once.extra["replans"] == 10
     # the remaining routes of the first plan stay feasible at every re-plan
     assert every.length.mean() <= once.length.mean() * 1.02
@@ -200,6 +204,7 @@ def test_policy_test_cli_has_the_planner_row_with_latency(ortools, capsys):
         ("search=bfs", "parameter 'search'"),
         ("replan=maybe", "parameter 'replan'"),
         ("episodes=-1", "parameter 'episodes'"),
+        ("solutions=1.5", "parameter 'solutions'"),
         ("speed=3", "unknown parameter 'speed'"),
     ],
 )
@@ -271,3 +276,11 @@ def test_without_a_first_solution_the_search_starts_from_built_routes(ortools, m
     assert plan.fallback
     assert sorted(j for r in plan.routes for j in r) == [0, 1, 2]
     assert 0 in plan.routes[1]
+
+
+def test_a_solution_limit_gives_the_same_plan_however_loaded_the_machine(ortools):
+    p = make("vrp", n=3, m=5)
+    inst, _ = pl.observe_instance(p, ev.start_states(p, 1, 11), 0)
+    plans = [pl.solve(inst, 30.0, "gls", 50) for _ in range(3)]
+    assert plans[0].routes == plans[1].routes == plans[2].routes
+    assert all(p.solve_seconds < 30.0 for p in plans)  # the count stopped it, not the clock

@@ -122,8 +122,15 @@ class Plan:
     fallback: bool = False  # the search started from built routes (no first solution)
 
 
-def solve(instance: Instance, time_limit: float = DEFAULT_TIME_LIMIT, search: str = "gls") -> Plan:
-    """Min-makespan open routes for ``instance`` by OR-Tools within ``time_limit`` s."""
+def solve(
+    instance: Instance,
+    time_limit: float = DEFAULT_TIME_LIMIT,
+    search: str = "gls",
+    solutions: int = 0,
+) -> Plan:
+    """Min-makespan open routes for ``instance`` by OR-Tools within ``time_limit`` s (and,
+    if ``solutions`` > 0, after that many solutions: a limit that, unlike the clock, does
+    not depend on how much CPU the search gets)."""
     pywrapcp, enums = require_ortools()
     t0 = time.perf_counter()
     n, k = len(instance.starts), len(instance.tasks)
@@ -197,6 +204,8 @@ def solve(instance: Instance, time_limit: float = DEFAULT_TIME_LIMIT, search: st
     params.first_solution_strategy = enums.FirstSolutionStrategy.PATH_CHEAPEST_ARC
     params.local_search_metaheuristic = getattr(enums.LocalSearchMetaheuristic, SEARCHES[search])
     params.time_limit.FromMilliseconds(max(1, int(round(time_limit * 1000))))
+    if solutions:
+        params.solution_limit = int(solutions)
     solution = routing.SolveWithParameters(params)
     fallback = solution is None
     if fallback:
@@ -323,6 +332,14 @@ class PlannerSpec:
     search: str = param(
         "gls", "metaheuristic: gls (guided local search) or tabu", choices=tuple(SEARCHES)
     )
+    solutions: int = param(
+        0,
+        "also stop a plan after this many solutions (0 = time limit only); unlike the "
+        "clock it gives the same plans however loaded the machine is",
+        lo=0,
+        hi=10**9,
+        integer=True,
+    )
     replan: str = param(
         "auto",
         "auto: plan once on static instances, at every decision otherwise; always; never",
@@ -382,7 +399,7 @@ class PlannerPolicy:
         inst, ids = observe_instance(problem, state, b)
         if len(ids) == 0:
             return _Held([[] for _ in range(problem.n_agents)], int(state["t"][b]))
-        plan = solve(inst, self.spec.time, self.spec.search)
+        plan = solve(inst, self.spec.time, self.spec.search, self.spec.solutions)
         self.replans += 1
         self.fallbacks += plan.fallback
         self.plan_seconds.append(plan.solve_seconds)
