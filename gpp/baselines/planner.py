@@ -11,9 +11,11 @@ then the total travel time:
   the agent's current speed (the solver works in integers);
 - a time dimension whose global span cost (coefficient 1000) makes the makespan dominate
   the total travel time, which is the arc cost;
-- PATH_CHEAPEST_ARC for a first solution, then GUIDED_LOCAL_SEARCH until a time limit.
-  Guided local search has no optimality proof and always runs to its limit, so the
-  limit is the planner's decision latency whenever it plans.
+- PATH_CHEAPEST_ARC for a first solution, then GUIDED_LOCAL_SEARCH (or TABU_SEARCH)
+  until a time limit, optionally also a solution count. Neither has an optimality proof
+  and both run to their limit, so the time limit is the planner's decision latency
+  whenever it plans. If no first solution is found in time, the search starts from
+  simple feasible routes instead (counted as a fallback).
 
 Distances are those of the problem's cost matrix: L1 for grid and taxi agents, Euclidean
 otherwise (gpp/problems/vrp.py ``_distance``). The planner does not model the done radius,
