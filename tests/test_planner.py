@@ -284,3 +284,21 @@ def test_a_solution_limit_gives_the_same_plan_however_loaded_the_machine(ortools
     plans = [pl.solve(inst, 30.0, "gls", 50) for _ in range(3)]
     assert plans[0].routes == plans[1].routes == plans[2].routes
     assert all(p.solve_seconds < 30.0 for p in plans)  # the count stopped it, not the clock
+
+
+def test_experiment_asking_for_the_planner_without_ortools_is_one_line(monkeypatch, tmp_path):
+    from gpp import experiments
+
+    for name in ("ortools", "ortools.constraint_solver", "ortools.constraint_solver.pywrapcp"):
+        monkeypatch.setitem(sys.modules, name, None)
+    path = tmp_path / "exp.toml"
+    path.write_text(EXPERIMENT.replace("[test]", "[test]\nplanner = true"))
+    with pytest.raises(ParamError, match=r"'planner' = true .*pip install '\.\[ortools\]'"):
+        experiments.run_experiment(path, out_dir=tmp_path, progress=None)
+    assert not (tmp_path / "tiny_planner").exists()  # refused before training or writing
+    # and "auto" leaves the column out, saying why
+    path.write_text(EXPERIMENT)
+    result = experiments.run_experiment(path, out_dir=tmp_path, progress=None)
+    assert result.runs[0].baselines.planner is None
+    md = (result.out_dir / "results.md").read_text()
+    assert "planner (episodes)" not in md and "- planner: not applicable" in md
