@@ -39,6 +39,7 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
     from gpp import evaluation as ev
 
     problem = make_problem_from_args(args)
+    planner = _planner_spec(args, problem)  # before any work: bad input is one line, exit 2
     if args.episodes < 1:
         raise ParamError(f"parameter 'episodes' = {args.episodes} is out of range: must be >= 1")
     if args.timeout is not None and args.timeout < 1:
@@ -60,6 +61,10 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
                     timeout=args.timeout,
                 )
             )
+        elif name == "planner":
+            tests.append(
+                ev.planner_test(problem, start, planner, seed=args.seed, timeout=args.timeout)
+            )
         elif name == "random":
             tests.append(
                 ev.run_policy(
@@ -73,8 +78,8 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
             )
         else:
             raise ParamError(
-                f"parameter 'policies' has unknown policy '{name}': must be greedy, optimal "
-                "or random"
+                f"parameter 'policies' has unknown policy '{name}': must be greedy, optimal, "
+                "planner or random"
             )
     rows = ev.compare(tests, reject_outliers=args.reject_outliers)
     if args.json:
@@ -99,6 +104,17 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
     return 0
 
 
+def _planner_spec(args: argparse.Namespace, problem):
+    """The planner baseline's settings if it was asked for (OR-Tools there, problem fits)."""
+    if "planner" not in [n.strip() for n in args.policies.split(",")]:
+        return None
+    from gpp.baselines.planner import check_problem, parse_spec, require_ortools
+
+    require_ortools()
+    check_problem(problem)
+    return parse_spec(args.planner)
+
+
 def register(sub) -> None:
     p = sub.add_parser("problems", help="list problems, or one problem's parameters")
     p.add_argument("name", nargs="?")
@@ -109,7 +125,8 @@ def register(sub) -> None:
     p.add_argument(
         "--policies",
         default="greedy,optimal",
-        help="comma-separated: greedy, optimal, random (default %(default)s)",
+        help="comma-separated: greedy, optimal, planner (OR-Tools, optional extra), random "
+        "(default %(default)s)",
     )
     p.add_argument(
         "--episodes", type=int, default=100, help="test episodes h (default %(default)s)"
@@ -127,4 +144,12 @@ def register(sub) -> None:
         help="also report means after 2-sigma outlier rejection",
     )
     p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--planner",
+        default="",
+        metavar="name=value,...",
+        help="settings of the planner baseline: time (s per plan, default 1), episodes "
+        "(first N test episodes, 0 = all), search (gls|tabu), solutions (stop a plan after "
+        "N solutions, 0 = time only), replan (auto|always|never)",
+    )
     p.set_defaults(func=cmd_policy_test)
