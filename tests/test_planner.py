@@ -10,7 +10,7 @@ import pytest
 from gpp import evaluation as ev
 from gpp.baselines import planner as pl
 from gpp.baselines.optimal import allocation_plans
-from gpp.cli import main
+from cli.main import main
 from gpp.params import ParamError
 from gpp.problems import make
 
