@@ -7,10 +7,10 @@ import sys
 import numpy as np
 import pytest
 
+from cli.main import main
 from gpp import evaluation as ev
 from gpp.baselines import planner as pl
 from gpp.baselines.optimal import allocation_plans
-from cli.main import main
 from gpp.params import ParamError
 from gpp.problems import make
 
