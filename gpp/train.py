@@ -25,6 +25,7 @@ from gpp.learning.behaviour import make_policy
 from gpp.learning.learners import Learner, PolicySnapshot, make_learner
 from gpp.learning.metrics import Rate, VisitCounter, coverage, utility
 from gpp.learning.shaping import make_shaper
+from gpp.learning.sparse import SparseTable, SparseVisitCounter, make_table
 from gpp.learning.sweeping import Sweeper
 from gpp.params import ParamError, build, param
 from gpp.problems.base import Problem
@@ -91,6 +92,15 @@ class TrainConfig:
         integer=True,
     )
     seed: int = param(0, "random seed", lo=0, hi=2**63 - 1, integer=True)
+    table: str = param(
+        "auto",
+        "value-table backend: dense array, sparse hash (stored entries only), or auto "
+        "(dense while it fits table_budget)",
+        choices=("auto", "dense", "sparse"),
+    )
+    table_budget: float = param(
+        512.0, "memory budget of a dense table (MiB) for table=auto/dense", lo=1, hi=2**24
+    )
     record_every: int = param(
         10, "finished episodes between metric records", lo=1, hi=10**9, integer=True
     )
@@ -175,10 +185,19 @@ def build_learner(config: TrainConfig, problem: Problem | None, n_states: int, n
             raise ParamError(
                 f"parameter 'shaping' = {config.shaping!r} is not available: {e}"
             ) from None
+    table = make_table(
+        config.table,
+        n_states,
+        n_actions,
+        init=config.init,
+        counts=config.alpha_d > 0,
+        budget_mib=config.table_budget,
+    )
     return make_learner(
         config.learner,
         n_states,
         n_actions,
+        table=table,
         alpha=config.alpha,
         alpha_d=config.alpha_d,
         gamma=config.gamma,
@@ -229,7 +248,9 @@ def train(
         start=sweeper,
         snapshot=learner.snapshot(copy=False),
     )
-    visits = VisitCounter(S)
+    sparse = isinstance(learner.table, SparseTable)
+    # A dense visit count is as large as the state space: sparse tables get sparse counts.
+    visits = SparseVisitCounter(S) if sparse else VisitCounter(S)
     valid = problem.free_cells() if hasattr(problem, "free_cells") else None
     rate = Rate()
     lengths: list[int] = []
@@ -272,13 +293,17 @@ def train(
             lengths.append(rec.length)
             returns.append(rec.ret)
         if len(lengths) >= next_record or len(lengths) >= config.episodes:
-            q = learner.table.view()
+            if sparse:
+                util, cover = visits.utility(learner.table), visits.coverage()
+            else:
+                util = utility(learner.table.view(), visits.frequency())
+                cover = coverage(visits.seen, valid)
             record = {
                 "episode": float(len(lengths)),
-                "utility": utility(q, visits.frequency()),
+                "utility": util,
                 "td_mean_abs": td_sum / td_n if td_n else 0.0,
                 "td_max_abs": td_max,
-                "coverage": coverage(visits.seen, valid),
+                "coverage": cover,
                 "length_mean": float(np.mean(lengths[-config.record_every :])),
                 "updates_per_second": rate.per_second,
             }

@@ -43,6 +43,7 @@ import numpy as np
 
 from gpp.learning.human import HumanChannel
 from gpp.learning.shaping import Shaper
+from gpp.learning.sparse import SparseTable
 from gpp.learning.tables import DenseTable, ValueTable
 from gpp.transitions import Transitions
 
@@ -149,8 +150,14 @@ class Learner:
         self.table: ValueTable = table or DenseTable(n_states, n_actions, init=init)
         self.shaper = shaper or Shaper(gamma)
         self.human = human or HumanChannel(n_states, n_actions)
-        # Visit counts exist only when alpha decays (they double the memory).
-        self.counts = np.zeros((n_states, n_actions), dtype=np.int64) if alpha_d > 0 else None
+        # Visit counts exist only when alpha decays (they double the memory); a sparse
+        # value table gets sparse counts, so neither grows with the state space.
+        self.counts: np.ndarray | SparseTable | None = None
+        if alpha_d > 0:
+            if isinstance(self.table, SparseTable):
+                self.counts = SparseTable(n_states, n_actions)
+            else:
+                self.counts = np.zeros((n_states, n_actions), dtype=np.int64)
         self.version = 0
         self.total_updates = 0
 
@@ -158,10 +165,15 @@ class Learner:
     def _alpha(self, s: np.ndarray, a: np.ndarray) -> np.ndarray | float:
         if self.counts is None:
             return self.alpha
+        if isinstance(self.counts, SparseTable):
+            # Counts are whole numbers far below 2**53: the same float as the int64 count.
+            return self.alpha / (1.0 + self.alpha_d * self.counts.get(s, a))
         return self.alpha / (1.0 + self.alpha_d * self.counts[s, a])
 
     def _count(self, s: np.ndarray, a: np.ndarray) -> None:
-        if self.counts is not None:
+        if isinstance(self.counts, SparseTable):
+            self.counts.add(s, a, np.ones(len(s)))
+        elif self.counts is not None:
             np.add.at(self.counts, (s, a), 1)
 
     def _bootstrap_max(self, s2: np.ndarray, k: np.ndarray, terminated: np.ndarray):
@@ -229,11 +241,18 @@ class Learner:
     def state_dict(self) -> dict[str, np.ndarray]:
         """Everything needed to resume bit for bit, as numpy arrays (0-d for scalars)."""
         out = {
-            "q": self.table.snapshot(),
             "version": np.int64(self.version),
             "total_updates": np.int64(self.total_updates),
         }
-        if self.counts is not None:
+        if isinstance(self.table, SparseTable):
+            # Only the stored entries: a sparse table's checkpoint grows with what was
+            # learned, not with the state space.
+            out["q.keys"], out["q.values"] = self.table.items()
+        else:
+            out["q"] = self.table.snapshot()
+        if isinstance(self.counts, SparseTable):
+            out["counts.keys"], out["counts.values"] = self.counts.items()
+        elif self.counts is not None:
             out["counts"] = self.counts.copy()
         for k, v in self.shaper.state_dict().items():
             out[f"shaper.{k}"] = np.asarray(v)
@@ -241,10 +260,20 @@ class Learner:
 
     def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
         """Restore from ``state_dict()`` output (of a learner built with the same settings)."""
-        self.table.load(d["q"])
+        if "q.keys" in d:
+            if not isinstance(self.table, SparseTable):
+                raise ValueError("checkpoint holds a sparse table: build the learner sparse")
+            self.table.load_items(d["q.keys"], d["q.values"])
+        else:
+            self.table.load(d["q"])
         self.version = int(d["version"])
         self.total_updates = int(d["total_updates"])
-        if self.counts is not None:
+        if isinstance(self.counts, SparseTable):
+            if "counts.keys" in d:
+                self.counts.load_items(d["counts.keys"], d["counts.values"])
+            else:
+                self.counts.load(d["counts"])
+        elif self.counts is not None:
             self.counts[...] = d["counts"]
         self.shaper.load_state_dict(
             {k[len("shaper.") :]: v for k, v in d.items() if k.startswith("shaper.")}
@@ -254,7 +283,7 @@ class Learner:
     def nbytes(self) -> int:
         """Memory held by the learner's arrays (table, counts, traces, history)."""
         n = self.table.nbytes + self.human.nbytes
-        if self.counts is not None:
+        if self.counts is not None:  # a numpy array or a SparseTable: both have nbytes
             n += self.counts.nbytes
         return int(n)
 
