@@ -68,7 +68,20 @@ def _taxi():
     return Taxi
 
 
+def _agent_params():
+    from gpp.problems.agent_view import AgentVrpParams
+
+    return AgentVrpParams
+
+
+def _agent():
+    from gpp.problems.agent_view import AgentView
+
+    return AgentView
+
+
 register("vrp", _vrp_params, _vrp)
+register("vrp-agent", _agent_params, _agent)
 register("maze", _maze_params, _maze)
 register("taxi", _taxi_params, _taxi)
 

@@ -1,0 +1,287 @@
+"""Agent-centric, factored decisions for vrp: one free agent at a time picks its own task.
+
+The thesis's SMDP view decides a joint option over (m + 1)^n allocations from a state of
+c^(n m) cost levels, which cannot be stored past a few agents and tasks. Here a decision
+epoch (the moment an option ends) is cut into sequential single-agent decisions, in a
+fixed order (the lowest-index free agent first): each sees a canonical view of the cost
+matrix from its own seat and picks one of K candidate tasks; a choice takes no time
+(duration 0) and the next free agent decides knowing it. When no free agent is left to
+decide, the joint allocation so formed runs as one option of the wrapped vrp (its own
+``decide``), so simulation, continuous-time option ends and rewards are the vrp's.
+
+Joint constraints are kept by construction: candidates are open tasks nobody is
+allocated to, so no decision can make a dual allocation, and an agent idles only when
+the greedy heuristic would leave it idle too.
+
+The canonical view. Candidate 0 is the task the greedy heuristic (nearest pair first)
+would give the agent now, or "idle" when it would give it none; candidates 1..K-1 are
+the agent's other unclaimed open tasks, nearest first. For each candidate the view holds
+three small levels - how far it is (candidate 0 against the world's span, the others
+against candidate 0), the agent's rank among all agents by estimated arrival time
+(a busy agent arrives after finishing its own task), and how isolated the task is (its
+nearest other open task) - plus the number of unclaimed open tasks and of free agents
+still to decide (both capped). Nothing in it names an agent or a task, so states that
+differ by a permutation of agents or tasks share one entry, and all agents share one
+table (they are homogeneous). An action is a candidate slot; ``candidates`` maps it back
+to the real task (the round trip is tested).
+
+With ``interrupt`` on, every option end frees every agent, so busy agents may switch
+(interruptible options); candidates stay unclaimed, so this never dual-allocates either.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpp.params import ParamError, param
+from gpp.problems.base import Batch, Decision, Problem
+from gpp.problems.vrp import Vrp, VrpParams
+
+IDLE, MISSING = -1, -2
+COST_LEVELS, RANK_LEVELS, ISO_LEVELS = 4, 3, 3
+# Slot codes: 0 missing, 1 idle, then one per (cost, rank, isolation) level triple.
+SLOT_VALUES = 2 + COST_LEVELS * RANK_LEVELS * ISO_LEVELS
+OPEN_CAP, OTHERS_CAP = 4, 3
+# Bin edges. Candidate 0's travel time as a share of the world's span; the others' as a
+# multiple of candidate 0's; isolation as the nearest other open task's distance over the
+# candidate's own travel time. Quarters and doublings keep every bin populated from 2x3
+# (tasks far apart) to 10x30 (tasks close together).
+FIRST_EDGES = np.array([1 / 8, 1 / 4, 1 / 2])
+RATIO_EDGES = np.array([1.25, 1.6, 2.5])
+ISO_EDGES = np.array([0.5, 1.0])
+
+
+@dataclass(frozen=True)
+class AgentVrpParams(VrpParams):
+    """vrp parameters with the agent-centric view; sizes up to 32 agents x 128 tasks."""
+
+    n: int = param(2, "number of agents", lo=1, hi=32, integer=True)
+    m: int = param(3, "number of tasks (waypoints)", lo=1, hi=128, integer=True)
+    view: str = param("agent", "decisions: one free agent at a time (agent)", choices=("agent",))
+    k: int = param(3, "candidate tasks per decision (action slots)", lo=1, hi=6, integer=True)
+    interrupt: bool = param(
+        False, "every option end frees every agent (interruptible options)", choices=(True, False)
+    )
+    r_nloiter: float = param(
+        0.0, "R_nloiter: per step with an avoidable idle agent", lo=-1e6, hi=1e6
+    )
+    r_ndualalloc: float = param(
+        0.0, "R_ndualalloc: per step with a dual allocation", lo=-1e6, hi=1e6
+    )
+
+    def check(self) -> None:
+        if (self.m + 1) ** self.n >= 2**62:
+            raise ParamError(
+                f"{self.n} agents x {self.m} tasks: the joint allocation the options run "
+                f"((m+1)^n = {(self.m + 1) ** self.n:.3g}) does not fit in int64: lower n or m"
+            )
+        if self.done_radius > self.w:
+            raise ParamError(
+                f"parameter 'done_radius' = {self.done_radius:g} exceeds the world size "
+                f"w = {self.w:g}: must be in (0, w]"
+            )
+
+
+def _base_params(p: AgentVrpParams) -> VrpParams:
+    """The wrapped vrp's parameters: its SMDP view with joint options.
+
+    c = 1 keeps the wrapped problem's own abstract-state index (never read here) down to
+    the joint allocations, so sizes whose joint cost state overflows int64 still build.
+    """
+    names = {f.name for f in dataclasses.fields(VrpParams)}
+    values = {k: v for k, v in dataclasses.asdict(p).items() if k in names}
+    values.update(view="smdp", c=1, cost_scale="absolute", task_costs=False)
+    return VrpParams(**values)
+
+
+class AgentView(Problem):
+    """vrp with agent-centric factored decisions (see module docstring)."""
+
+    name = "vrp-agent"
+    smdp = True
+
+    def __init__(self, params: AgentVrpParams):
+        self.params = p = params
+        self.base = Vrp(_base_params(p))
+        self.n_agents, self.n_tasks = p.n, p.m
+        self.K = p.k
+        self.n_actions = self.K
+        self.t_max = p.t_max
+        self.slot_place = SLOT_VALUES ** np.arange(self.K - 1, -1, -1, dtype=np.int64)
+        self.n_slots = SLOT_VALUES**self.K
+        self.n_states = self.n_slots * OPEN_CAP * OTHERS_CAP
+        self.span = self.base.cost_reference()
+
+    # -- episodes ----------------------------------------------------------------------------
+    def reset(self, rng, batch):
+        state = self.base.reset(rng, batch)
+        state["decided"] = np.zeros((batch, self.n_agents), bool)
+        return state
+
+    def done(self, state):
+        return self.base.done(state)
+
+    def episode_metrics(self, state):
+        return self.base.episode_metrics(state)
+
+    # -- who decides, and between what -------------------------------------------------------
+    def _claimed(self, state: Batch) -> np.ndarray:
+        """Open tasks somebody is allocated to (B, m)."""
+        alloc = state["alloc"]
+        on = alloc[:, :, None] == np.arange(1, self.n_tasks + 1)[None, None, :]
+        return on.any(axis=1) & ~state["done"]
+
+    def _unclaimed(self, state: Batch) -> np.ndarray:
+        return ~state["done"] & ~self._claimed(state)
+
+    def decider(self, state: Batch) -> np.ndarray:
+        """The agent that decides next in every episode, -1 when none can (B,)."""
+        free = (state["alloc"] == 0) & ~state["decided"]
+        can = free.any(axis=1) & self._unclaimed(state).any(axis=1) & ~self.done(state)
+        return np.where(can, free.argmax(axis=1), -1)
+
+    def candidates(self, state: Batch, agent: np.ndarray) -> np.ndarray:
+        """Real task of each action slot for ``agent`` (B, K): j, IDLE or MISSING."""
+        B = len(state)
+        b = np.arange(B)
+        ag = np.maximum(agent, 0)
+        g = self.base.greedy_allocation(state)[b, ag] - 1  # -1: greedy leaves it idle
+        cost = self.base.cost_matrix(state)[b, ag]  # (B, m)
+        unclaimed = self._unclaimed(state)
+        other = unclaimed.copy()
+        other[b[g >= 0], g[g >= 0]] = False
+        key = np.where(other, cost, np.inf)
+        order = np.argsort(key, axis=1, kind="stable")[:, : self.K - 1]
+        ok = np.take_along_axis(np.isfinite(key), order, 1)
+        rest = np.where(ok, order, MISSING)
+        if rest.shape[1] < self.K - 1:
+            pad = np.full((B, self.K - 1 - rest.shape[1]), MISSING)
+            rest = np.concatenate([rest, pad], axis=1)
+        cand = np.concatenate([np.where(g >= 0, g, IDLE)[:, None], rest], axis=1)
+        return np.where((agent >= 0)[:, None], cand, MISSING)
+
+    def agent_view(self, state: Batch, agent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(canonical state id (B,), candidates (B, K)) of ``agent`` deciding now."""
+        B = len(state)
+        b = np.arange(B)
+        ag = np.maximum(agent, 0)
+        cand = self.candidates(state, agent)
+        cost = self.base.cost_matrix(state)  # (B, n, m)
+        done = state["done"]
+        # Arrival estimate of every agent at every task: a free agent flies straight, a
+        # busy one finishes its own task first.
+        alloc = state["alloc"]
+        pair = self._task_times(state)  # (B, m, m)
+        own = np.take_along_axis(cost, np.maximum(alloc - 1, 0)[:, :, None], 2)[..., 0]
+        via = own[:, :, None] + pair[b[:, None], np.maximum(alloc - 1, 0)]  # (B, n, m)
+        arrive = np.where((alloc > 0)[:, :, None], via, cost)
+        arrive[b, ag] = cost[b, ag]
+        iso_d = np.where(done[:, None, :] | np.eye(self.n_tasks, dtype=bool)[None], np.inf, pair)
+        iso = iso_d.min(axis=2)  # (B, m): travel time to the nearest other open task
+
+        t = np.maximum(cand, 0)
+        mine = cost[b[:, None], ag[:, None], t]  # (B, K)
+        c0 = mine[:, :1]
+        first = np.digitize(mine / self.span, FIRST_EDGES)
+        ratio = np.digitize(mine / np.maximum(c0, 1e-9), RATIO_EDGES)
+        has0 = (cand[:, :1] >= 0)
+        lvl = np.where(has0 & (np.arange(self.K) > 0)[None, :], ratio, first)
+        arr = arrive[b[:, None], :, t]  # (B, K, n)
+        ahead = (arr < mine[..., None]).sum(axis=2)
+        rank = np.minimum(ahead, RANK_LEVELS - 1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rel = iso[b[:, None], t] / np.maximum(mine, 1e-9)
+        isl = np.digitize(np.where(np.isfinite(rel), rel, 1e9), ISO_EDGES)
+        code = 2 + (lvl * RANK_LEVELS + rank) * ISO_LEVELS + isl
+        code = np.where(cand == IDLE, 1, np.where(cand == MISSING, 0, code))
+        n_open = np.minimum(self._unclaimed(state).sum(axis=1), OPEN_CAP) - 1
+        free = (alloc == 0) & ~state["decided"]
+        others = np.minimum(free.sum(axis=1) - 1, OTHERS_CAP - 1)
+        s = (code @ self.slot_place) * (OPEN_CAP * OTHERS_CAP)
+        s = s + np.maximum(n_open, 0) * OTHERS_CAP + np.maximum(others, 0)
+        return s.astype(np.int64), cand
+
+    def _task_times(self, state: Batch) -> np.ndarray:
+        """Travel time between every pair of tasks (B, m, m), from the vrp's pair costs."""
+        B, m = len(state), self.n_tasks
+        out = np.zeros((B, m, m))
+        if m > 1:
+            pc = self.base.task_pair_costs(state)
+            i, j = self.base.task_pairs[:, 0], self.base.task_pairs[:, 1]
+            out[:, i, j] = pc
+            out[:, j, i] = pc
+        return out
+
+    def observe(self, state):
+        return self.agent_view(state, self.decider(state))[0]
+
+    def valid_actions(self, s):
+        """Slots that hold a candidate (idle or a task); slot 0 always does."""
+        s = np.asarray(s, dtype=np.int64)
+        code = (s // (OPEN_CAP * OTHERS_CAP))[:, None] // self.slot_place % SLOT_VALUES
+        ok = code > 0
+        ok[:, 0] = True
+        return ok
+
+    def greedy(self, state):
+        # Candidate 0 is the greedy heuristic's own choice for the deciding agent.
+        return np.zeros(len(state), np.int64)
+
+    # -- one decision --------------------------------------------------------------------------
+    def decide(self, state, action, rng, gamma=1.0, budget=None):
+        action = np.asarray(action, dtype=np.int64)
+        B = len(state)
+        if action.shape != (B,):
+            raise ValueError(f"expected {B} actions, got shape {action.shape}")
+        if np.any((action < 0) | (action >= self.n_actions)):
+            raise ValueError(f"action outside [0, {self.n_actions})")
+        if budget is None:
+            budget = np.maximum(self.t_max - state["t"], 0)
+        left = np.asarray(budget).copy()
+        live = ~self.done(state) & (left > 0)
+        b = np.arange(B)
+        agent = self.decider(state)
+        cand = self.candidates(state, agent)
+        pick = cand[b, action]
+        pick = np.where(pick == MISSING, cand[:, 0], pick)  # an empty slot means slot 0
+        go = live & (agent >= 0)
+        rows, ag = b[go], agent[go]
+        state["alloc"][rows, ag] = np.where(pick[go] >= 0, pick[go] + 1, 0)
+        state["decided"][rows, ag] = True
+
+        reward = np.zeros(B)
+        k = np.zeros(B, dtype=np.asarray(budget).dtype)
+        disc = np.ones(B)
+        goal = np.zeros(B, bool)
+        run = live & (self.decider(state) < 0)
+        while run.any():
+            # Nobody left to decide: the joint allocation runs as one vrp option.
+            joint = self.base.options.encode(state["alloc"])
+            dec = self.base.decide(state, joint, rng, gamma, np.where(run, left, 0))
+            reward += np.where(run, disc * dec.reward, 0.0)
+            disc = np.where(run, disc * np.power(gamma, dec.duration), disc)
+            k = k + np.where(run, dec.duration, 0)
+            left = left - np.where(run, dec.duration, 0)
+            goal |= run & dec.terminated
+            state["decided"][run] = False
+            if self.params.interrupt:
+                state["alloc"][run] = 0
+            run &= ~self.done(state) & (left > 0) & (self.decider(state) < 0)
+        truncated = live & ~goal & ((left <= 0) | (state["t"] >= self.t_max))
+        return Decision(reward, k, goal, truncated)
+
+    def describe(self):
+        return {
+            "problem": self.name,
+            "view": "agent",
+            "states": self.n_states,
+            "actions": self.n_actions,
+        }
+
+
+def joint_table_entries(n: int, m: int, c: int) -> int:
+    """Entries of the thesis's joint-option table at the same size: S x A of the SMDP view."""
+    return (m + 1) ** n * c ** (n * m) * (m + 1) ** n
