@@ -30,13 +30,23 @@ BasePolicy = Callable[[Problem, Batch, np.ndarray], np.ndarray]
 
 def run_to_end(problem: Problem, state: Batch, policy: BasePolicy, rng, timeout: int) -> None:
     """Run ``policy`` in place until every episode of ``state`` is done or timed out."""
+    from gpp.evaluation import greedy_policy
+
+    # The heuristic reads the full state only, so its abstract state need not be built.
+    needs_s = policy is not greedy_policy
     while True:
         budget = np.maximum(timeout - state["t"], 0)
         live = ~problem.done(state) & (budget > 0)
-        if not live.any():
+        idx = np.flatnonzero(live)
+        if idx.size == 0:
             return
-        action = np.asarray(policy(problem, state, problem.observe(state)), dtype=np.int64)
-        problem.decide(state, action, rng, budget=budget)
+        # Finished episodes drop out, so the cost follows the episodes still running.
+        sub = state if idx.size == len(state) else state.take(idx)
+        s = problem.observe(sub) if needs_s else np.zeros(len(sub), np.int64)
+        action = np.asarray(policy(problem, sub, s), dtype=np.int64)
+        problem.decide(sub, action, rng, budget=budget[idx])
+        if sub is not state:
+            state.put(idx, sub)
 
 
 class LookaheadPolicy:

@@ -143,13 +143,20 @@ class AgentView(Problem):
         can = free.any(axis=1) & self._unclaimed(state).any(axis=1) & ~self.done(state)
         return np.where(can, free.argmax(axis=1), -1)
 
-    def candidates(self, state: Batch, agent: np.ndarray) -> np.ndarray:
-        """Real task of each action slot for ``agent`` (B, K): j, IDLE or MISSING."""
+    def candidates(
+        self, state: Batch, agent: np.ndarray, cost: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Real task of each action slot for ``agent`` (B, K): j, IDLE or MISSING.
+
+        ``cost`` is the cost matrix of ``state`` when the caller has it already.
+        """
         B = len(state)
         b = np.arange(B)
         ag = np.maximum(agent, 0)
         g = self.base.greedy_allocation(state)[b, ag] - 1  # -1: greedy leaves it idle
-        cost = self.base.cost_matrix(state)[b, ag]  # (B, m)
+        if cost is None:
+            cost = self.base.cost_matrix(state)
+        cost = cost[b, ag]  # (B, m)
         unclaimed = self._unclaimed(state)
         other = unclaimed.copy()
         other[b[g >= 0], g[g >= 0]] = False
@@ -168,21 +175,24 @@ class AgentView(Problem):
         B = len(state)
         b = np.arange(B)
         ag = np.maximum(agent, 0)
-        cand = self.candidates(state, agent)
         cost = self.base.cost_matrix(state)  # (B, n, m)
+        cand = self.candidates(state, agent, cost)
         done = state["done"]
-        # Arrival estimate of every agent at every task: a free agent flies straight, a
-        # busy one finishes its own task first.
+        t = np.maximum(cand, 0)
+        # Arrival estimate of every agent at every candidate: a free agent flies straight,
+        # a busy one finishes its own task first.
         alloc = state["alloc"]
-        pair = self._task_times(state)  # (B, m, m)
-        own = np.take_along_axis(cost, np.maximum(alloc - 1, 0)[:, :, None], 2)[..., 0]
-        via = own[:, :, None] + pair[b[:, None], np.maximum(alloc - 1, 0)]  # (B, n, m)
+        own_task = np.maximum(alloc - 1, 0)
+        own = np.take_along_axis(cost, own_task[:, :, None], 2)[..., 0]  # (B, n)
+        onward = self._times_from(state, state["task"][b[:, None], own_task])  # (B, n, m)
+        via = own[:, :, None] + onward
         arrive = np.where((alloc > 0)[:, :, None], via, cost)
         arrive[b, ag] = cost[b, ag]
-        iso_d = np.where(done[:, None, :] | np.eye(self.n_tasks, dtype=bool)[None], np.inf, pair)
-        iso = iso_d.min(axis=2)  # (B, m): travel time to the nearest other open task
+        # Isolation: travel time from each candidate to its nearest other open task.
+        nxt = self._times_from(state, state["task"][b[:, None], t])  # (B, K, m)
+        nxt = np.where(done[:, None, :] | (np.arange(self.n_tasks) == t[..., None]), np.inf, nxt)
+        iso_k = nxt.min(axis=2)  # (B, K)
 
-        t = np.maximum(cand, 0)
         mine = cost[b[:, None], ag[:, None], t]  # (B, K)
         c0 = mine[:, :1]
         first = np.digitize(mine / self.span, FIRST_EDGES)
@@ -193,7 +203,7 @@ class AgentView(Problem):
         ahead = (arr < mine[..., None]).sum(axis=2)
         rank = np.minimum(ahead, RANK_LEVELS - 1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            rel = iso[b[:, None], t] / np.maximum(mine, 1e-9)
+            rel = iso_k / np.maximum(mine, 1e-9)
         isl = np.digitize(np.where(np.isfinite(rel), rel, 1e9), ISO_EDGES)
         code = 2 + (lvl * RANK_LEVELS + rank) * ISO_LEVELS + isl
         code = np.where(cand == IDLE, 1, np.where(cand == MISSING, 0, code))
@@ -204,16 +214,16 @@ class AgentView(Problem):
         s = s + np.maximum(n_open, 0) * OTHERS_CAP + np.maximum(others, 0)
         return s.astype(np.int64), cand
 
-    def _task_times(self, state: Batch) -> np.ndarray:
-        """Travel time between every pair of tasks (B, m, m), from the vrp's pair costs."""
-        B, m = len(state), self.n_tasks
-        out = np.zeros((B, m, m))
-        if m > 1:
-            pc = self.base.task_pair_costs(state)
-            i, j = self.base.task_pairs[:, 0], self.base.task_pairs[:, 1]
-            out[:, i, j] = pc
-            out[:, j, i] = pc
-        return out
+    def _times_from(self, state: Batch, points: np.ndarray) -> np.ndarray:
+        """Travel time from each of ``points`` (B, P, 2) to every task (B, P, m).
+
+        Asked of the vrp's own cost matrix, as if agents stood at the points, so the
+        metric and speed are the simulator's.
+        """
+        probe = Batch({k: v for k, v in state.arrays.items() if k not in ("pos", "heading")})
+        probe["pos"] = points
+        probe["heading"] = np.zeros(points.shape[:2])
+        return self.base.cost_matrix(probe)
 
     def observe(self, state):
         return self.agent_view(state, self.decider(state))[0]
