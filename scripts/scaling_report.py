@@ -1,6 +1,6 @@
 """Render docs/results/scaling/results.jsonl (rows of scripts/scaling.py) as Markdown tables.
 
-    python scripts/scaling_report.py > docs/results/scaling/tables.md
+python scripts/scaling_report.py > docs/results/scaling/tables.md
 """
 
 from __future__ import annotations
@@ -34,14 +34,16 @@ def main() -> int:
             )
     print()
     print(
-        "| size | training | train time | peak RSS | states stored (sparse) | bytes/stored state "
+        "| size | training | train time | peak RSS training / whole run | states stored (sparse) "
+        "| bytes/stored state "
         "| dense agent-view table | joint-view table entries (c=3) |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r['size']} | {r['train_episodes']} episodes, {r['train_decisions']} decisions | "
-            f"{r['train_s']:.0f} s | {r['peak_mib']:.0f} MiB | {r['stored_states']} "
+            f"{r['train_s']:.0f} s | {r['train_peak_mib']:.0f} / {r['peak_mib']:.0f} MiB | "
+            f"{r['stored_states']} "
             f"({r['stored_entries']} entries, {r['sparse_bytes'] / 2**20:.2f} MiB) | "
             f"{r['bytes_per_stored_state']:.0f} | {r['dense_bytes_agent_view'] / 2**20:.1f} MiB | "
             f"{r['joint_view_entries_c3']:.3g} |"

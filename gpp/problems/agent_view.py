@@ -197,7 +197,7 @@ class AgentView(Problem):
         c0 = mine[:, :1]
         first = np.digitize(mine / self.span, FIRST_EDGES)
         ratio = np.digitize(mine / np.maximum(c0, 1e-9), RATIO_EDGES)
-        has0 = (cand[:, :1] >= 0)
+        has0 = cand[:, :1] >= 0
         lvl = np.where(has0 & (np.arange(self.K) > 0)[None, :], ratio, first)
         arr = arrive[b[:, None], :, t]  # (B, K, n)
         ahead = (arr < mine[..., None]).sum(axis=2)
