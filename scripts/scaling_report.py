@@ -17,10 +17,14 @@ def pct(v) -> str:
     return "-" if v is None else f"{100 * v:+.1f}%"
 
 
+def label(r) -> str:
+    return f"{r['size']}{' interrupt' if r['interrupt'] else ''}, {r['train_episodes']} ep."
+
+
 def main() -> int:
     path = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "docs/results/scaling/results.jsonl"
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    print("| size | policy | length | vs greedy | vs optimum | test time (500 ep.) | timeouts |")
+    print("| run | policy | length | vs greedy | vs optimum | test time (500 ep.) | timeouts |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         pol = r["policies"]
@@ -29,19 +33,19 @@ def main() -> int:
                 continue
             p = pol[name]
             print(
-                f"| {r['size']} | {name} | {p['length']:.4f} | {pct(p['vs_greedy'])} | "
+                f"| {label(r)} | {name} | {p['length']:.4f} | {pct(p['vs_greedy'])} | "
                 f"{pct(p.get('vs_optimal'))} | {p['test_s']:.1f} s | {p['timeouts']} |"
             )
     print()
     print(
-        "| size | training | train time | peak RSS training / whole run | states stored (sparse) "
+        "| run | training | train time | peak RSS training / whole run | states stored (sparse) "
         "| bytes/stored state "
         "| dense agent-view table | joint-view table entries (c=3) |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
-            f"| {r['size']} | {r['train_episodes']} episodes, {r['train_decisions']} decisions | "
+            f"| {label(r)} | {r['train_decisions']} decisions | "
             f"{r['train_s']:.0f} s | {r['train_peak_mib']:.0f} / {r['peak_mib']:.0f} MiB | "
             f"{r['stored_states']} "
             f"({r['stored_entries']} entries, {r['sparse_bytes'] / 2**20:.2f} MiB) | "
@@ -50,7 +54,7 @@ def main() -> int:
         )
     print()
     for r in rows:
-        print(f"- {r['size']}: `{r['command']}`")
+        print(f"- {label(r)}: `{r['command']}`")
     return 0
 
 

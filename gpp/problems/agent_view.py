@@ -56,7 +56,11 @@ ISO_EDGES = np.array([0.5, 1.0])
 
 @dataclass(frozen=True)
 class AgentVrpParams(VrpParams):
-    """vrp parameters with the agent-centric view; sizes up to 32 agents x 128 tasks."""
+    """vrp parameters with the agent-centric view; sizes up to 32 agents x 128 tasks.
+
+    The joint view's state parameters (c, cost_scale, task_costs) do not apply: the view
+    has its own fixed levels, so table size does not depend on n, m or c.
+    """
 
     n: int = param(2, "number of agents", lo=1, hi=32, integer=True)
     m: int = param(3, "number of tasks (waypoints)", lo=1, hi=128, integer=True)
