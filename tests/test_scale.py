@@ -279,3 +279,18 @@ def test_rollout_learning_is_seeded_and_backend_independent():
     assert np.array_equal(a.learner.table.q.reshape(-1)[keys], vals)
     c = learn_advantages(p, episodes=200, batch=64, seed=4, table="sparse")
     assert np.array_equal(c.learner.table.items()[1], vals)
+
+
+def test_learned_table_alone_beats_both_greedy_heuristics_on_vrp_agent_2x3():
+    # Measured at these settings: 9.1% shorter than greedy, 2.9% shorter than greedy with
+    # interruption on 300 test episodes (seeds never used in training); bounds leave room
+    # for noise but fail if the table stops improving on its base.
+    p = make("vrp-agent", n=2, m=3, interrupt=True)
+    res = learn_advantages(p, episodes=2000, batch=256, seed=1)
+    start = ev.start_states(p, 300, 777)
+    greedy = ev.run_policy(make("vrp-agent", n=2, m=3), ev.greedy_policy, start)
+    greedy_int = ev.run_policy(p, ev.greedy_policy, start)
+    learned = ev.run_policy(p, ev.table_policy(res.learner.table.view()), start)
+    assert learned.completed.all()
+    assert learned.length.mean() < 0.95 * greedy.length.mean()
+    assert learned.length.mean() < 0.99 * greedy_int.length.mean()

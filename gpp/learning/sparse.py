@@ -11,8 +11,9 @@ table would hold it, and ``add`` accumulates duplicates with ``np.add.at`` in ro
 starting from that value. So a learner sees the same floating-point numbers whichever
 backend it runs on (tests check Q is bit for bit identical on vrp 2x3).
 
-Memory: 16 bytes per slot (8 key, 8 value); with the load factor between MAX_LOAD / 2 and
-MAX_LOAD that is 16 / load bytes per stored entry, ``bytes_per_entry`` reports it.
+Memory: 16 bytes per slot (8 key, 8 value). Once past its initial 2048 slots the load
+factor stays between MAX_LOAD / 2 and MAX_LOAD, i.e. 32-64 bytes per stored entry;
+``bytes_per_entry`` reports the actual figure.
 """
 
 from __future__ import annotations
