@@ -86,6 +86,15 @@ class TrainConfig:
         integer=True,
     )
     seed: int = param(0, "random seed", lo=0, hi=2**63 - 1, integer=True)
+    table: str = param(
+        "auto",
+        "value-table backend: dense array, sparse hash (stored entries only), or auto "
+        "(dense while it fits table_budget)",
+        choices=("auto", "dense", "sparse"),
+    )
+    table_budget: float = param(
+        512.0, "memory budget of a dense table (MiB) for table=auto/dense", lo=1, hi=2**24
+    )
     record_every: int = param(
         10, "finished episodes between metric records", lo=1, hi=10**9, integer=True
     )

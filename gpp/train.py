@@ -29,6 +29,7 @@ from gpp.learning.behaviour import make_policy
 from gpp.learning.learners import Learner, PolicySnapshot, make_learner
 from gpp.learning.metrics import Rate, VisitCounter, coverage, utility
 from gpp.learning.shaping import make_shaper
+from gpp.learning.sparse import SparseTable, SparseVisitCounter, make_table
 from gpp.learning.sweeping import Sweeper
 from gpp.loop import RolloutLoop
 from gpp.params import ParamError
@@ -74,10 +75,19 @@ def build_learner(config: TrainConfig, problem: Problem | None, n_states: int, n
             raise ParamError(
                 f"parameter 'shaping' = {config.shaping!r} is not available: {e}"
             ) from None
+    table = make_table(
+        config.table,
+        n_states,
+        n_actions,
+        init=config.init,
+        counts=config.alpha_d > 0,
+        budget_mib=config.table_budget,
+    )
     return make_learner(
         config.learner,
         n_states,
         n_actions,
+        table=table,
         alpha=config.alpha,
         alpha_d=config.alpha_d,
         gamma=config.gamma,
@@ -110,7 +120,10 @@ class _LearnerSink:
 
     def __init__(self, config: TrainConfig, problem: Problem, learner, sweeper, progress):
         self.config, self.learner, self.sweeper, self.progress = config, learner, sweeper, progress
-        self.visits = VisitCounter(problem.n_states)
+        self.sparse = isinstance(learner.table, SparseTable)
+        # A dense visit count is as large as the state space: sparse tables get sparse counts.
+        counter = SparseVisitCounter if self.sparse else VisitCounter
+        self.visits = counter(problem.n_states)
         self.valid = problem.free_cells() if hasattr(problem, "free_cells") else None
         self.rate = Rate()
         self.lengths: list[int] = []
@@ -138,12 +151,17 @@ class _LearnerSink:
             self.record()
 
     def record(self) -> None:
+        if self.sparse:
+            util, cover = self.visits.utility(self.learner.table), self.visits.coverage()
+        else:
+            util = utility(self.learner.table.view(), self.visits.frequency())
+            cover = coverage(self.visits.seen, self.valid)
         record = {
             "episode": float(len(self.lengths)),
-            "utility": utility(self.learner.table.view(), self.visits.frequency()),
+            "utility": util,
             "td_mean_abs": self.td_sum / self.td_n if self.td_n else 0.0,
             "td_max_abs": self.td_max,
-            "coverage": coverage(self.visits.seen, self.valid),
+            "coverage": cover,
             "length_mean": float(np.mean(self.lengths[-self.config.record_every :])),
             "updates_per_second": self.rate.per_second,
         }

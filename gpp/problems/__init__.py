@@ -101,6 +101,18 @@ def _taxi():
     return Taxi
 
 
+def _agent_params():
+    from gpp.problems.agent_view import AgentVrpParams
+
+    return AgentVrpParams
+
+
+def _agent():
+    from gpp.problems.agent_view import AgentView
+
+    return AgentView
+
+
 def _chain_params():
     from gpp.problems.chain import ChainParams
 
@@ -126,6 +138,12 @@ register(
     _vrp_params,
     _vrp,
     Capabilities(deterministic=_static_fleet, exact_optimum=True, world="plane"),
+)
+register(
+    "vrp-agent",
+    _agent_params,
+    _agent,
+    Capabilities(deterministic=_static_fleet, world="plane"),
 )
 register(
     "maze",
