@@ -25,7 +25,7 @@ import numpy as np
 from gpp.params import ParamError
 from gpp.transitions import SCHEMA, Transitions
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: transition field k (duration) is float64, real in continuous time
 ROOT = "gpp"
 ACTOR_ID_LIMIT = 1 << 32  # actor ids are uint32 on the wire (deploy/ derives them by CRC)
 
@@ -211,7 +211,7 @@ def _wire(arr: np.ndarray, dtype: np.dtype) -> list:
 
 
 # -- transitions -------------------------------------------------------------------------------
-LENGTH_DTYPE = np.dtype("<i8")
+LENGTH_DTYPE = np.dtype("<f8")  # time in dt units, real in continuous time
 RETURN_DTYPE = np.dtype("<f8")
 
 
@@ -225,7 +225,7 @@ class TransitionBatch:
     batch: Transitions
     version: int  # snapshot version the actor acted on
     newest: int  # newest snapshot version the actor had seen
-    lengths: np.ndarray  # primitive steps of the episodes that finished in this batch
+    lengths: np.ndarray  # durations (dt units) of the episodes that finished in this batch
     returns: np.ndarray  # their returns
     sync: bool = False  # the actor waits for the snapshot that includes this batch
     sent: float = 0.0  # sender's wall clock (time.time())

@@ -40,7 +40,7 @@ class EpisodeRecord:
     """One finished episode."""
 
     episode: int  # episode id
-    length: int  # primitive steps
+    length: float  # time in units of dt (primitive steps; real for continuous-time options)
     decisions: int
     ret: float  # sum of the (intrinsic) decision rewards
     terminated: bool  # reached the goal (False: timed out)
@@ -77,7 +77,7 @@ class Rollout:
         self.episode = np.arange(self._next_id, self._next_id + self.B, dtype=np.int64)
         self._next_id += self.B
         self.steps = np.zeros(self.B, dtype=np.int64)  # decisions so far
-        self.prim = np.zeros(self.B, dtype=np.int64)  # primitive steps so far
+        self.prim = np.zeros(self.B, dtype=np.float64)  # time so far (dt units)
         self.ret = np.zeros(self.B)
         self.finished: list[EpisodeRecord] = []
         self.episodes_finished = 0
@@ -133,7 +133,7 @@ class Rollout:
             self.finished.append(
                 EpisodeRecord(
                     episode=int(self.episode[i]),
-                    length=int(self.prim[i]),
+                    length=float(self.prim[i]),
                     decisions=int(self.steps[i]),
                     ret=float(self.ret[i]),
                     terminated=bool(terminated[i]),
@@ -184,7 +184,7 @@ def evaluate_greedy(
         gamma=gamma,
         snapshot=PolicySnapshot(0, q, {}),
     )
-    lengths = np.full(episodes, -1, dtype=np.int64)
+    lengths = np.full(episodes, -1.0)
     while (lengths < 0).any():
         ro.step()
         for r in ro.pop_finished():

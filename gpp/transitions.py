@@ -20,7 +20,9 @@ SCHEMA: dict[str, np.dtype] = {
     "s": np.dtype(np.int64),  # abstract state before the decision
     "a": np.dtype(np.int32),  # action (MDP view) or option (SMDP view)
     "r": np.dtype(np.float64),  # intrinsic reward, discounted inside the option
-    "k": np.dtype(np.int32),  # duration in primitive steps (1 for MDP actions)
+    # Duration in units of the primitive step dt, real-valued: a continuous-time option
+    # ends at its event, between steps (1 for MDP actions, whole numbers when stepped).
+    "k": np.dtype(np.float64),
     "s2": np.dtype(np.int64),  # abstract state after the decision
     "terminated": np.dtype(np.bool_),  # goal reached: do not bootstrap from s2
     "truncated": np.dtype(np.bool_),  # timeout: bootstrap, but the episode ends here

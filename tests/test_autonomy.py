@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from fleet_wire.protocol import WireError
+from fleet_wire.protocol import SCHEMA_VERSION, WireError
 from gpp.params import ParamError
 from gpp.state_map import JointIndex
 from operator_console.autonomy import (
@@ -230,10 +230,10 @@ def test_command_wire_round_trip_and_rejects():
     for payload, reason in (
         (b"\xc1", "undecodable"),
         (msgpack.packb({"schema": 9, "kind": "control", "command": "command"}), "schema"),
-        (msgpack.packb({"schema": 1, "kind": "control", "command": "stop"}), "kind"),
-        (msgpack.packb({"schema": 1, "kind": "control", "command": "command"}), "header"),
+        (msgpack.packb({"schema": SCHEMA_VERSION, "kind": "control", "command": "stop"}), "kind"),
+        (msgpack.packb({"schema": SCHEMA_VERSION, "kind": "control", "command": "command"}), "header"),
         (
-            msgpack.packb({"schema": 1, "kind": "control", "command": "command", "agent": -1}),
+            msgpack.packb({"schema": SCHEMA_VERSION, "kind": "control", "command": "command", "agent": -1}),
             "header",
         ),
     ):

@@ -126,7 +126,7 @@ def test_time_costs_by_hand_use_the_estimate_before_pickup():
 
 
 def test_destination_revealed_at_pickup():
-    prob = make("taxi", p_fail=0.0)
+    prob = make("taxi", time="stepped", p_fail=0.0)
     pos = [[0, 0], [4000, 4000]]
     pick = [[100, 0], [2000, 2000], [3000, 3000]]
     est = [[100, 3000], [2000, 2000], [3000, 3000]]
@@ -178,7 +178,7 @@ def test_greedy_never_allocates_two_cabs_to_one_fare():
 
 # -- C2, C3, C4: pickup by the allocated cab, locked until delivery, only the carrier delivers
 def test_pickup_needs_the_allocated_cab():
-    prob = make("taxi", p_fail=0.0)
+    prob = make("taxi", time="stepped", p_fail=0.0)
     pos = [[2000, 0], [1000, 1000]]  # cab 1 sits right on P0 but is not allocated to it
     pick = [[1000, 1000], [4000, 4000], [4500, 4500]]
     s = hand(prob, pos, pick, pick)
@@ -191,7 +191,7 @@ def test_pickup_needs_the_allocated_cab():
 
 def test_carrier_is_locked_goes_straight_and_carries_one_fare():
     # Capacity 2 so that room is not the reason the carrier leaves P1 alone (C2, C3).
-    prob = make("taxi", p_fail=0.0, capacity=2)
+    prob = make("taxi", time="stepped", p_fail=0.0, capacity=2)
     pos = [[0, 0], [5000, 5000]]
     pick = [[0, 0], [1500, 0], [5000, 0]]  # P1 lies on the way from P0 to D0
     dest = [[3000, 0], [1500, 3000], [5000, 5000]]
@@ -229,7 +229,7 @@ def test_only_the_carrier_delivers():
 
 
 def test_non_carrier_on_destination_does_not_deliver():
-    prob = make("taxi", p_fail=0.0)
+    prob = make("taxi", time="stepped", p_fail=0.0)
     pos = [[0, 5000], [1500, 0]]  # cab 1 starts on D0 and heads through it
     pick = [[5000, 5000], [3000, 0], [0, 0]]
     dest = [[1500, 0], [4000, 0], [0, 4000]]
@@ -283,7 +283,8 @@ def test_capacity_makes_pairs_infeasible():
 
 # -- loiter vs noloiter, rewards ------------------------------------------------------------------
 def test_loiter_cab_parks_without_time_penalty():
-    prob = make("taxi", p_fail=0.05)  # failures only hit cabs that are going somewhere
+    # failures only hit cabs that are going somewhere
+    prob = make("taxi", time="stepped", p_fail=0.05)
     pos = [[0, 0], [2500, 2500]]
     pick = [[3000, 0], [5000, 5000], [0, 5000]]
     s = hand(prob, pos, pick, pick)
@@ -296,7 +297,7 @@ def test_loiter_cab_parks_without_time_penalty():
 
 
 def test_noloiter_vehicle_keeps_moving_at_loiter_speed():
-    prob = make("taxi", variant="noloiter", p_fail=0.0, v_L=10.0)
+    prob = make("taxi", time="stepped", variant="noloiter", p_fail=0.0, v_L=10.0)
     pos = [[0, 0], [2500, 2500]]
     pick = [[3000, 0], [5000, 5000], [0, 5000]]
     s = hand(prob, pos, pick, pick)
@@ -308,7 +309,7 @@ def test_noloiter_vehicle_keeps_moving_at_loiter_speed():
 
 
 def test_goal_reward_on_the_last_delivery():
-    prob = make("taxi", p_fail=0.0)
+    prob = make("taxi", time="stepped", p_fail=0.0)
     pos = [[0, 0], [4000, 4000]]
     pick = [[0, 0], [0, 0], [0, 0]]
     dest = [[300, 0], [0, 0], [0, 0]]
@@ -397,3 +398,23 @@ def test_greedy_completes_every_episode_and_is_seeded(overrides):
     assert (m["delivered"] == 3).all()
     if prob.params.cost_model == "nyc":
         assert (m["fare"] > 3 * 2.5).all()
+
+
+def test_continuous_pickup_and_delivery_end_options_at_the_event():
+    prob = make("taxi", p_fail=0.0)  # time=continuous is the default for options
+    pos = [[0, 0], [4000, 4000]]
+    pick = [[1000, 0], [2000, 2000], [3000, 3000]]
+    dest = [[1000, 2000], [2500, 2000], [3000, 3500]]
+    s = hand(prob, pos, pick, dest, pick, alloc=[1, 0])
+    d = prob.decide(s, option(prob, [1, 0]), np.random.default_rng(1), gamma=1.0)
+    # 900 m to the pickup radius at 15 m/s, 150 m per step: 6 steps exactly; the
+    # destination is revealed then (C5) and the cab is stopped on the radius.
+    assert d.duration[0] == pytest.approx(6.0) and s["status"][0, 0] == CARRIED
+    assert s["pos"][0, 0].tolist() == pytest.approx([900.0, 0.0])
+    # To D0 = (1000, 2000): from (900, 0) that is 2002.5 m, minus the 100 m radius.
+    d = prob.decide(s, option(prob, [1, 0]), np.random.default_rng(1), gamma=1.0)
+    leg = math.hypot(100.0, 2000.0) - 100.0
+    assert d.duration[0] == pytest.approx(leg / 150.0) and s["done"][0, 0]
+    assert d.duration[0] % 1 != 0
+    # R_t per cab-second of travel: only cab 0 moved, for exactly that long.
+    assert d.reward[0] == pytest.approx(-0.01 * 10.0 * leg / 150.0)

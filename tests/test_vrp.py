@@ -61,7 +61,7 @@ def test_goal_is_the_all_zero_cost_state():
 
 
 def test_c2_any_agent_passing_completes_a_task_and_c3_done_for_all():
-    p = make("vrp", n=2, m=2, jump=False)
+    p = make("vrp", n=2, m=2, jump=False, time="stepped")
     # Agent 0 allocated to task 1 flies through task 0 on the way (C2: not allocated).
     s = hand_state(p, [[1000, 3000], [5000, 5000]], [[2000, 3000], [2400, 3000]])
     option = p.options.encode(np.array([[2, 0]]))  # agent 0 -> task 1, agent 1 none
@@ -77,6 +77,24 @@ def test_c2_any_agent_passing_completes_a_task_and_c3_done_for_all():
     assert d.terminated[0] and s["t"][0] == 5
 
 
+@pytest.mark.parametrize("jump", [True, False])
+def test_continuous_options_end_at_the_event_time(jump):
+    p = make("vrp", n=2, m=2, jump=jump, time="continuous")
+    s = hand_state(p, [[1000, 3000], [5000, 5000]], [[2000, 3000], [2400, 3000]])
+    d = p.decide(s, p.options.encode(np.array([[2, 0]])), np.random.default_rng(0), gamma=1.0)
+    # Task 0's 100 m radius is entered after 900 m of 300 m steps, exactly at t = 3.
+    assert s["done"][0].tolist() == [True, False]
+    assert d.duration[0] == pytest.approx(3.0) and s["pos"][0, 0, 0] == pytest.approx(1900.0)
+    # Then 400 m (not two whole steps) to task 1's radius: 4/3 of a step, and the agent
+    # stops on the radius, 100 m short of the centre.
+    d = p.decide(s, p.options.encode(s["alloc"]), np.random.default_rng(0))
+    assert d.terminated[0] and d.duration[0] == pytest.approx(4 / 3)
+    assert s["t"][0] == pytest.approx(13 / 3) and s["pos"][0, 0, 0] == pytest.approx(2300.0)
+    assert s["dist"][0, 0] == pytest.approx(1300.0)
+    m = p.episode_metrics(s)
+    assert m["length"][0] == pytest.approx(1300.0 / 6000.0)
+
+
 def test_allocation_to_a_done_task_is_no_allocation():
     p = make("vrp", n=2, m=2)
     s = hand_state(
@@ -87,7 +105,7 @@ def test_allocation_to_a_done_task_is_no_allocation():
 
 
 def test_rewards_goal_idle_and_dual_allocation():
-    p = make("vrp", n=2, m=2, jump=False)
+    p = make("vrp", n=2, m=2, jump=False, time="stepped")
     s = hand_state(p, [[1000, 1000], [1000, 1300]], [[1600, 1000], [5000, 5000]])
     # Both agents on task 0 while task 1 is unserved: dual allocation and avoidable idle?
     # No agent idles (both allocated) but two share a task: -1 per step.
@@ -102,9 +120,29 @@ def test_rewards_goal_idle_and_dual_allocation():
     assert d.terminated[0] and d.reward[0] == pytest.approx(0.5 * 1.0)
 
 
+@pytest.mark.parametrize("jump", [True, False])
+def test_continuous_rewards_are_rates_and_the_goal_is_paid_at_the_event(jump):
+    p = make("vrp", n=2, m=2, jump=jump, time="continuous")
+    s = hand_state(p, [[1000, 1000], [1000, 1300]], [[1600, 1000], [5000, 5000]])
+    # Dual allocation for the 500 m to task 0's radius: 5/3 steps at -1 per step.
+    d = p.decide(s, p.options.encode(np.array([[1, 1]])), np.random.default_rng(0), gamma=1.0)
+    assert d.duration[0] == pytest.approx(5 / 3) and d.reward[0] == pytest.approx(-5 / 3)
+    # Discounted: the rate integrates to r (1 - g**tau) / (1 - g), tau = 5/3.
+    s = hand_state(p, [[1000, 1000], [1000, 1300]], [[1600, 1000], [5000, 5000]])
+    d = p.decide(s, p.options.encode(np.array([[1, 1]])), np.random.default_rng(0), gamma=0.5)
+    assert d.reward[0] == pytest.approx(-(1 - 0.5 ** (5 / 3)) / 0.5)
+    # No penalty (the one open task is served); R_goal = 1 paid at the event, g**tau.
+    s = hand_state(
+        p, [[1000, 1000], [1000, 1300]], [[1600, 1000], [5000, 5000]], done=[False, True]
+    )
+    d = p.decide(s, p.options.encode(np.array([[1, 0]])), np.random.default_rng(0), gamma=0.5)
+    assert d.terminated[0] and d.reward[0] == pytest.approx(0.5 ** (5 / 3))
+
+
 def test_closed_form_options_equal_stepping():
     for m in (1, 2, 3, 4):
-        fast, slow = make("vrp", m=m), make("vrp", m=m, jump=False)
+        fast = make("vrp", m=m, time="stepped")
+        slow = make("vrp", m=m, jump=False, time="stepped")
         a = fast.reset(np.random.default_rng(3), 3000)
         b = slow.reset(np.random.default_rng(3), 3000)
         rng = np.random.default_rng(4)
@@ -117,6 +155,29 @@ def test_closed_form_options_equal_stepping():
             np.testing.assert_allclose(a["pos"], b["pos"], atol=1e-6)
             np.testing.assert_allclose(da.reward, db.reward, atol=1e-9)
             assert np.array_equal(fast.observe(a), slow.observe(b))
+
+
+def test_continuous_closed_form_equals_the_cut_step_loop():
+    # Two independent computations of the event time: the closed form along the whole
+    # flight, and the primitive step loop cut at the event inside its step.
+    for m in (1, 2, 3, 4):
+        fast, slow = make("vrp", m=m), make("vrp", m=m, jump=False)
+        assert fast.continuous and slow.continuous
+        a = fast.reset(np.random.default_rng(3), 3000)
+        b = slow.reset(np.random.default_rng(3), 3000)
+        rng = np.random.default_rng(4)
+        between = False
+        for _ in range(10):
+            act = rng.integers(0, fast.n_actions, 3000)
+            da = fast.decide(a, act, np.random.default_rng(0), gamma=0.97)
+            db = slow.decide(b, act, np.random.default_rng(0), gamma=0.97)
+            between |= bool((da.duration % 1 != 0).any())
+            np.testing.assert_allclose(da.duration, db.duration, rtol=1e-9, atol=1e-9)
+            assert np.array_equal(a["done"], b["done"])
+            np.testing.assert_allclose(a["t"], b["t"], rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(a["pos"], b["pos"], atol=1e-5)
+            np.testing.assert_allclose(da.reward, db.reward, rtol=1e-9, atol=1e-9)
+        assert between  # events really fall between steps
 
 
 VARIANTS = [

@@ -7,7 +7,9 @@ someone else on the way (C2/C3) is skipped. With deterministic straight-line age
 allocation sequence is equivalent to some plan (re-targeting mid-way or waiting never
 shortens a makespan), so the best plan is the optimal makespan of the simulated problem.
 Every plan is run in the real simulator, batched, so the optimum is exact for the same
-dynamics and time step the policies are tested on.
+dynamics and time model (stepped or continuous, ``time``) the policies are tested on.
+In continuous time it is the best plan of options aimed at task centres; see
+gpp.baselines.exact for the continuous optimum itself (Held-Karp) and its bounds.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ def allocation_plans(n: int, m: int) -> np.ndarray:
 class OptimalResult:
     """Per-episode optimum: primitive steps, metrics of the best plan, and that plan."""
 
-    steps: np.ndarray  # (B,) int64
+    steps: np.ndarray  # (B,) time in dt units (whole numbers when stepped)
     metrics: dict[str, np.ndarray]
     plan: np.ndarray  # (B, n, m) routes of the best plan
     completed: np.ndarray  # (B,) bool: some plan finished within t_max
@@ -70,6 +72,44 @@ def _check_deterministic(problem: FleetProblem) -> None:
         )
     if not hasattr(problem, "_task_ids"):
         raise ParamError(f"the exact optimum is implemented for vrp, not {problem.name}")
+
+
+def _execute(problem: FleetProblem, state: Batch, routes: np.ndarray, t_max: float) -> None:
+    """Run every row of ``state`` (in place) on its plan ``routes`` (R, n, m) as options."""
+    n = problem.n_agents
+    rng = np.random.default_rng(0)  # deterministic instance: never drawn from meaningfully
+    # Each decision ends at an event (a task done) or after a one-step loiter, so a plan
+    # needs at most m + t_max decisions; the loop ends as soon as every row is done.
+    while True:
+        live = ~problem.done(state) & (state["t"] < t_max)
+        if not live.any():
+            break
+        # First task on each route that is still open.
+        pending = (routes >= 0) & ~np.take_along_axis(
+            state["done"][:, None, :].repeat(n, 1), np.maximum(routes, 0), 2
+        )
+        has = pending.any(axis=2)
+        pos = pending.argmax(axis=2)
+        nxt = np.take_along_axis(routes, pos[..., None], 2)[..., 0]
+        alloc = np.where(has, nxt + 1, 0)
+        action = problem.options.encode(alloc)
+        problem.decide(state, action, rng, budget=np.maximum(t_max - state["t"], 0))
+
+
+def run_plans(
+    problem: FleetProblem, start: Batch, routes: np.ndarray, t_max: float | None = None
+) -> dict[str, np.ndarray]:
+    """Metrics of running plan ``routes[b]`` (B, n, m) from ``start[b]`` in the simulator,
+    plus ``completed``; episodes that time out report inf steps and length."""
+    _check_deterministic(problem)
+    t_max = problem.t_max if t_max is None else t_max
+    state = start.copy()
+    _execute(problem, state, np.asarray(routes, dtype=np.int64), t_max)
+    metrics = problem.episode_metrics(state)
+    done = problem.done(state)
+    out = {k: np.where(done, v, np.inf) if k in ("steps", "length") else v for k, v in metrics.items()}
+    out["completed"] = done
+    return out
 
 
 def solve_optimal(problem: FleetProblem, start: Batch, t_max: int | None = None) -> OptimalResult:
@@ -90,27 +130,12 @@ def solve_optimal(problem: FleetProblem, start: Batch, t_max: int | None = None)
     rows = np.repeat(np.arange(batch), n_plans)
     state = start.take(rows)
     routes = plans[np.tile(np.arange(n_plans), batch)]  # (R, n, m)
-    rng = np.random.default_rng(0)  # deterministic instance: never drawn from meaningfully
-    for _ in range(t_max):
-        live = ~problem.done(state) & (state["t"] < t_max)
-        if not live.any():
-            break
-        # First task on each route that is still open.
-        pending = (routes >= 0) & ~np.take_along_axis(
-            state["done"][:, None, :].repeat(n, 1), np.maximum(routes, 0), 2
-        )
-        has = pending.any(axis=2)
-        pos = pending.argmax(axis=2)
-        nxt = np.take_along_axis(routes, pos[..., None], 2)[..., 0]
-        alloc = np.where(has, nxt + 1, 0)
-        action = problem.options.encode(alloc)
-        problem.decide(state, action, rng, budget=np.maximum(t_max - state["t"], 0))
+    _execute(problem, state, routes, t_max)
     done = problem.done(state)
-    steps = np.where(done, state["t"], np.iinfo(np.int64).max).reshape(batch, n_plans)
+    steps = np.where(done, state["t"], np.inf).reshape(batch, n_plans)
     dist = state["dist"].sum(axis=1).reshape(batch, n_plans)
-    # Minimise steps, break ties by distance.
-    key = steps.astype(np.float64) * 1e9 + np.minimum(dist, 1e9 - 1)
-    best = key.argmin(axis=1)
+    # Minimise steps, break ties by distance (steps are real in continuous time).
+    best = np.lexsort((dist, steps), axis=1)[:, 0]
     pick = np.arange(batch) * n_plans + best
     metrics = problem.episode_metrics(state.take(pick))
     completed = done.reshape(batch, n_plans).any(axis=1)

@@ -29,8 +29,9 @@ visit count of each pair: ``alpha(s, a) = alpha / (1 + alpha_d * n(s, a))`` wher
 their own alpha(s, a).
 
 Bootstrapping. A terminated row does not bootstrap; a truncated one does (the timeout is
-not part of the MDP). An SMDP row of duration k is discounted by gamma**k; MDP rows have
-k = 1, so the same code serves both views.
+not part of the MDP). An SMDP row of duration k is discounted by gamma**k, k real (in
+units of dt: continuous-time options end between steps), both in the bootstrap and in the
+trace decay (gamma**k) * lambda; MDP rows have k = 1, so the same code serves both views.
 """
 
 from __future__ import annotations
@@ -420,6 +421,8 @@ class TraceLearner(Learner):
         super().load_state_dict(d)
         for name in self._SLOT_ARRAYS:
             setattr(self, name, np.array(d[f"trace.{name}"]))
+        if "p_k" in self._SLOT_ARRAYS:  # checkpoints before continuous time stored int k
+            self.p_k = self.p_k.astype(np.float64)
         self._clock = int(d["trace.clock"])
         self._slot_of = {int(k): i for i, k in enumerate(self.slot_key.tolist()) if k >= 0}
         self._free = [int(i) for i in d["trace.free"]]
@@ -489,7 +492,7 @@ class SarsaLambda(TraceLearner):
         self.p_s = ext(g(self, "p_s", None), new, 0, np.int64)
         self.p_a = ext(g(self, "p_a", None), new, 0, np.int64)
         self.p_r = ext(g(self, "p_r", None), new, 0.0, np.float64)
-        self.p_k = ext(g(self, "p_k", None), new, 0, np.int64)
+        self.p_k = ext(g(self, "p_k", None), new, 0.0, np.float64)  # real in continuous time
         self.p_s2 = ext(g(self, "p_s2", None), new, 0, np.int64)
 
     def _release(self, slots: np.ndarray) -> None:
@@ -498,7 +501,7 @@ class SarsaLambda(TraceLearner):
 
     def _wave(self, idx, b, r, ep):
         sl = self._slots(ep[idx])
-        s, a, k = b.s[idx], b.a[idx], b.k[idx].astype(np.int64)
+        s, a, k = b.s[idx], b.a[idx], b.k[idx]
         tds = []
         hp = self.p_has[sl]
         if hp.any():

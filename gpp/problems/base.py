@@ -70,13 +70,15 @@ class Decision:
     """The outcome of one decision for every episode in a batch.
 
     reward is the intrinsic reward R_I, discounted inside an option (Eq. 4.5/4.8);
-    duration is k, the number of primitive steps the decision took (1 in the MDP view).
+    duration is k, how long the decision took in units of the primitive step dt: 1 in
+    the MDP view, whole numbers for stepped options, real for continuous-time options
+    (which end at the exact event time, between steps).
     terminated means the goal was reached; truncated means the step budget ran out
     (they are kept apart because only termination stops bootstrapping).
     """
 
     reward: np.ndarray  # (B,) float64
-    duration: np.ndarray  # (B,) int64
+    duration: np.ndarray  # (B,) float64 (int64 where every decision is one step)
     terminated: np.ndarray  # (B,) bool
     truncated: np.ndarray  # (B,) bool
 

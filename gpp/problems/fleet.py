@@ -6,7 +6,7 @@ A fleet problem keeps its full state X in a Batch:
   alloc (B, n) int64              current allocation: 0 none, j + 1 task j
   last (B, n) int64               task the agent's last primitive move closed on (MDP view)
   dist (B, n)                     distance each agent has travelled (m)
-  t (B,) int64                    primitive steps taken
+  t (B,) float64                  time elapsed in units of dt (whole numbers when stepped)
   wind (B, 2), hour (B,)          environment: wind vector (m/s), time of day (h)
   plus the task arrays of the concrete problem (at least ``done`` (B, m) bool).
 
@@ -14,6 +14,21 @@ Subclasses say where each agent is heading (``targets``), what a step does to th
 (``update_tasks``) and what it costs (``cost_parts``); this module moves agents, runs
 options until they terminate (the controller K and the simulator T of Figure 4.5) and
 maps full states to abstract ones (J).
+
+Time. With ``time="stepped"`` (the thesis) an option lasts a whole number of primitive
+steps: it ends after the step in which its event happened. With ``time="continuous"``
+(SMDP view only) it ends at the event itself: the closed form of ``jump_option`` where
+agents fly straight, else the primitive step in which the event happens is cut at the
+event, located on each agent's straight path within that step (``event_fraction``), so
+the error is the within-step curvature of the path, which vanishes with dt. Durations,
+``t`` and the discount gamma**k are then real, k in units of dt.
+
+Rewards in continuous time. Per-step rewards (R_nloiter, R_ndualalloc, taxi R_t) are
+rates per dt of time: over a duration tau they give r (1 - gamma**tau) / (1 - gamma)
+(r tau when gamma = 1), which is the stepped sum whenever tau is whole and the exact
+integral of a constant rate under continuous discounting otherwise. Lump rewards (R_goal)
+are paid at the event time, discounted by gamma**tau; the stepped view pays them with the
+last step (gamma**(k - 1), instead of that step's penalty), as Eq. 4.8 sums them.
 """
 
 from __future__ import annotations
@@ -26,6 +41,37 @@ from gpp import dynamics
 from gpp.costs import CostParts, discretise
 from gpp.problems.base import Batch, Decision, Problem
 from gpp.state_map import CostStateIndex, JointIndex
+
+
+TIMES = ("continuous", "stepped")
+
+
+def segment_entry_fraction(
+    p0: np.ndarray, p1: np.ndarray, q: np.ndarray, radius: float
+) -> np.ndarray:
+    """Fraction f in [0, 1] of each segment p0 -> p1 (B, n, 2) at which it first comes
+    within ``radius`` of each point q (B, m, 2); inf where it never does. (B, n, m)"""
+    x0, y0 = p0[..., 0:1], p0[..., 1:2]
+    dx, dy = p1[..., 0:1] - x0, p1[..., 1:2] - y0
+    rx = x0 - q[:, None, :, 0]
+    ry = y0 - q[:, None, :, 1]
+    a = dx * dx + dy * dy
+    b = rx * dx + ry * dy  # half the linear coefficient
+    c = rx * rx + ry * ry - radius * radius
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = (-b - np.sqrt(b * b - a * c)) / a
+    inside = c <= 0.0
+    f = np.where(inside, 0.0, f)
+    ok = inside | ((a > 0.0) & (b * b - a * c >= 0.0) & (f >= 0.0) & (f <= 1.0))
+    return np.where(ok, f, np.inf)
+
+
+def discounted_duration(tau: np.ndarray, gamma: float) -> np.ndarray:
+    """sum of gamma**s over a duration tau (dt units): (1 - gamma**tau) / (1 - gamma)."""
+    tau = np.asarray(tau, dtype=np.float64)
+    if gamma == 1.0:
+        return tau
+    return (1.0 - np.power(gamma, tau)) / (1.0 - gamma)
 
 
 class FleetProblem(Problem):
@@ -46,6 +92,9 @@ class FleetProblem(Problem):
         self.n_actions = self.options.size if self.smdp else self.moves.size
         self.step_length = p.v * p.dt
         self.t_max = p.t_max
+        self._slack = 0.0  # metres added to the done radius when detecting events
+        # Continuous time is an option-level notion; primitive moves always take dt.
+        self.continuous = self.smdp and getattr(p, "time", "stepped") == "continuous"
 
     # -- to be provided by the concrete problem -----------------------------------------------
     @abc.abstractmethod
@@ -79,6 +128,13 @@ class FleetProblem(Problem):
         """Penalties for soft constraints broken by the current allocation (B,)."""
         return np.zeros(len(state))
 
+    def event_fraction(
+        self, state: Batch, p0: np.ndarray, p1: np.ndarray, live: np.ndarray
+    ) -> np.ndarray:
+        """Fraction (B, n) of each agent's path p0 -> p1 this step at which its first
+        option-ending event happens (inf if none): continuous time cuts the step there."""
+        return np.full(p0.shape[:2], np.inf)
+
     def free_task_mask(self, state: Batch) -> np.ndarray:
         """Tasks an agent may be allocated to now (B, m): open and not locked by another."""
         return ~state["done"]
@@ -99,7 +155,7 @@ class FleetProblem(Problem):
                 "alloc": np.zeros((batch, p.n), np.int64),
                 "last": np.zeros((batch, p.n), np.int64),
                 "dist": np.zeros((batch, p.n)),
-                "t": np.zeros(batch, np.int64),
+                "t": np.zeros(batch, np.float64),
                 "wind": np.stack([np.cos(wind_dir), np.sin(wind_dir)], -1)
                 * (p.wind if p.env == "windy" else 0.0),
                 "hour": hour,
@@ -185,8 +241,15 @@ class FleetProblem(Problem):
         has_target: np.ndarray,
         live: np.ndarray,
         rng: np.random.Generator,
+        cut: np.ndarray | None = None,
+        gamma: float = 1.0,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Advance rows ``live`` one step; returns (reward, finished-task events, goal now)."""
+        """Advance rows ``live`` one step; returns (reward, finished-task events, goal now).
+
+        With ``cut`` (continuous time: the longest fraction of the step each row may
+        take) the step ends at its first event or at ``cut``, whichever is earlier; the
+        reward is then discounted within the step (see the module docstring).
+        """
         p = self.params
         p0 = state["pos"]
         p1, heading = dynamics.move_agents(
@@ -208,23 +271,55 @@ class FleetProblem(Problem):
             p1 = np.clip(p1, 0.0, p.w)
         live_a = live[:, None]
         p1 = np.where(live_a[..., None], p1, p0)
+        frac = np.ones(len(live))
+        if cut is not None:
+            # An agent that reaches its target within the step covers its path in part of
+            # the step and then waits: path fraction x that part = time fraction.
+            span = np.hypot(*(p1 - p0).transpose(2, 0, 1))
+            speed = np.broadcast_to(self._speed(state), span.shape) * p.dt
+            arrived = has_target & (np.hypot(*(p1 - target).transpose(2, 0, 1)) <= 1e-9)
+            part = np.where(arrived, span / np.maximum(np.maximum(span, speed), 1e-300), 1.0)
+            f = self.event_fraction(state, p0, p1, live)
+            first = np.where(np.isfinite(f), f * part, np.inf).min(axis=1)
+            frac = np.where(live, np.minimum(np.minimum(first, 1.0), cut), 1.0)
+            along = np.where(part > 0, frac[:, None] / np.maximum(part, 1e-300), 1.0)
+            p1 = p0 + np.minimum(along, 1.0)[..., None] * (p1 - p0)
+            turn = (heading - state["heading"] + np.pi) % (2 * np.pi) - np.pi
+            heading = state["heading"] + frac[:, None] * turn
         moved = np.hypot(*(p1 - p0).transpose(2, 0, 1))
         was_done = self.done(state)
         penalty = self.constraint_reward(state)  # judged on the allocation the step began with
         if not self.smdp:
             self._track_heading(state, p0, p1, live)
-        events = self.update_tasks(state, p0, p1, live)
+        # A cut step ends exactly on a done radius: detect with a micrometre of slack so
+        # that rounding cannot lose the event the cut was made for.
+        self._slack = 0.0 if cut is None else 1e-6
+        try:
+            events = self.update_tasks(state, p0, p1, live)
+        finally:
+            self._slack = 0.0
         if p.task == "wandering":
             tp = dynamics.wander_tasks(state["task"], p.v_T, p.dt, p.w, rng)
+            if cut is not None:
+                tp = state["task"] + frac[:, None, None] * (tp - state["task"])
             open_ = (~state["done"] & live[:, None])[..., None]
             state["task"] = np.where(open_, tp, state["task"])
         state["pos"] = p1
         state["heading"] = np.where(live_a, heading, state["heading"])
         state["dist"] = state["dist"] + moved
-        state["t"] = state["t"] + live
-        state["hour"] = np.where(live, (state["hour"] + p.dt / 3600.0) % 24.0, state["hour"])
+        step = np.where(live, frac, 0.0)
+        state["t"] = state["t"] + step
+        state["hour"] = np.where(
+            live, (state["hour"] + step * (p.dt / 3600.0)) % 24.0, state["hour"]
+        )
         goal_now = live & self.done(state) & ~was_done
-        reward = self.step_reward(state, moved, goal_now) + np.where(goal_now, 0.0, penalty)
+        if cut is None:
+            reward = self.step_reward(state, moved, goal_now) + np.where(goal_now, 0.0, penalty)
+        else:
+            # step_reward's goal part is its lump; the rest is a rate per full step.
+            rate = self.step_reward(state, moved, np.zeros_like(goal_now)) + penalty
+            lump = self.step_reward(state, moved, goal_now) - rate + penalty
+            reward = rate * discounted_duration(frac, gamma) + lump * np.power(gamma, frac)
         return np.where(live, reward, 0.0), events, goal_now
 
     def _track_heading(self, state: Batch, p0: np.ndarray, p1: np.ndarray, live: np.ndarray):
@@ -255,14 +350,15 @@ class FleetProblem(Problem):
         target = state["pos"] + dynamics.COMPASS[moves] * self.step_length
         reward, _, goal = self._primitive(state, target, np.ones(moves.shape, bool), active, rng)
         truncated = active & ~goal & ((budget <= 1) | (state["t"] >= self.t_max))
-        return Decision(reward, active.astype(np.int64), goal, truncated)
+        return Decision(reward, active.astype(np.float64), goal, truncated)
 
     def _run_option(self, state, action, rng, gamma, budget, active) -> Decision:
         """Execute the joint allocation until it terminates (Algorithm 4.1's inner loop).
 
         An option terminates when any allocated task finishes, when the goal is reached,
         when every agent is unallocated (a one-step loiter), after ``option_timeout``
-        steps, or when the episode's step budget runs out.
+        steps, or when the episode's step budget runs out; in continuous time exactly
+        then, else at the end of that step.
         """
         alloc = self.options.decode(action)
         # Allocations to tasks that are not available mean "unallocated" (Section 4.5).
@@ -273,9 +369,9 @@ class FleetProblem(Problem):
         alloc = np.where(keep, state["alloc"], np.where(ok, alloc, 0))
         state["alloc"] = np.where(active[:, None], alloc, state["alloc"])
         reward = np.zeros(len(state))
-        k = np.zeros(len(state), np.int64)
+        k = np.zeros(len(state), np.float64)
         goal = np.zeros(len(state), bool)
-        limit = np.minimum(budget, self.params.option_timeout)
+        limit = np.minimum(budget, self.params.option_timeout).astype(np.float64)
         # Step only the episodes whose option is still running: gather them into a
         # sub-batch and shrink it whenever half of it has stopped, so the cost follows the
         # number of running options rather than the longest one.
@@ -290,18 +386,32 @@ class FleetProblem(Problem):
         run = np.ones(idx.size, bool)
         s_rew = np.zeros(idx.size)
         s_disc = np.ones(idx.size)
-        s_k = np.zeros(idx.size, np.int64)
+        s_k = np.zeros(idx.size, np.float64)
         s_goal = np.zeros(idx.size, bool)
         s_lim = limit[idx]
         while idx.size:
             target, has = self.targets(sub)
-            r, events, goal_now = self._primitive(sub, target, has, run, rng)
-            s_rew += s_disc * r
-            s_disc = np.where(run, s_disc * gamma, s_disc)
-            s_k += run
+            if self.continuous:
+                t0 = sub["t"]
+                cut = np.minimum(s_lim - s_k, 1.0)
+                r, events, goal_now = self._primitive(sub, target, has, run, rng, cut, gamma)
+                took = sub["t"] - t0
+                s_rew += s_disc * r
+                s_disc = np.where(run, s_disc * np.power(gamma, took), s_disc)
+                s_k += took
+            else:
+                r, events, goal_now = self._primitive(sub, target, has, run, rng)
+                s_rew += s_disc * r
+                s_disc = np.where(run, s_disc * gamma, s_disc)
+                s_k += run
             s_goal |= goal_now
             idle = ~(sub["alloc"] > 0).any(axis=1)
-            run &= ~(goal_now | events.any(axis=1) | idle | (s_k >= s_lim))
+            # 1e-9 of a step: fractional durations need not add up to the limit exactly.
+            stop = goal_now | events.any(axis=1) | idle | (s_k >= s_lim - 1e-9)
+            if self.continuous:
+                # A step cut to nothing without an event would be cut again forever.
+                stop |= took <= 0.0
+            run &= ~stop
             n_run = int(run.sum())
             if n_run == 0 or n_run * 2 <= run.size:
                 stopped = ~run
@@ -375,8 +485,9 @@ class FleetProblem(Problem):
 
     # -- metrics -----------------------------------------------------------------------------------
     def episode_metrics(self, state: Batch) -> dict[str, np.ndarray]:
-        """steps; length = steps x (v dt) / w (makespan in world widths, so problems with
-        other speeds or sizes compare); distance = total distance travelled / w."""
+        """steps (time in units of dt, real in continuous time); length = steps x (v dt) / w
+        (makespan in world widths, so problems with other speeds or sizes compare);
+        distance = total distance travelled / w."""
         p = self.params
         steps = state["t"].astype(np.float64)
         return {

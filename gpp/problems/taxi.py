@@ -62,7 +62,7 @@ from gpp.costs import SCALES, CostParts, discretise
 from gpp.nyc import MPS_PER_MPH, NycCostModel
 from gpp.params import ParamError, param
 from gpp.problems.base import Batch
-from gpp.problems.fleet import FleetProblem
+from gpp.problems.fleet import TIMES, FleetProblem, segment_entry_fraction
 
 VARIANTS = ("loiter", "noloiter")
 COST_MODELS = ("time", "nyc")
@@ -154,6 +154,12 @@ class TaxiParams:
     )
     view: str = param(
         "smdp", "decisions: options (smdp) or primitive moves (mdp)", choices=("smdp", "mdp")
+    )
+    time: str = param(
+        "continuous",
+        "options end at the exact pickup/delivery time (continuous) or after whole dt "
+        "steps (stepped, the thesis); smdp view only",
+        choices=TIMES,
     )
     cost_scale: str = param("absolute", "how J bins costs", choices=SCALES)
     wind: float = param(5.0, "wind speed of the windy environment (m/s)", lo=0.0, hi=100.0)
@@ -355,13 +361,14 @@ class Taxi(FleetProblem):
         was_carrying = carry.any(axis=2)
         # Deliveries (C4: only the carrier's path counts).
         near_d = dynamics.segment_point_distance(p0, p1, state["dest"])
-        delivered = (carry & (near_d <= self.done_radius)).any(axis=1) & live[:, None]
+        r = self.done_radius + self._slack
+        delivered = (carry & (near_d <= r)).any(axis=1) & live[:, None]
         deliverer = (carry & delivered[:, None, :]).any(axis=2)
         # Pickups: an empty cab with room passing a waiting pickup it is allocated to.
         near_p = dynamics.segment_point_distance(p0, p1, state["task"])
         room = state["load"][:, :, None] + self._weight <= self._cap[:, None] + 1e-12
         eligible = (
-            (near_p <= self.done_radius)
+            (near_p <= r)
             & room
             & ~was_carrying[:, :, None]
             & (status == WAITING)[:, None, :]
@@ -395,6 +402,23 @@ class Taxi(FleetProblem):
             alloc = np.where(deliverer, 0, state["alloc"])
             state["alloc"] = np.where(picker_any, new, alloc)
         return deliverer | picker_any
+
+    def event_fraction(self, state, p0, p1, live):
+        # The option-ending events of update_tasks: a carrier reaching its destination (C4,
+        # which also reveals nothing new) and an allocated empty cab with room reaching its
+        # waiting fare's pickup (C5 reveals the destination then).
+        r = self.done_radius
+        carry = self._carry(state)
+        f_d = np.where(carry, segment_entry_fraction(p0, p1, state["dest"], r), np.inf)
+        room = state["load"][:, :, None] + self._weight <= self._cap[:, None] + 1e-12
+        eligible = (
+            room
+            & ~carry.any(axis=2)[:, :, None]
+            & (state["status"] == WAITING)[:, None, :]
+            & (state["alloc"][:, :, None] == self._task_ids)
+        )
+        f_p = np.where(eligible, segment_entry_fraction(p0, p1, state["task"], r), np.inf)
+        return np.minimum(f_d.min(axis=2), f_p.min(axis=2))
 
     # -- costs -----------------------------------------------------------------------------------
     def _legs(self, state: Batch):

@@ -22,7 +22,7 @@ from gpp import dynamics
 from gpp.costs import SCALES, CostParts
 from gpp.params import ParamError, param
 from gpp.problems.base import Batch
-from gpp.problems.fleet import FleetProblem
+from gpp.problems.fleet import TIMES, FleetProblem, discounted_duration, segment_entry_fraction
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,12 @@ class VrpParams:
     task: str = param("static", "task dynamics model", choices=dynamics.TASKS)
     view: str = param(
         "smdp", "decisions: options (smdp) or primitive moves (mdp)", choices=("smdp", "mdp")
+    )
+    time: str = param(
+        "continuous",
+        "options end at the exact event time (continuous) or after whole dt steps "
+        "(stepped, the thesis); smdp view only",
+        choices=TIMES,
     )
     cost_scale: str = param("absolute", "how J bins costs", choices=SCALES)
     task_costs: bool = param(
@@ -153,11 +159,16 @@ class Vrp(FleetProblem):
 
     def update_tasks(self, state, p0, p1, live):
         near = dynamics.segment_point_distance(p0, p1, state["task"])
-        hit = (near <= self.done_radius).any(axis=1) & live[:, None]
+        hit = (near <= self.done_radius + self._slack).any(axis=1) & live[:, None]
         newly = hit & ~state["done"]
         state["done"] = state["done"] | newly
         # Any task finishing changes the abstract state, so every running option ends there.
         return np.broadcast_to(newly.any(axis=1)[:, None], state["alloc"].shape)
+
+    def event_fraction(self, state, p0, p1, live):
+        # Any agent entering any open task's done radius ends every option (C2, C3).
+        f = segment_entry_fraction(p0, p1, state["task"], self.done_radius)
+        return np.where(state["done"][:, None, :], np.inf, f).min(axis=2)
 
     def _distance(self, state: Batch) -> np.ndarray:
         delta = state["task"][:, None, :, :] - state["pos"][:, :, None, :]
@@ -232,10 +243,11 @@ class Vrp(FleetProblem):
     def jump_option(self, state: Batch, limit: np.ndarray, gamma: float):
         """Run every row's option to termination in one shot (deterministic line agents).
 
-        Agents fly straight at constant speed, so the step at which each agent's path first
-        enters each open task's done radius has a closed form; the option lasts until the
-        first such step (or its limit). Gives the same k, done set, positions and path
-        reward as stepping (tests check), at a cost independent of k.
+        Agents fly straight at constant speed, so the time at which each agent's path
+        first enters each open task's done radius has a closed form; the option lasts
+        until the first such time (continuous) or the end of its step (stepped), or its
+        limit. Stepped, it gives the same k, done set, positions and path reward as
+        stepping (tests check), at a cost independent of k.
         """
         p = self.params
         s = self.step_length
@@ -255,11 +267,22 @@ class Vrp(FleetProblem):
         entry = np.maximum(along - half, 0.0)
         # The chord must overlap the path [0, length], not lie behind the agent.
         hits = (perp2 <= r2) & (along + half >= 0.0) & (entry <= length[..., None])
+        if self.continuous:
+            # An agent's own target is entered at length - r exactly; perp2 of a point on
+            # the line carries rounding far above r**2 when r is tiny.
+            own = (state["alloc"][..., None] == self._task_ids) & has[..., None]
+            entry = np.where(own, np.maximum(length[..., None] - self.done_radius, 0.0), entry)
+            hits |= own
         hits &= has[..., None] & ~done[:, None, :]
-        n_hit = np.where(hits, np.maximum(np.ceil(entry / s), 1.0), np.inf)
+        if self.continuous:
+            n_hit = np.where(hits, entry / s, np.inf)
+        else:
+            n_hit = np.where(hits, np.maximum(np.ceil(entry / s), 1.0), np.inf)
         first = n_hit.min(axis=(1, 2))
         idle = ~has.any(axis=1)
-        k = np.where(idle, 1.0, np.minimum(first, limit)).astype(np.int64)
+        k = np.where(idle, 1.0, np.minimum(first, limit))
+        if not self.continuous:
+            k = k.astype(np.int64)
         travelled = np.minimum(k[:, None] * s, length) * has
         penalty = self.constraint_reward(state)
         state["pos"] = pos + np.stack([ux, uy], -1) * travelled[..., None]
@@ -271,10 +294,10 @@ class Vrp(FleetProblem):
         state["t"] = state["t"] + k
         state["hour"] = (state["hour"] + k * (p.dt / 3600.0)) % 24.0
         goal = self.done(state)
-        if gamma == 1.0:
-            total = k.astype(np.float64)
-        else:
-            total = (1.0 - gamma**k) / (1.0 - gamma)
+        total = discounted_duration(k, gamma)
+        if self.continuous:
+            reward = penalty * total + np.where(goal, np.power(gamma, k) * p.r_goal, 0.0)
+            return reward, k, goal
         last = gamma ** (k - 1.0)
         reward = penalty * total + np.where(goal, last * (p.r_goal - penalty), 0.0)
-        return reward, k, goal
+        return reward, k.astype(np.float64), goal
