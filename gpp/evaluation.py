@@ -159,6 +159,25 @@ def optimal_test(problem: Problem, start: Batch, timeout: int | None = None) -> 
     )
 
 
+def exact_test(problem: Problem, start: Batch, timeout: int | None = None) -> PolicyTest:
+    """The continuous-time optimum (gpp.baselines.exact) on the same start states: the
+    achievable value (best Held-Karp plan run in the simulator); the lower bound and the
+    share of episodes where both meet (the exact value) go in ``extra``."""
+    from gpp.baselines.exact import solve_exact
+
+    result = solve_exact(problem, start, t_max=timeout)
+    up = result.upper
+    return PolicyTest(
+        policy="exact",
+        steps=up["steps"],
+        length=up["length"],
+        distance=up["distance"],
+        completed=np.isfinite(up["length"]),
+        timeout=problem.t_max if timeout is None else int(timeout),
+        extra={"lower_length": result.lower["length"], "exact_share": float(result.exact.mean())},
+    )
+
+
 def compare(
     tests: list[PolicyTest], *, reject_outliers: bool = False, reference: str = "optimal"
 ) -> list[dict[str, object]]:

@@ -42,24 +42,33 @@ def test_greedy_is_beaten_by_the_optimum_on_a_hand_checked_instance():
     through T0 (T0 done on the way after 900 m, step 3; 1400 - 100 m radius = 1300 m to
     T1's radius: ceil(1300/300) = 5 steps): makespan 5 steps.
     """
-    p = make("vrp", n=2, m=2)
+    p = make("vrp", n=2, m=2, time="stepped")
     s = one(p, [[1000, 3000], [5000, 3000]], [[2000, 3000], [2400, 3000]])
     assert run_greedy(p, s.copy())["t"][0] == 9
     best = solve_optimal(p, s)
     assert best.steps[0] == 5
     assert best.completed[0]
+    # Continuous time: greedy's B flies 2600 - 100 m, the optimum's A 900 + 400 m.
+    p = make("vrp", n=2, m=2, time="continuous")
+    assert run_greedy(p, s.copy())["t"][0] == pytest.approx(2500 / 300)
+    best = solve_optimal(p, s)
+    assert best.steps[0] == pytest.approx(1300 / 300) and best.completed[0]
 
 
-def test_greedy_equals_optimum_for_one_task():
-    p = make("vrp", n=2, m=1)
+@pytest.mark.parametrize("time", ["stepped", "continuous"])
+def test_greedy_equals_optimum_for_one_task(time):
+    p = make("vrp", n=2, m=1, time=time)
     start = ev.start_states(p, 200, 3)
     g = ev.run_policy(p, ev.greedy_policy, start, name="greedy")
     o = ev.optimal_test(p, start)
     assert np.array_equal(g.steps, o.steps)
-    # nearest agent: ceil((d - radius) / step) steps, computed here from the positions
+    # nearest agent: (d - radius) / step, whole steps (ceil) when stepped
     d = np.hypot(*(start["pos"] - start["task"]).transpose(2, 0, 1)).min(axis=1)
-    expected = np.maximum(np.ceil((d - 100.0) / 300.0), 0)
-    assert np.array_equal(o.steps, expected)
+    expected = np.maximum((d - 100.0) / 300.0, 0)
+    if time == "stepped":
+        assert np.array_equal(o.steps, np.ceil(expected))
+    else:
+        np.testing.assert_allclose(o.steps, expected, rtol=1e-12)
 
 
 def test_optimum_never_worse_than_greedy_and_strictly_better_on_average():

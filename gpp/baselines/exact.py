@@ -39,9 +39,10 @@ from gpp.problems.fleet import FleetProblem
 # Refuse up front beyond this much working memory (bytes) or estimated time (seconds).
 MAX_BYTES = 2 * 1024**3
 MAX_SECONDS = 600.0
-# Measured on the 2-core machine (3 agents x 8 tasks, 500 episodes): time per float
-# operation of the DP and partition steps, used only to estimate before refusing.
-_SECONDS_PER_CELL = 2.5e-8
+# Measured on the 2-core machine (3 agents x 8 tasks, 500 episodes, r > 0: 5.7 s for
+# 3.4e7 cells): seconds per DP relaxation or partition lookup, simulation included; used
+# only to estimate before refusing.
+_SECONDS_PER_CELL = 1.7e-7
 _CHUNK_CELLS = 4_000_000  # episodes x assignments x agents gathered at once
 
 
