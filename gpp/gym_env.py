@@ -2,8 +2,9 @@
 
 The observation is the abstract state id (``Discrete(n_states)``), the action a primitive
 joint action or an option (``Discrete(n_actions)``). In the SMDP view one ``step`` runs a
-whole option; ``info["duration"]`` is its length k in primitive steps, so SMDP-aware
-libraries can discount by gamma**k. ``terminated`` (goal) and ``truncated`` (timeout)
+whole option; ``info["duration"]`` is its length k in units of the primitive step dt
+(real: continuous-time options end between steps), so SMDP-aware libraries can discount
+by gamma**k. ``terminated`` (goal) and ``truncated`` (timeout)
 are kept apart, as Gymnasium asks.
 """
 
@@ -53,7 +54,8 @@ class GppEnv(gymnasium.Env):
 
     def _info(self, duration: np.ndarray) -> dict[str, Any]:
         metrics = self.problem.episode_metrics(self._state)
-        return {"duration": int(duration[0]), **{k: float(v[0]) for k, v in metrics.items()}}
+        # Real in continuous time: options end at their event, between dt steps.
+        return {"duration": float(duration[0]), **{k: float(v[0]) for k, v in metrics.items()}}
 
     def render(self):
         if self.render_mode == "ansi":

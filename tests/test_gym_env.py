@@ -25,7 +25,7 @@ def test_seeded_episode_and_smdp_duration():
         out = [obs]
         for _ in range(50):
             obs, r, term, trunc, info = env.step(env.action_space.sample())
-            assert info["duration"] >= 1
+            assert info["duration"] > 0  # dt units; continuous options may end mid-step
             out += [obs, r]
             if term or trunc:
                 break
