@@ -28,6 +28,27 @@ def gap(a: ev.PolicyTest, b: ev.PolicyTest) -> float:
     return float(a.length[both].mean() / b.length[both].mean() - 1.0)
 
 
+def dt_sweep(args) -> None:
+    """The stepped optimum's excess over the continuous one as the step shrinks."""
+    overrides = {**DEFAULT_VRP, "n": args.n, "m": args.m, "c": args.c}
+    cont = make_problem("vrp", overrides)
+    start = ev.start_states(cont, args.test_episodes, args.test_seed)
+    ref = ev.optimal_test(cont, start)
+    rows = []
+    for dt in (float(x) for x in args.dt_sweep.split(",")):
+        # Same world time budget (t_max x dt) as the default 10 s steps.
+        stepped = make_problem(
+            "vrp", {**overrides, "time": "stepped", "dt": dt, "t_max": int(10_000 / dt)}
+        )
+        opt = ev.optimal_test(stepped, start)
+        rows.append({"dt": dt, "plan_stepped": float(opt.length.mean()), "gap": gap(opt, ref)})
+    out = {"n": args.n, "m": args.m, "plan_continuous": float(ref.length.mean()), "dt": rows}
+    print(json.dumps(out, indent=1))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2)
@@ -37,7 +58,16 @@ def main() -> None:
     ap.add_argument("--test-episodes", type=int, default=500)
     ap.add_argument("--test-seed", type=int, default=2026)
     ap.add_argument("--json", default=None, help="also write the row here")
+    ap.add_argument(
+        "--dt-sweep",
+        default=None,
+        help="comma-separated dt (s): only the stepped plan-search optimum at each dt vs the "
+        "continuous one (no training)",
+    )
     args = ap.parse_args()
+    if args.dt_sweep:
+        dt_sweep(args)
+        return
 
     overrides = {**DEFAULT_VRP, "n": args.n, "m": args.m, "c": args.c}
     config = make_config({**DEFAULT_RUN, "episodes": args.episodes, "overrides": overrides})

@@ -227,13 +227,14 @@ def test_command_wire_round_trip_and_rejects():
     assert (cmd.agent, cmd.task, cmd.decisions, cmd.seq, cmd.source) == (1, None, 3, 4, "zenoh:con")
     import msgpack
 
+    V = SCHEMA_VERSION
     for payload, reason in (
         (b"\xc1", "undecodable"),
         (msgpack.packb({"schema": 9, "kind": "control", "command": "command"}), "schema"),
-        (msgpack.packb({"schema": SCHEMA_VERSION, "kind": "control", "command": "stop"}), "kind"),
-        (msgpack.packb({"schema": SCHEMA_VERSION, "kind": "control", "command": "command"}), "header"),
+        (msgpack.packb({"schema": V, "kind": "control", "command": "stop"}), "kind"),
+        (msgpack.packb({"schema": V, "kind": "control", "command": "command"}), "header"),
         (
-            msgpack.packb({"schema": SCHEMA_VERSION, "kind": "control", "command": "command", "agent": -1}),
+            msgpack.packb({"schema": V, "kind": "control", "command": "command", "agent": -1}),
             "header",
         ),
     ):

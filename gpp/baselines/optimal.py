@@ -107,7 +107,8 @@ def run_plans(
     _execute(problem, state, np.asarray(routes, dtype=np.int64), t_max)
     metrics = problem.episode_metrics(state)
     done = problem.done(state)
-    out = {k: np.where(done, v, np.inf) if k in ("steps", "length") else v for k, v in metrics.items()}
+    timed = ("steps", "length")
+    out = {k: np.where(done, v, np.inf) if k in timed else v for k, v in metrics.items()}
     out["completed"] = done
     return out
 

@@ -42,7 +42,6 @@ from gpp.costs import CostParts, discretise
 from gpp.problems.base import Batch, Decision, Problem
 from gpp.state_map import CostStateIndex, JointIndex
 
-
 TIMES = ("continuous", "stepped")
 
 
