@@ -28,6 +28,36 @@ def gap(a: ev.PolicyTest, b: ev.PolicyTest) -> float:
     return float(a.length[both].mean() / b.length[both].mean() - 1.0)
 
 
+def exact_timing(args) -> None:
+    """Wall time and bounds of the exact DP alone (greedy beside it for scale)."""
+    import resource
+
+    from gpp.baselines.exact import estimate, solve_exact
+
+    cont = make_problem("vrp", {**DEFAULT_VRP, "n": args.n, "m": args.m, "c": args.c})
+    start = ev.start_states(cont, args.test_episodes, args.test_seed)
+    t0 = time.time()
+    result = solve_exact(cont, start)
+    seconds = time.time() - t0
+    greedy = ev.run_policy(cont, ev.greedy_policy, start, name="greedy")
+    out = {
+        "n": args.n,
+        "m": args.m,
+        "episodes": args.test_episodes,
+        "exact_s": round(seconds, 2),
+        "estimate_s": round(estimate(args.n, args.m, args.test_episodes)[0], 2),
+        "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
+        "greedy": float(greedy.length.mean()),
+        "exact_upper": float(result.upper["length"].mean()),
+        "exact_lower": float(result.lower["length"].mean()),
+        "exact_share": float(result.exact.mean()),
+    }
+    print(json.dumps(out, indent=1))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+
+
 def dt_sweep(args) -> None:
     """The stepped optimum's excess over the continuous one as the step shrinks."""
     overrides = {**DEFAULT_VRP, "n": args.n, "m": args.m, "c": args.c}
@@ -64,7 +94,13 @@ def main() -> None:
         help="comma-separated dt (s): only the stepped plan-search optimum at each dt vs the "
         "continuous one (no training)",
     )
+    ap.add_argument(
+        "--exact-only", action="store_true", help="only time the Held-Karp optimum (no training)"
+    )
     args = ap.parse_args()
+    if args.exact_only:
+        exact_timing(args)
+        return
     if args.dt_sweep:
         dt_sweep(args)
         return
