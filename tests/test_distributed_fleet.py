@@ -17,6 +17,7 @@ from procs import Procs, free_port
 
 from actors.actor import fetch_latest
 from fleet_wire.protocol import (
+    SCHEMA_VERSION,
     Keys,
     TransitionBatch,
     decode_stats,
@@ -127,9 +128,10 @@ def bad_payloads(keys: Keys) -> list[tuple[str, bytes, str]]:
     far = b.take(np.arange(n))
     far.s2[0] = 10**9
     good = msg(b)
+    wrong_schema = good.replace(b"schema" + bytes([SCHEMA_VERSION]), b"schema\x09")
     return [
         (keys.transitions(99), good[:-7], "undecodable"),
-        (keys.transitions(99), good.replace(b"schema\x01", b"schema\x09"), "schema"),
+        (keys.transitions(99), wrong_schema, "schema"),
         (keys.transitions(99), msg(nan), "nonfinite"),
         (keys.transitions(99), msg(far), "state_range"),
         (keys.transitions(98), msg(b, actor=99), "key_mismatch"),
