@@ -1,4 +1,4 @@
-"""A rollout actor: ``gpp.rollout.Rollout`` with a Zenoh sink and a Zenoh policy source.
+"""A rollout actor: ``gpp.loop.RolloutLoop`` with a Zenoh sink and a Zenoh policy source.
 
 Start-up: ask the learner's queryable (``policy/latest``) for the run config and the
 newest snapshot, so that actor and learner build the same problem and behaviour policy,
@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,7 +59,8 @@ from fleet_wire.zsession import (
     undeclare_all,
 )
 from gpp.learning.learners import PolicySnapshot
-from gpp.rollout import Rollout
+from gpp.loop import RolloutLoop
+from gpp.rollout import EpisodeRecord, Rollout
 from gpp.train import TrainConfig, build_policy, make_config, make_problem
 from gpp.transitions import Transitions
 
@@ -103,15 +104,21 @@ class ScheduleShift:
 
 
 def fetch_latest(
-    session: zenoh.Session, keys: Keys, timeout: float = 1.0
+    session: zenoh.Session, keys: Keys, timeout: float = 1.0, learner_id: int | None = None
 ) -> SnapshotMessage | None:
-    """The learner's newest snapshot and config, or None if no learner answered."""
+    """The learner's newest snapshot and config, or None if no learner answered.
+
+    With ``learner_id``, only a reply from that learner counts (another queryable on the
+    key cannot hand the actor its table)."""
     for reply in session.get(keys.policy_latest, timeout=timeout):
         if reply.ok is not None:
             try:
-                return decode_snapshot(reply.ok.payload.to_bytes())
+                msg = decode_snapshot(reply.ok.payload.to_bytes())
             except WireError as exc:
                 print(f"actor: bad reply from the learner: {exc}", file=sys.stderr)
+                continue
+            if learner_id is None or msg.learner_id == learner_id:
+                return msg
     return None
 
 
@@ -204,8 +211,10 @@ class Actor:
         self.policy.shift = max(0, msg.episodes - self.rollout.episodes_finished)
         self.final |= msg.final
 
-    def _adopt(self) -> None:
-        """Drain the latest-wins channel, applying messages in order (keyframes matter)."""
+    def latest(self) -> PolicySnapshot | None:
+        """The policy source: drain the latest-wins channel, applying messages in order
+        (keyframes matter); the newest complete snapshot, or None."""
+        newest = None
         while (sample := self.snap_sub.try_recv()) is not None:
             try:
                 msg = decode_snapshot(sample.payload.to_bytes(), self.rollout.snapshot.q.shape)
@@ -213,26 +222,61 @@ class Actor:
                 self.bad_snapshots += 1
                 print(f"actor {self.id}: ignored a snapshot: {exc}", file=sys.stderr)
                 continue
-            self.newest = max(self.newest, msg.version)
+            # A final is checked before anything of it is adopted: a denied one is dropped.
+            if msg.final and self.assembler.vet(msg) is None and not self._final_confirmed():
+                continue
             q = self.assembler.apply(msg)
+            if self.assembler.last_rejected is not None:  # counted by the assembler
+                self.bad_snapshots += 1
+                if self.bad_snapshots <= 10:
+                    print(
+                        f"actor {self.id}: ignored a snapshot: {self.assembler.last_rejected} "
+                        f"(version {msg.version:,}, adopted {self.assembler.version:,})",
+                        file=sys.stderr,
+                    )
+                continue
+            self.newest = max(self.newest, msg.version)
             if q is not None:
-                self.rollout.set_snapshot(PolicySnapshot(msg.version, q, {}))
+                newest = PolicySnapshot(msg.version, q, {})
                 self.adopted += 1
                 if msg.sent:
                     self.latencies.append(max(0.0, time.time() - msg.sent))
             self._note(msg)
         if self.assembler.needs_resync:
             self._resync()
+        return newest
+
+    def _adopt(self) -> None:
+        snapshot = self.latest()
+        if snapshot is not None:
+            self.rollout.set_snapshot(snapshot)
+
+    def _final_confirmed(self) -> bool:
+        """A ``final`` broadcast ends the actor only if the learner's queryable agrees (its
+        replies say final once it has finished) or no longer answers; a learner that
+        answers "not final" shows the broadcast was not its own (counted, ignored)."""
+        reply = fetch_latest(self.session, self.keys, 1.0, self.assembler.learner_id)
+        if reply is None or reply.final:
+            return True
+        self.assembler.rejected["unconfirmed_final"] += 1
+        self.bad_snapshots += 1
+        print(f"actor {self.id}: ignored a final snapshot the learner denies", file=sys.stderr)
+        return False
 
     def _resync(self, reset: bool = False) -> None:
         """Fetch the newest snapshot by query (missed keyframe, or a restarted learner)."""
-        msg = fetch_latest(self.session, self.keys, timeout=1.0)
+        pinned = None if reset else self.assembler.learner_id
+        msg = fetch_latest(self.session, self.keys, 1.0, pinned)
         if msg is None:
             return
         self.resyncs += 1
         if reset:  # a resumed learner may be at a lower version than we have seen
+            rejected = self.assembler.rejected
             self.assembler = SnapshotAssembler()
-        q = self.assembler.apply(msg)
+            self.assembler.rejected = rejected
+        q = self.assembler.apply(msg, trusted=True)
+        if self.assembler.last_rejected is not None:
+            return
         if q is not None:
             snap = PolicySnapshot(msg.version, q, {})
             if reset:
@@ -306,8 +350,9 @@ class Actor:
         }
 
     # -- publishing ---------------------------------------------------------------------------
-    def _publish(self, steps: list[Transitions], lengths: list[int], returns: list[float]):
-        batch = steps[0] if len(steps) == 1 else Transitions.concat(steps)
+    def write(self, batch: Transitions, finished: Sequence[EpisodeRecord]) -> None:
+        """The transition sink: publish one group, tagged (actor, epoch, seq); in sync mode
+        wait until a snapshot acknowledges it, as the in-process learner would have."""
         payload = encode_transitions(
             TransitionBatch(
                 actor=self.id,
@@ -316,8 +361,8 @@ class Actor:
                 batch=batch,
                 version=self.rollout.snapshot.version,
                 newest=self.newest,
-                lengths=np.asarray(lengths, dtype=np.int64),
-                returns=np.asarray(returns, dtype=np.float64),
+                lengths=np.asarray([r.length for r in finished], dtype=np.int64),
+                returns=np.asarray([r.ret for r in finished], dtype=np.float64),
                 sync=self.settings.sync,
             )
         )
@@ -326,6 +371,10 @@ class Actor:
         self.sent_batches += 1
         self.sent_transitions += len(batch)
         self.sent_bytes += len(payload)
+        if self.settings.sync:
+            while not self._wait_ack(self.seq - 1, 3600.0, self.settings.sync_timeout_s):
+                if self.stop or self.final:
+                    break
 
     def _wait_ack(self, seq: int, timeout: float, requery_s: float | None = None) -> bool:
         """Adopt snapshots until one acknowledges ``seq`` (or final, stop, timeout)."""
@@ -400,11 +449,15 @@ class Actor:
         return self.summary()
 
     def _loop(self) -> None:
-        st, ro = self.settings, self.rollout
-        every = self.config.update_every
-        steps: list[Transitions] = []
-        lengths: list[int] = []
-        returns: list[float] = []
+        st = self.settings
+        # In sync mode the episode budget ends the last group, as in gpp.train.train.
+        loop = RolloutLoop(
+            self.rollout,
+            self,
+            self,
+            update_every=self.config.update_every,
+            budget=self.config.episodes if st.sync else None,
+        )
         self.t0 = time.monotonic()
         next_stats = self.t0
         while True:
@@ -417,40 +470,24 @@ class Actor:
             if st.max_batches is not None and self.sent_batches >= st.max_batches:
                 self.exit_reason = f"sent {st.max_batches} batches"
                 break
-            self._adopt()
+            loop.adopt()
             self._poll_liveliness()
             self._poll_control()
             if self.paused:
                 # Publish what we hold first, so "paused" in the stats means "all sent".
-                if steps:
-                    self._publish(steps, lengths, returns)
-                    steps, lengths, returns = [], [], []
+                loop.flush()
                 if time.monotonic() >= next_stats:
                     self._publish_stats()
                     next_stats = time.monotonic() + st.stats_ms / 1000
                 time.sleep(0.01)
                 continue
             self._await_learner()
-            steps.append(ro.step())
-            for rec in ro.pop_finished():
-                lengths.append(rec.length)
-                returns.append(rec.ret)
-            # In sync mode mirror gpp.train.train: the last, partial group is sent as soon
-            # as the episode budget is reached.
-            last = st.sync and ro.episodes_finished >= self.config.episodes
-            if len(steps) >= every or last:
-                self._publish(steps, lengths, returns)
-                steps, lengths, returns = [], [], []
-                if st.sync:
-                    while not self._wait_ack(self.seq - 1, 3600.0, st.sync_timeout_s):
-                        if self.stop or self.final:
-                            break
+            loop.step()
             now = time.monotonic()
             if now >= next_stats:
                 self._publish_stats()
                 next_stats = now + st.stats_ms / 1000
-        if steps:  # flush what we hold
-            self._publish(steps, lengths, returns)
+        loop.flush()  # what we hold
         if self.sent_batches and not self.final:
             if not self._wait_ack(self.seq - 1, st.flush_s):
                 self._resync()
@@ -474,6 +511,7 @@ class Actor:
             "adopted": self.adopted,
             "resyncs": self.resyncs,
             "bad_snapshots": self.bad_snapshots,
+            "snapshot_rejected": dict(self.assembler.rejected),
             "adoption_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else None,
             "adoption_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
         }

@@ -1,150 +1,49 @@
-"""Single-process trainer: one Rollout feeding one Learner, with checkpoints and TOML configs.
+"""Single-process trainer: one Rollout feeding one Learner, with checkpoints.
 
-The loop is the distributed system folded into one process: the actor (``Rollout``) makes
-transitions from the latest snapshot, the learner consumes them and publishes a new
-snapshot. In-process the snapshot is a read-only view of the learner's table (no copy);
-a distributed actor would receive copies instead. Metrics are recorded every
-``record_every`` finished episodes under namespaced keys.
+The distributed system folded into one process: ``gpp.loop.RolloutLoop``, the loop every
+actor process runs, with an in-memory sink (the learner learns each group at once) and an
+in-memory source (a read-only view of the learner's table, no copy; a distributed actor
+receives copies instead). Metrics are recorded every ``record_every`` finished episodes
+under namespaced keys. The config (``TrainConfig``) lives in ``gpp.config``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import time
-import tomllib
-from collections.abc import Callable, Mapping
+import zipfile
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+# The config lives in gpp.config; these names stay importable from here.
+from gpp.config import TrainConfig, make_config
+from gpp.config import load_experiment as load_experiment
 from gpp.learning.behaviour import make_policy
 from gpp.learning.learners import Learner, PolicySnapshot, make_learner
 from gpp.learning.metrics import Rate, VisitCounter, coverage, utility
 from gpp.learning.shaping import make_shaper
 from gpp.learning.sweeping import Sweeper
-from gpp.params import ParamError, build, param
+from gpp.loop import RolloutLoop
+from gpp.params import ParamError
 from gpp.problems.base import Problem
-from gpp.rollout import Rollout
+from gpp.rollout import EpisodeRecord, Rollout
 from gpp.transitions import Transitions
 
-CHECKPOINT_SCHEMA = 1
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Everything a training run needs (ranges after Table 4.4 of the thesis)."""
-
-    problem: str = param("maze", "problem name for gpp.problems.make")
-    overrides: Mapping[str, Any] | None = None  # problem parameters (validated by the problem)
-    learner: str = param(
-        "q_lambda", "learning algorithm", choices=("q_lambda", "sarsa_lambda", "smdp_q")
-    )
-    alpha: float = param(0.5, "learning rate alpha", lo=0, hi=1, lo_open=True)
-    alpha_d: float = param(
-        0.0, "learning decay rate: alpha / (1 + alpha_d n(s,a)); 0 = constant", lo=0, hi=1
-    )
-    gamma: float = param(0.99, "discount factor gamma", lo=0, hi=1, lo_open=True, hi_open=True)
-    lambda_: float = param(0.8, "eligibility trace parameter lambda", lo=0, hi=1)
-    traces: str = param("replacing", "trace kind", choices=("replacing", "accumulating"))
-    cut: str = param(
-        "both",
-        "Q(lambda) trace cut: exploratory per actor flag, learner table, or both",
-        choices=("actor", "learner", "both"),
-    )
-    max_trace: int = param(
-        128, "max trace entries kept per episode", lo=1, hi=1 << 16, integer=True
-    )
-    init: float = param(0.0, "initial Q value", lo=-1e6, hi=1e6)
-    policy: str = param(
-        "egreedy", "behaviour policy", choices=("egreedy", "linear", "decay", "pi3")
-    )
-    greedy_prob: float = param(
-        0.8, "thesis epsilon: probability of the GREEDY action (egreedy, decay)", lo=0, hi=1
-    )
-    epsilon_min: float = param(0.2, "greedy probability at episode 0 (linear, pi3)", lo=0, hi=1)
-    epsilon_max: float = param(0.8, "greedy probability at episode E (linear, pi3)", lo=0, hi=1)
-    epsilon_d: float = param(
-        1.0, "exploration decay rate: 1 - greedy_prob shrinks by this per episode", lo=0, hi=1
-    )
-    eta: float = param(0.5, "pi3 seeding weight: heuristic share of non-greedy actions", lo=0, hi=1)
-    episodes: int = param(1000, "number of learning episodes E", lo=1, hi=10**9, integer=True)
-    batch: int = param(16, "concurrent episodes B", lo=1, hi=1 << 16, integer=True)
-    t_max: int = param(
-        1000, "learning episode timeout (primitive steps)", lo=1, hi=10**9, integer=True
-    )
-    sweeping: bool = param(False, "prioritized sweeping on/off (pQ flag)")
-    pq_min: float = param(0.0, "priority queue threshold pQ_min", lo=0, hi=1)
-    shaping: str = param(
-        "none", "reward shaping", choices=("none", "subgoal", "potential", "human_sim")
-    )
-    bonus: float = param(0.5, "subgoal shaping bonus per task (Eq. 4.15)", lo=-100, hi=100)
-    w: float = param(0.0, "human reward weight w (Eq. 5.3)", lo=0, hi=1)
-    update_every: int = param(
-        1,
-        "rollout steps gathered per learner update (1 = fully online)",
-        lo=1,
-        hi=1 << 16,
-        integer=True,
-    )
-    seed: int = param(0, "random seed", lo=0, hi=2**63 - 1, integer=True)
-    record_every: int = param(
-        10, "finished episodes between metric records", lo=1, hi=10**9, integer=True
-    )
-
-    def check(self) -> None:
-        """Reject combinations the ranges alone cannot catch."""
-        if self.epsilon_min > self.epsilon_max:
-            raise ParamError(
-                f"parameter 'epsilon_min' = {self.epsilon_min} must be <= "
-                f"'epsilon_max' = {self.epsilon_max}"
-            )
-        if self.overrides is not None and not isinstance(self.overrides, Mapping):
-            raise ParamError("parameter 'overrides' must be a table of problem parameters")
-
-
-def make_config(overrides: Mapping[str, Any] | None = None, *, where: str = "") -> TrainConfig:
-    """A validated TrainConfig from defaults plus ``overrides``."""
-    return build(TrainConfig, overrides, where=where)
-
-
-def load_experiment(path: str | os.PathLike) -> TrainConfig:
-    """Read a TOML experiment file onto TrainConfig.
-
-    Top-level keys (or those of a ``[train]`` table) are TrainConfig fields; the
-    ``[overrides]`` table holds the problem's own parameters. Errors name the field.
-    """
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        raise ParamError(f"cannot read experiment file {path}: {e}") from None
-    if "train" in data:
-        train = dict(data.pop("train"))
-        if "overrides" in data:
-            train["overrides"] = data.pop("overrides")
-        data = {**data, **train}
-    if "lambda" in data:  # TOML users write the thesis name
-        data["lambda_"] = data.pop("lambda")
-    return make_config(data, where=f" in {path}")
+CHECKPOINT_SCHEMA = 2
 
 
 def make_problem(name: str, overrides: Mapping[str, Any] | None = None) -> Problem:
-    """The problem by name, through the ``gpp.problems.make`` registry when it exists."""
-    try:
-        from gpp.problems import make  # type: ignore[attr-defined]
-    except ImportError:
-        make = None
-    if make is not None:
-        return make(name, **dict(overrides or {}))
-    if name == "maze":
-        from gpp.problems.maze import Maze
+    """The problem by name, through the ``gpp.problems.make`` registry."""
+    from gpp.problems import make
 
-        return Maze(dict(overrides or {}))
-    raise ParamError(f"parameter 'problem' = {name!r} is unknown (no problem registry yet)")
+    return make(name, **dict(overrides or {}))
 
 
 @dataclass
@@ -206,6 +105,78 @@ def build_policy(config: TrainConfig, problem: Problem):
     )
 
 
+class _LearnerSink:
+    """The in-process sink: each group of steps is learned at once, and recorded."""
+
+    def __init__(self, config: TrainConfig, problem: Problem, learner, sweeper, progress):
+        self.config, self.learner, self.sweeper, self.progress = config, learner, sweeper, progress
+        self.visits = VisitCounter(problem.n_states)
+        self.valid = problem.free_cells() if hasattr(problem, "free_cells") else None
+        self.rate = Rate()
+        self.lengths: list[int] = []
+        self.returns: list[float] = []
+        self.log: dict[str, list[float]] = {k: [] for k in LOG_KEYS}
+        self.td_sum = self.td_max = 0.0
+        self.td_n = 0
+        self.next_record = config.record_every
+
+    def write(self, batch: Transitions, finished: Sequence[EpisodeRecord]) -> None:
+        learner = self.learner
+        self.visits.add(batch.s, batch.s2)
+        if self.sweeper is not None:
+            self.sweeper.prioritize(batch, learner.table, learner.shaper.shape(batch))
+        with self.rate.timing(len(batch)):
+            stats = learner.update(batch)
+        self.td_sum += stats["td_mean_abs"] * stats["updates"]
+        self.td_n += stats["updates"]
+        self.td_max = max(self.td_max, stats["td_max_abs"])
+        for rec in finished:
+            self.lengths.append(rec.length)
+            self.returns.append(rec.ret)
+        n = len(self.lengths)
+        if n >= self.next_record or n >= self.config.episodes:
+            self.record()
+
+    def record(self) -> None:
+        record = {
+            "episode": float(len(self.lengths)),
+            "utility": utility(self.learner.table.view(), self.visits.frequency()),
+            "td_mean_abs": self.td_sum / self.td_n if self.td_n else 0.0,
+            "td_max_abs": self.td_max,
+            "coverage": coverage(self.visits.seen, self.valid),
+            "length_mean": float(np.mean(self.lengths[-self.config.record_every :])),
+            "updates_per_second": self.rate.per_second,
+        }
+        for k, v in record.items():
+            self.log[k].append(v)
+        self.td_sum = self.td_max = 0.0
+        self.td_n = 0
+        self.next_record = len(self.lengths) + self.config.record_every
+        if self.progress is not None:
+            self.progress({f"charts/{k}": v for k, v in record.items()})
+
+
+class _LearnerSource:
+    """The in-process source: a read-only view of the learner's table (no copy)."""
+
+    def __init__(self, learner):
+        self.learner = learner
+
+    def latest(self) -> PolicySnapshot:
+        return self.learner.snapshot(copy=False)
+
+
+LOG_KEYS = (
+    "episode",
+    "utility",
+    "td_mean_abs",
+    "td_max_abs",
+    "coverage",
+    "length_mean",
+    "updates_per_second",
+)
+
+
 def train(
     config: TrainConfig,
     problem: Problem | None = None,
@@ -217,11 +188,10 @@ def train(
         problem = make_problem(config.problem, config.overrides)
     S, A = problem.n_states, problem.n_actions
     learner = build_learner(config, problem, S, A)
-    policy = build_policy(config, problem)
     sweeper = Sweeper(S, A, gamma=config.gamma, pq_min=config.pq_min) if config.sweeping else None
     rollout = Rollout(
         problem,
-        policy,
+        build_policy(config, problem),
         batch=config.batch,
         seed=config.seed,
         t_max=config.t_max,
@@ -229,99 +199,149 @@ def train(
         start=sweeper,
         snapshot=learner.snapshot(copy=False),
     )
-    visits = VisitCounter(S)
-    valid = problem.free_cells() if hasattr(problem, "free_cells") else None
-    rate = Rate()
-    lengths: list[int] = []
-    returns: list[float] = []
-    log: dict[str, list[float]] = {
-        k: []
-        for k in (
-            "episode",
-            "utility",
-            "td_mean_abs",
-            "td_max_abs",
-            "coverage",
-            "length_mean",
-            "updates_per_second",
-        )
-    }
-    td_sum = td_max = 0.0
-    td_n = 0
-    next_record = config.record_every
-    pending: list = []
-    while len(lengths) < config.episodes:
-        pending.append(rollout.step())
-        if len(pending) < config.update_every:
-            for rec in rollout.pop_finished():
-                lengths.append(rec.length)
-                returns.append(rec.ret)
-            continue
-        batch = pending[0] if len(pending) == 1 else Transitions.concat(pending)
-        pending = []
-        visits.add(batch.s, batch.s2)
-        if sweeper is not None:
-            sweeper.prioritize(batch, learner.table, learner.shaper.shape(batch))
-        with rate.timing(len(batch)):
-            stats = learner.update(batch)
-        rollout.set_snapshot(learner.snapshot(copy=False))
-        td_sum += stats["td_mean_abs"] * stats["updates"]
-        td_n += stats["updates"]
-        td_max = max(td_max, stats["td_max_abs"])
-        for rec in rollout.pop_finished():
-            lengths.append(rec.length)
-            returns.append(rec.ret)
-        if len(lengths) >= next_record or len(lengths) >= config.episodes:
-            q = learner.table.view()
-            record = {
-                "episode": float(len(lengths)),
-                "utility": utility(q, visits.frequency()),
-                "td_mean_abs": td_sum / td_n if td_n else 0.0,
-                "td_max_abs": td_max,
-                "coverage": coverage(visits.seen, valid),
-                "length_mean": float(np.mean(lengths[-config.record_every :])),
-                "updates_per_second": rate.per_second,
-            }
-            for k, v in record.items():
-                log[k].append(v)
-            td_sum = td_max = 0.0
-            td_n = 0
-            next_record = len(lengths) + config.record_every
-            if progress is not None:
-                progress({f"charts/{k}": v for k, v in record.items()})
-    if pending:  # steps gathered after the last record: learn from them too
-        batch = Transitions.concat(pending)
-        visits.add(batch.s, batch.s2)
-        with rate.timing(len(batch)):
-            learner.update(batch)
+    sink = _LearnerSink(config, problem, learner, sweeper, progress)
+    loop = RolloutLoop(
+        rollout,
+        sink,
+        _LearnerSource(learner),
+        update_every=config.update_every,
+        budget=config.episodes,
+    )
+    loop.run()
     n = config.episodes
     return TrainResult(
         config=config,
         learner=learner,
         snapshot=learner.snapshot(),
-        lengths=np.array(lengths[:n], dtype=np.int64),
-        returns=np.array(returns[:n]),
-        log={k: np.array(v) for k, v in log.items()},
-        updates_per_second=rate.per_second,
+        lengths=np.array(sink.lengths[:n], dtype=np.int64),
+        returns=np.array(sink.returns[:n]),
+        log={k: np.array(v) for k, v in sink.log.items()},
+        updates_per_second=sink.rate.per_second,
         wall_time=time.perf_counter() - t0,
-        visits=visits.counts.copy(),
+        visits=sink.visits.counts.copy(),
         extra=sweeper.stats() if sweeper is not None else {},
     )
 
 
 # -- checkpoints ------------------------------------------------------------------------------
-def save_checkpoint(path: str | os.PathLike, result: TrainResult) -> Path:
-    """Write ``result`` atomically as one .npz (arrays plus a JSON metadata entry)."""
+# Schema 2: members deflate-compressed (np.savez_compressed; a default vrp table of 64 MB is
+# mostly untouched states and shrinks to well under a megabyte), ``sha256`` of every array
+# in the metadata, ``episodes`` trained. Schema 1 files (uncompressed, no checksum) still load.
+READABLE_SCHEMAS = (1, 2)
+TMP_MARK = ".tmp-"  # temporary files are ".<name>.tmp-<pid>" next to the checkpoint
+
+
+class CheckpointError(ParamError):
+    """A checkpoint that cannot be read or must not be written; one line naming the file."""
+
+
+def _digest(arrays: Mapping[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.reshape(-1).view(np.uint8))
+    return h.hexdigest()
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def clean_stale_tmp(directory: str | os.PathLike) -> list[Path]:
+    """Remove ``.<name>.tmp-<pid>`` files of processes that no longer run (a kill during a
+    write leaves one; 20 kills left 315 MB); returns what was removed."""
+    removed = []
+    try:
+        entries = list(Path(directory).iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        name = p.name
+        if not name.startswith(".") or TMP_MARK not in name:
+            continue
+        pid = name.rsplit(TMP_MARK, 1)[1]
+        if not pid.isdigit() or int(pid) == os.getpid() or _pid_alive(int(pid)):
+            continue
+        try:
+            p.unlink()
+            removed.append(p)
+        except OSError:
+            pass
+    return removed
+
+
+def checkpoint_episodes(path: str | os.PathLike) -> int | None:
+    """Episodes trained by the checkpoint at ``path`` (None if there is no readable one);
+    reads only the metadata, not the tables."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            meta = json.loads(np.lib.format.read_array(z.open("meta.json.npy")).tobytes())
+            if "episodes" in meta:
+                return int(meta["episodes"])
+            with z.open("curve.lengths.npy") as f:  # schema 1: the curve's length
+                major, _ = np.lib.format.read_magic(f)
+                read = (
+                    np.lib.format.read_array_header_1_0
+                    if major == 1
+                    else np.lib.format.read_array_header_2_0
+                )
+                return int(read(f)[0][0])
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
+        return None
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make the rename durable: without it a power cut can bring back the old name."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    result: TrainResult,
+    *,
+    episodes: int | None = None,
+    overwrite_more_trained: bool = False,
+) -> Path:
+    """Write ``result`` atomically as one compressed .npz (arrays plus a JSON metadata
+    entry with a checksum): a temporary file in the same directory, fsynced, renamed over
+    ``path``, the directory fsynced. ``episodes``: how many episodes the result has trained
+    (default: its curve's length). A checkpoint at ``path`` that has trained more episodes
+    is not overwritten (``CheckpointError``) unless ``overwrite_more_trained``. ``OSError``
+    (disk full, read-only) propagates; no temporary file is left behind."""
     path = Path(path)
+    episodes = len(result.lengths) if episodes is None else int(episodes)
+    if not overwrite_more_trained:
+        held = checkpoint_episodes(path)
+        if held is not None and held > episodes:
+            raise CheckpointError(
+                f"checkpoint '{path}' holds {held:,} trained episodes, more than this run's "
+                f"{episodes:,}; it is not overwritten (resume it or write elsewhere)"
+            )
     arrays: dict[str, np.ndarray] = {}
     for k, v in result.learner.state_dict().items():
         arrays[f"learner.{k}"] = np.asarray(v)
-    arrays["curve.lengths"] = result.lengths
-    arrays["curve.returns"] = result.returns
+    arrays["curve.lengths"] = np.asarray(result.lengths)
+    arrays["curve.returns"] = np.asarray(result.returns)
     for k, v in result.log.items():
-        arrays[f"log.{k}"] = v
+        arrays[f"log.{k}"] = np.asarray(v)
     if result.visits is not None:
-        arrays["visits"] = result.visits
+        arrays["visits"] = np.asarray(result.visits)
     cfg = dataclasses.asdict(result.config)
     ov = result.config.overrides
     cfg["overrides"] = None if ov is None else dict(ov)
@@ -332,52 +352,106 @@ def save_checkpoint(path: str | os.PathLike, result: TrainResult) -> Path:
         "n_states": result.learner.n_states,
         "n_actions": result.learner.n_actions,
         "version": result.snapshot.version,
+        "episodes": episodes,
         "updates_per_second": result.updates_per_second,
         "wall_time": result.wall_time,
         "extra": result.extra,
+        "sha256": _digest(arrays),
     }
     arrays["meta.json"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    clean_stale_tmp(path.parent)
+    tmp = path.with_name(f".{path.name}{TMP_MARK}{os.getpid()}")
     try:
         with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+            np.savez_compressed(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
     finally:
-        if tmp.exists():
+        try:
             tmp.unlink()
+        except OSError:  # renamed (the normal case), or the directory refuses us
+            pass
     return path
+
+
+def _read_checkpoint(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Arrays and metadata of ``path``, or ``CheckpointError`` saying what is wrong."""
+
+    def bad(what: str) -> CheckpointError:
+        return CheckpointError(f"checkpoint '{path}' cannot be read: {what}")
+
+    if path.is_dir():
+        raise bad("it is a directory, not a checkpoint file (give the .npz file inside it)")
+    if not path.exists():
+        raise bad("it does not exist")
+    try:
+        size = path.stat().st_size
+        if size == 0:
+            raise bad("it is empty (0 bytes): it was never completely written")
+        if not zipfile.is_zipfile(path):
+            with open(path, "rb") as f:
+                head = f.read(4)
+            if head.startswith(b"PK"):
+                raise bad(f"it is truncated or corrupt ({size:,} bytes, the archive is incomplete)")
+            raise bad("it is not a checkpoint (not an .npz archive written by gpp)")
+        with np.load(path, allow_pickle=False) as z:
+            if "meta.json" not in z.files:
+                raise bad("it is an .npz archive but not a gpp checkpoint (no metadata)")
+            data = {k: z[k] for k in z.files}
+    except CheckpointError:
+        raise
+    except OSError as exc:
+        raise bad(f"{exc.strerror or exc}") from None
+    except (ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise bad(f"it is truncated or corrupt ({why})") from None
+    try:
+        meta = json.loads(data.pop("meta.json").tobytes().decode())
+    except (ValueError, UnicodeDecodeError):
+        raise bad("its metadata is unreadable (corrupt)") from None
+    if not isinstance(meta, dict) or meta.get("schema") not in READABLE_SCHEMAS:
+        schema = meta.get("schema") if isinstance(meta, dict) else None
+        raise bad(f"it has schema {schema!r}; this gpp reads schemas {READABLE_SCHEMAS}")
+    if "sha256" in meta and _digest(data) != meta["sha256"]:
+        raise bad("it fails its checksum (changed or damaged after it was written)")
+    return data, meta
 
 
 def load_checkpoint(path: str | os.PathLike, problem: Problem | None = None) -> TrainResult:
     """Read a checkpoint written by ``save_checkpoint``.
 
     The learner is rebuilt from the saved config; pass ``problem`` to rebuild problem-derived
-    shaping too (needed only to continue training with shaping).
+    shaping too (needed only to continue training with shaping). Any problem with the file
+    (missing, a directory, empty, truncated, not a checkpoint, bad checksum) is one
+    ``CheckpointError`` line naming the file.
     """
-    with np.load(path, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
-    meta = json.loads(data.pop("meta.json").tobytes().decode())
-    if meta.get("schema") != CHECKPOINT_SCHEMA:
-        raise ValueError(
-            f"checkpoint {path} has schema {meta.get('schema')}, expected {CHECKPOINT_SCHEMA}"
+    path = Path(path)
+    data, meta = _read_checkpoint(path)
+    try:
+        config = make_config(meta["config"], where=f" in checkpoint {path}")
+        learner = build_learner(config, problem, meta["n_states"], meta["n_actions"])
+        learner.load_state_dict(
+            {k[len("learner.") :]: v for k, v in data.items() if k.startswith("learner.")}
         )
-    config = make_config(meta["config"], where=f" in checkpoint {path}")
-    learner = build_learner(config, problem, meta["n_states"], meta["n_actions"])
-    learner.load_state_dict(
-        {k[len("learner.") :]: v for k, v in data.items() if k.startswith("learner.")}
-    )
-    return TrainResult(
-        config=config,
-        learner=learner,
-        snapshot=learner.snapshot(),
-        lengths=data["curve.lengths"],
-        returns=data["curve.returns"],
-        log={k[len("log.") :]: v for k, v in data.items() if k.startswith("log.")},
-        updates_per_second=meta["updates_per_second"],
-        wall_time=meta["wall_time"],
-        visits=data.get("visits"),
-        extra=meta.get("extra", {}),
-    )
+        return TrainResult(
+            config=config,
+            learner=learner,
+            snapshot=learner.snapshot(),
+            lengths=data["curve.lengths"],
+            returns=data["curve.returns"],
+            log={k[len("log.") :]: v for k, v in data.items() if k.startswith("log.")},
+            updates_per_second=meta["updates_per_second"],
+            wall_time=meta["wall_time"],
+            visits=data.get("visits"),
+            extra=meta.get("extra", {}),
+        )
+    except CheckpointError:
+        raise
+    except (KeyError, ValueError, TypeError) as exc:
+        raise CheckpointError(
+            f"checkpoint '{path}' cannot be read: it is incomplete ({type(exc).__name__}: "
+            f"{str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None

@@ -21,7 +21,9 @@ every ``stats_ms``, checkpoints every ``checkpoint_s``; the run ends after
 from __future__ import annotations
 
 import dataclasses
+import secrets
 import sys
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -52,7 +54,9 @@ from gpp.learning.learners import Learner
 from gpp.problems.base import Problem
 from gpp.train import TrainConfig
 from learner_service import checkpoints
-from learner_service.dedup import SequenceTracker
+from learner_service.dedup import DUPLICATE, NEW, SequenceTracker
+from learner_service.guards import GuardedTable, check_batch
+from learner_service.history import EpisodeHistory, decimate
 from learner_service.human import OperatorInput
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
@@ -78,6 +82,9 @@ class LearnerSettings:
     potential_bound: float = 1e6  # largest |Phi| of operator advice accepted
     alpha_h: float = 1.0  # step size of operator feedback: Q += alpha_h * w * value * ...
     autonomy: float | None = None  # initial w (Eq. 5.3); None: the run config's w
+    max_actors: int = 256  # actor ids tracked at once (forged ids beyond it are refused)
+    reward_bound: float = 1e6  # largest |r| of a transition accepted (see guards.py)
+    q_bound: float = 1e12  # no Q entry leaves [-q_bound, q_bound] (clipped, counted)
     quiet: bool = False  # no periodic progress lines
 
 
@@ -109,8 +116,17 @@ class LearnerService:
         self.stop = stop if stop is not None else StopFlag(install=False)
         self.S, self.A = problem.n_states, problem.n_actions
         self.differ = SnapshotDiffer((self.S, self.A))
-        self.tracker = SequenceTracker()
+        # In every snapshot: actors adopt only this process's tables and final (new per
+        # start, so a stale or forged sender is told apart from the learner they set up with).
+        self.learner_id = secrets.randbits(63)
+        self._finished = False  # query replies say final once the final broadcast went out
+        self.tracker = SequenceTracker(max_actors=settings.max_actors)
         self.rejected: Counter[str] = Counter()
+        # Every write into the table is checked (NaN or overflow would poison every
+        # snapshot); what the guard had to fix is counted in the stats as "guarded".
+        self.guarded: Counter[str] = Counter()
+        if not isinstance(learner.table, GuardedTable):
+            learner.table = GuardedTable(learner.table, settings.q_bound, self.guarded)
         # Samples Zenoh reported missing and could not recover, per source (the actor id
         # once a sample from that publisher has been seen, else its 'zid/eid').
         self.zenoh_missed: Counter[str] = Counter()
@@ -120,9 +136,15 @@ class LearnerService:
         self.episodes = 0
         self.transitions = 0
         self.batches = 0
-        self._lengths = [np.asarray(lengths if lengths is not None else [], np.int64)]
-        self._returns = [np.asarray(returns if returns is not None else [], np.float64)]
-        self.episodes = int(sum(len(x) for x in self._lengths))
+        # Recent episodes plus whole-run totals: memory and checkpoints stay flat.
+        self.history = EpisodeHistory.restore(
+            lengths, returns, (service_state or {}).get("history")
+        )
+        self.episodes = self.history.count
+        self.checkpoint_counts: Counter[str] = Counter()  # written, failed, withheld
+        self._checkpoint_said: set[str] = set()
+        self.last_checkpoint: str | None = None  # path of the last write, None if it failed
+        self._writer: threading.Thread | None = None  # the background checkpoint write
         if service_state:
             self._load_state(service_state)
         self._transitions0 = self.transitions  # rates count this process's work only
@@ -168,6 +190,7 @@ class LearnerService:
             "rejected": dict(self.rejected),
             "dedup": self.tracker.state_dict(),
             "actors": self.actors,
+            "history": self.history.totals(),
         }
 
     def _load_state(self, st: dict[str, Any]) -> None:
@@ -217,6 +240,7 @@ class LearnerService:
 
     # -- the loop -----------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
+        self._checkpoint_preflight()
         self._declare()
         st = self.settings
         now = time.monotonic()
@@ -262,10 +286,11 @@ class LearnerService:
                     self._progress()
                     next_progress = now + 10.0
                 if st.checkpoint_dir is not None and now >= next_ckpt:
-                    self.save_checkpoint()
+                    self.save_checkpoint(wait=False)  # written off the loop
                     next_ckpt = now + st.checkpoint_s
                 if not applied:
                     time.sleep(0.0005)
+            self._finished = True
             self._broadcast(final=True)
             self._policy_test()
             self._poll_misses()
@@ -330,6 +355,12 @@ class LearnerService:
                 time.sleep(0.002)
 
     def _apply(self, key: str, payload: bytes) -> tuple[bool, bool]:
+        # At the id cap a new id is refused before decoding: decoding costs about 250 us,
+        # which let 20,000 forged ids stall the loop.
+        kid = self.keys.actor_of(key)
+        if kid is not None and self.tracker.full and not self.tracker.knows(kid):
+            self._reject(WireError("header", f"actor_cap: actor {kid}"), key, "actor_cap")
+            return False, False
         try:
             msg = decode_transitions(payload, self.S, self.A)
             if self.keys.actor_of(key) != msg.actor:
@@ -337,7 +368,27 @@ class LearnerService:
         except WireError as exc:
             self._reject(exc, key)
             return False, False
+        why = check_batch(msg, self.settings.reward_bound)
+        if why is not None:
+            bound = self.settings.reward_bound
+            self._reject(WireError("value_range", f"{why}: a reward beyond ±{bound:g}"), key, why)
+            return False, False
+        # The tracker decides before an actor entry exists: refused ids leave no trace.
+        verdict = self.tracker.admit(msg.actor, msg.epoch, msg.seq)
         aid = str(msg.actor)
+        if verdict == DUPLICATE:
+            if aid in self.actors:
+                self.actors[aid]["duplicates"] += 1
+            return False, False
+        if verdict != NEW:
+            self._reject(
+                WireError(
+                    "header", f"{verdict}: actor {msg.actor} epoch {msg.epoch} seq {msg.seq}"
+                ),
+                key,
+                verdict,
+            )
+            return False, False
         info = self.actors.get(aid)
         if info is None:
             info = self.actors[aid] = {
@@ -347,9 +398,6 @@ class LearnerService:
                 "episodes": 0,
                 "duplicates": 0,
             }
-        if not self.tracker.observe(msg.actor, msg.epoch, msg.seq):
-            info["duplicates"] += 1
-            return False, False
         lag = self.learner.version - msg.version
         t0 = time.perf_counter()
         try:
@@ -366,8 +414,7 @@ class LearnerService:
         self.transitions += n
         self.episodes += msg.episodes
         if msg.episodes:
-            self._lengths.append(msg.lengths)
-            self._returns.append(msg.returns)
+            self.history.add(msg.lengths, msg.returns)
         info["batches"] += 1
         info["transitions"] += n
         info["episodes"] += msg.episodes
@@ -375,11 +422,15 @@ class LearnerService:
         info["newest"] = msg.newest
         return True, msg.sync
 
-    def _reject(self, exc: WireError, key: str) -> None:
-        self.rejected[exc.reason] += 1
+    def _reject(self, exc: WireError, key: str, reason: str | None = None) -> None:
+        # ``reason`` names refusals of learner_service (dedup, guards) that are not in
+        # fleet_wire's REJECT_REASONS; the counter and the log line use it.
+        reason = reason or exc.reason
+        self.rejected[reason] += 1
         total = sum(self.rejected.values())
         if total <= 10 or total % 1000 == 0:  # say so, without flooding the log
-            print(f"learner: rejected a batch on {key}: {exc} ({total} so far)", file=sys.stderr)
+            detail = str(exc) if reason == exc.reason else str(exc).split(": ", 1)[1]
+            print(f"learner: rejected a batch on {key}: {detail} ({total} so far)", file=sys.stderr)
 
     # -- snapshots ----------------------------------------------------------------------------
     def _meta(self) -> dict[str, Any]:
@@ -387,6 +438,7 @@ class LearnerService:
             "episodes": self.episodes,
             "updates": self.learner.total_updates,
             "acks": self.tracker.acks(),
+            "learner_id": self.learner_id,
         }
 
     def _broadcast(self, final: bool = False) -> None:
@@ -404,6 +456,7 @@ class LearnerService:
                     self.learner.table.view(), self.learner.version, **self._meta()
                 )
                 msg.config, msg.seq = config_dict(self.config), self.snap_seq
+                msg.final = self._finished
                 query.reply(self.keys.policy_latest, encode_snapshot(msg))
             except zenoh.ZError as exc:
                 print(f"learner: query reply failed: {exc}", file=sys.stderr)
@@ -497,9 +550,12 @@ class LearnerService:
                 k: {**v, "gaps": self.tracker.gaps_of(int(k))} for k, v in self.actors.items()
             },
             "rejected": dict(self.rejected),
+            "guarded": dict(self.guarded),
             "duplicates": self.tracker.duplicates,
             "gaps": self.tracker.gaps,
             "zenoh_missed": dict(self.zenoh_missed),
+            "checkpoints": dict(self.checkpoint_counts),
+            "last_checkpoint": self.last_checkpoint,
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
         }
@@ -536,6 +592,7 @@ class LearnerService:
         self.log["episode"].append(float(self.episodes))
         self.log["version"].append(float(self.learner.version))
         self.log["transitions"].append(float(self.transitions))
+        decimate(self.log)
 
     def _progress(self) -> None:
         gap = "-" if self.test_gap is None else f"{100 * self.test_gap:+.1f}%"
@@ -547,15 +604,42 @@ class LearnerService:
         )
 
     def lengths(self) -> tuple[np.ndarray, np.ndarray]:
-        lengths, returns = np.concatenate(self._lengths), np.concatenate(self._returns)
-        self._lengths, self._returns = [lengths], [returns]
-        return lengths, returns
+        """The newest episodes' lengths and returns (at most history.CAPACITY)."""
+        return self.history.recent()
 
-    def save_checkpoint(self) -> Path:
+    def _checkpoint_note(self, key: str, line: str) -> None:
+        """One line per kind of checkpoint trouble, then every 10th occurrence."""
+        n = self.checkpoint_counts[key]
+        if key not in self._checkpoint_said or n % 10 == 0:
+            self._checkpoint_said.add(key)
+            print(f"learner: {line} ({key} {n}); learning continues", file=sys.stderr, flush=True)
+
+    def _checkpoint_preflight(self) -> None:
+        """Say at start-up what will go wrong with checkpoints (the run starts anyway)."""
+        d = self.settings.checkpoint_dir
+        if d is None:
+            return
+        need = self.learner.nbytes + 16 * self.history.capacity
+        for line in checkpoints.preflight(d, need, self.episodes):
+            print(f"learner: {line}", file=sys.stderr, flush=True)
+
+    def save_checkpoint(self, wait: bool = True) -> Path | None:
+        """Write a checkpoint; a failure (disk full, read-only, a more-trained checkpoint
+        in the way) is reported and counted, never raised: the run is worth more than
+        one checkpoint, and the next attempt may succeed.
+
+        The state is copied here, on the loop's thread; ``wait=False`` compresses and
+        writes it on a background thread (the loop goes on; one write at a time, a period
+        that finds the previous write still running is skipped and counted as ``busy``)."""
+        writer = self._writer
+        if writer is not None and writer.is_alive():
+            if not wait:
+                self.checkpoint_counts["busy"] += 1
+                return None
+            writer.join()
         lengths, returns = self.lengths()
         r = self.rates()
-        return checkpoints.save(
-            checkpoints.checkpoint_path(self.settings.checkpoint_dir),
+        result = checkpoints.freeze(
             self.config,
             self.learner,
             self.service_state(),
@@ -565,6 +649,33 @@ class LearnerService:
             wall_time=r["wall_time"],
             updates_per_second=r["updates_per_s"],
         )
+        if wait:
+            return self._write_checkpoint(result, self.episodes)
+        self._writer = threading.Thread(
+            target=self._write_checkpoint, args=(result, self.episodes), daemon=True
+        )
+        self._writer.start()
+        return None
+
+    def _write_checkpoint(self, result, episodes: int) -> Path | None:
+        path = checkpoints.checkpoint_path(self.settings.checkpoint_dir)
+        try:
+            checkpoints.write(path, result, episodes)
+        except checkpoints.CheckpointError as exc:
+            self.last_checkpoint = None
+            self.checkpoint_counts["withheld"] += 1
+            self._checkpoint_note("withheld", str(exc))
+            return None
+        except OSError as exc:
+            self.last_checkpoint = None
+            self.checkpoint_counts["failed"] += 1
+            self._checkpoint_note(
+                "failed", f"checkpoint not written to '{path}': {exc.strerror or exc}"
+            )
+            return None
+        self.checkpoint_counts["written"] += 1
+        self.last_checkpoint = str(path)
+        return path
 
     def summary(self) -> dict[str, Any]:
         return {

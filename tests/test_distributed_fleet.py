@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import zenoh
 from procs import Procs, free_port
+from test_cli_defaults import help_defaults
 
 from actors.actor import fetch_latest
 from fleet_wire.protocol import (
@@ -23,7 +24,7 @@ from fleet_wire.protocol import (
     decode_stats,
     encode_transitions,
 )
-from gpp.cli_train import DEFAULT_RUN, DEFAULT_VRP
+from gpp.config import run_defaults
 from gpp.train import load_checkpoint, make_config, train
 from gpp.transitions import Transitions
 
@@ -100,6 +101,11 @@ def test_two_actors_learn_vrp_2x2_to_the_greedy_baseline(procs, tmp_path):
     assert len(summary["actors"]) == 2
     log = procs.log("up")
     assert "vs greedy" in log and "optimal" in log
+    # What the fleet ran is what `gpp up --help` shows for every flag not given above.
+    ran = load_checkpoint(tmp_path / "ck" / "checkpoint.npz").config
+    shown = help_defaults("up", "vrp")
+    for name in ("learner", "policy", "alpha", "alpha_d", "batch", "epsilon_max", "seed"):
+        assert shown[name] == getattr(ran, name), name
 
 
 def bad_payloads(keys: Keys) -> list[tuple[str, bytes, str]]:
@@ -208,10 +214,11 @@ def test_sync_actor_reproduces_the_single_process_trainer(procs, tmp_path):
     flags = ["--episodes", "3000", "--batch", "64", "--seed", "7"]
     learner = procs.start("learner", *learner_args(run, port, tmp_path, *flags, *VRP22))
     actor = procs.start("actor0", *actor_args(run, port, 0), "--sync")
+    tuned = run_defaults("vrp")
     cfg = make_config(
         {
-            **DEFAULT_RUN,
-            "overrides": {**DEFAULT_VRP, "m": 2},
+            **tuned,
+            "overrides": {**tuned["overrides"], "m": 2},
             "episodes": 3000,
             "batch": 64,
             "seed": 7,

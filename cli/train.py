@@ -1,0 +1,120 @@
+"""``gpp train`` and ``gpp test``: the single-process trainer and the policy test of a
+checkpoint against the greedy heuristic and the exact optimum."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+from gpp import evaluation as ev
+from gpp.config import TEST_EPISODES, TEST_SEED, add_test_args, add_train_args, train_config
+from gpp.params import ParamError
+
+
+class _Progress:
+    """A one-line progress bar on stderr (no dependency needed for this)."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.total, self.enabled, self.t0 = total, enabled and sys.stderr.isatty(), time.time()
+        self.last = 0.0
+
+    def __call__(self, rec: dict[str, float]) -> None:
+        done = rec["charts/episode"]
+        line = (
+            f"episode {int(done):>9,}/{self.total:,} {100 * done / self.total:5.1f}%  "
+            f"length {rec['charts/length_mean']:7.1f} steps  utility "
+            f"{rec['charts/utility']:+.4f}  coverage {rec['charts/coverage']:.3f}  "
+            f"{rec['charts/updates_per_second']:,.0f} updates/s  {time.time() - self.t0:.0f}s"
+        )
+        if self.enabled:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        elif time.time() - self.last > 10 or done >= self.total:
+            print(line, file=sys.stderr, flush=True)
+            self.last = time.time()
+
+    def close(self) -> None:
+        if self.enabled:
+            print(file=sys.stderr)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from gpp.train import make_problem, save_checkpoint, train
+
+    config = train_config(args)
+    problem = make_problem(config.problem, config.overrides)
+    out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
+    d = problem.describe()
+    print(
+        f"training {config.learner} on {d['problem']} ({d['view']}, {d['states']} states, "
+        f"{d['actions']} actions) for {config.episodes:,} episodes, batch {config.batch}, "
+        f"seed {config.seed}"
+    )
+    bar = _Progress(config.episodes, not args.quiet)
+    result = train(config, problem=problem, progress=bar)
+    bar.close()
+    path = save_checkpoint(out / "checkpoint.npz", result)
+    print(
+        f"trained in {result.wall_time:.1f} s ({result.updates_per_second:,.0f} updates/s); "
+        f"checkpoint {path}"
+    )
+    _, rows = ev.policy_report(problem, result.snapshot.q, args.test_episodes, args.test_seed)
+    metrics = {k: v.tolist() for k, v in result.log.items()}
+    (out / "metrics.json").write_text(
+        json.dumps(
+            {
+                "config": dataclasses.asdict(config) | {"overrides": dict(config.overrides or {})},
+                "wall_time": result.wall_time,
+                "updates_per_second": result.updates_per_second,
+                "log": metrics,
+                "policy_test": rows,
+            }
+        )
+    )
+    print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")
+    print(ev.format_table(rows))
+    return 0
+
+
+def cmd_test(args: argparse.Namespace) -> int:
+    from gpp.train import load_checkpoint, make_problem
+
+    result = load_checkpoint(args.checkpoint)  # CheckpointError: one line naming the file
+    if args.episodes < 1:
+        raise ParamError(f"parameter 'episodes' = {args.episodes} is out of range: must be >= 1")
+    cfg = result.config
+    problem = make_problem(cfg.problem, cfg.overrides)
+    _, rows = ev.policy_report(
+        problem, result.snapshot.q, args.episodes, args.seed, reject_outliers=True
+    )
+    if args.json:
+        print(json.dumps({"checkpoint": args.checkpoint, "rows": rows}))
+    else:
+        print(
+            f"policy test of {args.checkpoint} ({cfg.learner} on {cfg.problem}), "
+            f"{args.episodes} episodes, seed {args.seed}:"
+        )
+        print(ev.format_table(rows))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("train", help="learn a policy in one process and test it")
+    add_train_args(p)
+    p.add_argument("--out", default=None, help="run directory (default runs/<time>)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_test_args(p)
+    p.set_defaults(func=cmd_train)
+    p = sub.add_parser("test", help="policy test of a checkpoint vs greedy and optimal")
+    p.add_argument("checkpoint")
+    p.add_argument(
+        "--episodes", type=int, default=TEST_EPISODES, help="test episodes (default %(default)s)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=TEST_SEED, help="seed of the episodes (default %(default)s)"
+    )
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_test)
