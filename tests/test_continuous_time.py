@@ -179,3 +179,22 @@ def test_exact_hook_in_the_policy_test():
     )
     greedy = rows[0]
     assert greedy["gap_to_exact"] > 0  # greedy is never better than the optimum on average
+
+
+def test_taxi_stepped_converges_to_continuous_as_dt_shrinks():
+    # Pickups (which reveal destinations) and deliveries end options; no closed form
+    # here, so this checks the cut step against ever finer whole steps.
+    kw = {"n": 2, "m": 3, "p_fail": 0.0}
+    cont = make("taxi", **kw)
+    start = cont.reset(np.random.default_rng(8), 60)
+    ref, ref_order = lengths_and_order(cont, start)
+    errs = []
+    for dt in (10.0, 0.5):
+        fine = make("taxi", dt=dt, time="stepped", t_max=int(20_000 / dt), **kw)
+        got, order = lengths_and_order(fine, start)
+        agree = (order == ref_order).all(axis=1)
+        errs.append(np.abs(got["length"] - ref["length"])[agree].mean())
+    assert agree.mean() >= 0.9
+    assert errs[1] < errs[0] / 10
+    # At 0.5 s steps each of the 6 events overshoots by less than one 7.5 m step.
+    assert errs[1] <= 6 * 7.5 / 5000
