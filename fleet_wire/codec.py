@@ -71,7 +71,7 @@ __all__ = [
     "index_dtype",
 ]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: transition field k (duration) is float64, real in continuous time
 
 # Why a message was rejected; the learner's stats count these.
 REJECT_REASONS = (
@@ -164,7 +164,7 @@ def _wire(arr: np.ndarray, dtype: np.dtype) -> list:
 
 
 # -- transitions -------------------------------------------------------------------------------
-LENGTH_DTYPE = np.dtype("<i8")
+LENGTH_DTYPE = np.dtype("<f8")  # time in dt units, real in continuous time
 RETURN_DTYPE = np.dtype("<f8")
 
 

@@ -52,7 +52,7 @@ class TransitionBatch:
     batch: Transitions
     version: int  # snapshot version the actor acted on
     newest: int  # newest snapshot version the actor had seen
-    lengths: np.ndarray  # primitive steps of the episodes that finished in this batch
+    lengths: np.ndarray  # durations (dt units) of the episodes that finished in this batch
     returns: np.ndarray  # their returns
     sync: bool = False  # the actor waits for the snapshot that includes this batch
     sent: float = 0.0  # sender's wall clock (time.time())

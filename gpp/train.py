@@ -231,7 +231,7 @@ def train(
         config=config,
         learner=learner,
         snapshot=learner.snapshot(),
-        lengths=np.array(sink.lengths[:n], dtype=np.int64),
+        lengths=np.array(sink.lengths[:n], dtype=np.float64),
         returns=np.array(sink.returns[:n]),
         log={k: np.array(v) for k, v in sink.log.items()},
         updates_per_second=sink.rate.per_second,

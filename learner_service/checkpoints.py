@@ -78,7 +78,7 @@ def freeze(
         config=config,
         learner=frozen,  # type: ignore[arg-type]
         snapshot=PolicySnapshot(frozen.version, frozen.state_dict()["q"], {}),
-        lengths=np.array(lengths, dtype=np.int64),
+        lengths=np.array(lengths, dtype=np.float64),
         returns=np.array(returns, dtype=np.float64),
         log={k: np.array(v) for k, v in (log or {}).items()},
         updates_per_second=updates_per_second,

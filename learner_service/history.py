@@ -26,16 +26,16 @@ class EpisodeHistory:
 
     def __init__(self, capacity: int = CAPACITY):
         self.capacity = int(capacity)
-        self._len = np.zeros(self.capacity, np.int64)
+        self._len = np.zeros(self.capacity, np.float64)
         self._ret = np.zeros(self.capacity, np.float64)
         self.count = 0  # episodes ever added (the ring holds min(count, capacity))
-        self.length_sum = 0
+        self.length_sum = 0.0
         self.return_sum = 0.0
 
     def add(self, lengths: np.ndarray, returns: np.ndarray) -> None:
-        lengths = np.asarray(lengths, np.int64)[-self.capacity :]
+        lengths = np.asarray(lengths, np.float64)[-self.capacity :]
         returns = np.asarray(returns, np.float64)[-self.capacity :]
-        self.length_sum += int(lengths.sum())
+        self.length_sum += float(lengths.sum())
         self.return_sum += float(returns.sum())
         n = len(lengths)
         pos = (self.count + np.arange(n)) % self.capacity
@@ -65,13 +65,13 @@ class EpisodeHistory:
         """From a checkpoint's curve and totals (older checkpoints have the full curve and
         no totals: the totals are computed from it)."""
         h = cls(capacity)
-        lengths = np.asarray(lengths if lengths is not None else [], np.int64)
+        lengths = np.asarray(lengths if lengths is not None else [], np.float64)
         returns = np.asarray(returns if returns is not None else [], np.float64)
         if totals and "episodes" in totals:
             total = max(int(totals["episodes"]), len(lengths))
-            sums = int(totals.get("length_sum", 0)), float(totals.get("return_sum", 0.0))
+            sums = float(totals.get("length_sum", 0.0)), float(totals.get("return_sum", 0.0))
         else:
-            total, sums = len(lengths), (int(lengths.sum()), float(returns.sum()))
+            total, sums = len(lengths), (float(lengths.sum()), float(returns.sum()))
         kept = min(len(lengths), h.capacity)
         h.count = total - kept  # the curve holds the run's newest episodes
         h.add(lengths[len(lengths) - kept :], returns[len(returns) - kept :])

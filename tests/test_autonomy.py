@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from fleet_wire.protocol import WireError, decode_control, encode_control
+from fleet_wire.protocol import SCHEMA_VERSION, WireError, decode_control, encode_control
 from gpp.params import ParamError
 from gpp.state_map import JointIndex
 from operator_console.autonomy import (
@@ -228,7 +228,7 @@ def test_command_wire_round_trip_and_rejects():
     assert (cmd.agent, cmd.task, cmd.decisions, cmd.seq, cmd.source) == (1, None, 3, 4, "zenoh:con")
     import msgpack
 
-    head = {"schema": 1, "kind": "control", "seq": 0, "sender": "t"}
+    head = {"schema": SCHEMA_VERSION, "kind": "control", "seq": 0, "sender": "t"}
     for payload, reason in (
         (b"\xc1", "undecodable"),
         (msgpack.packb({**head, "schema": 9, "command": "command"}), "schema"),

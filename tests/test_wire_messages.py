@@ -40,7 +40,7 @@ def test_every_control_command_round_trips_as_its_own_type():
 
 
 def test_control_rejections_by_reason():
-    head = {"schema": 1, "kind": "control", "seq": 0, "sender": "t", "sent": 0.0}
+    head = {"schema": codec.SCHEMA_VERSION, "kind": "control", "seq": 0, "sender": "t", "sent": 0.0}
     cases = [
         ({**head, "command": "launch"}, "header"),
         ({**head, "command": "autonomy", "w": 1.5}, "bad_weight"),
@@ -120,7 +120,9 @@ def test_forged_learner_stats_are_rejected_by_gpp_up_and_its_recorder(procs, tmp
     )  # fmt: skip
     session = open_when_up(lambda: zenoh.open(client_config(port)), 30, procs.log("up"))
     forged = [
-        msgpack.packb({"schema": 1, "kind": "stats", "role": "learner", "id": 0, "seq": 0}),
+        msgpack.packb(
+            {"schema": codec.SCHEMA_VERSION, "kind": "stats", "role": "learner", "id": 0, "seq": 0}
+        ),
         codec.encode_stats(messages.Stats("learner", 0, 1, learner_values(version="x"))),
     ]
     key = Keys(run).stats("learner", 0)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from gpp import dynamics
 from gpp.costs import SCALES
 from gpp.params import param
+from gpp.problems.fleet import TIMES
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,12 @@ class FleetParams:
     task: str = param("static", "task dynamics model", choices=dynamics.TASKS)
     view: str = param(
         "smdp", "decisions: options (smdp) or primitive moves (mdp)", choices=("smdp", "mdp")
+    )
+    time: str = param(
+        "continuous",
+        "options end at the exact event time (continuous: a done radius reached, a fare "
+        "picked up or delivered) or after whole dt steps (stepped, the thesis); smdp only",
+        choices=TIMES,
     )
     cost_scale: str = param("absolute", "how J bins costs", choices=SCALES)
     wind: float = param(5.0, "wind speed of the windy environment (m/s)", lo=0.0, hi=100.0)
