@@ -266,7 +266,9 @@ def test_lookahead_never_loses_to_its_greedy_base():
     start = ev.start_states(p, 150, 21)
     g = ev.run_policy(p, ev.greedy_policy, start)
     r = ev.run_policy(p, LookaheadPolicy([ev.greedy_policy]), start)
-    assert (r.steps <= g.steps).all()
+    # Continuous-time lengths are sums of real durations: the same route reached through
+    # different decision sequences can differ in the last bits.
+    assert (r.steps <= g.steps + 1e-9).all()
     assert (r.steps < g.steps).mean() > 0.2
 
 
