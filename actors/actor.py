@@ -364,7 +364,7 @@ class Actor:
                 batch=batch,
                 version=self.rollout.snapshot.version,
                 newest=self.newest,
-                lengths=np.asarray([r.length for r in finished], dtype=np.int64),
+                lengths=np.asarray([r.length for r in finished], dtype=np.float64),
                 returns=np.asarray([r.ret for r in finished], dtype=np.float64),
                 sync=self.settings.sync,
             )
