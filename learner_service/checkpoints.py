@@ -15,6 +15,9 @@ from __future__ import annotations
 import copy
 import os
 import shutil
+import sys
+import threading
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +36,16 @@ from gpp.train import (
     save_checkpoint,
 )
 
-__all__ = ["CheckpointError", "checkpoint_path", "freeze", "load", "preflight", "save", "write"]
+__all__ = [
+    "CheckpointError",
+    "CheckpointWriter",
+    "checkpoint_path",
+    "freeze",
+    "load",
+    "preflight",
+    "save",
+    "write",
+]
 
 FILENAME = "checkpoint.npz"
 
@@ -175,3 +187,67 @@ def preflight(directory: Path, need_bytes: int, episodes: int) -> list[str]:
             "continue it, or another --checkpoint-dir)"
         )
     return problems
+
+
+class CheckpointWriter:
+    """The learner's periodic and final checkpoints into one directory.
+
+    A failure (disk full, read-only, a more-trained checkpoint in the way) is reported in
+    one line and counted, never raised: the run is worth more than one checkpoint, and the
+    next attempt may succeed. The state is frozen by the caller on the loop's thread;
+    ``wait=False`` compresses and writes it on a background thread (one write at a time;
+    a period that finds the previous write still running is skipped, counted as ``busy``).
+    """
+
+    def __init__(self, directory: Path):
+        self.path = checkpoint_path(directory)
+        self.counts: Counter[str] = Counter()  # written, failed, withheld, busy
+        self.last: str | None = None  # path of the last write, None if it failed
+        self._said: set[str] = set()
+        self._thread: threading.Thread | None = None
+
+    def preflight(self, need_bytes: int, episodes: int) -> None:
+        """Say at start-up what will go wrong with checkpoints (the run starts anyway)."""
+        for line in preflight(self.path.parent, need_bytes, episodes):
+            print(f"learner: {line}", file=sys.stderr, flush=True)
+
+    def busy(self, wait: bool) -> bool:
+        """Whether a background write is still running (``wait``: join it first)."""
+        if self._thread is None or not self._thread.is_alive():
+            return False
+        if wait:
+            self._thread.join()
+            return False
+        self.counts["busy"] += 1
+        return True
+
+    def save(self, result: TrainResult, episodes: int, wait: bool = True) -> Path | None:
+        if wait:
+            return self._write(result, episodes)
+        self._thread = threading.Thread(target=self._write, args=(result, episodes), daemon=True)
+        self._thread.start()
+        return None
+
+    def _write(self, result: TrainResult, episodes: int) -> Path | None:
+        try:
+            write(self.path, result, episodes)
+        except CheckpointError as exc:
+            self._failed("withheld", str(exc))
+            return None
+        except OSError as exc:
+            self._failed(
+                "failed", f"checkpoint not written to '{self.path}': {exc.strerror or exc}"
+            )
+            return None
+        self.counts["written"] += 1
+        self.last = str(self.path)
+        return self.path
+
+    def _failed(self, key: str, line: str) -> None:
+        """One line per kind of checkpoint trouble, then every 10th occurrence."""
+        self.last = None
+        self.counts[key] += 1
+        n = self.counts[key]
+        if key not in self._said or n % 10 == 0:
+            self._said.add(key)
+            print(f"learner: {line} ({key} {n}); learning continues", file=sys.stderr, flush=True)

@@ -23,9 +23,7 @@ from __future__ import annotations
 import dataclasses
 import secrets
 import sys
-import threading
 import time
-from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,8 +35,6 @@ from fleet_wire.protocol import (
     DEFAULT_HUMAN_BOUND,
     Keys,
     Stats,
-    WireError,
-    decode_transitions,
     encode_snapshot,
     encode_stats,
     finite_or_none,
@@ -48,7 +44,6 @@ from fleet_wire.snapshots import SnapshotDiffer
 from fleet_wire.zsession import (
     advanced_subscriber,
     reliable_publisher,
-    source_label,
     undeclare_all,
     undeclare_draining,
 )
@@ -57,9 +52,8 @@ from gpp.learning.learners import Learner
 from gpp.problems.base import Problem
 from gpp.train import TrainConfig
 from learner_service import checkpoints
-from learner_service.dedup import DUPLICATE, NEW, SequenceTracker
-from learner_service.guards import GuardedTable, check_batch
 from learner_service.history import EpisodeHistory, decimate
+from learner_service.ingest import Ingest
 from learner_service.operator import OperatorInput
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
@@ -123,44 +117,29 @@ class LearnerService:
         # start, so a stale or forged sender is told apart from the learner they set up with).
         self.learner_id = secrets.randbits(63)
         self._finished = False  # query replies say final once the final broadcast went out
-        self.tracker = SequenceTracker(max_actors=settings.max_actors)
-        self.rejected: Counter[str] = Counter()
-        # Every write into the table is checked (NaN or overflow would poison every
-        # snapshot); what the guard had to fix is counted in the stats as "guarded".
-        self.guarded: Counter[str] = Counter()
-        if not isinstance(learner.table, GuardedTable):
-            learner.table = GuardedTable(learner.table, settings.q_bound, self.guarded)
-        # Samples Zenoh reported missing and could not recover, per source (the actor id
-        # once a sample from that publisher has been seen, else its 'zid/eid').
-        self.zenoh_missed: Counter[str] = Counter()
-        self._sources: dict[str, str] = {}  # publisher 'zid/eid' -> actor id
-        self.actors: dict[str, dict[str, Any]] = {}  # str(actor id) -> counters
-        self.live: set[str] = set()
-        self.episodes = 0
-        self.transitions = 0
-        self.batches = 0
-        # Recent episodes plus whole-run totals: memory and checkpoints stay flat.
-        self.history = EpisodeHistory.restore(
-            lengths, returns, (service_state or {}).get("history")
+        self.ingest = Ingest(
+            self.keys,
+            learner,
+            reward_bound=settings.reward_bound,
+            q_bound=settings.q_bound,
+            max_actors=settings.max_actors,
+            history=EpisodeHistory.restore(lengths, returns, (service_state or {}).get("history")),
         )
-        self.episodes = self.history.count
-        self.checkpoint_counts: Counter[str] = Counter()  # written, failed, withheld
-        self._checkpoint_said: set[str] = set()
-        self.last_checkpoint: str | None = None  # path of the last write, None if it failed
-        self._writer: threading.Thread | None = None  # the background checkpoint write
+        self.live: set[str] = set()
+        self.checkpoints = (
+            None
+            if settings.checkpoint_dir is None
+            else checkpoints.CheckpointWriter(settings.checkpoint_dir)
+        )
         if service_state:
-            self._load_state(service_state)
+            self.ingest.load_state(service_state)
         self._transitions0 = self.transitions  # rates count this process's work only
-        self._first_apply: float | None = None
-        self._last_apply = 0.0
         self.wall0 = time.monotonic()
-        self.learn_time = 0.0
         self.snap_seq = 0
         self.last_broadcast_version = -1
         self.stats_seq = 0
         self.test_gap: float | None = None
         self.finish_reason = ""
-        self.after_end = 0  # batches that arrived after the end (not applied)
         self.log: dict[str, list[float]] = {"episode": [], "version": [], "transitions": []}
         self._start = ev.start_states(problem, settings.test_episodes, settings.test_seed)
         self._greedy = ev.run_policy(
@@ -175,7 +154,7 @@ class LearnerService:
         self.operator = OperatorInput(
             problem,
             learner,
-            self._actor_index,
+            self.ingest.actor_index,
             w=w,
             value_bound=settings.human_bound,
             potential_bound=settings.potential_bound,
@@ -186,29 +165,19 @@ class LearnerService:
         self._operator_news = False
         self._learned_length: float | None = None
 
-    def _actor_index(self, actor: int) -> int | None:
-        info = self.actors.get(str(int(actor)))
-        return None if info is None else int(info["index"])
+    # What the loop reads of the ingest's counters (tests and the summary read them too).
+    episodes = property(lambda self: self.ingest.episodes)
+    transitions = property(lambda self: self.ingest.transitions)
+    batches = property(lambda self: self.ingest.batches)
+    actors = property(lambda self: self.ingest.actors)
+    tracker = property(lambda self: self.ingest.tracker)
+    rejected = property(lambda self: self.ingest.rejected)
+    guarded = property(lambda self: self.ingest.guarded)
+    history = property(lambda self: self.ingest.history)
 
     # -- state carried in checkpoints ---------------------------------------------------------
     def service_state(self) -> dict[str, Any]:
-        return {
-            "run": self.settings.run,
-            "episodes": self.episodes,
-            "transitions": self.transitions,
-            "batches": self.batches,
-            "rejected": dict(self.rejected),
-            "dedup": self.tracker.state_dict(),
-            "actors": self.actors,
-            "history": self.history.totals(),
-        }
-
-    def _load_state(self, st: dict[str, Any]) -> None:
-        self.transitions = int(st.get("transitions", 0))
-        self.batches = int(st.get("batches", 0))
-        self.rejected.update(st.get("rejected", {}))
-        self.tracker.load_state_dict(st.get("dedup", []))
-        self.actors = {str(k): dict(v) for k, v in st.get("actors", {}).items()}
+        return {"run": self.settings.run, **self.ingest.state_dict()}
 
     # -- declarations -------------------------------------------------------------------------
     def _declare(self) -> None:
@@ -310,36 +279,17 @@ class LearnerService:
             sample = self.sub.try_recv()
             if sample is None:
                 break
-            self._note_source(sample)
-            ok, is_sync = self._apply(str(sample.key_expr), sample.payload.to_bytes())
+            self.ingest.note_source(sample)
+            ok, is_sync = self.ingest.apply(str(sample.key_expr), sample.payload.to_bytes())
             applied += ok
             sync |= is_sync and ok
             if self.episodes >= self.config.episodes:
                 break
         return applied, sync
 
-    def _note_source(self, sample: zenoh.Sample) -> None:
-        """Remember which actor a publisher belongs to (miss reports name publishers)."""
-        info = sample.source_info
-        if info is None:
-            return
-        label = source_label(info.source_id)
-        if label not in self._sources:
-            actor = self.keys.actor_of(str(sample.key_expr))
-            if actor is not None:
-                self._sources[label] = str(actor)
-
     def _poll_misses(self) -> None:
-        """Count Zenoh's miss reports (samples its recovery could not get back)."""
         while (miss := self.miss.try_recv()) is not None:
-            label = source_label(miss.source)
-            who = self._sources.get(label, label)
-            self.zenoh_missed[who] += int(miss.nb)
-            if sum(self.zenoh_missed.values()) <= 10 * int(miss.nb):  # do not flood the log
-                print(
-                    f"learner: zenoh reports {miss.nb} batches from {who} missed for good",
-                    file=sys.stderr,
-                )
+            self.ingest.count_miss(miss)
 
     def _drain_after_stop(self) -> None:
         """Actors flushing on the same stop request still get their batches applied."""
@@ -356,82 +306,7 @@ class LearnerService:
                 time.sleep(0.002)
 
     def _apply(self, key: str, payload: bytes) -> tuple[bool, bool]:
-        # At the id cap a new id is refused before decoding: decoding costs about 250 us,
-        # which let 20,000 forged ids stall the loop.
-        kid = self.keys.actor_of(key)
-        if kid is not None and self.tracker.full and not self.tracker.knows(kid):
-            self._reject(WireError("header", f"actor_cap: actor {kid}"), key, "actor_cap")
-            return False, False
-        try:
-            msg = decode_transitions(payload, self.S, self.A)
-            if self.keys.actor_of(key) != msg.actor:
-                raise WireError("key_mismatch", f"key {key} carries actor {msg.actor}")
-        except WireError as exc:
-            self._reject(exc, key)
-            return False, False
-        why = check_batch(msg, self.settings.reward_bound)
-        if why is not None:
-            bound = self.settings.reward_bound
-            self._reject(WireError("value_range", f"{why}: a reward beyond ±{bound:g}"), key, why)
-            return False, False
-        # The tracker decides before an actor entry exists: refused ids leave no trace.
-        verdict = self.tracker.admit(msg.actor, msg.epoch, msg.seq)
-        aid = str(msg.actor)
-        if verdict == DUPLICATE:
-            if aid in self.actors:
-                self.actors[aid]["duplicates"] += 1
-            return False, False
-        if verdict != NEW:
-            self._reject(
-                WireError(
-                    "header", f"{verdict}: actor {msg.actor} epoch {msg.epoch} seq {msg.seq}"
-                ),
-                key,
-                verdict,
-            )
-            return False, False
-        info = self.actors.get(aid)
-        if info is None:
-            info = self.actors[aid] = {
-                "index": len(self.actors),
-                "batches": 0,
-                "transitions": 0,
-                "episodes": 0,
-                "duplicates": 0,
-            }
-        lag = self.learner.version - msg.version
-        t0 = time.perf_counter()
-        try:
-            self.learner.update(msg.batch, actor=int(info["index"]))
-        except Exception as exc:  # never let one batch take the learner down
-            self._reject(WireError("apply_error", f"{type(exc).__name__}: {exc}"), key)
-            return False, False
-        self.learn_time += time.perf_counter() - t0
-        if self._first_apply is None:  # rates start at the first batch, not at start-up
-            self._first_apply = time.monotonic() - (time.perf_counter() - t0)
-        self._last_apply = time.monotonic()
-        n = len(msg.batch)
-        self.batches += 1
-        self.transitions += n
-        self.episodes += msg.episodes
-        if msg.episodes:
-            self.history.add(msg.lengths, msg.returns)
-        info["batches"] += 1
-        info["transitions"] += n
-        info["episodes"] += msg.episodes
-        info.update(epoch=msg.epoch, seq=msg.seq, version=msg.version, lag=lag)
-        info["newest"] = msg.newest
-        return True, msg.sync
-
-    def _reject(self, exc: WireError, key: str, reason: str | None = None) -> None:
-        # ``reason`` names refusals of learner_service (dedup, guards) that are not in
-        # fleet_wire's REJECT_REASONS; the counter and the log line use it.
-        reason = reason or exc.reason
-        self.rejected[reason] += 1
-        total = sum(self.rejected.values())
-        if total <= 10 or total % 1000 == 0:  # say so, without flooding the log
-            detail = str(exc) if reason == exc.reason else str(exc).split(": ", 1)[1]
-            print(f"learner: rejected a batch on {key}: {detail} ({total} so far)", file=sys.stderr)
+        return self.ingest.apply(key, payload)
 
     # -- snapshots ----------------------------------------------------------------------------
     def _meta(self) -> dict[str, Any]:
@@ -517,7 +392,7 @@ class LearnerService:
         """Take batches that arrive after the end without applying them: an actor whose
         put is blocked on the learner's full channel cannot see the final snapshot."""
         while self.sub.try_recv() is not None:
-            self.after_end += 1
+            self.ingest.after_end += 1
 
     # -- stats, tests, checkpoints ------------------------------------------------------------
     def _policy_test(self) -> None:
@@ -539,14 +414,15 @@ class LearnerService:
 
     def rates(self) -> dict[str, float]:
         wall = max(time.monotonic() - self.wall0, 1e-9)
-        if self._first_apply is None:
+        ing = self.ingest
+        if ing.first_apply is None:
             busy = 1e-9
         else:  # first to last applied batch: start-up and the final linger do not count
-            busy = max(self._last_apply - self._first_apply, 1e-9)
+            busy = max(ing.last_apply - ing.first_apply, 1e-9)
         return {
             "wall_time": wall,
             "transitions_per_s": self.transitions_new / busy,
-            "updates_per_s": self.transitions_new / self.learn_time if self.learn_time else 0.0,
+            "updates_per_s": self.transitions_new / ing.learn_time if ing.learn_time else 0.0,
         }
 
     @property
@@ -555,18 +431,11 @@ class LearnerService:
 
     def _delivery(self) -> dict[str, Any]:
         """Per-actor counts and delivery figures shared by the stats and the summary."""
+        ck = self.checkpoints
         return {
-            "actors": {
-                k: {**v, "gaps": self.tracker.gaps_of(int(k))} for k, v in self.actors.items()
-            },
-            "rejected": dict(self.rejected),
-            "guarded": dict(self.guarded),
-            "duplicates": self.tracker.duplicates,
-            "gaps": self.tracker.gaps,
-            "zenoh_missed": dict(self.zenoh_missed),
-            "checkpoints": dict(self.checkpoint_counts),
-            "last_checkpoint": self.last_checkpoint,
-            "after_end": self.after_end,
+            **self.ingest.delivery(),
+            "checkpoints": {} if ck is None else dict(ck.counts),
+            "last_checkpoint": None if ck is None else ck.last,
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
         }
@@ -618,36 +487,16 @@ class LearnerService:
         """The newest episodes' lengths and returns (at most history.CAPACITY)."""
         return self.history.recent()
 
-    def _checkpoint_note(self, key: str, line: str) -> None:
-        """One line per kind of checkpoint trouble, then every 10th occurrence."""
-        n = self.checkpoint_counts[key]
-        if key not in self._checkpoint_said or n % 10 == 0:
-            self._checkpoint_said.add(key)
-            print(f"learner: {line} ({key} {n}); learning continues", file=sys.stderr, flush=True)
-
     def _checkpoint_preflight(self) -> None:
-        """Say at start-up what will go wrong with checkpoints (the run starts anyway)."""
-        d = self.settings.checkpoint_dir
-        if d is None:
-            return
-        need = self.learner.nbytes + 16 * self.history.capacity
-        for line in checkpoints.preflight(d, need, self.episodes):
-            print(f"learner: {line}", file=sys.stderr, flush=True)
+        if self.checkpoints is not None:
+            need = self.learner.nbytes + 16 * self.history.capacity
+            self.checkpoints.preflight(need, self.episodes)
 
     def save_checkpoint(self, wait: bool = True) -> Path | None:
-        """Write a checkpoint; a failure (disk full, read-only, a more-trained checkpoint
-        in the way) is reported and counted, never raised: the run is worth more than
-        one checkpoint, and the next attempt may succeed.
-
-        The state is copied here, on the loop's thread; ``wait=False`` compresses and
-        writes it on a background thread (the loop goes on; one write at a time, a period
-        that finds the previous write still running is skipped and counted as ``busy``)."""
-        writer = self._writer
-        if writer is not None and writer.is_alive():
-            if not wait:
-                self.checkpoint_counts["busy"] += 1
-                return None
-            writer.join()
+        """Freeze the state here, on the loop's thread, and write it (``wait=False``: on a
+        background thread); failures are reported and counted by the writer."""
+        if self.checkpoints is None or self.checkpoints.busy(wait):
+            return None
         lengths, returns = self.lengths()
         r = self.rates()
         result = checkpoints.freeze(
@@ -660,33 +509,7 @@ class LearnerService:
             wall_time=r["wall_time"],
             updates_per_second=r["updates_per_s"],
         )
-        if wait:
-            return self._write_checkpoint(result, self.episodes)
-        self._writer = threading.Thread(
-            target=self._write_checkpoint, args=(result, self.episodes), daemon=True
-        )
-        self._writer.start()
-        return None
-
-    def _write_checkpoint(self, result, episodes: int) -> Path | None:
-        path = checkpoints.checkpoint_path(self.settings.checkpoint_dir)
-        try:
-            checkpoints.write(path, result, episodes)
-        except checkpoints.CheckpointError as exc:
-            self.last_checkpoint = None
-            self.checkpoint_counts["withheld"] += 1
-            self._checkpoint_note("withheld", str(exc))
-            return None
-        except OSError as exc:
-            self.last_checkpoint = None
-            self.checkpoint_counts["failed"] += 1
-            self._checkpoint_note(
-                "failed", f"checkpoint not written to '{path}': {exc.strerror or exc}"
-            )
-            return None
-        self.checkpoint_counts["written"] += 1
-        self.last_checkpoint = str(path)
-        return path
+        return self.checkpoints.save(result, self.episodes, wait)
 
     def summary(self) -> dict[str, Any]:
         return {
