@@ -132,7 +132,7 @@ def test_huge_rewards_are_refused_and_the_table_stays_finite(service):
 
 def test_the_table_guard_clips_whatever_the_arithmetic_does(service):
     """Even with the ingest bound lifted, no Q entry becomes non-finite."""
-    service.settings.reward_bound = float("inf")
+    service.ingest.reward_bound = float("inf")
     for seq in range(4):
         b = rows(service, seed=1, r=[1.7e308] * 8)
         with np.errstate(over="ignore"):  # the learner's TD statistics overflow; Q must not
