@@ -43,7 +43,6 @@ __all__ = [
     "freeze",
     "load",
     "preflight",
-    "save",
     "write",
 ]
 
@@ -103,33 +102,6 @@ def write(path: Path, result: TrainResult, episodes: int | None = None) -> Path:
     """Write a ``freeze`` result atomically (via ``save_checkpoint``); a checkpoint there
     that has trained more ``episodes`` is kept (``CheckpointError``)."""
     return save_checkpoint(path, result, episodes=episodes)
-
-
-def save(
-    path: Path,
-    config: TrainConfig,
-    learner: Learner,
-    service: dict[str, Any],
-    lengths: np.ndarray,
-    returns: np.ndarray,
-    *,
-    log: dict[str, np.ndarray] | None = None,
-    wall_time: float = 0.0,
-    updates_per_second: float = 0.0,
-    episodes: int | None = None,
-) -> Path:
-    """``freeze`` and ``write`` in one call."""
-    result = freeze(
-        config,
-        learner,
-        service,
-        lengths,
-        returns,
-        log=log,
-        wall_time=wall_time,
-        updates_per_second=updates_per_second,
-    )
-    return write(path, result, episodes)
 
 
 def load(path: Path, problem: Problem) -> tuple[TrainResult, dict[str, Any]]:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procs import GPP, ROOT, Procs, free_port
+from procs import GPP, ROOT, free_port
 
 from gpp.config import run_defaults
 from gpp.train import (
@@ -31,15 +31,6 @@ def trained():
     run = run_defaults("vrp")
     cfg = make_config({**run, "overrides": {**run["overrides"], "m": 2}, "episodes": 300})
     return train(cfg)
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = Procs(tmp_path)
-    try:
-        yield ps
-    finally:
-        ps.stop_all()
 
 
 def gpp(*args):

@@ -17,11 +17,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from procs import Procs, free_port  # noqa: E402
+from procs import free_port  # noqa: E402
 from test_distributed_fleet import VRP22, actor_args, client, learner_args  # noqa: E402
 
 from fleet_wire.adapters import fetch_latest  # noqa: E402
@@ -37,15 +36,6 @@ from gpp.train import load_checkpoint  # noqa: E402
 from gpp.transitions import Transitions  # noqa: E402
 
 BLOCK = zenoh.CongestionControl.BLOCK
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = Procs(tmp_path)
-    try:
-        yield ps
-    finally:
-        ps.stop_all()
 
 
 def rows(S, A, n, r=0.0):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import msgpack
 import pytest
-from procs import Procs, free_port
+from procs import free_port
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_distributed_fleet import VRP22, client  # noqa: E402
@@ -25,15 +25,6 @@ FORGED = [
     {"episodes": 5, "version": 1, "test_gap_to_greedy": "x"},
     {"episodes": True, "version": 1},
 ]
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = Procs(tmp_path)
-    try:
-        yield ps
-    finally:
-        ps.stop_all()
 
 
 @pytest.mark.parametrize("values", FORGED)
