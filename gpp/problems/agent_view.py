@@ -82,11 +82,7 @@ class AgentVrpParams(VrpParams):
                 f"{self.n} agents x {self.m} tasks: the joint allocation the options run "
                 f"((m+1)^n = {(self.m + 1) ** self.n:.3g}) does not fit in int64: lower n or m"
             )
-        if self.done_radius > self.w:
-            raise ParamError(
-                f"parameter 'done_radius' = {self.done_radius:g} exceeds the world size "
-                f"w = {self.w:g}: must be in (0, w]"
-            )
+        self.check_geometry()
 
 
 def _base_params(p: AgentVrpParams) -> VrpParams:

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from gpp import dynamics
 from gpp.costs import SCALES
-from gpp.params import param
+from gpp.params import ParamError, param
 from gpp.problems.fleet import TIMES
 
 
@@ -73,3 +75,18 @@ class FleetParams:
     r_ndualalloc: float = param(
         -1.0, "R_ndualalloc: per step with a dual allocation", lo=-1e6, hi=1e6
     )
+
+    def check_geometry(self) -> None:
+        """The done radius against compass moves and the world (every fleet problem's
+        ``check`` calls this)."""
+        if self.view == "mdp" and 0 < self.done_radius < self.v * self.dt / np.sqrt(2):
+            raise ParamError(
+                f"parameter 'done_radius' = {self.done_radius:g} is too small for compass "
+                f"moves of {self.v * self.dt:g} m (view=mdp): must be >= v dt / sqrt(2) = "
+                f"{self.v * self.dt / np.sqrt(2):.1f}, or 0 for automatic"
+            )
+        if self.done_radius > self.w:
+            raise ParamError(
+                f"parameter 'done_radius' = {self.done_radius:g} exceeds the world size "
+                f"w = {self.w:g}: must be in (0, w]"
+            )

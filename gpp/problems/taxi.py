@@ -174,17 +174,7 @@ class TaxiParams(FleetParams):
                 f"parameters n={self.n}, m={self.m}, c={self.c} give {states:.3g} abstract "
                 "states, more than int64 ids can index: lower c, n or m"
             )
-        if self.view == "mdp" and 0 < self.done_radius < self.v * self.dt / np.sqrt(2):
-            raise ParamError(
-                f"parameter 'done_radius' = {self.done_radius:g} is too small for compass "
-                f"moves of {self.v * self.dt:g} m (view=mdp): must be >= v dt / sqrt(2) = "
-                f"{self.v * self.dt / np.sqrt(2):.1f}, or 0 for automatic"
-            )
-        if self.done_radius > self.w:
-            raise ParamError(
-                f"parameter 'done_radius' = {self.done_radius:g} exceeds the world size "
-                f"w = {self.w:g}: must be in (0, w]"
-            )
+        self.check_geometry()
         if self.variant == "noloiter" and self.agent != "uav":
             raise ParamError(
                 f"parameter 'agent' = '{self.agent}' cannot be used with variant 'noloiter': "

@@ -52,17 +52,7 @@ class VrpParams(FleetParams):
                 "parameter 'task_costs' = true needs cost_scale absolute or relative "
                 "(rank orders agents per task and has no meaning for task pairs)"
             )
-        if self.view == "mdp" and 0 < self.done_radius < self.v * self.dt / np.sqrt(2):
-            raise ParamError(
-                f"parameter 'done_radius' = {self.done_radius:g} is too small for compass "
-                f"moves of {self.v * self.dt:g} m (view=mdp): must be >= v dt / sqrt(2) = "
-                f"{self.v * self.dt / np.sqrt(2):.1f}, or 0 for automatic"
-            )
-        if self.done_radius > self.w:
-            raise ParamError(
-                f"parameter 'done_radius' = {self.done_radius:g} exceeds the world size "
-                f"w = {self.w:g}: must be in (0, w]"
-            )
+        self.check_geometry()
 
 
 class Vrp(FleetProblem):
