@@ -171,6 +171,8 @@ class ConsoleClient:
         if not self.has_router():
             raise ConsoleError("console has lost its router; nothing sent")
         fleet = self.fleet()
+        if not fleet["learner"]:  # a loaded machine can answer late: ask once more, longer
+            fleet = self.fleet(timeout=3.0)
         if not fleet["learner"]:
             raise ConsoleError(f"no learner is running in run '{self.keys.run}'; nothing sent")
         return fleet
