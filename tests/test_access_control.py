@@ -1,0 +1,210 @@
+"""Access control on a real fleet (issue 10, item 2): `gpp up` turns authentication and a
+least-privilege Zenoh ACL on by default.
+
+An anonymous client and a client holding the actor identity each try what issue 10 found
+an unauthenticated client could do: pause and stop the fleet, set w and greedy_prob, send
+human rewards and a potential, publish a forged snapshot (version 2**62) and forged
+learner stats, and read the Q-table and config from the policy queryable. Nothing may
+change: the learner and actor stay unpaused with the same w and no human input
+accepted, the actor never acts on the forged version, the launcher never sees the forged
+stats, the queryable answers nobody but fleet readers, and the fleet keeps learning. Then
+the console identity pauses the fleet (acknowledged) and stops it.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from procs import GPP, ROOT, Procs, free_port  # noqa: E402
+
+from fleet_wire.protocol import (  # noqa: E402
+    Autonomy,
+    Explore,
+    Feedback,
+    Keys,
+    Pause,
+    SnapshotMessage,
+    Stats,
+    Stop,
+    decode_stats,
+    encode_control,
+    encode_feedback,
+    encode_snapshot,
+    encode_stats,
+)
+
+RUN = "fleet"
+BLOCK = zenoh.CongestionControl.BLOCK
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = Procs(tmp_path)
+    try:
+        yield ps
+    finally:
+        ps.stop_all()
+
+
+def conf_for(port: int, creds: Path | None) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if creds is not None and creds.is_file():
+        c = json.loads(creds.read_text())
+        usrpwd = {"user": c["user"], "password": c["password"]}
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
+    return conf
+
+
+class Watch:
+    """The newest learner and actor stats, read with the observer identity (anonymous
+    where no credentials exist, as on a fleet without access control)."""
+
+    def __init__(self, port: int, creds: Path | None):
+        self.latest: dict[str, Stats] = {}
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                self.session = zenoh.open(conf_for(port, creds))
+                break
+            except zenoh.ZError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.3)
+        self.sub = self.session.declare_subscriber(Keys(RUN).stats_all, self._on)
+
+    def _on(self, sample) -> None:
+        try:
+            st = decode_stats(sample.payload.to_bytes())
+        except Exception:
+            return
+        self.latest[f"{st.role}/{st.ident}"] = st
+
+    def learner(self) -> Stats | None:
+        return self.latest.get("learner/0")
+
+    def wait(self, pred, timeout: float, what: str):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            out = pred()
+            if out:
+                return out
+            time.sleep(0.1)
+        pytest.fail(f"timed out waiting for {what}")
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def attack(port: int, creds: Path | None, sender: str, base: int, shape) -> dict:
+    """Everything a forger tried in issue 10; returns what it observed."""
+    try:
+        s = zenoh.open(conf_for(port, creds))
+    except zenoh.ZError:
+        return {"session": False, "replies": 0}
+    k = Keys(RUN)
+    try:
+
+        def put(key: str, payload: bytes, n: int = 1) -> None:
+            pub = s.declare_publisher(key, congestion_control=BLOCK)
+            for _ in range(n):
+                pub.put(payload)
+            pub.undeclare()
+
+        put(k.control("pause"), encode_control(Pause(seq=0, sender=sender)))
+        put(k.control("autonomy"), encode_control(Autonomy(seq=1, sender=sender, w=1.0)))
+        put(k.control("explore"), encode_control(Explore(seq=2, sender=sender, greedy_prob=0.0)))
+        for i in range(50):
+            fb = Feedback(0, 10.0, 6, None, 1.0, 3 + i, sender)
+            put(k.human("feedback"), encode_feedback(fb))
+        # A snapshot far ahead of any real one would freeze actors on this table.
+        for final in (False, True):  # a forged final used to make actors exit 0
+            snap = SnapshotMessage(
+                version=2**62,
+                base=base,
+                shape=shape,
+                index=np.array([0], np.int64),
+                values=np.array([1e6]),
+                final=final,
+            )
+            put(k.policy, encode_snapshot(snap))
+        put(k.stats("learner", 0), encode_stats(Stats("learner", 0, 0, {"run": RUN})), 5)
+        replies = sum(1 for r in s.get(k.policy_latest, timeout=2.0) if r.ok is not None)
+        put(k.control("stop"), encode_control(Stop(seq=60, sender=sender)))
+        time.sleep(0.5)  # let the router take (or drop) the last puts before closing
+        return {"session": True, "replies": replies}
+    finally:
+        s.close()
+
+
+def console(port: int, creds: Path | None, *action: str, timeout: float = 60):
+    argv = [*GPP, "console", "--run", RUN, "--connect", f"tcp/127.0.0.1:{port}"]
+    argv += ["--credentials", str(creds) if creds else "none", *action]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def test_only_the_console_identity_controls_a_gpp_up_fleet(procs, tmp_path):
+    port = free_port()
+    folder = tmp_path / "run"
+    up = procs.start(
+        "up",
+        "up",
+        *("--run", RUN, "--port", str(port), "--checkpoint-dir", str(folder)),
+        *("--actors", "1", "--episodes", "100000000", "--no-record", "--stop-timeout", "10"),
+    )
+    access = folder / "access"
+    watch = Watch(port, access / "observer.json")
+    try:
+        watch.wait(
+            lambda: (st := watch.learner()) and st["version"] > 0 and "actor/0" in watch.latest,
+            60,
+            "learner and actor stats",
+        )
+        first = watch.learner()
+        op0 = first["operator"]
+        assert op0["paused"] is False
+        w0 = op0["w"]
+
+        # The default problem (vrp 2x3): a one-entry delta on top of the learner's version.
+        forge = {"base": first["version"], "shape": (250_000, 16)}
+        for who, creds in (("anonymous", None), ("actor identity", access / "actor.json")):
+            seen = attack(port, creds, who, **forge)
+            time.sleep(3.0)  # several stats periods: what got through would show by now
+            st = watch.learner()
+            op = st["operator"]
+            assert op["paused"] is False, f"{who} paused the fleet: {op}"
+            assert op["w"] == w0, f"{who} changed w: {op}"
+            assert sum(op.get("accepted", {}).values()) == 0, f"{who}'s human input: {op}"
+            assert up.poll() is None, f"{who} stopped the fleet:\n{procs.log('up')[-2000:]}"
+            assert st["version"] > first["version"], "the fleet stopped learning"
+            actor = watch.latest["actor/0"]
+            assert actor["paused"] is False
+            assert actor["version"] < 2**62 and actor["newest"] < 2**62, f"{who}: {actor}"
+            assert "ignored" not in procs.log("up"), f"{who}'s learner stats reached gpp up"
+            if creds is None:
+                assert seen == {"session": False, "replies": 0}, "an anonymous client got in"
+            else:  # a fleet member may read the policy (actors start from it) ...
+                assert seen == {"session": True, "replies": 1}, seen
+            first = st
+
+        # The operator's identity does what the forgers could not.
+        r = console(port, access / "console.json", "pause")
+        assert r.returncode == 0 and "acknowledged" in r.stdout, r.stdout + r.stderr
+        watch.wait(lambda: watch.learner()["operator"]["paused"], 10, "paused learner")
+        r = console(port, access / "console.json", "stop")
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert procs.wait(up, 60) == 0
+    finally:
+        watch.close()
