@@ -32,6 +32,12 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-record", action="store_true", help="do not record to Rerun")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (--viewer web)")
     p.add_argument("--grpc-port", type=int, default=9876, help="viewer gRPC port on 127.0.0.1")
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no credentials and no access control (anyone who reaches the port can "
+        "control the run; by default each run gets fresh passwords and a least-privilege ACL)",
+    )
     add_train_args(p)
     add_test_args(p)
 
@@ -61,7 +67,15 @@ def cmd_up(args: argparse.Namespace) -> int:
     check_problem(train_config(args))
     endpoint = f"tcp/127.0.0.1:{args.port}"
     base = [sys.executable, "-m", "cli"]
+    folder = Path(args.checkpoint_dir or f"runs/{args.run}")
+    cred = {}  # role -> ["--credentials", path]; paths only, never a password in argv
+    if not args.insecure:
+        from fleet_wire.access import ROLES, generate
+
+        access = generate(folder, args.run)
+        cred = {r: ["--credentials", str(access / f"{r}.json")] for r in ROLES}
     largv = [*base, "learner", "--run", args.run, "--listen", endpoint, "--quiet"]
+    largv += cred.get("learner", [])
     if args.checkpoint_dir:
         largv += ["--checkpoint-dir", args.checkpoint_dir]
     if args.resume:
@@ -77,7 +91,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     actors = [
         Child(
             f"actor {i}",
-            [*base, "actor", "--run", args.run, "--id", str(i), "--connect", endpoint],
+            [*base, "actor", "--run", args.run, "--id", str(i), "--connect", endpoint]
+            + cred.get("actor", []),
         )
         for i in range(args.actors)
     ]
@@ -85,11 +100,29 @@ def cmd_up(args: argparse.Namespace) -> int:
     if not args.no_record:
         rrd = args.rrd or str(Path(args.checkpoint_dir or f"runs/{args.run}") / "run.rrd")
         rargv = [*base, "record", "--run", args.run, "--connect", endpoint, "--rrd", rrd]
+        rargv += cred.get("observer", ["--credentials", "none"])
         rargv += ["--quiet", "--web-port", str(args.web_port), "--grpc-port", str(args.grpc_port)]
         rargv += {"spawn": ["--spawn"], "web": ["--serve-web"]}.get(args.viewer, [])
         recorder = Child("recorder", rargv)
     print(f"gpp up: run '{args.run}' with {args.actors} actors on {endpoint}", flush=True)
-    progress = None if args.no_progress else Progress(args.run, endpoint)
+    observer = None
+    if cred:
+        from fleet_wire.access import load
+
+        observer = load(cred["observer"][1])
+        console = ["gpp", "console", "[ACTION]", "--run", args.run, "--connect", endpoint]
+        if folder != Path("runs") / args.run:  # elsewhere the console finds it by itself
+            console += cred["console"]
+        print(
+            f"gpp up: access control on; credentials in {folder / 'access'} (0600); "
+            f"operator console: {' '.join(console)}",
+            flush=True,
+        )
+    else:
+        print("gpp up: --insecure: no authentication, anyone on this host can control the run")
+    progress = None
+    if not args.no_progress:
+        progress = Progress(args.run, endpoint, credentials=observer)
     code = supervise(
         learner, actors, progress, stop=stop, stop_timeout_s=args.stop_timeout, recorder=recorder
     )

@@ -112,8 +112,9 @@ class Progress:
     """Learner stats from Zenoh (latest wins), printed as one line every ``every_s``;
     malformed stats are counted (``ignored``) and never replace the last good ones."""
 
-    def __init__(self, run: str, endpoint: str, every_s: float = 2.0):
+    def __init__(self, run: str, endpoint: str, every_s: float = 2.0, credentials=None):
         self.run, self.endpoint, self.every_s = run, endpoint, every_s
+        self.credentials = credentials  # fleet_wire.access.Credentials (observer) or None
         self.session = self.sub = None
         self.next_try = self.next_print = time.monotonic() + 1.0
         self.last: dict | None = None  # the newest well-formed learner stats
@@ -130,6 +131,10 @@ class Progress:
         conf.insert_json5("mode", '"client"')
         conf.insert_json5("connect/endpoints", json.dumps([self.endpoint]))
         conf.insert_json5("scouting/multicast/enabled", "false")
+        if self.credentials is not None:
+            from fleet_wire.access import apply
+
+            apply(conf, self.credentials, router=False, prefix="")
         try:
             self.session = zenoh.open(conf)
         except zenoh.ZError:

@@ -10,10 +10,13 @@ tests must not discover each other's routers.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
+import socket
 import sys
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 import zenoh.ext
@@ -22,6 +25,19 @@ from gpp.params import ParamError
 
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+
+# The fleet identity (fleet_wire.access.ROLES) each command's session uses.
+IDENTITY = {
+    "learner": "learner",
+    "actor": "actor",
+    "console": "console",
+    "run": "console",
+    "recorder": "observer",
+}
+# Operator tools find the credentials `gpp up` wrote for the run by themselves, so that
+# `gpp console pause` next to a `gpp up` needs no extra flag. Services never guess: a
+# learner that picked up a stale file would lock out actors started without one.
+AUTO_CREDENTIALS = ("console", "run", "recorder")
 
 
 def add_zenoh_args(p: argparse.ArgumentParser, *, role: str) -> None:
@@ -48,6 +64,30 @@ def add_zenoh_args(p: argparse.ArgumentParser, *, role: str) -> None:
     )
     g.add_argument("--zenoh-config", default=None, help="zenoh json5 config file (flags win)")
     g.add_argument("--scout", action="store_true", help="enable multicast scouting")
+    ident = IDENTITY[role]
+    g.add_argument(
+        "--credentials",
+        default=None,
+        metavar="FILE",
+        help=f"this process's Zenoh user/password file ({ident}.json from `gpp up`, in "
+        f"<run folder>/access/)"
+        + (
+            "; makes the embedded router require authentication and apply the fleet ACL"
+            if role == "learner"
+            else ""
+        )
+        + (
+            f"; default runs/<run>/access/{ident}.json if it exists, 'none' for no credentials"
+            if role in AUTO_CREDENTIALS
+            else ""
+        ),
+    )
+    if role == "learner":
+        g.add_argument(
+            "--insecure",
+            action="store_true",
+            help="allow listening on a non-loopback address without authentication",
+        )
 
 
 def zenoh_config(args: argparse.Namespace, *, role: str) -> zenoh.Config:
@@ -76,7 +116,77 @@ def zenoh_config(args: argparse.Namespace, *, role: str) -> zenoh.Config:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     if not args.scout:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    creds = credentials_of(args, role=role)
+    if creds is not None:
+        from fleet_wire.access import apply
+        from fleet_wire.keys import ROOT, check_run
+
+        run = check_run(getattr(args, "run", "fleet"))
+        apply(conf, creds, router=mode != "client", prefix=f"{ROOT}/{run}")
+    if mode != "client":
+        check_listen_secure(conf, insecure=getattr(args, "insecure", False))
+    args.credentials_used = creds
     return conf
+
+
+def credentials_of(args: argparse.Namespace, *, role: str):
+    """The credentials a command's session uses: --credentials FILE, else (operator tools
+    only) the run's file from `gpp up` if there is one; None for an anonymous session."""
+    from fleet_wire.access import credentials_path, load
+
+    given = getattr(args, "credentials", None)
+    if given == "none":
+        return None
+    if given:
+        return load(given)
+    if role in AUTO_CREDENTIALS:
+        path = credentials_path(Path("runs") / getattr(args, "run", "fleet"), IDENTITY[role])
+        if path.is_file():
+            return load(path)
+    return None
+
+
+def _host(endpoint: str) -> str:
+    """The host of 'proto/host:port[#params]' ('[::]' -> '::')."""
+    addr = endpoint.split("#", 1)[0].split("/", 1)[-1]
+    host = addr.rsplit(":", 1)[0] if ":" in addr else addr
+    return host.strip("[]")
+
+
+def is_loopback(endpoint: str) -> bool:
+    host = _host(endpoint)
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve to anything
+
+
+def _get(conf: zenoh.Config, path: str):
+    try:
+        return json.loads(conf.get_json(path))
+    except Exception:
+        return None
+
+
+def check_listen_secure(conf: zenoh.Config, *, insecure: bool) -> None:
+    """Refuse (one line, exit 2) a router that listens beyond loopback with no way to tell
+    who connects: anyone who can reach the port could pause, stop or poison the run."""
+    listen = _get(conf, "listen/endpoints") or []
+    if isinstance(listen, dict):  # per-mode form {"router": [...], ...}
+        listen = [e for v in listen.values() for e in (v or [])]
+    exposed = [e for e in listen if isinstance(e, str) and not is_loopback(e)]
+    if not exposed or insecure:
+        return
+    usrpwd = _get(conf, "transport/auth/usrpwd/dictionary_file")
+    mtls = _get(conf, "transport/link/tls/enable_mtls") is True
+    if usrpwd or mtls:
+        return
+    raise ParamError(
+        f"refusing to listen on {', '.join(exposed)} without authentication: give "
+        "--credentials FILE (the learner.json that `gpp up` or deploy/ makes) or --insecure"
+    )
 
 
 def describe(args: argparse.Namespace) -> str:
@@ -111,6 +221,9 @@ def open_session(
             return zenoh.open(conf)
         except zenoh.ZError as exc:
             msg = f"{what}: {_first_line(exc)}"
+            refused = refusal(conf)
+            if refused:  # retrying cannot help: the same credentials fail the same way
+                raise ParamError(f"{what}: {refused}") from None
             now = time.monotonic()
             if now + delay > deadline or (should_stop and should_stop()):
                 raise SessionError(msg) from None
@@ -123,6 +236,44 @@ def open_session(
                 )
             time.sleep(delay)
             delay = min(2 * delay, 2.0)
+
+
+def _reachable(endpoint: str, timeout: float = 0.5) -> bool:
+    if not endpoint.split("/", 1)[0] in ("tcp", "tls", "quic"):
+        return False
+    addr = endpoint.split("#", 1)[0].split("/", 1)[-1]
+    host, _, port = addr.rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+def refusal(conf: zenoh.Config) -> str | None:
+    """Why a client session failed, when the router is there but would not take us.
+
+    Zenoh reports a rejected login exactly like an unreachable router ("Unable to
+    connect"); a router port that accepts TCP but not our session means the credentials
+    (or their absence) were refused, which no retry will fix."""
+    if _get(conf, "mode") != "client":
+        return None
+    endpoints = _get(conf, "connect/endpoints") or []
+    if isinstance(endpoints, dict):
+        endpoints = [e for v in endpoints.values() for e in (v or [])]
+    up = [e for e in endpoints if isinstance(e, str) and _reachable(e)]
+    if not up:
+        return None
+    user = _get(conf, "transport/auth/usrpwd/user")
+    if user:
+        return (
+            f"the router at {up[0]} refused user '{user}' (wrong password, credentials "
+            "of another run, or a router without authentication)"
+        )
+    return (
+        f"the router at {up[0]} refused an anonymous session: it requires credentials "
+        "(--credentials FILE, e.g. <run folder>/access/<role>.json from `gpp up`)"
+    )
 
 
 class SessionError(RuntimeError):

@@ -67,7 +67,9 @@ class ConsoleClient:
         try:
             self.session = zenoh.open(zenoh_config)
         except zenoh.ZError as exc:
-            text = str(exc).split(" at /")[0].strip()
+            from fleet_wire.zsession import refusal
+
+            text = refusal(zenoh_config) or str(exc).split(" at /")[0].strip()
             raise ConsoleError(f"console cannot reach its router: {text}") from None
         self.stats_sub = self.session.declare_subscriber(
             self.keys.stats_all, zenoh.handlers.FifoChannel(1024)

@@ -149,8 +149,8 @@ def attack(port: int, creds: Path | None, sender: str, base: int, shape) -> dict
 
 
 def console(port: int, creds: Path | None, *action: str, timeout: float = 60):
-    argv = [*GPP, "console", "--run", RUN, "--connect", f"tcp/127.0.0.1:{port}"]
-    argv += ["--credentials", str(creds) if creds else "none", *action]
+    argv = [*GPP, "console", *action, "--run", RUN, "--connect", f"tcp/127.0.0.1:{port}"]
+    argv += ["--credentials", str(creds) if creds else "none"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.run(argv, capture_output=True, text=True, timeout=timeout, env=env)
 
