@@ -31,7 +31,8 @@ ACCESS_DIR = "access"  # inside the run folder
 DICTIONARY = "dictionary.txt"
 
 # Zenoh's ACL message types (1.x names).
-PUT, SUB, QUERY, REPLY, QUERYABLE = "put", "declare_subscriber", "query", "reply", "declare_queryable"
+PUT, SUB, QUERY, REPLY = "put", "declare_subscriber", "query", "reply"
+QUERYABLE = "declare_queryable"
 TOKEN, LQUERY, LSUB = "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"
 IN, OUT = "ingress", "egress"
 
@@ -85,10 +86,8 @@ def load(path: str | Path) -> Credentials:
     if not (isinstance(user, str) and isinstance(password, str) and user and password):
         raise ParamError(f"credentials file '{p}' cannot be used: user and password must be text")
     dictionary = data.get("dictionary_file")
-    if dictionary is not None:
-        dictionary = (p.parent / dictionary).resolve()
-        if not dictionary.is_file():
-            raise ParamError(f"credentials file '{p}' names a missing dictionary '{dictionary}'")
+    if dictionary is not None:  # checked where used: a learner behind a router needs none
+        dictionary = (p.parent / str(dictionary)).resolve()
     return Credentials(user, password, p, dictionary)
 
 
@@ -101,6 +100,10 @@ def apply(conf, creds: Credentials, *, router: bool, prefix: str) -> None:
             raise ParamError(
                 f"credentials file '{creds.path}' has no dictionary_file: a router needs the "
                 "learner's file (from `gpp up` or fleet_wire.access.generate)"
+            )
+        if not creds.dictionary.is_file():
+            raise ParamError(
+                f"credentials file '{creds.path}' names a missing dictionary '{creds.dictionary}'"
             )
         auth["dictionary_file"] = str(creds.dictionary)
         conf.insert_json5("access_control", json.dumps(acl(prefix)))

@@ -239,7 +239,7 @@ def open_session(
 
 
 def _reachable(endpoint: str, timeout: float = 0.5) -> bool:
-    if not endpoint.split("/", 1)[0] in ("tcp", "tls", "quic"):
+    if endpoint.split("/", 1)[0] not in ("tcp", "tls", "quic"):
         return False
     addr = endpoint.split("#", 1)[0].split("/", 1)[-1]
     host, _, port = addr.rpartition(":")
@@ -265,10 +265,15 @@ def refusal(conf: zenoh.Config) -> str | None:
     if not up:
         return None
     user = _get(conf, "transport/auth/usrpwd/user")
+    tls = (
+        ", or a TLS certificate that root_ca_certificate does not trust"
+        if up[0].startswith("tls/")
+        else ""
+    )
     if user:
         return (
             f"the router at {up[0]} refused user '{user}' (wrong password, credentials "
-            "of another run, or a router without authentication)"
+            f"of another run, or a router without authentication{tls})"
         )
     return (
         f"the router at {up[0]} refused an anonymous session: it requires credentials "

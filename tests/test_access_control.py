@@ -208,3 +208,167 @@ def test_only_the_console_identity_controls_a_gpp_up_fleet(procs, tmp_path):
         assert procs.wait(up, 60) == 0
     finally:
         watch.close()
+
+
+@pytest.fixture
+def secured_learner(procs, tmp_path):
+    """A bare `gpp learner` with credentials from fleet_wire.access.generate (no actors:
+    these tests only knock on its door)."""
+    from fleet_wire.access import generate
+
+    access = generate(tmp_path / "run", RUN)
+    port = free_port()
+    procs.start(
+        "learner",
+        *("learner", "--run", RUN, "--listen", f"tcp/127.0.0.1:{port}", "--no-checkpoint"),
+        *("--credentials", str(access / "learner.json"), "--quiet"),
+    )
+    Watch(port, access / "observer.json").close()  # up once an identity gets in
+    return port, access
+
+
+def one_error_line(r: subprocess.CompletedProcess) -> str:
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("gpp: error: "), r.stderr
+    assert "Traceback" not in r.stdout + r.stderr
+    return lines[0]
+
+
+def test_wrong_or_missing_credentials_fail_in_one_line_without_retrying(secured_learner, tmp_path):
+    port, access = secured_learner
+    wrong = tmp_path / "wrong.json"
+    creds = json.loads((access / "console.json").read_text())
+    wrong.write_text(json.dumps({**creds, "password": "not-" + creds["password"]}))
+    r = console(port, wrong, "status", timeout=30)
+    assert r.returncode == 2
+    assert "refused user 'console' (wrong password" in one_error_line(r)
+    r = console(port, None, "status", timeout=30)
+    assert r.returncode == 2
+    assert "refused an anonymous session: it requires credentials" in one_error_line(r)
+    # An actor would otherwise retry for its whole --wait-s (30 s) and then say "cannot
+    # reach": a router that answers TCP but refuses the login is final.
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    wrong.write_text(json.dumps({"user": "actor", "password": "guess"}))
+    t0 = time.monotonic()
+    r = subprocess.run(
+        [*GPP, "actor", "--run", RUN, "--id", "0", "--connect", f"tcp/127.0.0.1:{port}"]
+        + ["--credentials", str(wrong)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
+    assert r.returncode == 2 and time.monotonic() - t0 < 15
+    assert "refused user 'actor'" in one_error_line(r)
+    r = subprocess.run(
+        [*GPP, "console", "status", "--credentials", str(tmp_path / "missing.json")],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env=env,
+    )
+    assert r.returncode == 2 and "cannot be used" in one_error_line(r)
+
+
+@pytest.mark.parametrize(
+    "listen", ["tcp/0.0.0.0:7447", "tcp/[::]:7447", "tls/192.0.2.1:7447", "tcp/gpp.example:7"]
+)
+def test_a_learner_refuses_to_listen_beyond_loopback_without_auth(listen, tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    argv = [*GPP, "learner", "--listen", listen, "--no-checkpoint"]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path)
+    assert r.returncode == 2
+    line = one_error_line(r)
+    assert f"refusing to listen on {listen} without authentication" in line
+    assert "--insecure" in line
+
+
+def test_listen_check_passes_loopback_credentials_mtls_and_insecure():
+    from fleet_wire.zsession import check_listen_secure, is_loopback
+    from gpp.params import ParamError
+
+    assert is_loopback("tcp/127.0.0.1:7447") and is_loopback("tcp/[::1]:7447")
+    assert is_loopback("tcp/localhost:7447") and is_loopback("tls/127.0.0.5:1#iface=lo")
+    assert not is_loopback("tcp/[::]:7447") and not is_loopback("tcp/10.0.0.1:7447")
+
+    def conf(**extra):
+        c = zenoh.Config()
+        c.insert_json5("listen/endpoints", '["tcp/0.0.0.0:7447"]')
+        for path, value in extra.items():
+            c.insert_json5(path.replace("__", "/"), json.dumps(value))
+        return c
+
+    with pytest.raises(ParamError):
+        check_listen_secure(conf(), insecure=False)
+    check_listen_secure(conf(), insecure=True)
+    check_listen_secure(conf(transport__auth__usrpwd__dictionary_file="/x"), insecure=False)
+    check_listen_secure(conf(transport__link__tls__enable_mtls=True), insecure=False)
+
+
+def _tls_files(d: Path) -> dict[str, Path]:
+    """A throwaway CA and a server certificate for 127.0.0.1 signed by it. Zenoh's TLS
+    (rustls) refuses a lone self-signed certificate as its own trust anchor, so the test
+    makes a CA, as deploy/README.md tells operators to."""
+    d.mkdir()
+
+    def ssl(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True, timeout=60)
+
+    ssl(
+        "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1",
+        "-subj", "/CN=gpp test CA", "-keyout", "ca.key", "-out", "ca.pem",
+    )  # fmt: skip
+    ssl("genrsa", "-out", "key.pem", "2048")
+    ssl("req", "-new", "-key", "key.pem", "-subj", "/CN=127.0.0.1", "-out", "srv.csr")
+    (d / "ext.cnf").write_text(
+        "subjectAltName=IP:127.0.0.1,DNS:localhost\nbasicConstraints=CA:FALSE\n"
+    )
+    ssl(
+        "x509", "-req", "-in", "srv.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+        "-CAcreateserial", "-days", "1", "-extfile", "ext.cnf", "-out", "cert.pem",
+    )  # fmt: skip
+    return {"ca": d / "ca.pem", "cert": d / "cert.pem", "key": d / "key.pem"}
+
+
+def test_learner_and_actor_over_tls_with_credentials(procs, tmp_path):
+    from fleet_wire.access import generate
+
+    tls = tmp_path / "tls"
+    _tls_files(tls)
+    access = generate(tmp_path / "run", RUN)
+    port = free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    router = tmp_path / "router.json5"
+    router.write_text(
+        json.dumps(
+            {
+                "listen": {"endpoints": [endpoint]},
+                "transport": {
+                    "link": {
+                        "tls": {
+                            "listen_certificate": str(tls / "cert.pem"),
+                            "listen_private_key": str(tls / "key.pem"),
+                        }
+                    }
+                },
+            }
+        )
+    )
+    client = tmp_path / "client.json5"
+    client.write_text(
+        json.dumps({"transport": {"link": {"tls": {"root_ca_certificate": str(tls / "ca.pem")}}}})
+    )
+    learner = procs.start(
+        "learner",
+        *("learner", "--run", RUN, "--zenoh-config", str(router), "--no-checkpoint"),
+        *("--credentials", str(access / "learner.json"), "--quiet", "--episodes", "3000"),
+        *("--test-episodes", "5"),
+    )
+    actor = procs.start(
+        "actor",
+        *("actor", "--run", RUN, "--id", "0", "--connect", endpoint),
+        *("--zenoh-config", str(client), "--credentials", str(access / "actor.json")),
+    )
+    assert procs.wait(learner, 120) == 0, procs.log("learner")[-2000:]
+    assert procs.wait(actor, 60) == 0, procs.log("actor")[-2000:]
+    assert "3,000 episodes done" in procs.log("learner")
