@@ -4,10 +4,11 @@
 #   docker compose -f deploy/docker-compose.yml --profile console run --rm console
 #   GPP_RUN=exp2 docker compose -f deploy/docker-compose.yml up      # another run name
 #
-# Every process is a Zenoh client of the router service (tcp/router:7447); the learner does
+# Every process is a Zenoh client of the router service (tls/router:7447); the learner does
 # not embed a router here, so actors on other machines can join through the published port
-# 7447 of this host. See deploy/README.md; tests/test_deploy.py checks this file against
-# the real `gpp` argument parser.
+# 7447 of this host. The router requires TLS and a login, and applies the fleet's ACL: make
+# the secrets below first (deploy/README.md, "Secrets"). See deploy/README.md;
+# tests/test_deploy.py checks this file against the real `gpp` argument parser.
 
 name: gpp-fleet
 
@@ -25,6 +26,8 @@ services:
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes:
       - ./zenoh-router.json5:/etc/zenoh/router.json5:ro
+    # Mounted at /run/secrets/<name>, where zenoh-router.json5 looks for them.
+    secrets: [gpp-dictionary, gpp-tls-cert, gpp-tls-key]
     ports:
       # Published so that actors (or a console) on other hosts can connect to this one.
       - "7447:7447/tcp"
@@ -37,13 +40,18 @@ services:
       - --run
       - ${GPP_RUN:-fleet}
       - --connect
-      - tcp/router:7447
+      - tls/router:7447
+      - --tls-ca
+      - /run/secrets/gpp-tls-ca
+      - --credentials
+      - /run/secrets/gpp-learner
       - --checkpoint-dir
       - /checkpoints
       # Continue from the newest checkpoint in the volume after a restart or `up` again.
       - --resume
     volumes:
       - checkpoints:/checkpoints
+    secrets: [gpp-learner, gpp-tls-ca]
     depends_on:
       - router
     # tini as PID 1 forwards SIGTERM and reaps children; the learner writes a final
@@ -70,9 +78,14 @@ services:
       - --run
       - ${GPP_RUN:-fleet}
       - --connect
-      - tcp/router:7447
+      - tls/router:7447
+      - --tls-ca
+      - /run/secrets/gpp-tls-ca
+      - --credentials
+      - /run/secrets/gpp-actor
       - --batch
       - "64"
+    secrets: [gpp-actor, gpp-tls-ca]
     deploy:
       # The default fleet size; `up --scale actors=N` overrides it. No container_name and
       # no published ports here, or replicas would collide.
@@ -93,10 +106,15 @@ services:
       - --run
       - ${GPP_RUN:-fleet}
       - --connect
-      - tcp/router:7447
+      - tls/router:7447
+      - --tls-ca
+      - /run/secrets/gpp-tls-ca
+      - --credentials
+      - /run/secrets/gpp-console
     # An interactive terminal UI: `docker compose ... run --rm console` attaches to it.
     stdin_open: true
     tty: true
+    secrets: [gpp-console, gpp-tls-ca]
     depends_on:
       - router
 
@@ -104,3 +122,23 @@ volumes:
   # Q-table checkpoints outlive the learner container (and `docker compose down`;
   # only `down -v` deletes them).
   checkpoints:
+
+# One file per identity, made by `python -m fleet_wire.access deploy/secrets` (passwords)
+# and openssl (deploy/README.md, "Secrets"); deploy/secrets/ is git-ignored. Each service
+# gets only its own login. Compose mounts these files as they are on the host, so they
+# must be readable by the image's user (uid 10001): `chown -R 10001 deploy/secrets`.
+secrets:
+  gpp-dictionary:
+    file: ./secrets/access/dictionary.txt
+  gpp-learner:
+    file: ./secrets/access/learner.json
+  gpp-actor:
+    file: ./secrets/access/actor.json
+  gpp-console:
+    file: ./secrets/access/console.json
+  gpp-tls-ca:
+    file: ./secrets/tls/ca.pem
+  gpp-tls-cert:
+    file: ./secrets/tls/cert.pem
+  gpp-tls-key:
+    file: ./secrets/tls/key.pem

@@ -198,3 +198,27 @@ def acl(prefix: str) -> dict:
         "subjects": [{"id": role, "usernames": [role]} for role in ROLES],
         "policies": policies,
     }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m fleet_wire.access FOLDER``: credentials for a deployment (deploy/);
+    ``--acl PREFIX`` prints the router's access_control block instead."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m fleet_wire.access", description=main.__doc__)
+    p.add_argument("folder", nargs="?", help="write FOLDER/access/{dictionary.txt,<role>.json}")
+    p.add_argument("--run", default="fleet", help="run name recorded in the files")
+    p.add_argument("--acl", metavar="PREFIX", help="print the ACL for keys under PREFIX")
+    args = p.parse_args(argv)
+    if args.acl:
+        print(json.dumps(acl(args.acl), indent=2))
+        return 0
+    if not args.folder:
+        p.error("give FOLDER or --acl PREFIX")
+    d = generate(Path(args.folder), args.run)
+    print(f"credentials for {', '.join(ROLES)} in {d} (0600; the router needs {DICTIONARY})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -82,7 +82,17 @@ def add_zenoh_args(p: argparse.ArgumentParser, *, role: str) -> None:
             else ""
         ),
     )
+    g.add_argument(
+        "--tls-ca",
+        default=None,
+        metavar="PEM",
+        help="CA certificate that signed the router's TLS certificate (tls/ endpoints)",
+    )
     if role == "learner":
+        g.add_argument(
+            "--tls-cert", default=None, metavar="PEM", help="TLS certificate to listen with"
+        )
+        g.add_argument("--tls-key", default=None, metavar="PEM", help="its private key")
         g.add_argument(
             "--insecure",
             action="store_true",
@@ -116,6 +126,14 @@ def zenoh_config(args: argparse.Namespace, *, role: str) -> zenoh.Config:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     if not args.scout:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    for flag, path in (
+        ("tls_ca", "root_ca_certificate"),
+        ("tls_cert", "listen_certificate"),
+        ("tls_key", "listen_private_key"),
+    ):
+        value = getattr(args, flag, None)
+        if value:
+            conf.insert_json5(f"transport/link/tls/{path}", json.dumps(str(value)))
     creds = credentials_of(args, role=role)
     if creds is not None:
         from fleet_wire.access import apply

@@ -338,36 +338,17 @@ def test_learner_and_actor_over_tls_with_credentials(procs, tmp_path):
     access = generate(tmp_path / "run", RUN)
     port = free_port()
     endpoint = f"tls/127.0.0.1:{port}"
-    router = tmp_path / "router.json5"
-    router.write_text(
-        json.dumps(
-            {
-                "listen": {"endpoints": [endpoint]},
-                "transport": {
-                    "link": {
-                        "tls": {
-                            "listen_certificate": str(tls / "cert.pem"),
-                            "listen_private_key": str(tls / "key.pem"),
-                        }
-                    }
-                },
-            }
-        )
-    )
-    client = tmp_path / "client.json5"
-    client.write_text(
-        json.dumps({"transport": {"link": {"tls": {"root_ca_certificate": str(tls / "ca.pem")}}}})
-    )
     learner = procs.start(
         "learner",
-        *("learner", "--run", RUN, "--zenoh-config", str(router), "--no-checkpoint"),
+        *("learner", "--run", RUN, "--listen", endpoint, "--no-checkpoint"),
+        *("--tls-cert", str(tls / "cert.pem"), "--tls-key", str(tls / "key.pem")),
         *("--credentials", str(access / "learner.json"), "--quiet", "--episodes", "3000"),
         *("--test-episodes", "5"),
     )
     actor = procs.start(
         "actor",
         *("actor", "--run", RUN, "--id", "0", "--connect", endpoint),
-        *("--zenoh-config", str(client), "--credentials", str(access / "actor.json")),
+        *("--tls-ca", str(tls / "ca.pem"), "--credentials", str(access / "actor.json")),
     )
     assert procs.wait(learner, 120) == 0, procs.log("learner")[-2000:]
     assert procs.wait(actor, 60) == 0, procs.log("actor")[-2000:]

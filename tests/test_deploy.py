@@ -102,8 +102,8 @@ def option(argv: list[str], flag: str) -> str | None:
 
 
 def endpoint(value: str) -> tuple[str, int]:
-    m = re.fullmatch(r"tcp/(\[[^\]]+\]|[^:/\[\]]+):(\d+)", value)
-    assert m, f"not a tcp/HOST:PORT Zenoh endpoint: {value!r}"
+    m = re.fullmatch(r"(?:tcp|tls)/(\[[^\]]+\]|[^:/\[\]]+):(\d+)", value)
+    assert m, f"not a tcp/HOST:PORT or tls/HOST:PORT Zenoh endpoint: {value!r}"
     return m.group(1), int(m.group(2))
 
 
@@ -144,7 +144,7 @@ def test_strip_json5_handles_comments_strings_and_trailing_commas():
 def test_router_json5_is_a_standalone_router_on_7447_without_multicast():
     cfg = load_json5(DEPLOY / "zenoh-router.json5")
     assert cfg["mode"] == "router"
-    assert cfg["listen"]["endpoints"] == [f"tcp/[::]:{PORT}"]
+    assert cfg["listen"]["endpoints"] == [f"tls/[::]:{PORT}"]
     assert cfg["connect"]["endpoints"] == []
     assert cfg["scouting"]["multicast"]["enabled"] is False
     assert cfg["plugins"] == {}
@@ -183,45 +183,88 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_router_config_routes_between_two_clients_on_loopback():
+SECRETS = "/run/secrets/"
+
+
+def test_router_json5_requires_tls_a_login_and_the_fleet_acl():
+    from fleet_wire.access import acl
+
+    cfg = load_json5(DEPLOY / "zenoh-router.json5")
+    assert cfg["access_control"] == acl("gpp/*"), "regenerate: python -m fleet_wire.access --acl"
+    assert cfg["access_control"]["default_permission"] == "deny"
+    assert cfg["transport"]["auth"]["usrpwd"] == {"dictionary_file": SECRETS + "gpp-dictionary"}
+    tls = cfg["transport"]["link"]["tls"]
+    assert tls == {
+        "listen_certificate": SECRETS + "gpp-tls-cert",
+        "listen_private_key": SECRETS + "gpp-tls-key",
+    }
+
+
+def _router_secrets(tmp_path: Path) -> dict[str, Path]:
+    """What deploy/README.md tells operators to make: a CA, the router's certificate and
+    key, and the fleet's credentials."""
+    from test_access_control import _tls_files
+
+    from fleet_wire.access import generate
+
+    files = _tls_files(tmp_path / "tls")
+    access = generate(tmp_path, RUN)
+    return {**files, "dictionary": access / "dictionary.txt", "access": access}
+
+
+def test_router_config_enforces_logins_and_the_acl_over_tls_on_loopback(tmp_path):
     """Open a real router from deploy/zenoh-router.json5 (endpoint moved to loopback and a
-    free port) and two clients from deploy/zenoh-client.json5; a blocking put on a run's
-    stats key reaches the other client through it."""
+    free port, secrets from a temporary folder) and clients from deploy/zenoh-client.json5
+    with the CA and a login: the console's control message reaches a learner, an actor's
+    does not, and a client without a login cannot connect."""
     import zenoh
 
+    sys.path.insert(0, str(REPO / "tests"))
+    sec = _router_secrets(tmp_path)
     port = _free_port()
     rcfg = zenoh.Config.from_file(str(DEPLOY / "zenoh-router.json5"))
-    rcfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    rcfg.insert_json5("listen/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
+    rcfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(sec["dictionary"])))
+    rcfg.insert_json5("transport/link/tls/listen_certificate", json.dumps(str(sec["cert"])))
+    rcfg.insert_json5("transport/link/tls/listen_private_key", json.dumps(str(sec["key"])))
 
-    def client():
+    def client(role: str | None):
         cfg = zenoh.Config.from_file(str(DEPLOY / "zenoh-client.json5"))
-        cfg.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        cfg.insert_json5("connect/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
+        cfg.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(sec["ca"])))
+        if role:
+            c = json.loads((sec["access"] / f"{role}.json").read_text())
+            auth = {"user": c["user"], "password": c["password"]}
+            cfg.insert_json5("transport/auth/usrpwd", json.dumps(auth))
         return zenoh.open(cfg)
 
     router = zenoh.open(rcfg)
-    a = b = sub = None
+    opened = []
     try:
-        a, b = client(), client()
-        sub = a.declare_subscriber(f"gpp/{RUN}/stats/**")
+        with pytest.raises(zenoh.ZError):
+            opened.append(client(None))
+        learner, console, actor = (client(r) for r in ("learner", "console", "actor"))
+        opened += [learner, console, actor]
+        sub = learner.declare_subscriber(f"gpp/{RUN}/control/**")
+        key = f"gpp/{RUN}/control/pause"
+        block = zenoh.CongestionControl.BLOCK
         got, deadline = None, time.monotonic() + 10
         while got is None and time.monotonic() < deadline:
             # Repeat until the subscription has propagated through the router.
-            b.put(
-                f"gpp/{RUN}/stats/deploy-test",
-                b"ok",
-                congestion_control=zenoh.CongestionControl.BLOCK,
-            )
+            actor.put(key, b"forged", congestion_control=block)
+            console.put(key, b"ok", congestion_control=block)
             time.sleep(0.05)
             got = sub.try_recv()
         assert got is not None, "nothing arrived through the router within 10 s"
-        assert str(got.key_expr) == f"gpp/{RUN}/stats/deploy-test"
-        assert got.payload.to_bytes() == b"ok"
+        time.sleep(0.5)
+        seen = [got.payload.to_bytes()]
+        while (more := sub.try_recv()) is not None:
+            seen.append(more.payload.to_bytes())
+        assert set(seen) == {b"ok"}, seen  # the actor identity may not send control
+        sub.undeclare()
     finally:
-        if sub is not None:
-            sub.undeclare()
-        for s in (a, b, router):
-            if s is not None:
-                s.close()
+        for s in [*opened, router]:
+            s.close()
 
 
 # --- shell entrypoints, run for real ----------------------------------------------------------
@@ -351,6 +394,8 @@ def test_compose_endpoints_and_run_names_agree(tmp_path):
     for service, argv in compose_command_lines(tmp_path).items():
         assert option(argv, "--run") == RUN, service
         assert endpoint(option(argv, "--connect")) == ("router", PORT), service
+        # Across machines passwords and Q-tables must not travel in clear text.
+        assert option(argv, "--connect").startswith("tls/"), service
 
 
 @pytest.mark.parametrize(
@@ -479,6 +524,7 @@ def test_k8s_endpoints_name_the_router_service_and_run_names_agree(tmp_path):
     for role, argv in k8s_command_lines(tmp_path).items():
         assert option(argv, "--run") == RUN, role
         assert endpoint(option(argv, "--connect")) == (svc["metadata"]["name"], PORT), role
+        assert option(argv, "--connect").startswith("tls/"), role
 
 
 @pytest.mark.parametrize("role", [pytest.param(r, marks=needs(r)) for r in ("learner", "actor")])
@@ -544,7 +590,9 @@ def test_readme_has_the_sections_and_key_expressions():
         assert f"`{key}`" in README, key
     assert "docker compose -f deploy/docker-compose.yml up --scale actors=4" in README
     assert "kubectl apply -f deploy/k8s/" in README
-    assert "--listen tcp/0.0.0.0:7447" in README
+    assert "--listen tls/0.0.0.0:7447" in README
+    for heading in ("Secrets", "Security"):
+        assert f"## {heading}" in README
 
 
 def readme_key_table() -> list[str]:
@@ -589,6 +637,8 @@ def test_readme_key_table_matches_the_protocol_module():
 
 def test_readme_names_only_files_services_and_workloads_that_exist():
     for path in re.findall(r"deploy/[\w./-]+", README):
+        if path.startswith("deploy/secrets"):  # made by the README's commands, git-ignored
+            continue
         assert (REPO / path.rstrip(".")).exists(), path
     for svc in re.findall(r"--scale (\w+)=", README) + re.findall(r"logs -f (\w+)$", README, re.M):
         assert svc in compose()["services"], svc
@@ -605,6 +655,10 @@ def test_readme_gpp_commands_parse_with_the_real_cli(argv):
     for flag in ("--listen", "--connect"):
         if option(argv, flag) is not None:
             assert endpoint(option(argv, flag))[1] == PORT
+    listen = option(argv, "--listen")
+    if listen is not None and not listen.startswith("tcp/127.0.0.1:"):
+        # What the README tells people to type must not be refused (or be unsafe).
+        assert "--credentials" in argv and listen.startswith("tls/"), argv
 
 
 def test_readme_covers_every_role():
@@ -643,3 +697,64 @@ def test_help_lists_the_multi_host_flags(command, flags):
     assert out.returncode == 0, out.stderr
     for flag in flags:
         assert flag in out.stdout, f"`gpp {command} --help` does not list {flag}"
+
+
+# --- secrets ----------------------------------------------------------------------------------
+
+ROLE_OF = {"learner": "learner", "actors": "actor", "actor": "actor", "console": "console"}
+
+
+def _secret_args(argv: list[str]) -> tuple[str, str]:
+    return option(argv, "--credentials"), option(argv, "--tls-ca")
+
+
+def test_compose_gives_each_service_only_its_own_login_and_the_router_its_keys(tmp_path):
+    c = compose()
+    declared = c["secrets"]
+    for name, spec in declared.items():
+        assert spec["file"].startswith("./secrets/"), name  # git-ignored, never committed
+    assert (DEPLOY / ".gitignore").read_text().split() == ["secrets/"]
+    for service, argv in compose_command_lines(tmp_path).items():
+        role = ROLE_OF[service]
+        creds, ca = _secret_args(argv)
+        assert creds == SECRETS + f"gpp-{role}", service
+        assert ca == SECRETS + "gpp-tls-ca", service
+        mounted = c["services"][service]["secrets"]
+        assert sorted(mounted) == sorted([f"gpp-{role}", "gpp-tls-ca"]), service
+        assert declared[f"gpp-{role}"]["file"] == f"./secrets/access/{role}.json"
+    router = c["services"]["router"]["secrets"]
+    cfg = load_json5(DEPLOY / "zenoh-router.json5")
+    paths = [cfg["transport"]["auth"]["usrpwd"]["dictionary_file"]]
+    paths += list(cfg["transport"]["link"]["tls"].values())
+    assert sorted(SECRETS + n for n in router) == sorted(paths)
+
+
+def _projected(workload: dict, mount_path: str) -> dict[str, tuple[str, str]]:
+    """Files under ``mount_path`` from projected Secret volumes: path -> (secret, key)."""
+    c = _container(workload)
+    [m] = [m for m in c["volumeMounts"] if m["mountPath"] == mount_path]
+    [vol] = [v for v in workload["spec"]["template"]["spec"]["volumes"] if v["name"] == m["name"]]
+    out = {}
+    for src in vol["projected"]["sources"]:
+        for item in src["secret"]["items"]:
+            out[f"{mount_path}/{item['path']}"] = (src["secret"]["name"], item["key"])
+    return out
+
+
+def test_k8s_pods_mount_only_their_own_login_from_secrets(tmp_path):
+    workloads = {
+        "learner": k8s("StatefulSet", "gpp-learner"),
+        "actor": k8s("Deployment", "gpp-actor"),
+    }
+    for role, argv in k8s_command_lines(tmp_path).items():
+        files = _projected(workloads[role], SECRETS.rstrip("/"))
+        creds, ca = _secret_args(argv)
+        assert files == {creds: ("gpp-access", f"{role}.json"), ca: ("gpp-tls", "ca.pem")}, role
+        # The pod's user (10001) reads the group-readable files through fsGroup.
+        assert workloads[role]["spec"]["template"]["spec"]["securityContext"]["fsGroup"] == 10001
+    files = _projected(k8s("Deployment", "gpp-router"), SECRETS.rstrip("/"))
+    assert files == {
+        SECRETS + "gpp-dictionary": ("gpp-access", "dictionary.txt"),
+        SECRETS + "gpp-tls-cert": ("gpp-tls", "cert.pem"),
+        SECRETS + "gpp-tls-key": ("gpp-tls", "key.pem"),
+    }

@@ -58,17 +58,39 @@ spec:
             - --run
             - fleet
             - --connect
-            - tcp/gpp-router:7447
+            - tls/gpp-router:7447
+            - --tls-ca
+            - /run/secrets/gpp-tls-ca
+            - --credentials
+            - /run/secrets/gpp-learner
             - --checkpoint-dir
             - /checkpoints
             - --resume
           volumeMounts:
             - name: checkpoints
               mountPath: /checkpoints
+            - name: secrets
+              mountPath: /run/secrets
+              readOnly: true
           resources:
             requests:
               cpu: "1"
               memory: 1Gi
+      volumes:
+        # Only this identity's login and the CA (Secrets from deploy/README.md, "Secrets");
+        # 0440 with the pod's fsGroup so that uid 10001 can read them and nobody else.
+        - name: secrets
+          projected:
+            defaultMode: 0440
+            sources:
+              - secret:
+                  name: gpp-access
+                  items:
+                    - {key: learner.json, path: gpp-learner}
+              - secret:
+                  name: gpp-tls
+                  items:
+                    - {key: ca.pem, path: gpp-tls-ca}
   volumeClaimTemplates:
     - metadata:
         name: checkpoints

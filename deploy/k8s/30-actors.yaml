@@ -26,6 +26,7 @@ spec:
       securityContext:
         runAsUser: 10001
         runAsNonRoot: true
+        fsGroup: 10001  # group-readable secret files
       containers:
         - name: actor
           image: gpp-fleet:latest
@@ -44,7 +45,11 @@ spec:
             - --run
             - fleet
             - --connect
-            - tcp/gpp-router:7447
+            - tls/gpp-router:7447
+            - --tls-ca
+            - /run/secrets/gpp-tls-ca
+            - --credentials
+            - /run/secrets/gpp-actor
             - --batch
             - "64"
           resources:
@@ -52,3 +57,22 @@ spec:
               # One core per actor: rollouts are CPU-bound numpy work.
               cpu: "1"
               memory: 512Mi
+          volumeMounts:
+            - name: secrets
+              mountPath: /run/secrets
+              readOnly: true
+      volumes:
+        # Only this identity's login and the CA (Secrets from deploy/README.md, "Secrets");
+        # 0440 with the pod's fsGroup so that uid 10001 can read them and nobody else.
+        - name: secrets
+          projected:
+            defaultMode: 0440
+            sources:
+              - secret:
+                  name: gpp-access
+                  items:
+                    - {key: actor.json, path: gpp-actor}
+              - secret:
+                  name: gpp-tls
+                  items:
+                    - {key: ca.pem, path: gpp-tls-ca}
