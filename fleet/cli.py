@@ -69,9 +69,12 @@ def cmd_up(args: argparse.Namespace) -> int:
     base = [sys.executable, "-m", "cli"]
     folder = Path(args.checkpoint_dir or f"runs/{args.run}")
     cred = {}  # role -> ["--credentials", path]; paths only, never a password in argv
-    if not args.insecure:
-        from fleet_wire.access import ROLES, generate
+    from fleet_wire.access import ROLES, generate, remove
 
+    # Passwords live as long as the run: a file left behind would only lock tools out of
+    # the next --insecure fleet (they pick the run's file up by themselves).
+    remove(folder)
+    if not args.insecure:
         access = generate(folder, args.run)
         cred = {r: ["--credentials", str(access / f"{r}.json")] for r in ROLES}
     largv = [*base, "learner", "--run", args.run, "--listen", endpoint, "--quiet"]
@@ -123,9 +126,17 @@ def cmd_up(args: argparse.Namespace) -> int:
     progress = None
     if not args.no_progress:
         progress = Progress(args.run, endpoint, credentials=observer)
-    code = supervise(
-        learner, actors, progress, stop=stop, stop_timeout_s=args.stop_timeout, recorder=recorder
-    )
+    try:
+        code = supervise(
+            learner,
+            actors,
+            progress,
+            stop=stop,
+            stop_timeout_s=args.stop_timeout,
+            recorder=recorder,
+        )
+    finally:
+        remove(folder)
     if rrd is not None:
         how = f"rerun {rrd}"
         if args.viewer == "web":

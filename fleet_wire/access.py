@@ -74,6 +74,13 @@ def generate(folder: Path, run: str) -> Path:
     return d
 
 
+def remove(folder: Path) -> None:
+    """Delete ``folder/access`` (the run is over, or runs without credentials)."""
+    import shutil
+
+    shutil.rmtree(Path(folder) / ACCESS_DIR, ignore_errors=True)
+
+
 def load(path: str | Path) -> Credentials:
     """Read a credentials file (``generate``'s, or any JSON with user and password);
     errors are one line (ParamError, exit 2)."""
