@@ -48,10 +48,12 @@ def test_progress_fields_of_real_stats():
 
 def test_gpp_up_counts_and_ignores_forged_stats(procs, tmp_path):
     port, run = free_port(), "forgedstats"
+    # --insecure: with access control on, an anonymous forger cannot reach the stats key at
+    # all (tests/test_access_control.py); the launcher must still survive one that can.
     up = procs.start(
         "up",
         *["up", "--port", str(port), "--run", run, "--episodes", "400000", "--no-record"],
-        *["--checkpoint-dir", str(tmp_path / "ck"), *VRP22],
+        *["--checkpoint-dir", str(tmp_path / "ck"), "--insecure", *VRP22],
     )
     session = client(port)
     key = Keys(run).stats("learner", 0)

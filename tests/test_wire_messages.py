@@ -113,10 +113,13 @@ def test_forged_learner_stats_are_rejected_by_gpp_up_and_its_recorder(procs, tmp
     from fleet_wire.keys import Keys
 
     port, run = free_port(), "forged"
+    # --insecure: with access control on, an anonymous forger cannot reach the stats key at
+    # all (tests/test_access_control.py); launcher and recorder must still survive one.
     up = procs.start(
         "up",
         "up", "vrp", "m=2", "--episodes", "3000000", "--port", str(port), "--run", run,
         "--checkpoint-dir", str(tmp_path / "ck"), "--rrd", str(tmp_path / "run.rrd"),
+        "--insecure",
     )  # fmt: skip
     session = open_when_up(lambda: zenoh.open(client_config(port)), 30, procs.log("up"))
     forged = [
