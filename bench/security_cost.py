@@ -68,8 +68,11 @@ def fleet(episodes: int, secure: bool, actors: int = 2) -> float:
         ]
         try:
             learner.wait(timeout=600)
-            for p in procs:
-                p.wait(timeout=30)
+            for p in procs:  # their numbers are not used: do not wait out their timeouts
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    pass
         finally:
             for p in [*procs, learner]:
                 if p.poll() is None:

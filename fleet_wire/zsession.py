@@ -4,7 +4,10 @@
 is taken by the TOML experiment file of the learning flags); ``zenoh_config`` builds the
 ``zenoh.Config`` from them; services receive a finished config and never invent one.
 Multicast scouting is off unless --scout is given: a fleet uses explicit endpoints, and
-tests must not discover each other's routers.
+tests must not discover each other's routers. --credentials FILE logs the session in as a
+fleet identity (fleet_wire/access.py); on a router (the learner) it also turns on the
+login check and the fleet's ACL. A router that would listen beyond loopback with no login
+check is refused unless --insecure.
 """
 
 from __future__ import annotations
@@ -143,7 +146,6 @@ def zenoh_config(args: argparse.Namespace, *, role: str) -> zenoh.Config:
         apply(conf, creds, router=mode != "client", prefix=f"{ROOT}/{run}")
     if mode != "client":
         check_listen_secure(conf, insecure=getattr(args, "insecure", False))
-    args.credentials_used = creds
     return conf
 
 

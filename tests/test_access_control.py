@@ -34,6 +34,7 @@ from fleet_wire.protocol import (  # noqa: E402
     SnapshotMessage,
     Stats,
     Stop,
+    decode_snapshot,
     decode_stats,
     encode_control,
     encode_feedback,
@@ -90,6 +91,14 @@ class Watch:
             return
         self.latest[f"{st.role}/{st.ident}"] = st
 
+    def latest_versions(self) -> list[int]:
+        """Versions of every answer to a policy query (what a joining actor would get)."""
+        out = []
+        for r in self.session.get(Keys(RUN).policy_latest, timeout=3.0):
+            if r.ok is not None:
+                out.append(decode_snapshot(r.ok.payload.to_bytes()).version)
+        return out
+
     def learner(self) -> Stats | None:
         return self.latest.get("learner/0")
 
@@ -107,13 +116,22 @@ class Watch:
         self.session.close()
 
 
-def attack(port: int, creds: Path | None, sender: str, base: int, shape) -> dict:
-    """Everything a forger tried in issue 10; returns what it observed."""
+def attack(port: int, creds: Path | None, sender: str, base: int, shape, during) -> dict:
+    """Everything a forger tried in issue 10; returns what it observed. ``during()`` runs
+    while the forger's session (and its forged policy queryable) is still open."""
     try:
         s = zenoh.open(conf_for(port, creds))
     except zenoh.ZError:
         return {"session": False, "replies": 0}
     k = Keys(RUN)
+    forged_reply = encode_snapshot(
+        SnapshotMessage(version=2**62, base=2**62, shape=(1, 1), q=np.zeros((1, 1)))
+    )
+
+    def answer(query) -> None:  # a late-joining actor would start from this table
+        query.reply(k.policy_latest, forged_reply)
+
+    queryable = s.declare_queryable(k.policy_latest, answer)
     try:
 
         def put(key: str, payload: bytes, n: int = 1) -> None:
@@ -143,8 +161,10 @@ def attack(port: int, creds: Path | None, sender: str, base: int, shape) -> dict
         replies = sum(1 for r in s.get(k.policy_latest, timeout=2.0) if r.ok is not None)
         put(k.control("stop"), encode_control(Stop(seq=60, sender=sender)))
         time.sleep(0.5)  # let the router take (or drop) the last puts before closing
+        during()
         return {"session": True, "replies": replies}
     finally:
+        queryable.undeclare()
         s.close()
 
 
@@ -180,7 +200,12 @@ def test_only_the_console_identity_controls_a_gpp_up_fleet(procs, tmp_path):
         # The default problem (vrp 2x3): a one-entry delta on top of the learner's version.
         forge = {"base": first["version"], "shape": (250_000, 16)}
         for who, creds in (("anonymous", None), ("actor identity", access / "actor.json")):
-            seen = attack(port, creds, who, **forge)
+            answers: list[int] = []
+
+            def during(out: list[int] = answers) -> None:
+                out.extend(watch.latest_versions())
+
+            seen = attack(port, creds, who, **forge, during=during)
             time.sleep(3.0)  # several stats periods: what got through would show by now
             st = watch.learner()
             op = st["operator"]
@@ -195,8 +220,11 @@ def test_only_the_console_identity_controls_a_gpp_up_fleet(procs, tmp_path):
             assert "ignored" not in procs.log("up"), f"{who}'s learner stats reached gpp up"
             if creds is None:
                 assert seen == {"session": False, "replies": 0}, "an anonymous client got in"
+                answers = watch.latest_versions()
             else:  # a fleet member may read the policy (actors start from it) ...
                 assert seen == {"session": True, "replies": 1}, seen
+            # ... but only the learner answers the policy queryable: one real version.
+            assert len(answers) == 1 and answers[0] < 2**62, f"{who}: {answers}"
             first = st
 
         # The operator's identity does what the forgers could not.
