@@ -168,9 +168,20 @@ def main() -> int:
         "| measurement | secure | insecure | secure / insecure |",
         "|---|---:|---:|---:|",
     ]
+    lines[-2:] = [
+        "| measurement | secure | insecure | secure / insecure (medians) | paired ratios, "
+        "median [min, max] |",
+        "|---|---:|---:|---:|---:|",
+    ]
     for label, k in rows:
         on, off = med[f"{k} on"], med[f"{k} off"]
-        lines.append(f"| {label} | {on:,.0f} | {off:,.0f} | {100 * on / off:.0f}% |")
+        # Each repeat measures both back to back: their ratio cancels slow drift in load.
+        pairs = sorted(a / b for a, b in zip(runs[f"{k} on"], runs[f"{k} off"], strict=True))
+        lines.append(
+            f"| {label} | {on:,.0f} | {off:,.0f} | {100 * on / off:.0f}% | "
+            f"{100 * statistics.median(pairs):.0f}% [{100 * pairs[0]:.0f}%, "
+            f"{100 * pairs[-1]:.0f}%] |"
+        )
     lines += [
         "",
         "All runs: "
