@@ -381,3 +381,48 @@ def test_learner_and_actor_over_tls_with_credentials(procs, tmp_path):
     assert procs.wait(learner, 120) == 0, procs.log("learner")[-2000:]
     assert procs.wait(actor, 60) == 0, procs.log("actor")[-2000:]
     assert "3,000 episodes done" in procs.log("learner")
+
+
+def test_console_finds_the_runs_credentials_and_gpp_up_removes_them_at_the_end(tmp_path):
+    """With the default run folder (runs/<run> under the working directory) `gpp console`
+    needs no --credentials; when the run ends its passwords are deleted."""
+    port = free_port()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    log = open(tmp_path / "up.log", "w")
+    up = subprocess.Popen(
+        [*GPP, "up", "--port", str(port), "--actors", "1", "--episodes", "100000000"]
+        + ["--no-record", "--no-progress"],
+        cwd=tmp_path,
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    access = tmp_path / "runs" / RUN / "access"
+    try:
+        Watch(port, access / "observer.json").close()
+        assert sorted(p.name for p in access.iterdir()) == sorted(
+            ["dictionary.txt", "learner.json", "actor.json", "console.json", "observer.json"]
+        )
+        assert all(p.stat().st_mode & 0o077 == 0 for p in [access, *access.iterdir()])
+
+        def console_here(*action: str) -> subprocess.CompletedProcess:
+            argv = [*GPP, "console", *action, "--connect", f"tcp/127.0.0.1:{port}"]
+            return subprocess.run(
+                argv, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60
+            )
+
+        r = console_here("status", "--json")
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout)["version"] is not None
+        assert console_here("stop").returncode == 0
+        assert up.wait(timeout=60) == 0, (tmp_path / "up.log").read_text()[-2000:]
+        assert not access.exists(), "the run's passwords outlived it"
+    finally:
+        if up.poll() is None:
+            up.terminate()
+            try:
+                up.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                up.kill()
+                up.wait()
+        log.close()
