@@ -20,6 +20,7 @@ WORKDIR /src
 # Copy only what the package build needs (not runs/, docs/ or tests/), dependencies
 # declaration first so that a code-only change reuses the layer cache where it can.
 COPY pyproject.toml README.md ./
+COPY cli ./cli
 COPY gpp ./gpp
 COPY actors ./actors
 COPY learner_service ./learner_service
