@@ -398,6 +398,8 @@ def undeclare_draining(owner: object, names: tuple[str, ...], drain: str) -> Non
                     done.wait(0.001)
             except zenoh.ZError:  # the channel closes with the subscriber
                 return
+            except RuntimeError:  # "already mutably borrowed": undeclaring ``sub`` itself
+                done.wait(0.001)
 
     drainer = threading.Thread(target=empty, name=f"drain-{drain}", daemon=True)
     drainer.start()
