@@ -1,8 +1,16 @@
 """Measure learned routing at one vrp size: train on the agent-centric view, then the policy
-test (500 episodes on a test seed never used in training) against greedy and the exact
-optimum where the plan search can run. Appends one JSON row to docs/results/scaling/.
+test (500 episodes on a test seed never used in training) against greedy, the exact
+continuous-time optimum where it runs (gpp/baselines/exact.py) and the OR-Tools planner
+(gpp/baselines/planner.py) on the first --planner-episodes of the same start states.
+Appends one JSON row to docs/results/scaling/.
 
     python scripts/scaling.py --n 3 --m 5 --episodes 10000 [--interrupt] [--iterations 1]
+        [--task wandering | --env windy | --p-fail 0.1] [--planner-episodes 50]
+
+Every policy's decision latency is recorded: for the batched policies (greedy, learned,
+lookahead) a call's wall time divided by the decisions it made, for the planner each
+episode's decision timed on its own. A decision is one agent's choice on the agent view
+(greedy, learned, lookahead) and one joint allocation for the planner.
 """
 
 from __future__ import annotations
@@ -20,7 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gpp import evaluation as ev  # noqa: E402
-from gpp.baselines.optimal import MAX_ROWS, count_plans  # noqa: E402
+from gpp.baselines.exact import check_size  # noqa: E402
+from gpp.params import ParamError  # noqa: E402
 from gpp.learning.lookahead import LookaheadPolicy  # noqa: E402
 from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
 from gpp.problems import make  # noqa: E402
@@ -28,6 +37,64 @@ from gpp.problems import make  # noqa: E402
 
 def peak_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _gap(a, b) -> float | None:
+    """Ratio of mean lengths minus 1 on the episodes both ran (the first ones of the shorter
+    test: a planner test is a prefix of the others) and both completed."""
+    n = min(len(a.length), len(b.length))
+    ok = a.completed[:n] & b.completed[:n]
+    if not ok.any():
+        return None
+    return float(a.length[:n][ok].mean() / b.length[:n][ok].mean() - 1)
+
+
+def compare_rows(tests: dict) -> dict:
+    """Per policy: mean length, timeouts, gaps to greedy, exact (upper and lower) and the
+    planner, each paired on the episodes both ran (the planner ran only the first N), and
+    the decision latency. ``tests`` maps names to PolicyTests; needs "greedy"."""
+    g = tests["greedy"]
+    rows = {}
+    for name, tr in tests.items():
+        n = len(tr.length)  # the planner's episodes are the first n of everyone's
+        gn = ev.PolicyTest("greedy", g.steps[:n], g.length[:n], g.distance[:n],
+                           g.completed[:n], g.timeout)
+        row = {
+            "episodes": n,
+            "length": float(tr.length[tr.completed].mean()) if tr.completed.any() else None,
+            "distance": float(tr.distance[tr.completed].mean()) if tr.completed.any() else None,
+            "timeouts": tr.timeouts,
+            "vs_greedy": _gap(tr, gn),
+            "distance_vs_greedy": (
+                float(tr.distance[tr.completed & gn.completed].mean()
+                      / gn.distance[tr.completed & gn.completed].mean() - 1)
+                if (tr.completed & gn.completed).any() else None
+            ),
+            "per_episode_worse_than_greedy": int(
+                ((tr.length > gn.length + 1e-9) & tr.completed & gn.completed).sum()
+            ),
+        }
+        for key in ("latency_ms_median", "latency_ms_p95", "latency_kind", "decisions_timed",
+                    "plan_ms_median", "replans"):
+            if key in tr.extra:
+                row[key] = tr.extra[key]
+        if "exact" in tests:
+            e = tests["exact"]
+            row["vs_exact"] = _gap(tr, e)
+            lower = ev.PolicyTest("exact_lower", e.steps, np.asarray(e.extra["lower_length"]),
+                                  e.distance, e.completed, e.timeout)
+            row["vs_exact_lower"] = _gap(tr, lower)
+        if "planner" in tests:
+            pl = tests["planner"]
+            k = len(pl.length)
+            sub = ev.PolicyTest(tr.policy, tr.steps[:k], tr.length[:k], tr.distance[:k],
+                                tr.completed[:k], tr.timeout)
+            row["vs_planner"] = _gap(sub, pl)
+            row["length_on_planner_episodes"] = (
+                float(sub.length[sub.completed].mean()) if sub.completed.any() else None
+            )
+        rows[name] = row
+    return rows
 
 
 def main() -> int:
@@ -42,12 +109,27 @@ def main() -> int:
     ap.add_argument("--test-episodes", type=int, default=500)
     ap.add_argument("--test-seed", type=int, default=12345)
     ap.add_argument("--no-lookahead", action="store_true", help="skip the lookahead policies")
+    ap.add_argument("--task", default=None, help="vrp task model (static, wandering, ...)")
+    ap.add_argument("--env", default=None, help="vrp environment (static, windy, ...)")
+    ap.add_argument("--p-fail", type=float, default=None, help="action failure probability")
+    ap.add_argument("--time", default=None, help="continuous (the default) or stepped")
+    ap.add_argument(
+        "--planner-episodes", type=int, default=50, help="planner test episodes (0: no planner)"
+    )
+    ap.add_argument("--planner-time", type=float, default=1.0, help="OR-Tools seconds per plan")
+    ap.add_argument("--no-exact", action="store_true", help="skip the exact optimum")
     ap.add_argument("--out", default=str(ROOT / "docs/results/scaling/results.jsonl"))
     args = ap.parse_args()
 
-    ov = {"n": args.n, "m": args.m, "interrupt": args.interrupt}
-    problem = make("vrp-agent", **ov)
-    plain = make("vrp-agent", n=args.n, m=args.m)  # the project's greedy: no interruption
+    world = {
+        k: v
+        for k, v in (("task", args.task), ("env", args.env), ("p_fail", args.p_fail),
+                     ("time", args.time))
+        if v is not None
+    }
+    problem = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **world)
+    # the project's greedy: no interruption
+    plain = make("vrp-agent", n=args.n, m=args.m, **world)
     t0 = time.perf_counter()
     res = learn_advantages(
         problem,
@@ -80,28 +162,29 @@ def main() -> int:
         run("greedy_rollout", problem, LookaheadPolicy([ev.greedy_policy]))
         both = LookaheadPolicy([ev.table_policy(table.view()), ev.greedy_policy])
         run("learned_lookahead", problem, both)
-    if count_plans(args.n, args.m) * args.test_episodes <= MAX_ROWS:
-        vrp = make("vrp", n=args.n, m=args.m, c=2, r_nloiter=0.0, r_ndualalloc=0.0)
-        t = time.perf_counter()
-        tests["optimal"] = ev.optimal_test(vrp, start)
-        timing["optimal"] = time.perf_counter() - t
+    # The exact optimum and the planner run on the wrapped vrp (joint options): same
+    # simulator, parameters and start states as the agent view.
+    vrp = plain.base
+    exact_note = None
+    if not args.no_exact:
+        try:
+            check_size(args.n, args.m, args.test_episodes)
+            t = time.perf_counter()
+            tests["exact"] = ev.exact_test(vrp, start)
+            timing["exact"] = time.perf_counter() - t
+        except ParamError as e:
+            exact_note = str(e)
+    if args.planner_episodes > 0:
+        from gpp.baselines.planner import PlannerSpec
 
-    g = tests["greedy"]
-    rows = {}
-    for name, tr in tests.items():
-        both_done = tr.completed & g.completed
-        row = {
-            "length": float(tr.length[tr.completed].mean()),
-            "timeouts": tr.timeouts,
-            "vs_greedy": float(tr.length[both_done].mean() / g.length[both_done].mean() - 1),
-            "test_s": timing[name],
-            "per_episode_worse_than_greedy": int((tr.steps > g.steps).sum()),
-        }
-        if "optimal" in tests:
-            o = tests["optimal"]
-            ok = tr.completed & o.completed
-            row["vs_optimal"] = float(tr.length[ok].mean() / o.length[ok].mean() - 1)
-        rows[name] = row
+        spec = PlannerSpec(time=args.planner_time, episodes=args.planner_episodes)
+        t = time.perf_counter()
+        tests["planner"] = ev.planner_test(vrp, start, spec, seed=args.test_seed)
+        timing["planner"] = time.perf_counter() - t
+
+    rows = compare_rows(tests)
+    for name, seconds in timing.items():
+        rows[name]["test_s"] = seconds
     cmd = "python scripts/scaling.py " + " ".join(sys.argv[1:])
     out = {
         "size": f"{args.n}x{args.m}",
@@ -120,7 +203,16 @@ def main() -> int:
         "bytes_per_stored_state": table.nbytes / max(states, 1),
         "dense_bytes_agent_view": problem.n_states * problem.n_actions * 8,
         "joint_view_entries_c3": ((args.m + 1) ** args.n) ** 2 * 3 ** (args.n * args.m),
+        "world": world,
+        "time": problem.params.time,
         "test_episodes": args.test_episodes,
+        "planner_episodes": len(tests["planner"].length) if "planner" in tests else 0,
+        "planner": tests["planner"].extra.get("description") if "planner" in tests else None,
+        "exact_lower_length": (
+            float(np.mean(tests["exact"].extra["lower_length"])) if "exact" in tests else None
+        ),
+        "exact_share": tests["exact"].extra["exact_share"] if "exact" in tests else None,
+        "exact_refused": exact_note,
         "test_seed": args.test_seed,
         "fallback_share": learned.fallbacks / max(learned.decisions, 1),
         "policies": rows,
