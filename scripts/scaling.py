@@ -49,6 +49,17 @@ def _gap(a, b) -> float | None:
     return float(a.length[:n][ok].mean() / b.length[:n][ok].mean() - 1)
 
 
+def _gap_se(a, b) -> float | None:
+    """Standard error of ``_gap``: of the paired per-episode differences' mean, over b's
+    mean length (b's mean taken as exact)."""
+    n = min(len(a.length), len(b.length))
+    ok = a.completed[:n] & b.completed[:n]
+    if ok.sum() < 2:
+        return None
+    d = a.length[:n][ok] - b.length[:n][ok]
+    return float(d.std(ddof=1) / np.sqrt(d.size) / b.length[:n][ok].mean())
+
+
 def compare_rows(tests: dict) -> dict:
     """Per policy: mean length, timeouts, gaps to greedy, exact (upper and lower) and the
     planner, each paired on the episodes both ran (the planner ran only the first N), and
@@ -65,6 +76,7 @@ def compare_rows(tests: dict) -> dict:
             "distance": float(tr.distance[tr.completed].mean()) if tr.completed.any() else None,
             "timeouts": tr.timeouts,
             "vs_greedy": _gap(tr, gn),
+            "vs_greedy_se": _gap_se(tr, gn),
             "distance_vs_greedy": (
                 float(tr.distance[tr.completed & gn.completed].mean()
                       / gn.distance[tr.completed & gn.completed].mean() - 1)
@@ -90,6 +102,7 @@ def compare_rows(tests: dict) -> dict:
             sub = ev.PolicyTest(tr.policy, tr.steps[:k], tr.length[:k], tr.distance[:k],
                                 tr.completed[:k], tr.timeout)
             row["vs_planner"] = _gap(sub, pl)
+            row["vs_planner_se"] = _gap_se(sub, pl)
             row["length_on_planner_episodes"] = (
                 float(sub.length[sub.completed].mean()) if sub.completed.any() else None
             )

@@ -48,3 +48,6 @@ def test_gaps_are_paired_on_the_planners_episodes_and_completed_ones():
     assert learned["vs_exact"] == pytest.approx(5.5 / 3.5 - 1)
     assert learned["vs_exact_lower"] == pytest.approx(5.5 / 3.25 - 1)
     assert rows["exact"]["vs_exact"] == 0.0
+    # standard error of the paired gap: differences (0, 2) against the planner's mean 0.75
+    assert learned["vs_planner_se"] == pytest.approx(np.std([0.0, 2.0], ddof=1) / np.sqrt(2) / 0.75)
+    assert planner["vs_planner_se"] == 0.0
