@@ -35,17 +35,26 @@ def label(r) -> str:
     return " ".join(b for b in bits if b)
 
 
+def gap(p, k) -> str:
+    """The gap, with its standard error (paired episodes) where the row has one."""
+    if not p:
+        return "-"
+    se = p.get(k + "_se")
+    return pct(p.get(k)) + (f" ± {100 * se:.1f}" if se else "")
+
+
 def gaps(p, keys=("vs_greedy", "vs_exact", "vs_planner")) -> str:
-    return " / ".join(pct(p.get(k)) if p else "-" for k in keys)
+    return " / ".join(gap(p, k) for k in keys)
 
 
 def headline(rows) -> None:
     print(
-        "| run | greedy | greedy_interrupt | learned | learned + lookahead | exact upper "
+        "| run | greedy | greedy_interrupt | greedy_rollout | learned | learned + lookahead "
+        "| exact upper "
         "(lower; share exact) | planner (episodes) | learned vs greedy / exact / planner "
         "| learned + lookahead vs greedy / exact / planner | planner vs greedy / exact |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         pol = r["policies"]
         g = lambda k: pol.get(k)  # noqa: E731
@@ -60,6 +69,7 @@ def headline(rows) -> None:
         print(
             f"| {label(r)} | {num(g('greedy')['length'])} | "
             f"{num(g('greedy_interrupt')['length']) if g('greedy_interrupt') else '-'} | "
+            f"{num(g('greedy_rollout')['length']) if g('greedy_rollout') else '-'} | "
             f"{num(g('learned')['length'])} | "
             f"{num(g('learned_lookahead')['length']) if g('learned_lookahead') else '-'} | "
             f"{exact} | {planner} | {gaps(g('learned'))} | {gaps(g('learned_lookahead'))} | "
@@ -128,7 +138,7 @@ def dynamic(rows) -> None:
             f"{num(pol['learned_lookahead']['length']) if 'learned_lookahead' in pol else '-'} | "
             f"{pl['length']:.4f} ({pl['episodes']}) | "
             f"{gaps(pol['learned'], keys)} | {gaps(pol.get('learned_lookahead'), keys)} | "
-            f"{pct(pl['vs_greedy'])} | {dist} |"
+            f"{gap(pl, 'vs_greedy')} | {dist} |"
             if pl
             else f"| {label(r)} | {num(pol['greedy']['length'])} | - | - | - | - | - | - | - | - |"
         )
