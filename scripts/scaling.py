@@ -29,9 +29,9 @@ sys.path.insert(0, str(ROOT))
 
 from gpp import evaluation as ev  # noqa: E402
 from gpp.baselines.exact import check_size  # noqa: E402
-from gpp.params import ParamError  # noqa: E402
 from gpp.learning.lookahead import LookaheadPolicy  # noqa: E402
 from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
+from gpp.params import ParamError  # noqa: E402
 from gpp.problems import make  # noqa: E402
 
 
@@ -68,8 +68,9 @@ def compare_rows(tests: dict) -> dict:
     rows = {}
     for name, tr in tests.items():
         n = len(tr.length)  # the planner's episodes are the first n of everyone's
-        gn = ev.PolicyTest("greedy", g.steps[:n], g.length[:n], g.distance[:n],
-                           g.completed[:n], g.timeout)
+        gn = ev.PolicyTest(
+            "greedy", g.steps[:n], g.length[:n], g.distance[:n], g.completed[:n], g.timeout
+        )
         row = {
             "episodes": n,
             "length": float(tr.length[tr.completed].mean()) if tr.completed.any() else None,
@@ -78,29 +79,51 @@ def compare_rows(tests: dict) -> dict:
             "vs_greedy": _gap(tr, gn),
             "vs_greedy_se": _gap_se(tr, gn),
             "distance_vs_greedy": (
-                float(tr.distance[tr.completed & gn.completed].mean()
-                      / gn.distance[tr.completed & gn.completed].mean() - 1)
-                if (tr.completed & gn.completed).any() else None
+                float(
+                    tr.distance[tr.completed & gn.completed].mean()
+                    / gn.distance[tr.completed & gn.completed].mean()
+                    - 1
+                )
+                if (tr.completed & gn.completed).any()
+                else None
             ),
             "per_episode_worse_than_greedy": int(
                 ((tr.length > gn.length + 1e-9) & tr.completed & gn.completed).sum()
             ),
         }
-        for key in ("latency_ms_median", "latency_ms_p95", "latency_kind", "decisions_timed",
-                    "plan_ms_median", "replans"):
+        for key in (
+            "latency_ms_median",
+            "latency_ms_p95",
+            "latency_kind",
+            "decisions_timed",
+            "plan_ms_median",
+            "replans",
+        ):
             if key in tr.extra:
                 row[key] = tr.extra[key]
         if "exact" in tests:
             e = tests["exact"]
             row["vs_exact"] = _gap(tr, e)
-            lower = ev.PolicyTest("exact_lower", e.steps, np.asarray(e.extra["lower_length"]),
-                                  e.distance, e.completed, e.timeout)
+            lower = ev.PolicyTest(
+                "exact_lower",
+                e.steps,
+                np.asarray(e.extra["lower_length"]),
+                e.distance,
+                e.completed,
+                e.timeout,
+            )
             row["vs_exact_lower"] = _gap(tr, lower)
         if "planner" in tests:
             pl = tests["planner"]
             k = len(pl.length)
-            sub = ev.PolicyTest(tr.policy, tr.steps[:k], tr.length[:k], tr.distance[:k],
-                                tr.completed[:k], tr.timeout)
+            sub = ev.PolicyTest(
+                tr.policy,
+                tr.steps[:k],
+                tr.length[:k],
+                tr.distance[:k],
+                tr.completed[:k],
+                tr.timeout,
+            )
             row["vs_planner"] = _gap(sub, pl)
             row["vs_planner_se"] = _gap_se(sub, pl)
             row["length_on_planner_episodes"] = (
@@ -136,8 +159,12 @@ def main() -> int:
 
     world = {
         k: v
-        for k, v in (("task", args.task), ("env", args.env), ("p_fail", args.p_fail),
-                     ("time", args.time))
+        for k, v in (
+            ("task", args.task),
+            ("env", args.env),
+            ("p_fail", args.p_fail),
+            ("time", args.time),
+        )
         if v is not None
     }
     problem = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **world)

@@ -57,7 +57,7 @@ def headline(rows) -> None:
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         pol = r["policies"]
-        g = lambda k: pol.get(k)  # noqa: E731
+        g = pol.get
         ex = g("exact")
         exact = (
             f"{ex['length']:.4f} ({r['exact_lower_length']:.4f}; {100 * r['exact_share']:.0f}%)"
@@ -147,10 +147,7 @@ def dynamic(rows) -> None:
 def main() -> int:
     paths = [Path(a) for a in sys.argv[1:]] or [ROOT / "docs/results/scaling/results.jsonl"]
     rows = [
-        json.loads(line)
-        for path in paths
-        for line in path.read_text().splitlines()
-        if line.strip()
+        json.loads(line) for path in paths for line in path.read_text().splitlines() if line.strip()
     ]
     static = [r for r in rows if not set(r.get("world", {})) - {"time"}]
     varied = [r for r in rows if set(r.get("world", {})) - {"time"}]
