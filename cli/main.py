@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from actors import cli as actor_cli
-from cli import experiment, problems, train
+from cli import experiment, problems, runs, train
 from fleet import cli as fleet_cli
 from gpp import __version__
 from gpp.params import ParamError
@@ -32,6 +32,7 @@ SUBCOMMANDS = (
     console_cli,
     cli_record,
     cli_run,
+    runs,
 )
 
 

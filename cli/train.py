@@ -23,9 +23,13 @@ class _Progress:
         self.last = 0.0
 
     def __call__(self, rec: dict[str, float]) -> None:
-        done = rec["charts/episode"]
+        # The last batch may pass the budget; the line never says more than 100%.
+        done = min(rec["charts/episode"], self.total)
+        spent = time.time() - self.t0
+        eta = spent * (self.total - done) / done if done else float("nan")
         line = (
             f"episode {int(done):>9,}/{self.total:,} {100 * done / self.total:5.1f}%  "
+            f"ETA {eta:.0f}s  "
             f"length {rec['charts/length_mean']:7.1f} steps  utility "
             f"{rec['charts/utility']:+.4f}  coverage {rec['charts/coverage']:.3f}  "
             f"{rec['charts/updates_per_second']:,.0f} updates/s  {time.time() - self.t0:.0f}s"
@@ -46,7 +50,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     config = train_config(args)
     problem = make_problem(config.problem, config.overrides)
-    out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
+    from gpp import runs
+
+    out = Path(args.out) if args.out else runs.ROOT / runs.new_run_id()
+    # Held while training: a second `gpp train --out` on the same folder is refused.
+    lock = runs.RunLock(out).acquire("run folder")
+    runs.write_run_json(out, kind="train", problem=config.problem, started=time.time())
+    if not args.out:
+        runs.set_latest(out)
     d = problem.describe()
     print(
         f"training {config.learner} on {d['problem']} ({d['view']}, {d['states']} states, "
@@ -57,6 +68,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     result = train(config, problem=problem, progress=bar)
     bar.close()
     path = save_checkpoint(out / "checkpoint.npz", result)
+    runs.write_run_json(out, ended=time.time(), episodes=len(result.lengths))
     print(
         f"trained in {result.wall_time:.1f} s ({result.updates_per_second:,.0f} updates/s); "
         f"checkpoint {path}"
@@ -76,6 +88,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")
     print(ev.format_table(rows))
+    lock.release()
     return 0
 
 
@@ -104,7 +117,7 @@ def cmd_test(args: argparse.Namespace) -> int:
 def register(sub) -> None:
     p = sub.add_parser("train", help="learn a policy in one process and test it")
     add_train_args(p)
-    p.add_argument("--out", default=None, help="run directory (default runs/<time>)")
+    p.add_argument("--out", default=None, help="run directory (default runs/<date>-<time>-<id>)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_test_args(p)
     p.set_defaults(func=cmd_train)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
+from gpp import runs
 from gpp.params import ParamError
 
 
@@ -13,10 +15,20 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     from gpp.config import add_test_args, add_train_args
 
     p.add_argument("--actors", type=int, default=2, help="actor processes (default 2)")
-    p.add_argument("--run", default="fleet", help="run name (default fleet)")
+    p.add_argument(
+        "--run",
+        default=None,
+        help="run name and folder runs/<run> (default: a new id, <date>-<time>-<4 hex>; "
+        "with --resume, the latest run)",
+    )
     p.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1")
     p.add_argument("--checkpoint-dir", default=None, help="learner checkpoints (runs/<run>)")
-    p.add_argument("--resume", action="store_true", help="learner resumes from its checkpoint")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run (--run, or the latest): learner from its checkpoint, "
+        "recording in a new segment run.N.rrd beside run.rrd",
+    )
     p.add_argument("--snapshot-every", type=int, default=None, help="updates between snapshots")
     p.add_argument("--snapshot-ms", type=float, default=None, help="ms between snapshots")
     p.add_argument("--summary", default=None, help="learner writes a JSON summary here")
@@ -45,25 +57,85 @@ def _learning_argv(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def _run_folder(args: argparse.Namespace) -> tuple[Path, str | None]:
+    """Name the run (a new unique id unless --run or --resume says which) and return its
+    folder and recording path (None with --no-record)."""
+    if args.run is None:
+        if args.resume:
+            args.run = runs.latest()
+            if args.run is None:
+                raise ParamError(
+                    "--resume has no run to continue: there is no runs/latest; name one "
+                    "with --run NAME (see gpp runs)"
+                )
+        else:
+            args.run = runs.new_run_id()
+    folder = Path(args.checkpoint_dir or runs.ROOT / args.run)
+    if args.no_record:
+        return folder, None
+    rrd = Path(args.rrd) if args.rrd else folder / "run.rrd"
+    return folder, str(runs.next_segment(rrd) if args.resume else rrd)
+
+
+def _has_run(folder: Path) -> bool:
+    return any((folder / m).exists() for m in ("checkpoint.npz", "run.rrd", "run.json"))
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from fleet.launcher import Child, Progress, supervise
     from fleet_wire.protocol import check_run
     from fleet_wire.signals import StopFlag
     from gpp.config import check_problem, train_config
+    from gpp.train import checkpoint_episodes
 
     stop = StopFlag()
-    check_run(args.run)
     if not 1 <= args.actors <= 256:  # with 0 nothing learns (and it used to overwrite the run)
         raise ParamError(f"parameter 'actors' = {args.actors} is out of range: must be in [1, 256]")
-    if not 1 <= args.port <= 65535:
-        raise ParamError(f"parameter 'port' = {args.port} is out of range: must be in [1, 65535]")
+    for flag in ("port", "web_port", "grpc_port"):
+        value = getattr(args, flag)
+        if not 1 <= value <= 65535:
+            name = flag.replace("_", "-")
+            raise ParamError(f"parameter '{name}' = {value} is out of range: must be in [1, 65535]")
     # Reject bad learning flags and problem parameters here, in one line, before any process.
     check_problem(train_config(args))
+    folder, rrd = _run_folder(args)
+    check_run(args.run)
+    # Everything that could collide with another fleet is checked before anything starts.
+    lock = runs.RunLock(folder)
+    holder = lock.holder()
+    if holder is not None:
+        raise ParamError(
+            f"run '{args.run}' is running (pid {holder}, folder {folder}); choose another "
+            "--run, or stop it first (gpp console --run " + args.run + " stop)"
+        )
+    if not args.resume and _has_run(folder):
+        raise ParamError(
+            f"run '{args.run}' already exists in {folder}; choose another --run, or add "
+            "--resume to continue it"
+        )
+    if rrd is not None and not args.resume and Path(rrd).exists():
+        raise ParamError(f"recording '{rrd}' already exists; choose another --rrd or remove it")
+    runs.check_port_free(args.port)
+    if rrd is not None and args.viewer == "web":
+        runs.check_port_free(args.web_port, "web viewer port", "--web-port")
+    if rrd is not None and args.viewer in ("web", "spawn"):
+        runs.check_port_free(args.grpc_port, "viewer gRPC port", "--grpc-port")
+    lock.acquire("run folder")
+    runs.write_run_json(
+        folder,
+        kind="up",
+        run=args.run,
+        problem=args.problem,
+        port=args.port,
+        actors=args.actors,
+        **({"resumed": time.time()} if args.resume else {"started": time.time()}),
+    )
+    if args.checkpoint_dir is None:
+        runs.set_latest(folder)
     endpoint = f"tcp/127.0.0.1:{args.port}"
     base = [sys.executable, "-m", "cli"]
     largv = [*base, "learner", "--run", args.run, "--listen", endpoint, "--quiet"]
-    if args.checkpoint_dir:
-        largv += ["--checkpoint-dir", args.checkpoint_dir]
+    largv += ["--checkpoint-dir", str(folder)]
     if args.resume:
         largv.append("--resume")
     if args.snapshot_every is not None:
@@ -81,20 +153,32 @@ def cmd_up(args: argparse.Namespace) -> int:
         )
         for i in range(args.actors)
     ]
-    recorder, rrd = None, None
-    if not args.no_record:
-        rrd = args.rrd or str(Path(args.checkpoint_dir or f"runs/{args.run}") / "run.rrd")
+    recorder = None
+    if rrd is not None:
         rargv = [*base, "record", "--run", args.run, "--connect", endpoint, "--rrd", rrd]
         rargv += ["--quiet", "--web-port", str(args.web_port), "--grpc-port", str(args.grpc_port)]
         rargv += {"spawn": ["--spawn"], "web": ["--serve-web"]}.get(args.viewer, [])
         recorder = Child("recorder", rargv)
-    print(f"gpp up: run '{args.run}' with {args.actors} actors on {endpoint}", flush=True)
-    progress = None if args.no_progress else Progress(args.run, endpoint)
-    code = supervise(
-        learner, actors, progress, stop=stop, stop_timeout_s=args.stop_timeout, recorder=recorder
+    print(
+        f"gpp up: run '{args.run}' ({folder}) with {args.actors} actors on {endpoint}",
+        flush=True,
     )
-    if rrd is not None:
-        how = f"rerun {rrd}"
+    progress = None if args.no_progress else Progress(args.run, endpoint)
+    try:
+        code = supervise(
+            learner, actors, progress, stop=stop, stop_timeout_s=args.stop_timeout,
+            recorder=recorder,
+        )  # fmt: skip
+    finally:
+        ck = Path(folder) / "checkpoint.npz"
+        runs.write_run_json(folder, ended=time.time(), episodes=checkpoint_episodes(ck))
+        lock.release()
+    if rrd is not None and not Path(rrd).exists():
+        print("gpp up: no Rerun recording: the run ended before the recorder connected")
+    elif rrd is not None:
+        segments = sorted(Path(rrd).parent.glob("run*.rrd"))
+        # A resumed run's segments share one recording id: opened together they are one run.
+        how = f"rerun {rrd}" if len(segments) < 2 else f"rerun {Path(rrd).parent}/run*.rrd"
         if args.viewer == "web":
             from operator_console import web_url
 

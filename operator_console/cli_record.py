@@ -6,13 +6,14 @@ import argparse
 import os
 from pathlib import Path
 
+from gpp import runs
 from gpp.params import ParamError
 
 
 def _add_args(p: argparse.ArgumentParser) -> None:
     from fleet_wire.zsession import add_zenoh_args
 
-    p.add_argument("--run", default="fleet", help="run name (default fleet)")
+    p.add_argument("--run", default=None, help="run name (default: runs/latest, else fleet)")
     p.add_argument(
         "--rrd", default=None, help="save the recording here (default runs/<run>/run.rrd)"
     )
@@ -49,6 +50,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from operator_console.recorder import Recorder, Sink, web_url
 
     stop = StopFlag()
+    args.run = runs.default_run(args.run)
     check_run(args.run)
     _port("web-port", args.web_port)
     _port("grpc-port", args.grpc_port)
@@ -79,6 +81,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     try:
         summary = rec.run(stop, exit_when_done=not args.keep_going)
     except SessionError as exc:
+        if stop:  # stopped before the fleet's router answered (a run shorter than start-up)
+            return 0
         raise ParamError(str(exc)) from None
     if not args.quiet:
         where = [f"rerun {rrd}"] if rrd else []
