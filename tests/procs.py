@@ -26,10 +26,10 @@ class Procs:
     def __init__(self, tmp: Path):
         self.tmp, self.procs = tmp, []
 
-    def start(self, name: str, *args: str) -> subprocess.Popen:
+    def start(self, name: str, *args: str, cwd: Path | None = None) -> subprocess.Popen:
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         out = open(self.tmp / f"{name}.log", "w")
-        p = subprocess.Popen([*GPP, *args], stdout=out, stderr=subprocess.STDOUT, env=env)
+        p = subprocess.Popen([*GPP, *args], stdout=out, stderr=subprocess.STDOUT, env=env, cwd=cwd)
         p.name, p.logfile = name, out
         self.procs.append(p)
         return p
