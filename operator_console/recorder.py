@@ -14,9 +14,9 @@ and logged. What it logs (entity paths; timelines in brackets):
   human/value, events/human   every human/** sample (scalar of 'value' + TextLog)
   events/control        every control/** sample (TextLog)
   test/lengths          policy test of the newest snapshot vs greedy (and optimal for the
-                        maze): mean episode length per policy (BarChart)
+                        problems with value iteration): mean episode length per policy
   world/..., cost/...   a watched episode replayed with the newest greedy policy  [episode_step]
-  maze/...              value function and greedy policy of the maze  [learner_step]
+  maze/...              value function and greedy policy of a grid world  [learner_step]
 
 Every sample also carries the "wall" timeline (time.time()).
 """
@@ -82,14 +82,20 @@ def web_url(web_port: int, grpc_port: int, host: str = "127.0.0.1") -> str:
     return f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy"
 
 
-def blueprint(problem_name: str | None = None) -> rrb.Blueprint:
-    """The fixed layout: world and cost on the left, curves in the middle, logs right."""
-    if problem_name == "maze":
-        world = rrb.Spatial2DView(origin="maze", name="maze: values and greedy policy")
+def blueprint(world_kind: str | None = "plane") -> rrb.Blueprint:
+    """The fixed layout: world and cost on the left, curves in the middle, logs right.
+    ``world_kind`` is the problem's ``capabilities(name).world``: "grid" (cells, values
+    and greedy policy), "plane" (agents and tasks, cost matrix J) or None (no world: the
+    policy test and the watched episode's length instead)."""
+    if world_kind == "grid":
+        world = rrb.Spatial2DView(origin="maze", name="grid: values and greedy policy")
         cost = rrb.BarChartView(origin="test/lengths", name="policy test")
-    else:
+    elif world_kind == "plane":
         world = rrb.Spatial2DView(origin="world", name="watched episode")
         cost = rrb.Spatial2DView(origin="cost/heatmap", name="cost matrix J")
+    else:
+        world = rrb.BarChartView(origin="test/lengths", name="policy test")
+        cost = rrb.TimeSeriesView(origin="watch/length", name="watched episode length")
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(world, cost, row_shares=[3, 2]),
@@ -120,7 +126,7 @@ def blueprint(problem_name: str | None = None) -> rrb.Blueprint:
     )
 
 
-def start_sinks(sink: Sink, problem_name: str | None = None) -> subprocess.Popen | None:
+def start_sinks(sink: Sink, world_kind: str | None = "plane") -> subprocess.Popen | None:
     """Point the current recording at ``sink``; returns the web-viewer process if started."""
     sinks: list[Any] = []
     proc = None
@@ -157,7 +163,7 @@ def start_sinks(sink: Sink, problem_name: str | None = None) -> subprocess.Popen
     if not sinks:
         raise ValueError("the recorder needs at least one sink (an .rrd path or a viewer)")
     rr.set_sinks(*sinks)
-    rr.send_blueprint(blueprint(problem_name), make_active=True, make_default=True)
+    rr.send_blueprint(blueprint(world_kind), make_active=True, make_default=True)
     return proc
 
 
@@ -189,6 +195,7 @@ class Recorder:
         self.keys = Keys(run)
         self.assembler = SnapshotAssembler()
         self.problem = None
+        self._optimal_q: np.ndarray | None = None
         self.config: dict[str, Any] | None = None
         self.q: np.ndarray | None = None
         self.version = 0
@@ -225,6 +232,13 @@ class Recorder:
             ("alive_sub", "trans_sub", "control_sub", "human_sub", "policy_sub", "stats_sub"),
         )
 
+    def _caps(self):
+        """What the problem declares (gpp.problems registry): the recorder never tells
+        problems apart by name, so a new problem records as soon as it is registered."""
+        from gpp.problems import capabilities
+
+        return capabilities(self.problem.name)
+
     def _fetch_config(self, timeout: float = 1.0) -> bool:
         """Ask the learner for the run config and the newest table (False: no answer)."""
         for reply in self.session.get(self.keys.policy_latest, timeout=timeout):
@@ -256,7 +270,7 @@ class Recorder:
             self._declare()
             while not stop and not self._fetch_config():
                 stop.wait(0.2)
-            self._viewer = start_sinks(self.sink, self.problem.name if self.problem else None)
+            self._viewer = start_sinks(self.sink, self._caps().world if self.problem else None)
             self._log_static()
             if not self.quiet:
                 print(f"recorder: recording run {self.run_name}", flush=True)
@@ -331,7 +345,7 @@ class Recorder:
         rr.log("fleet/transitions_per_s", rr.SeriesLines(names="transitions/s"), static=True)
         rr.log("fleet/version", rr.SeriesLines(names="policy version"), static=True)
         rr.log("test/gap_to_greedy", rr.SeriesLines(names="gap to greedy"), static=True)
-        if self.problem is not None and self.problem.name != "maze":
+        if self.problem is not None and self._caps().world == "plane":
             rw.log_bounds(self.problem)
         desc = json.dumps(
             {k: self.config.get(k) for k in ("problem", "overrides", "learner", "episodes")}
@@ -497,20 +511,22 @@ class Recorder:
                 f"watching episode {self.watched} (policy version {self.version})", level="DEBUG"
             ),
         )
-        if p.name == "maze":
+        world = self._caps().world
+        if world == "grid":
             rw.log_maze(p, q)
         trail = rw.PathTrail()
         for _ in range(WATCH_MAX_DECISIONS):
             self._time(episode_step=self.watch_step, learner_step=self.version)
             self.watch_step += 1
-            if p.name == "maze":
+            if world == "grid":
                 rr.log(
                     "maze/agent",
                     rr.Points2D(state["pos"][:, ::-1] + 0.5, radii=0.3, colors=rw.AGENT_COLOURS[0]),
                 )
-            else:
+            elif world == "plane":
                 rw.log_world(p, state, 0, trail=trail)
-                rw.log_cost_matrix(p, state, 0)
+                if hasattr(p, "cost_matrix"):  # a plane world without a joint J
+                    rw.log_cost_matrix(p, state, 0)
             if p.done(state)[0] or state["t"][0] >= p.t_max:
                 break
             budget = np.maximum(p.t_max - state["t"], 0)
@@ -519,7 +535,8 @@ class Recorder:
         rr.log("watch/length", rr.Scalars(float(state["t"][0])))
 
     def _policy_test(self) -> None:
-        """Mean episode length of the newest greedy policy vs greedy (and optimal: maze)."""
+        """Mean episode length of the newest greedy policy vs greedy (and optimal where the
+        problem has exact value iteration)."""
         from gpp import evaluation as ev
 
         p, q = self.problem, self.q
@@ -532,10 +549,11 @@ class Recorder:
             ev.run_policy(p, ev.table_policy(q), start, name="learned"),
             ev.run_policy(p, ev.greedy_policy, start, name="greedy"),
         ]
-        if p.name == "maze":
-            tests.append(
-                ev.run_policy(p, ev.table_policy(p.value_iteration().Q), start, name="optimal")
-            )
+        if self._caps().value_iteration:
+            if self._optimal_q is None:  # the model does not change during a run
+                vi = p.value_iteration()  # maze: a result with .Q; chain: Q itself
+                self._optimal_q = np.asarray(getattr(vi, "Q", vi))
+            tests.append(ev.run_policy(p, ev.table_policy(self._optimal_q), start, name="optimal"))
         means = [t.summary("length")["mean"] for t in tests]
         self._time(learner_step=self.version)
         rr.log("test/lengths", rr.BarChart(np.nan_to_num(np.array(means), nan=0.0)))

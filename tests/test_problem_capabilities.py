@@ -15,10 +15,7 @@ PACKAGES = ("gpp", "fleet_wire", "actors", "learner_service", "operator_console"
 # whether a solver applies, the solver checks its own input).
 OWNERS = ("gpp/problems/", "gpp/config.py", "gpp/baselines/")
 # Code another change owns, to be moved onto capabilities there; delete the entry with it.
-PENDING = {
-    # `capabilities(name).world == "grid"` / `.value_iteration` instead of `name == "maze"`.
-    "operator_console/recorder.py": "draws the maze world by name",
-}
+PENDING: dict[str, str] = {}
 
 
 def recognitions(tree, problems):

@@ -229,6 +229,10 @@ class AgentView(Problem):
         probe["heading"] = np.zeros(points.shape[:2])
         return self.base.cost_matrix(probe)
 
+    def cost_matrix(self, state):
+        """The joint agent-task cost matrix of the plane world (what a viewer draws as J)."""
+        return self.base.cost_matrix(state)
+
     def observe(self, state):
         return self.agent_view(state, self.decider(state))[0]
 
