@@ -455,9 +455,10 @@ def _train_budget(config: Mapping[str, Any], scale: float) -> dict[str, Any]:
 
 def run_experiment(
     path_or_name: str | os.PathLike,
-    out_dir: str | os.PathLike = "docs/results",
+    out_dir: str | os.PathLike = "runs/experiments",
     scale: float = 1.0,
     progress: Callable[[str], None] | None = print,
+    plots: bool = True,
 ) -> ExperimentResult:
     """Train and test every run of an experiment, then write its tables and figures.
 
@@ -510,7 +511,7 @@ def run_experiment(
     rows = [_row(r, exp.test) for r in runs]
     result = ExperimentResult(exp, runs, rows, Path(out_dir) / exp.name, scale=scale)
     result.wall_time = time.perf_counter() - t0
-    result.files = write_outputs(result)
+    result.files = write_outputs(result, plots=plots)
     say(f"wrote {', '.join(str(p) for p in result.files)}")
     return result
 
@@ -613,7 +614,9 @@ def command(exp: Experiment, out_dir: Path, scale: float) -> str:
     parts = ["gpp", "experiment", exp.name if bundled else str(exp.path)]
     if scale != 1.0:
         parts += ["--scale", f"{scale:g}"]
-    if out_dir.parent != Path("docs/results"):
+    # The default writes a new run folder runs/<id>/<name>; anywhere else (docs/results
+    # for the committed results) is said.
+    if out_dir.parent.parent != Path("runs"):
         parts += ["--out", str(out_dir.parent)]
     return " ".join(parts)
 
@@ -970,10 +973,10 @@ def write_figures(result: ExperimentResult) -> list[Path]:
     return files
 
 
-def write_outputs(result: ExperimentResult) -> list[Path]:
-    """results.md, results.json and the PNG figures under ``result.out_dir``."""
+def write_outputs(result: ExperimentResult, plots: bool = True) -> list[Path]:
+    """results.md, results.json and (``plots``) the PNG figures under ``result.out_dir``."""
     result.out_dir.mkdir(parents=True, exist_ok=True)
-    figures = write_figures(result)
+    figures = write_figures(result) if plots else []
     md = write_markdown(result, result.out_dir / "results.md", figures)
     js = write_json(result, result.out_dir / "results.json", [md, *figures])
     return [md, js, *figures]
