@@ -35,12 +35,12 @@ __all__ = [
     "RunInfo",
     "RunLock",
     "check_port_free",
-    "default_run",
     "latest",
     "list_runs",
     "new_run_id",
     "next_segment",
     "parse_age",
+    "resolve_client",
     "prune",
     "set_latest",
     "write_run_json",
@@ -94,12 +94,21 @@ def set_latest(folder: Path, root: Path = ROOT) -> None:
             pass
 
 
-def default_run(given: str | None, root: Path = ROOT, fallback: str = "fleet") -> str:
-    """The run a client (console, recorder) talks to when none is named: the latest one
-    `gpp up` started here, else ``fallback``."""
-    if given:
-        return given
-    return latest(root) or fallback
+def resolve_client(args: Any, fallback: str = "fleet") -> None:
+    """Fill a client's ``--run`` (and, for the latest `gpp up` run, ``--connect``) when
+    they were not given: `gpp up` names runs uniquely, so "fleet" would rarely be it."""
+    if getattr(args, "run", None):
+        return
+    name = latest()
+    args.run = name or fallback
+    if name is None or getattr(args, "connect", None) or getattr(args, "zenoh_config", None):
+        return
+    try:
+        port = json.loads((ROOT / name / RUN_JSON).read_text()).get("port")
+    except (OSError, ValueError, AttributeError):
+        return
+    if isinstance(port, int) and hasattr(args, "connect"):
+        args.connect = [f"tcp/127.0.0.1:{port}"]  # as repeated --connect flags give it
 
 
 class RunLock:

@@ -11,13 +11,16 @@ import argparse
 import json
 import time
 
+from gpp import runs
 from operator_console.commands import SAFE_NOTE, ConsoleError
 
 
 def _common(p: argparse.ArgumentParser) -> None:
     from fleet_wire.zsession import add_zenoh_args
 
-    p.add_argument("--run", default="fleet", help="run name (default fleet)")
+    p.add_argument(
+        "--run", default=None, help="run name (default: runs/latest and its port, else fleet)"
+    )
     p.add_argument("--bound", type=float, default=None, help="largest |reward| to send")
     p.add_argument("--no-wait", action="store_true", help="do not wait for the learner's ack")
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the ack")
@@ -29,6 +32,7 @@ def _client(args: argparse.Namespace):
     from fleet_wire.zsession import zenoh_config
     from operator_console.client import ConsoleClient
 
+    runs.resolve_client(args)
     check_run(args.run)
     client = ConsoleClient(
         zenoh_config(args, role="console"),

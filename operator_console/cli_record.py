@@ -50,7 +50,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from operator_console.recorder import Recorder, Sink, web_url
 
     stop = StopFlag()
-    args.run = runs.default_run(args.run)
+    runs.resolve_client(args)
     check_run(args.run)
     _port("web-port", args.web_port)
     _port("grpc-port", args.grpc_port)

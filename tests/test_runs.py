@@ -74,6 +74,9 @@ def test_a_second_fleet_cannot_join_or_corrupt_a_running_one(procs, tmp_path):
     assert os.readlink(tmp_path / "runs" / "latest") == first  # the refusals changed nothing
     r = gpp(tmp_path, "runs")
     assert r.returncode == 0 and first in r.stdout and "running" in r.stdout, r.stdout
+    # A console given nothing talks to the latest run, on its port (not 7447's "fleet").
+    r = gpp(tmp_path, "console", "status")
+    assert r.returncode == 0, r.stdout + r.stderr
     up.send_signal(2)  # Ctrl-C: the launcher stops its fleet and the recorder flushes
     assert procs.wait(up, 60) == 130, procs.log("up")[-3000:]
     ok, why = rrd_ok(tmp_path / "runs" / first / "run.rrd")
