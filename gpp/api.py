@@ -7,7 +7,7 @@ find the Rerun recording of a fleet run.
     policy = gpp.load(run.checkpoint)                 # or gpp.load("latest"), a run folder
     actions = policy.act(policy.observe(policy.reset(8, seed=0)))   # a batch of 8 states
     print(policy.table(policy.test(episodes=100)))    # vs greedy (and the optimum)
-    gpp.recording("latest")                           # runs/<run>/run.rrd of a `gpp up`
+    gpp.recording()                                   # the newest `gpp up` run.rrd
 
 ``learn`` starts from the same tuned defaults as the command line (``gpp.config``), so a
 notebook and `gpp train` agree; keyword arguments are learning fields (``TrainConfig``) or
@@ -218,10 +218,16 @@ def policy_test(
     return rows
 
 
-def recording(run: str | os.PathLike = "latest") -> Path:
-    """The Rerun recording of a `gpp up` run (open it with ``rerun PATH``, or in a
-    notebook ``rerun.notebook_show()`` after ``rerun.log_file_from_path(PATH)``).
-    A resumed run has segments beside it (run.1.rrd, ...); they share its recording id."""
+def recording(run: str | os.PathLike | None = None) -> Path:
+    """The Rerun recording of a `gpp up` run: ``run`` a run name, folder, .rrd file or
+    "latest"; by default the newest run under runs/ that has one (a `gpp train` in
+    between records nothing). Open it with ``rerun PATH``. A resumed run has segments
+    beside it (run.1.rrd, ...) that share its recording id."""
+    if run is None:
+        found = [r.path for r in _runs.list_runs() if (r.path / "run.rrd").is_file()]
+        if not found:
+            raise ParamError("no run under runs/ has a Rerun recording: start one with gpp up")
+        return (found[0] / "run.rrd").absolute()
     p = Path(run)
     if not p.exists() and not p.is_absolute() and len(p.parts) == 1:
         name = _runs.latest() if str(run) == "latest" else str(run)

@@ -78,6 +78,7 @@ def test_learn_uses_the_command_line_defaults_and_splits_kwargs(in_tmp):
         (lambda: gpp.learn("vrp", m=-1, out=False), "parameter 'm' = -1"),
         (lambda: gpp.load("latest"), "no runs/latest"),
         (lambda: gpp.recording("latest"), "no runs/latest"),
+        (lambda: gpp.recording(), "no run under runs/ has a Rerun recording"),
     ],
 )
 def test_bad_calls_say_what_is_wrong(in_tmp, call, needle):
@@ -109,6 +110,12 @@ def test_recording_names_the_run_rrd(in_tmp):
     rec.log("x", rr.Scalars(1.0))
     rec.flush()
     os.symlink("r1", in_tmp / "runs" / "latest")
+    assert gpp.recording() == folder / "run.rrd"
+    assert gpp.recording("latest") == folder / "run.rrd"
+    # A run without a recording since (a gpp train) does not hide the newest recording.
+    (in_tmp / "runs" / "r2").mkdir()
+    (in_tmp / "runs" / "r2" / "checkpoint.npz").write_bytes(b"x")
+    os.utime(folder / "run.rrd", (1, 1))
     assert gpp.recording() == folder / "run.rrd"
     assert gpp.recording("r1") == folder / "run.rrd"
     with pytest.raises(ParamError, match="no Rerun recording"):
