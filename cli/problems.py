@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from gpp.config import DEFAULT_PROBLEM, PRESETS, add_problem_args, make_problem_from_args
 from gpp.params import ParamError, field_help
 
 # The commands a problem preset of gpp.config applies to.
 PRESET_USERS = "train, learner, up"
+DEFAULT_POLICIES = "greedy,optimal"
 
 
 def cmd_problems(args: argparse.Namespace) -> int:
@@ -46,10 +48,18 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
         raise ParamError(f"parameter 'timeout' = {args.timeout} is out of range: must be >= 1")
     start = ev.start_states(problem, args.episodes, args.seed)
     tests = []
-    for name in args.policies.split(","):
+    asked = args.policies is not None
+    for name in (args.policies or DEFAULT_POLICIES).split(","):
         name = name.strip()
         if name == "optimal":
-            tests.append(ev.optimal_test(problem, start, args.timeout))
+            try:
+                tests.append(ev.optimal_test(problem, start, args.timeout))
+            except ParamError as exc:
+                # By default the column is left out where the optimum is not defined
+                # (maze with p_fail > 0, dynamic taxi), and said; asked for, it is an error.
+                if asked:
+                    raise
+                print(f"(no exact optimum: {exc})", file=sys.stderr)  # keeps --json clean
         elif name == "greedy":
             tests.append(
                 ev.run_policy(
@@ -106,7 +116,7 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
 
 def _planner_spec(args: argparse.Namespace, problem):
     """The planner baseline's settings if it was asked for (OR-Tools there, problem fits)."""
-    if "planner" not in [n.strip() for n in args.policies.split(",")]:
+    if "planner" not in [n.strip() for n in (args.policies or DEFAULT_POLICIES).split(",")]:
         return None
     from gpp.baselines.planner import check_problem, parse_spec, require_ortools
 
@@ -124,9 +134,9 @@ def register(sub) -> None:
     add_problem_args(p, DEFAULT_PROBLEM)
     p.add_argument(
         "--policies",
-        default="greedy,optimal",
+        default=None,
         help="comma-separated: greedy, optimal, planner (OR-Tools, optional extra), random "
-        "(default %(default)s)",
+        f"(default {DEFAULT_POLICIES}; optimal only where the problem defines it)",
     )
     p.add_argument(
         "--episodes", type=int, default=100, help="test episodes h (default %(default)s)"

@@ -104,9 +104,11 @@ def cmd_up(args: argparse.Namespace) -> int:
     lock = runs.RunLock(folder)
     holder = lock.holder()
     if holder is not None:
+        port = runs.run_port(folder)
+        where = f" --connect tcp/127.0.0.1:{port}" if port else ""
         raise ParamError(
             f"run '{args.run}' is running (pid {holder}, folder {folder}); choose another "
-            "--run, or stop it first (gpp console --run " + args.run + " stop)"
+            f"--run, or stop it first (gpp console --run {args.run}{where} stop)"
         )
     if not args.resume and _has_run(folder):
         raise ParamError(

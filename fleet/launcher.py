@@ -118,6 +118,7 @@ class Progress:
         self.next_try = self.next_print = time.monotonic() + 1.0
         self.last: dict | None = None  # the newest well-formed learner stats
         self.ignored = 0  # stats messages that did not decode or were malformed
+        self.first: tuple[float, float] | None = None  # (time, episodes) of the first line
 
     def _open(self) -> None:
         import json
@@ -166,8 +167,15 @@ class Progress:
         gap = s["gap"]
         target = max(int(s["episodes_target"]), 1)
         share = min(100.0, max(0.0, 100 * s["episodes"] / target))
+        # ETA from the episode rate since the first stats (a resumed run starts mid-way).
+        if self.first is None:
+            self.first = (now, s["episodes"])
+        t0, e0 = self.first
+        rate = (s["episodes"] - e0) / (now - t0) if now > t0 else 0.0
+        left = max(target - s["episodes"], 0)
+        eta = f"ETA {left / rate:,.0f} s" if rate > 0 else "ETA -"
         print(
-            f"gpp up: episode {int(s['episodes']):,}/{target:,} ({share:.0f}%)  "
+            f"gpp up: episode {int(s['episodes']):,}/{target:,} ({share:.0f}%, {eta})  "
             f"{s['transitions_per_s']:,.0f} transitions/s  version {int(s['version']):,}  "
             f"worst lag {s['worst_lag']}  vs greedy "
             f"{'-' if gap is None else f'{100 * gap:+.1f}%'}  actors {actors_up}/{actors}  "

@@ -41,6 +41,7 @@ __all__ = [
     "next_segment",
     "parse_age",
     "resolve_client",
+    "run_port",
     "prune",
     "set_latest",
     "write_run_json",
@@ -94,6 +95,15 @@ def set_latest(folder: Path, root: Path = ROOT) -> None:
             pass
 
 
+def run_port(folder: Path) -> int | None:
+    """The router port a `gpp up` run was started on (its run.json), if known."""
+    try:
+        port = json.loads((Path(folder) / RUN_JSON).read_text()).get("port")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return port if isinstance(port, int) else None
+
+
 def resolve_client(args: Any, fallback: str = "fleet") -> None:
     """Fill a client's ``--run`` (and, for the latest `gpp up` run, ``--connect``) when
     they were not given: `gpp up` names runs uniquely, so "fleet" would rarely be it."""
@@ -103,11 +113,8 @@ def resolve_client(args: Any, fallback: str = "fleet") -> None:
     args.run = name or fallback
     if name is None or getattr(args, "connect", None) or getattr(args, "zenoh_config", None):
         return
-    try:
-        port = json.loads((ROOT / name / RUN_JSON).read_text()).get("port")
-    except (OSError, ValueError, AttributeError):
-        return
-    if isinstance(port, int) and hasattr(args, "connect"):
+    port = run_port(ROOT / name)
+    if port is not None and hasattr(args, "connect"):
         args.connect = [f"tcp/127.0.0.1:{port}"]  # as repeated --connect flags give it
 
 

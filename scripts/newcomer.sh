@@ -24,6 +24,7 @@ for a in "$@"; do
     esac
 done
 
+START=$(date +%s)
 WORK=$(mktemp -d "${TMPDIR:-/tmp}/gpp-newcomer.XXXXXX")
 BG=""
 cleanup() {
@@ -103,6 +104,7 @@ check 2 "no run to continue" gpp up --resume # nothing to resume yet
 
 # -- README: the main job and the trainer, at small budgets -----------------------------------
 check 0 "vs greedy" gpp up --episodes 20000 --port "$(port)" --no-progress
+VRP_RUN=$(basename "$(readlink runs/latest)") # a vrp fleet's run, for gpp run below
 check 0 "policy test" gpp train maze --learner q_lambda --episodes 2000 --lambda 0.8 --greedy-prob 0.5
 check 0 "policy test" gpp test runs/latest/checkpoint.npz --episodes 20
 check 0 "runs" gpp runs
@@ -110,6 +112,9 @@ check 0 "would delete" gpp runs prune --keep 1 --dry-run
 printf 'problem = "chain"\nepisodes = 300\n' >"$RUN/my_experiment.toml"
 check 0 "policy test" gpp train --config my_experiment.toml
 check 0 "greedy" gpp policy-test vrp m=2 --episodes 20
+# At their defaults (they used to fail: no exact optimum there, now left out and said).
+check 0 "no exact optimum" gpp policy-test maze --episodes 20
+check 0 "no exact optimum" gpp policy-test taxi --episodes 20
 check 0 "" gpp experiment --list
 check 0 "wrote runs/" gpp experiment sweeping --scale 0.01 --no-plots
 # The README's Python block, as written but with a smaller budget.
@@ -136,8 +141,12 @@ check 2 "already exists" gpp up --run "$(basename "$(readlink runs/latest)")" --
 if [ "$FAST" -eq 0 ]; then
     # -- README and docs at larger steps --------------------------------------------------------
     check 0 "policy test" gpp train vrp m=4 c=4 cost_scale=relative --episodes 2000
-    check 0 "greedy" gpp policy-test maze --episodes 20
-    check 0 "greedy" gpp policy-test taxi --episodes 20
+    if [ "$HERE" -eq 0 ]; then
+        # matplotlib is an extra (40 MB for the PNG figures only): without it the README's
+        # experiment says so in one line before training; with it, it runs.
+        check 2 "gpp-fleet[plots]" gpp experiment table_4_5 --scale 0.0005
+        "$PY" -m pip install -q --disable-pip-version-check "$SRC[plots]" || exit 1
+    fi
     check 0 "wrote runs/" gpp experiment table_4_5 --scale 0.0005
     # docs/rerun.md's maze fleet (it used to hang at its budget) and its recording.
     check 0 "learner finished" gpp up maze --learner q_lambda --policy egreedy --greedy-prob 0.5 \
@@ -147,7 +156,7 @@ if [ "$FAST" -eq 0 ]; then
     fi
     check 0 "resuming" gpp up --resume --episodes 6000 --port "$(port)" --no-progress
     # docs/autonomy.md: a checkpoint's policy run offline.
-    check 0 "" gpp run --checkpoint runs/latest/checkpoint.npz --offline --pace 0 --episodes 1
+    check 0 "" gpp run --checkpoint "runs/$VRP_RUN/checkpoint.npz" --offline --pace 0 --episodes 1
     # A fleet running in the background: the console reaches it with no flags, a second
     # fleet on its port is refused, and `gpp console stop` ends it.
     P=$(port)
@@ -168,6 +177,7 @@ if [ "$FAST" -eq 0 ]; then
 fi
 
 echo
+say "$(($(date +%s) - START)) s in all"
 if [ -z "$FAILED" ]; then
     say "all $PASS checks passed"
     exit 0

@@ -68,7 +68,7 @@ def test_a_second_fleet_cannot_join_or_corrupt_a_running_one(procs, tmp_path):
     r = gpp(tmp_path, "up", *VRP22, "--episodes", "1000", "--port", str(port))
     one_line_refusal(r, f"port {port}")
     r = gpp(tmp_path, "up", *VRP22, "--run", first, "--port", str(free_port()))
-    one_line_refusal(r, f"run '{first}' is running")
+    one_line_refusal(r, f"run '{first}' is running", f"--connect tcp/127.0.0.1:{port} stop")
     r = gpp(tmp_path, "up", "--resume", "--port", str(free_port()))
     one_line_refusal(r, "is running")
     assert os.readlink(tmp_path / "runs" / "latest") == first  # the refusals changed nothing
@@ -79,6 +79,7 @@ def test_a_second_fleet_cannot_join_or_corrupt_a_running_one(procs, tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     up.send_signal(2)  # Ctrl-C: the launcher stops its fleet and the recorder flushes
     assert procs.wait(up, 60) == 130, procs.log("up")[-3000:]
+    assert "%, ETA" in procs.log("up")  # the progress line says when it will be done
     ok, why = rrd_ok(tmp_path / "runs" / first / "run.rrd")
     assert ok, why
 
