@@ -160,6 +160,9 @@ def cmd_up(args: argparse.Namespace) -> int:
         rargv = [*base, "record", "--run", args.run, "--connect", endpoint, "--rrd", rrd]
         rargv += ["--quiet", "--web-port", str(args.web_port), "--grpc-port", str(args.grpc_port)]
         rargv += {"spawn": ["--spawn"], "web": ["--serve-web"]}.get(args.viewer, [])
+        done = checkpoint_episodes(Path(folder) / "checkpoint.npz") if args.resume else None
+        if done:  # the new segment's episode timeline continues the earlier ones
+            rargv += ["--episode-offset", str(done)]
         recorder = Child("recorder", rargv)
     print(
         f"gpp up: run '{args.run}' ({folder}) with {args.actors} actors on {endpoint}",

@@ -34,6 +34,12 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="keep recording after the learner has finished (until SIGTERM)",
     )
+    p.add_argument(
+        "--episode-offset",
+        type=int,
+        default=0,
+        help="number the first episode seen this (gpp up --resume: the checkpoint's episodes)",
+    )
     p.add_argument("--quiet", action="store_true", help="no start/stop lines")
     add_zenoh_args(p, role="recorder")
 
@@ -77,7 +83,17 @@ def cmd_record(args: argparse.Namespace) -> int:
         web_port=args.web_port,
         grpc_port=args.grpc_port,
     )
-    rec = Recorder(args.run, zenoh_config(args, role="recorder"), sink, quiet=args.quiet)
+    if args.episode_offset < 0:
+        raise ParamError(
+            f"parameter 'episode-offset' = {args.episode_offset} is out of range: must be >= 0"
+        )
+    rec = Recorder(
+        args.run,
+        zenoh_config(args, role="recorder"),
+        sink,
+        quiet=args.quiet,
+        episode_offset=args.episode_offset,
+    )
     try:
         summary = rec.run(stop, exit_when_done=not args.keep_going)
     except SessionError as exc:

@@ -190,7 +190,15 @@ def _flush_and_close() -> None:
 class Recorder:
     """Observe run ``run`` through a Zenoh client session and log everything to Rerun."""
 
-    def __init__(self, run: str, zenoh_config: zenoh.Config, sink: Sink, *, quiet: bool = False):
+    def __init__(
+        self,
+        run: str,
+        zenoh_config: zenoh.Config,
+        sink: Sink,
+        *,
+        quiet: bool = False,
+        episode_offset: int = 0,
+    ):
         self.run_name, self.conf, self.sink, self.quiet = run, zenoh_config, sink, quiet
         self.keys = Keys(run)
         self.assembler = SnapshotAssembler()
@@ -199,7 +207,9 @@ class Recorder:
         self.config: dict[str, Any] | None = None
         self.q: np.ndarray | None = None
         self.version = 0
-        self.episode = 0  # finished episodes seen (arrival order)
+        # Finished episodes seen (arrival order), counted on from ``episode_offset``: a
+        # resumed run's segment continues the first one's episode timeline.
+        self.start_episode = self.episode = int(episode_offset)
         self.members: set[str] = set()
         self.last_seq: dict[tuple[int, int], int] = {}
         self.dropped = 0
@@ -299,7 +309,7 @@ class Recorder:
             _flush_and_close()
         return {
             "dropped_batches": self.dropped,
-            "episodes": self.episode,
+            "episodes": self.episode - self.start_episode,
             "rejected": dict(self.rejected),
             **self.counts,
         }

@@ -114,11 +114,24 @@ def test_runs_get_unique_folders_latest_and_resume_records_a_new_segment(tmp_pat
         ok, why = rrd_ok(folder / "run.1.rrd")
         assert ok, why
         assert "run*.rrd" in c.stdout
+        # The segment's episode timeline continues where the checkpoint left off.
+        first = min(episodes_recorded(folder / "run.1.rrd"), default=None)
+        assert first is None or first >= 20000, first
     else:  # the recorder may miss a run shorter than its start-up; the launcher says so
         assert "no Rerun recording" in c.stdout, c.stdout[-2000:]
     listing = gpp(tmp_path, "runs")
     assert listing.returncode == 0 and run_a in listing.stdout and run_b in listing.stdout
     assert "40,0" in listing.stdout or "latest" in listing.stdout
+
+
+def episodes_recorded(path):
+    from rerun.chunk import RrdReader
+
+    for c in RrdReader(str(path)).stream().to_chunks():
+        if str(c.entity_path) == "/metrics/episode_length":
+            rb = c.to_record_batch()
+            if "episode" in rb.schema.names:
+                yield from rb.column("episode").cast("int64").to_pylist()
 
 
 def _fake_run(root, name, age_s, size=1000, marker="checkpoint.npz"):
