@@ -26,6 +26,7 @@ COPY learner_service ./learner_service
 COPY fleet ./fleet
 COPY fleet_wire ./fleet_wire
 COPY operator_console ./operator_console
+COPY cli ./cli
 RUN pip install . && rm -rf /src/build
 
 # Run as an unprivileged user. /checkpoints exists in the image and belongs to that user,

@@ -23,6 +23,15 @@ def test_policy_test_prints_greedy_and_optimal():
     assert rows[1]["length_mean"] <= rows[0]["length_mean"]
 
 
+@pytest.mark.parametrize("problem", ["maze", "taxi"])
+def test_policy_test_at_a_default_without_an_optimum_leaves_it_out(problem):
+    """Issue 11: `gpp policy-test maze` and `taxi` failed at their defaults."""
+    r = gpp("policy-test", problem, "--episodes", "10", "--json")
+    assert r.returncode == 0, r.stderr
+    assert "no exact optimum" in r.stderr  # said, on stderr: --json stays parseable
+    assert {row["policy"] for row in json.loads(r.stdout)["rows"]} == {"greedy"}
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
@@ -32,7 +41,8 @@ def test_policy_test_prints_greedy_and_optimal():
         (["policy-test", "vrp", "agent=boat"], "parameter 'agent'"),
         (["policy-test", "vrp", "m"], "name=value"),
         (["policy-test", "vrp", "--episodes", "0"], "parameter 'episodes'"),
-        (["policy-test", "vrp", "p_fail=0.1"], "deterministic"),
+        # Asked for by name the undefined optimum is an error; by default it is left out.
+        (["policy-test", "vrp", "p_fail=0.1", "--policies", "greedy,optimal"], "deterministic"),
         (["policy-test", "maze", "w=2"], "parameter 'w'"),
         (["problems", "nosuch"], "unknown problem"),
         (["nosuchcommand"], "invalid choice"),
