@@ -132,6 +132,12 @@ def register(sub) -> None:
     def action(name: str, help_: str) -> argparse.ArgumentParser:
         a = cs.add_parser(name, help=help_)
         _common(a)
+        # The common flags work before the action too (`gpp console --run X --connect Y
+        # status`): without this the action's own defaults replaced them, and the console
+        # talked to the default fleet, so `stop` could stop the wrong one.
+        for opt in a._actions:
+            if opt.option_strings and opt.dest != "help":
+                opt.default = argparse.SUPPRESS
         return a
 
     a = action("reward", "credit VALUE to an actor's recent decisions (NOT policy-invariant)")

@@ -136,6 +136,8 @@ check 2 "directory" gpp test docs
 check 2 "unknown problem" gpp train nosuch
 check 2 "unknown experiment" gpp experiment nosuch
 check 2 "--keep N" gpp runs prune
+# Flags before the console's action are its flags (they used to be dropped for defaults).
+check 2 "tcp/127.0.0.1:1)]" gpp console --run X --connect tcp/127.0.0.1:1 status
 check 2 "already exists" gpp up --run "$(basename "$(readlink runs/latest)")" --port "$(port)"
 
 if [ "$FAST" -eq 0 ]; then

@@ -95,3 +95,22 @@ def test_experiment_writes_under_runs_not_docs_results(tmp_path):
     assert not (tmp_path / "docs").exists()
     md = (tmp_path / "runs" / run / "sweeping" / "results.md").read_text()
     assert "--out" not in md.split("```")[1]  # the reproducing command is the default one
+
+
+@pytest.mark.parametrize("where", ["before", "after"])
+def test_console_flags_count_before_or_after_the_action(tmp_path, where):
+    """`gpp console --run X --connect Y status` used to ignore both flags and talk to the
+    default fleet (so `stop` could stop the wrong one)."""
+    flags = ["--run", "X", "--connect", "tcp/127.0.0.1:1"]
+    argv = [*flags, "status"] if where == "before" else ["status", *flags]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run(
+        [sys.executable, "-m", "cli", "console", *argv],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "tcp/127.0.0.1:1)]" in r.stderr, r.stderr
+    assert "7447" not in r.stderr
