@@ -82,7 +82,7 @@ def _has_run(folder: Path) -> bool:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    from fleet.launcher import Child, Progress, supervise
+    from fleet.launcher import Child, Progress, check_port_free, supervise
     from fleet_wire.protocol import check_run
     from fleet_wire.signals import StopFlag
     from gpp.config import check_problem, train_config
@@ -117,11 +117,11 @@ def cmd_up(args: argparse.Namespace) -> int:
         )
     if rrd is not None and not args.resume and Path(rrd).exists():
         raise ParamError(f"recording '{rrd}' already exists; choose another --rrd or remove it")
-    runs.check_port_free(args.port)
+    check_port_free(args.port)
     if rrd is not None and args.viewer == "web":
-        runs.check_port_free(args.web_port, "web viewer port", "--web-port")
+        check_port_free(args.web_port, "web viewer port", "--web-port")
     if rrd is not None and args.viewer in ("web", "spawn"):
-        runs.check_port_free(args.grpc_port, "viewer gRPC port", "--grpc-port")
+        check_port_free(args.grpc_port, "viewer gRPC port", "--grpc-port")
     lock.acquire("run folder")
     runs.write_run_json(
         folder,

@@ -13,11 +13,13 @@ from __future__ import annotations
 import math
 import os
 import signal
+import socket
 import subprocess
 import time
 from dataclasses import dataclass, field
 
 from fleet_wire.signals import PARENT_ENV, StopFlag
+from gpp.params import ParamError
 
 BACKOFF_FIRST_S = 0.5
 BACKOFF_MAX_S = 30.0
@@ -41,6 +43,22 @@ class Child:
         self.started = time.monotonic()
         self.restart_at = None
         print(f"gpp up: started {self.name} (pid {self.proc.pid})", flush=True)
+
+
+def check_port_free(port: int, what: str = "port", flag: str = "--port") -> None:
+    """Refuse a loopback port something already listens on, before any process starts (a
+    second fleet on a busy port used to fail its learner while its actors and recorder
+    joined the first fleet's router and corrupted its recording)."""
+    with socket.socket() as s:
+        # As the router binds: a port whose last connections are in TIME_WAIT is free.
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            raise ParamError(
+                f"{what} {port} on 127.0.0.1 is in use (another fleet or viewer?); choose a "
+                f"free one with {flag}"
+            ) from None
 
 
 def describe_exit(code: int) -> str:

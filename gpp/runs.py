@@ -22,7 +22,6 @@ import os
 import re
 import secrets
 import shutil
-import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +33,6 @@ __all__ = [
     "ROOT",
     "RunInfo",
     "RunLock",
-    "check_port_free",
     "latest",
     "list_runs",
     "new_run_id",
@@ -167,22 +165,6 @@ class RunLock:
         if self.fd is not None:
             os.close(self.fd)
             self.fd = None
-
-
-def check_port_free(port: int, what: str = "port", flag: str = "--port") -> None:
-    """Refuse a loopback port something already listens on, before any process starts (a
-    second fleet on a busy port used to fail its learner while its actors and recorder
-    joined the first fleet's router and corrupted its recording)."""
-    with socket.socket() as s:
-        # As the router binds: a port whose last connections are in TIME_WAIT is free.
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            raise ParamError(
-                f"{what} {port} on 127.0.0.1 is in use (another fleet or viewer?); choose a "
-                f"free one with {flag}"
-            ) from None
 
 
 def write_run_json(folder: Path, **fields: Any) -> None:
