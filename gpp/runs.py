@@ -1,7 +1,7 @@
 """Run folders under ``runs/``: unique run ids, the ``runs/latest`` link, in-use checks,
 listing and pruning.
 
-Every job that writes a run (`gpp up`, `gpp train`, `gpp experiment`, ``gpp.api.train``)
+Every job that writes a run (`gpp up`, `gpp train`, `gpp experiment`, ``gpp.learn``)
 gets its own folder ``runs/<id>``, the id being the start time plus a short random part
 (two jobs started in the same second still differ), and points ``runs/latest`` at it.
 A run in progress holds an exclusive ``flock`` on ``<folder>/.lock``: the kernel drops it

@@ -110,7 +110,7 @@ def test_train_help_defaults_are_the_ones_that_run(ran, problem):
     assert wrong == {}, "flag: (shown by --help, what ran)"
 
 
-def test_train_help_episode_budget_is_the_one_that_runs():
+def test_train_help_episode_budget_is_the_one_that_runs(tmp_path):
     """The budget itself: a default run announces it before it starts learning."""
     p = subprocess.Popen(
         [*GPP, "train", "--quiet"],
@@ -118,6 +118,7 @@ def test_train_help_episode_budget_is_the_one_that_runs():
         stderr=subprocess.PIPE,
         env=ENV,
         text=True,
+        cwd=tmp_path,  # its run folder runs/<id> goes there, not into the tree
     )
     try:
         first = p.stdout.readline()
