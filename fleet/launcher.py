@@ -13,11 +13,13 @@ from __future__ import annotations
 import math
 import os
 import signal
+import socket
 import subprocess
 import time
 from dataclasses import dataclass, field
 
 from fleet_wire.signals import PARENT_ENV, StopFlag
+from gpp.params import ParamError
 
 BACKOFF_FIRST_S = 0.5
 BACKOFF_MAX_S = 30.0
@@ -41,6 +43,22 @@ class Child:
         self.started = time.monotonic()
         self.restart_at = None
         print(f"gpp up: started {self.name} (pid {self.proc.pid})", flush=True)
+
+
+def check_port_free(port: int, what: str = "port", flag: str = "--port") -> None:
+    """Refuse a loopback port something already listens on, before any process starts (a
+    second fleet on a busy port used to fail its learner while its actors and recorder
+    joined the first fleet's router and corrupted its recording)."""
+    with socket.socket() as s:
+        # As the router binds: a port whose last connections are in TIME_WAIT is free.
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            raise ParamError(
+                f"{what} {port} on 127.0.0.1 is in use (another fleet or viewer?); choose a "
+                f"free one with {flag}"
+            ) from None
 
 
 def describe_exit(code: int) -> str:
@@ -119,6 +137,7 @@ class Progress:
         self.next_try = self.next_print = time.monotonic() + 1.0
         self.last: dict | None = None  # the newest well-formed learner stats
         self.ignored = 0  # stats messages that did not decode or were malformed
+        self.first: tuple[float, float] | None = None  # (time, episodes) of the first line
 
     def _open(self) -> None:
         import json
@@ -171,8 +190,15 @@ class Progress:
         gap = s["gap"]
         target = max(int(s["episodes_target"]), 1)
         share = min(100.0, max(0.0, 100 * s["episodes"] / target))
+        # ETA from the episode rate since the first stats (a resumed run starts mid-way).
+        if self.first is None:
+            self.first = (now, s["episodes"])
+        t0, e0 = self.first
+        rate = (s["episodes"] - e0) / (now - t0) if now > t0 else 0.0
+        left = max(target - s["episodes"], 0)
+        eta = f"ETA {left / rate:,.0f} s" if rate > 0 else "ETA -"
         print(
-            f"gpp up: episode {int(s['episodes']):,}/{target:,} ({share:.0f}%)  "
+            f"gpp up: episode {int(s['episodes']):,}/{target:,} ({share:.0f}%, {eta})  "
             f"{s['transitions_per_s']:,.0f} transitions/s  version {int(s['version']):,}  "
             f"worst lag {s['worst_lag']}  vs greedy "
             f"{'-' if gap is None else f'{100 * gap:+.1f}%'}  actors {actors_up}/{actors}  "

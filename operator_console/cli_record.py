@@ -6,13 +6,14 @@ import argparse
 import os
 from pathlib import Path
 
+from gpp import runs
 from gpp.params import ParamError
 
 
 def _add_args(p: argparse.ArgumentParser) -> None:
     from fleet_wire.zsession import add_zenoh_args
 
-    p.add_argument("--run", default="fleet", help="run name (default fleet)")
+    p.add_argument("--run", default=None, help="run name (default: runs/latest, else fleet)")
     p.add_argument(
         "--rrd", default=None, help="save the recording here (default runs/<run>/run.rrd)"
     )
@@ -33,6 +34,12 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="keep recording after the learner has finished (until SIGTERM)",
     )
+    p.add_argument(
+        "--episode-offset",
+        type=int,
+        default=0,
+        help="number the first episode seen this (gpp up --resume: the checkpoint's episodes)",
+    )
     p.add_argument("--quiet", action="store_true", help="no start/stop lines")
     add_zenoh_args(p, role="recorder")
 
@@ -49,6 +56,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from operator_console.recorder import Recorder, Sink, web_url
 
     stop = StopFlag()
+    runs.resolve_client(args)
     check_run(args.run)
     _port("web-port", args.web_port)
     _port("grpc-port", args.grpc_port)
@@ -75,10 +83,22 @@ def cmd_record(args: argparse.Namespace) -> int:
         web_port=args.web_port,
         grpc_port=args.grpc_port,
     )
-    rec = Recorder(args.run, zenoh_config(args, role="recorder"), sink, quiet=args.quiet)
+    if args.episode_offset < 0:
+        raise ParamError(
+            f"parameter 'episode-offset' = {args.episode_offset} is out of range: must be >= 0"
+        )
+    rec = Recorder(
+        args.run,
+        zenoh_config(args, role="recorder"),
+        sink,
+        quiet=args.quiet,
+        episode_offset=args.episode_offset,
+    )
     try:
         summary = rec.run(stop, exit_when_done=not args.keep_going)
     except SessionError as exc:
+        if stop:  # stopped before the fleet's router answered (a run shorter than start-up)
+            return 0
         raise ParamError(str(exc)) from None
     if not args.quiet:
         where = [f"rerun {rrd}"] if rrd else []
