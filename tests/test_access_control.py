@@ -390,8 +390,8 @@ def test_console_finds_the_runs_credentials_and_gpp_up_removes_them_at_the_end(t
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     log = open(tmp_path / "up.log", "w")
     up = subprocess.Popen(
-        [*GPP, "up", "--port", str(port), "--actors", "1", "--episodes", "100000000"]
-        + ["--no-record", "--no-progress"],
+        [*GPP, "up", "--run", RUN, "--port", str(port), "--actors", "1"]
+        + ["--episodes", "100000000", "--no-record", "--no-progress"],
         cwd=tmp_path,
         env=env,
         stdout=log,
