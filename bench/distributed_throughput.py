@@ -29,6 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.machine import load_note, loadavg  # noqa: E402
 from gpp.config import run_defaults  # noqa: E402
 from gpp.train import make_config, make_problem, train  # noqa: E402
 
@@ -101,6 +102,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "docs/benchmarks/distributed.md"))
     args = ap.parse_args()
     rows: dict[str, list[dict[str, float]]] = {"in-process": [], "1 actor": [], "2 actors": []}
+    load0 = loadavg()
     for r in range(args.repeats):
         rows["in-process"].append(in_process(args.episodes))
         rows["1 actor"].append(distributed(args.episodes, 1))
@@ -111,6 +113,7 @@ def main() -> int:
         vals = [x[key] for x in rows[name] if x.get(key) is not None]
         return statistics.median(vals) if vals else None
 
+    load1 = loadavg()
     base = med("in-process", "transitions_per_s")
     lines = [
         "# Distributed throughput (bench/distributed_throughput.py)",
@@ -118,7 +121,11 @@ def main() -> int:
         f"Default run (vrp 2x3 SMDP, smdp_q, pi3, batch 1024), {args.episodes:,} episodes per "
         f"measurement, medians of {args.repeats} repeats measured side by side in one run on "
         f"{platform.machine()} with {os.cpu_count()} cores (learner, actors and the in-process "
-        "trainer share them). Command: `python bench/distributed_throughput.py`.",
+        f"trainer share them). Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}. "
+        f"Command: `python bench/distributed_throughput.py --episodes {args.episodes} "
+        f"--repeats {args.repeats}`.",
+        "",
+        load_note(load0, load1),
         "",
         "| run | transitions/s | vs in-process | learner updates/s | bytes/transition "
         "| snapshot adoption p50 / p99 ms |",

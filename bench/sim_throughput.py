@@ -23,6 +23,11 @@ import numpy as np
 
 from gpp.problems import make
 
+try:
+    from bench.machine import load_note, loadavg
+except ImportError:  # run as a script from bench/
+    from machine import load_note, loadavg
+
 CONFIGS = [
     ("vrp 2x3 smdp (closed-form options)", "vrp", {"n": 2, "m": 3}),
     ("vrp 2x3 smdp (stepped options)", "vrp", {"n": 2, "m": 3, "jump": False}),
@@ -54,6 +59,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default="docs/benchmarks")
     args = ap.parse_args()
+    load0 = loadavg()
     rows = []
     for label, name, params in CONFIGS:
         try:
@@ -75,6 +81,8 @@ def main() -> None:
                 }
             )
             print(f"{label:38s} B={batch:5d}  {sps:12,.0f} steps/s  {dps:11,.0f} decisions/s")
+    load1 = loadavg()
+    print(f"load average: start {load0}, end {load1}")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {
@@ -85,6 +93,8 @@ def main() -> None:
         "machine": platform.machine(),
         "seconds_per_window": args.seconds,
         "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "loadavg_start": load0,
+        "loadavg_end": load1,
     }
     (out / "sim_throughput.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
     lines = [
@@ -93,6 +103,8 @@ def main() -> None:
         f"Measured {meta['when']} with `{meta['command']}` (Python {meta['python']}, numpy "
         f"{meta['numpy']}, {meta['cpus']} cores, one process). Median of {args.repeats} "
         f"windows of {args.seconds} s each, random decisions, automatic resets.",
+        "",
+        load_note(load0, load1),
         "",
         "| configuration | B | primitive steps/s | decisions/s |",
         "|---|---:|---:|---:|",
