@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -66,7 +66,7 @@ from fleet_wire.zsession import (
 )
 from gpp.learning.learners import PolicySnapshot
 from gpp.loop import RolloutLoop
-from gpp.rollout import EpisodeRecord, Rollout
+from gpp.rollout import FinishedEpisodes, Rollout
 from gpp.train import TrainConfig, build_policy, make_config, make_problem
 from gpp.transitions import Transitions
 
@@ -353,7 +353,7 @@ class Actor:
         }
 
     # -- publishing ---------------------------------------------------------------------------
-    def write(self, batch: Transitions, finished: Sequence[EpisodeRecord]) -> None:
+    def write(self, batch: Transitions, finished: FinishedEpisodes) -> None:
         """The transition sink: publish one group, tagged (actor, epoch, seq); in sync mode
         wait until a snapshot acknowledges it, as the in-process learner would have."""
         payload = encode_transitions(
@@ -364,8 +364,8 @@ class Actor:
                 batch=batch,
                 version=self.rollout.snapshot.version,
                 newest=self.newest,
-                lengths=np.asarray([r.length for r in finished], dtype=np.float64),
-                returns=np.asarray([r.ret for r in finished], dtype=np.float64),
+                lengths=finished.length,
+                returns=finished.ret,
                 sync=self.settings.sync,
             )
         )

@@ -9,13 +9,13 @@ into snapshots; anything with state that must survive a restart is ``Saveable``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from gpp.learning.learners import PolicySnapshot
-from gpp.rollout import EpisodeRecord
+from gpp.rollout import FinishedEpisodes
 from gpp.transitions import Transitions
 
 
@@ -23,8 +23,9 @@ from gpp.transitions import Transitions
 class TransitionSink(Protocol):
     """Where an actor's experience goes."""
 
-    def write(self, batch: Transitions, finished: Sequence[EpisodeRecord]) -> None:
-        """Take one group of steps and the episodes that finished while it was made."""
+    def write(self, batch: Transitions, finished: FinishedEpisodes) -> None:
+        """Take one group of steps and the episodes that finished while it was made
+        (columns; iterating gives ``EpisodeRecord`` objects)."""
 
 
 @runtime_checkable

@@ -10,7 +10,7 @@ reproduces the trainer bit for bit (tests/test_distributed_fleet.py).
 from __future__ import annotations
 
 from gpp.core import PolicySource, TransitionSink
-from gpp.rollout import EpisodeRecord, Rollout
+from gpp.rollout import FinishedEpisodes, Rollout
 from gpp.transitions import Transitions
 
 
@@ -36,7 +36,7 @@ class RolloutLoop:
         self.rollout, self.sink, self.source = rollout, sink, source
         self.update_every, self.budget = int(update_every), budget
         self.steps: list[Transitions] = []
-        self.finished: list[EpisodeRecord] = []
+        self.finished: list[FinishedEpisodes] = []
         self.groups = 0
 
     @property
@@ -52,7 +52,8 @@ class RolloutLoop:
     def step(self) -> bool:
         """One decision in every episode; True when the step completed a group."""
         self.steps.append(self.rollout.step())
-        self.finished += self.rollout.pop_finished()
+        if finished := self.rollout.pop_finished():
+            self.finished.append(finished)
         if len(self.steps) >= self.update_every or self.done:
             self.flush()
             return True
@@ -64,7 +65,7 @@ class RolloutLoop:
             steps, finished = self.steps, self.finished
             self.steps, self.finished = [], []
             batch = steps[0] if len(steps) == 1 else Transitions.concat(steps)
-            self.sink.write(batch, finished)
+            self.sink.write(batch, FinishedEpisodes.concat(finished))
             self.groups += 1
         self.adopt()
 

@@ -14,6 +14,7 @@ Everything random is drawn from one seeded Generator, so a seed fixes the run.
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -47,6 +48,57 @@ class EpisodeRecord:
     metrics: dict[str, float] = field(default_factory=dict)
 
 
+class FinishedEpisodes(Sequence[EpisodeRecord]):
+    """Finished episodes as columns (one array per field of ``EpisodeRecord``).
+
+    Sinks read the columns (``length``, ``ret``); iterating or indexing still gives
+    ``EpisodeRecord`` objects, built on demand. A few hundred episodes finish per step at
+    B = 1024: one Python object each was a quarter of an actor's time per step.
+    """
+
+    __slots__ = ("episode", "length", "decisions", "ret", "terminated", "metrics")
+
+    def __init__(self, episode, length, decisions, ret, terminated, metrics=None):
+        self.episode = np.asarray(episode, dtype=np.int64)
+        self.length = np.asarray(length, dtype=np.float64)
+        self.decisions = np.asarray(decisions, dtype=np.int64)
+        self.ret = np.asarray(ret, dtype=np.float64)
+        self.terminated = np.asarray(terminated, dtype=bool)
+        self.metrics = {k: np.asarray(v, dtype=np.float64) for k, v in (metrics or {}).items()}
+
+    @classmethod
+    def empty(cls) -> FinishedEpisodes:
+        return cls(*(np.zeros(0) for _ in range(5)))
+
+    @classmethod
+    def concat(cls, parts: Sequence[FinishedEpisodes]) -> FinishedEpisodes:
+        if not parts:
+            return cls.empty()
+        if len(parts) == 1:
+            return parts[0]
+        cols = [np.concatenate([getattr(p, n) for p in parts]) for n in cls.__slots__[:5]]
+        keys = parts[0].metrics.keys()
+        return cls(*cols, {k: np.concatenate([p.metrics[k] for p in parts]) for k in keys})
+
+    def __len__(self) -> int:
+        return len(self.episode)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        return EpisodeRecord(
+            episode=int(self.episode[i]),
+            length=float(self.length[i]),
+            decisions=int(self.decisions[i]),
+            ret=float(self.ret[i]),
+            terminated=bool(self.terminated[i]),
+            metrics={k: float(v[i]) for k, v in self.metrics.items()},
+        )
+
+    def __iter__(self) -> Iterator[EpisodeRecord]:
+        return (self[i] for i in range(len(self)))
+
+
 class Rollout:
     """B concurrent episodes; ``step()`` -> Transitions, ``set_snapshot()`` to update Q."""
 
@@ -73,13 +125,18 @@ class Rollout:
             snapshot = PolicySnapshot(-1, q, {})
         self.snapshot = snapshot
         self.state = problem.reset(self.rng, self.B)
+        # The abstract state of ``state`` as the last step left it: each step's s2 (with
+        # restarted rows re-observed) is the next step's s, so J runs once per step, not
+        # twice. Recomputed whenever ``state`` is another object than the one observed.
+        self._s: np.ndarray | None = None
+        self._s_of: Batch | None = None
         self._next_id = int(episode_offset)
         self.episode = np.arange(self._next_id, self._next_id + self.B, dtype=np.int64)
         self._next_id += self.B
         self.steps = np.zeros(self.B, dtype=np.int64)  # decisions so far
         self.prim = np.zeros(self.B, dtype=np.float64)  # time so far (dt units)
         self.ret = np.zeros(self.B)
-        self.finished: list[EpisodeRecord] = []
+        self.finished: list[FinishedEpisodes] = []
         self.episodes_finished = 0
         self.decisions = 0
 
@@ -95,7 +152,7 @@ class Rollout:
     def step(self) -> Transitions:
         """One decision in every episode; finished episodes are recorded and restarted."""
         p, state = self.problem, self.state
-        s = p.observe(state)
+        s = self._s if self._s_of is state else p.observe(state)
         if self.start is not None:
             self.start.observe(state, s)
         choice = self.policy.act(self.snapshot.q, s, state, self.episode, self.rng)
@@ -125,21 +182,26 @@ class Rollout:
         ended = terminated | truncated
         if ended.any():
             self._finish(ended, terminated)
+            # Restarted rows are observed on their own: the others' s2 is the next s.
+            idx = np.flatnonzero(ended)
+            s2 = s2.copy()
+            s2[idx] = p.observe(state.take(idx))
+        self._s, self._s_of = s2, state
         return out
 
     def _finish(self, ended: np.ndarray, terminated: np.ndarray) -> None:
         metrics = self.problem.episode_metrics(self.state)
-        for i in np.flatnonzero(ended).tolist():
-            self.finished.append(
-                EpisodeRecord(
-                    episode=int(self.episode[i]),
-                    length=float(self.prim[i]),
-                    decisions=int(self.steps[i]),
-                    ret=float(self.ret[i]),
-                    terminated=bool(terminated[i]),
-                    metrics={k: float(v[i]) for k, v in metrics.items()},
-                )
+        idx = np.flatnonzero(ended)
+        self.finished.append(
+            FinishedEpisodes(
+                self.episode[idx],
+                self.prim[idx],
+                self.steps[idx],
+                self.ret[idx],
+                terminated[idx],
+                {k: np.asarray(v)[idx] for k, v in metrics.items()},
             )
+        )
         self.episodes_finished += int(ended.sum())
         if self.start is not None:
             self.start.restart(self.problem, self.state, ended, self.rng)
@@ -152,10 +214,10 @@ class Rollout:
         self.prim[ended] = 0
         self.ret[ended] = 0.0
 
-    def pop_finished(self) -> list[EpisodeRecord]:
+    def pop_finished(self) -> FinishedEpisodes:
         """The episodes finished since the last call, in the order they finished."""
         out, self.finished = self.finished, []
-        return out
+        return FinishedEpisodes.concat(out)
 
 
 def evaluate_greedy(

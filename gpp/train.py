@@ -15,7 +15,7 @@ import json
 import os
 import time
 import zipfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +34,7 @@ from gpp.learning.sweeping import Sweeper
 from gpp.loop import RolloutLoop
 from gpp.params import ParamError
 from gpp.problems.base import Problem
-from gpp.rollout import EpisodeRecord, Rollout
+from gpp.rollout import FinishedEpisodes, Rollout
 from gpp.transitions import Transitions
 
 CHECKPOINT_SCHEMA = 2
@@ -133,7 +133,7 @@ class _LearnerSink:
         self.td_n = 0
         self.next_record = config.record_every
 
-    def write(self, batch: Transitions, finished: Sequence[EpisodeRecord]) -> None:
+    def write(self, batch: Transitions, finished: FinishedEpisodes) -> None:
         learner = self.learner
         self.visits.add(batch.s, batch.s2)
         if self.sweeper is not None:
@@ -143,9 +143,8 @@ class _LearnerSink:
         self.td_sum += stats["td_mean_abs"] * stats["updates"]
         self.td_n += stats["updates"]
         self.td_max = max(self.td_max, stats["td_max_abs"])
-        for rec in finished:
-            self.lengths.append(rec.length)
-            self.returns.append(rec.ret)
+        self.lengths += finished.length.tolist()
+        self.returns += finished.ret.tolist()
         n = len(self.lengths)
         if n >= self.next_record or n >= self.config.episodes:
             self.record()

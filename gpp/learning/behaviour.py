@@ -151,11 +151,17 @@ class Pi3:
         u = rng.random(n)
         rand = rng.integers(0, self.n_actions, size=n)
         best = greedy_actions(q, s)
-        heur = np.asarray(self.problem.greedy(state), dtype=np.int64)
         pq = self.greedy_prob(episode)
         use_q = u < pq
         use_h = ~use_q & (u < pq + (1 - pq) * self.eta)
-        action = np.where(use_q, best, np.where(use_h, heur, rand))
+        action = np.where(use_q, best, rand)
+        # The heuristic only for the rows it seeds ((1 - P(Q)) eta of them): it costs as
+        # much as the state mapping, and rows not seeded would throw its answer away.
+        seed = np.flatnonzero(use_h)
+        if seed.size == n:
+            action = np.asarray(self.problem.greedy(state), dtype=np.int64)
+        elif seed.size:
+            action[seed] = self.problem.greedy(state.take(seed))
         kind = np.where(use_q, KIND_Q, np.where(use_h, KIND_HEURISTIC, KIND_RANDOM))
         return Choice(action, action == best, kind.astype(np.int8))
 

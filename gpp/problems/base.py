@@ -118,7 +118,11 @@ class Problem(abc.ABC):
     # -- the maps of Figure 4.5 -------------------------------------------------------------
     @abc.abstractmethod
     def observe(self, state: Batch) -> np.ndarray:
-        """J: the abstract state index of every episode, int64 (B,)."""
+        """J: the abstract state index of every episode, int64 (B,).
+
+        Row by row: ``observe(state.take(i))`` equals ``observe(state)[i]``, so a rollout
+        re-observes only the episodes it restarted.
+        """
 
     @abc.abstractmethod
     def decide(
@@ -137,7 +141,10 @@ class Problem(abc.ABC):
 
     @abc.abstractmethod
     def greedy(self, state: Batch) -> np.ndarray:
-        """The hand-coded greedy heuristic's decision in this view, int64 (B,)."""
+        """The hand-coded greedy heuristic's decision in this view, int64 (B,).
+
+        Row by row, as ``observe``: pi_3 asks only for the rows it seeds.
+        """
 
     def done(self, state: Batch) -> np.ndarray:
         """Goal reached (all tasks done), bool (B,)."""

@@ -1,0 +1,162 @@
+"""Where an actor's time per decision goes: its loop (``RolloutLoop`` over ``Rollout``) with
+the wire encoding, in one process, without Zenoh.
+
+    python bench/profile_actor.py [--problem vrp] [--batch 1024] [--steps 400] [--cprofile N]
+
+The actor's problem and behaviour policy are the run preset's (vrp: 2 agents, 3 tasks,
+pi3, B = 1024). The loop's phases are timed by wrapping the functions the step calls
+(the wrappers add about a microsecond per call, far below a phase): the simulator
+(``decide``), the state mapping (``observe``), the behaviour policy (``act``; the greedy
+seeding ``problem.greedy`` inside it also separately), the finished-episode bookkeeping
+(``Rollout._finish``), the wire encoding (``encode_transitions``) and the rest of the step
+(building ``Transitions``, the loop). Prints a table of microseconds per step and per
+decision; with ``--cprofile N`` also the N functions of largest own time under cProfile.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import pstats
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from fleet_wire.protocol import TransitionBatch, encode_transitions  # noqa: E402
+from gpp.config import run_defaults  # noqa: E402
+from gpp.learning.learners import PolicySnapshot  # noqa: E402
+from gpp.loop import RolloutLoop  # noqa: E402
+from gpp.rollout import Rollout  # noqa: E402
+from gpp.train import build_policy, make_config, make_problem  # noqa: E402
+
+
+class EncodingSink:
+    """The actor's sink without the network: encode every group as the actor does."""
+
+    def __init__(self):
+        self.bytes = self.rows = 0
+
+    def write(self, batch, finished):
+        payload = encode_transitions(
+            TransitionBatch(
+                actor=0,
+                epoch=0,
+                seq=0,
+                batch=batch,
+                version=0,
+                newest=0,
+                lengths=np.asarray([r.length for r in finished], dtype=np.float64),
+                returns=np.asarray([r.ret for r in finished], dtype=np.float64),
+            )
+        )
+        self.bytes += len(payload)
+        self.rows += len(batch)
+
+
+class FixedSource:
+    """A policy source that never has news (an actor between snapshots)."""
+
+    def latest(self):
+        return None
+
+
+def build(problem_name: str, batch: int | None, seed: int = 0):
+    cfg = make_config({**run_defaults(problem_name), **({"batch": batch} if batch else {})})
+    problem = make_problem(cfg.problem, cfg.overrides)
+    rng = np.random.default_rng(1)
+    # A learned-looking table (random values): argmax ties are rare, as after training.
+    q = rng.standard_normal((problem.n_states, problem.n_actions))
+    rollout = Rollout(
+        problem,
+        build_policy(cfg, problem),
+        batch=cfg.batch,
+        seed=seed,
+        t_max=cfg.t_max,
+        gamma=cfg.gamma,
+        snapshot=PolicySnapshot(0, q, {}),
+    )
+    sink = EncodingSink()
+    loop = RolloutLoop(rollout, sink, FixedSource(), update_every=cfg.update_every)
+    return cfg, problem, rollout, loop, sink
+
+
+def timed(totals, name, fn):
+    def wrapper(*a, **kw):
+        t0 = time.perf_counter()
+        try:
+            return fn(*a, **kw)
+        finally:
+            totals[name] += time.perf_counter() - t0
+
+    return wrapper
+
+
+def phases(problem_name: str, batch: int | None, steps: int) -> tuple[dict, float, int]:
+    import fleet_wire.codec as codec
+
+    cfg, problem, rollout, loop, sink = build(problem_name, batch)
+    totals: dict[str, float] = defaultdict(float)
+    problem.decide = timed(totals, "simulator (decide)", problem.decide)
+    problem.observe = timed(totals, "state mapping (observe, twice)", problem.observe)
+    problem.greedy = timed(totals, "  of which greedy seeding (problem.greedy)", problem.greedy)
+    policy = rollout.policy
+    policy.act = timed(totals, "behaviour policy (act, incl. greedy)", policy.act)
+    rollout._finish = timed(totals, "finished episodes (_finish)", rollout._finish)
+    enc = codec.encode_transitions
+    globals()["encode_transitions"] = timed(totals, "wire encoding (encode)", enc)
+    for _ in range(20):  # warm-up: first calls allocate
+        loop.step()
+    totals.clear()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        loop.step()
+    wall = time.perf_counter() - t0
+    globals()["encode_transitions"] = enc
+    return dict(totals), wall, rollout.B
+
+
+def profile(problem_name: str, batch: int | None, steps: int, top: int) -> str:
+    _, _, _, loop, _ = build(problem_name, batch)
+    for _ in range(20):
+        loop.step()
+    pr = cProfile.Profile()
+    pr.enable()
+    for _ in range(steps):
+        loop.step()
+    pr.disable()
+    out = io.StringIO()
+    pstats.Stats(pr, stream=out).sort_stats("tottime").print_stats(top)
+    return out.getvalue()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--problem", default="vrp")
+    ap.add_argument("--batch", type=int, default=None, help="default: the preset's")
+    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--cprofile", type=int, default=0, metavar="N")
+    args = ap.parse_args()
+    totals, wall, B = phases(args.problem, args.batch, args.steps)
+    per = 1e6 / args.steps
+    print(f"{args.problem}, B = {B}, {args.steps} steps: {args.steps * B / wall:,.0f} decisions/s")
+    print(f"{'phase':48s} {'us/step':>9s} {'ns/decision':>12s} {'share':>6s}")
+    inner = "  of which greedy seeding (problem.greedy)"
+    named = sum(v for k, v in totals.items() if k != inner)
+    rows = sorted(totals.items(), key=lambda kv: -kv[1]) + [("rest of the step", wall - named)]
+    for k, v in rows:
+        print(f"{k:48s} {v * per:9.0f} {v * per * 1e3 / B:12.0f} {v / wall:6.1%}")
+    print(f"{'total':48s} {wall * per:9.0f} {wall * per * 1e3 / B:12.0f} {1:6.1%}")
+    if args.cprofile:
+        print(profile(args.problem, args.batch, args.steps, args.cprofile))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
