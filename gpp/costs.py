@@ -72,13 +72,21 @@ def discretise(
         rank = (masked[:, :, None, :] > masked[:, None, :, :]).sum(axis=2)
         lv = 1 + np.minimum(rank, top - 1)
     else:
+        # Without infeasible pairs (the common case) the masks for non-finite costs are
+        # skipped: with finite costs and top > 0, b has no NaN and clip maps +-inf
+        # (overflow) as nan_to_num did, so the levels are the same.
+        plain = top > 0 and bool(np.isfinite(cost).all())
         if scale == "relative":
-            finite = np.where(open_ & np.isfinite(cost), cost, 0.0)
+            finite = np.where(open_ if plain else open_ & np.isfinite(cost), cost, 0.0)
             reference = finite.max(axis=(1, 2), keepdims=True)
         ref = np.maximum(np.asarray(reference, dtype=np.float64), 1e-12)
         with np.errstate(invalid="ignore", over="ignore"):
-            b = np.floor(np.where(np.isfinite(cost), cost, np.inf) / ref * top)
-        lv = 1 + np.clip(np.nan_to_num(b, nan=top - 1, posinf=top - 1), 0, top - 1)
+            if plain:
+                b = np.floor(cost / ref * top)
+            else:
+                b = np.floor(np.where(np.isfinite(cost), cost, np.inf) / ref * top)
+                b = np.nan_to_num(b, nan=top - 1, posinf=top - 1)
+        lv = 1 + np.clip(b, 0, top - 1)
     return np.where(open_, lv, 0).astype(np.int64)
 
 

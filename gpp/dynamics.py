@@ -128,6 +128,14 @@ def wander_tasks(
     return world - np.abs(world - moved)  # reflect at w
 
 
+def point_distance(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Distance from each agent p (B, n, 2) to each point q (B, m, 2), (B, n, m): the same
+    floats as ``segment_point_distance(p, p, q)`` (a segment of length 0), at less cost."""
+    rx = q[:, None, :, 0] - p[..., 0:1]
+    ry = q[:, None, :, 1] - p[..., 1:2]
+    return np.sqrt(rx * rx + ry * ry)
+
+
 def segment_point_distance(p0: np.ndarray, p1: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Distance from each agent's path segment p0->p1 (B, n, 2) to each point q (B, m, 2).
 

@@ -113,7 +113,8 @@ class Problem(abc.ABC):
         fresh = self.reset(rng, len(state))
         idx = np.flatnonzero(mask)
         if idx.size:
-            state.put(idx, fresh.take(idx))
+            for k, v in state.arrays.items():
+                v[idx] = fresh.arrays[k][idx]
 
     # -- the maps of Figure 4.5 -------------------------------------------------------------
     @abc.abstractmethod

@@ -377,10 +377,14 @@ class FleetProblem(Problem):
         # number of running options rather than the longest one.
         idx = np.flatnonzero(active)
         if self.can_jump():
-            sub = state.take(idx)
-            r, kk, g = self.jump_option(sub, limit[idx], gamma)
-            state.put(idx, sub)
-            reward[idx], k[idx], goal[idx] = r, kk, g
+            if idx.size == len(state):  # the usual case: no copy out and back
+                reward, k, goal = self.jump_option(state, limit, gamma)
+                k = np.asarray(k, np.float64)
+            else:
+                sub = state.take(idx)
+                r, kk, g = self.jump_option(sub, limit[idx], gamma)
+                state.put(idx, sub)
+                reward[idx], k[idx], goal[idx] = r, kk, g
             idx = idx[:0]
         sub = state.take(idx)
         run = np.ones(idx.size, bool)

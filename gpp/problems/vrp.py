@@ -80,7 +80,7 @@ class Vrp(FleetProblem):
         # would start at the goal has nothing to decide: draw it again (rare; each redraw
         # uses the same generator, so seeds still fix the episodes).
         while True:
-            near = dynamics.segment_point_distance(state["pos"], state["pos"], state["task"])
+            near = dynamics.point_distance(state["pos"], state["task"])
             state["done"] = (near <= self.done_radius).any(axis=1)
             again = np.flatnonzero(state["done"].all(axis=1))
             if again.size == 0:
@@ -108,10 +108,14 @@ class Vrp(FleetProblem):
         return np.where(state["done"][:, None, :], np.inf, f).min(axis=2)
 
     def _distance(self, state: Batch) -> np.ndarray:
-        delta = state["task"][:, None, :, :] - state["pos"][:, :, None, :]
+        # Per coordinate: a reduction over a length-2 axis costs more than the arithmetic
+        # (and adds the same two terms in the same order).
+        task, pos = state["task"], state["pos"]
+        dx = task[:, None, :, 0] - pos[:, :, None, 0]
+        dy = task[:, None, :, 1] - pos[:, :, None, 1]
         if self.params.agent in ("grid", "taxi"):
-            return np.abs(delta).sum(-1)
-        return np.sqrt((delta * delta).sum(-1))
+            return np.abs(dx) + np.abs(dy)
+        return np.sqrt(dx * dx + dy * dy)
 
     def cost_parts(self, state):
         # Spatial joint cost as travel time; speed varies with traffic for taxi agents.
@@ -155,8 +159,8 @@ class Vrp(FleetProblem):
 
     def constraint_reward(self, state):
         p = self.params
-        if not self.smdp:
-            return np.zeros(len(state))
+        if not self.smdp or (p.r_nloiter == 0.0 and p.r_ndualalloc == 0.0):
+            return np.zeros(len(state))  # the vrp preset's: both penalties off
         alloc, done = state["alloc"], state["done"]
         # (B, n, m): agent i is allocated to open task j
         on = (alloc[:, :, None] == self._task_ids) & ~done[:, None, :]
