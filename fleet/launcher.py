@@ -108,6 +108,39 @@ def progress_fields(s: dict) -> dict | None:
     return out
 
 
+class LagWatch:
+    """Actors outrunning the learner (issue 12) show as lag growth, which must not be silent.
+
+    An actor's lag is the number of learner versions between the snapshot a batch was made
+    with and the one it is applied to. While the learner keeps up it hovers (the learner
+    makes one version per batch and broadcasts every few); when the actors produce faster
+    than it applies, batches queue and the worst lag grows from one progress line to the
+    next. ``note`` returns a one-line warning, with what to change, once the worst lag has
+    grown on ``grow`` lines in a row and exceeds ``floor`` versions; then again only once
+    it has doubled since the last warning.
+    """
+
+    def __init__(self, grow: int = 3, floor: int = 64):
+        # floor: well above the hovering lag of a fleet that keeps up (actors x the
+        # learner's broadcast period of a few versions), so noise there is never reported.
+        self.grow, self.floor = int(grow), int(floor)
+        self.lags: list[int] = []
+        self.warned_at = 0
+
+    def note(self, worst_lag: int, actors: int) -> str | None:
+        self.lags = (self.lags + [int(worst_lag)])[-(self.grow + 1) :]
+        lags = self.lags
+        growing = len(lags) > self.grow and all(b > a for a, b in zip(lags, lags[1:]))
+        if not growing or lags[-1] < max(self.floor, 2 * self.warned_at):
+            return None
+        self.warned_at = lags[-1]
+        return (
+            f"gpp up: warning: actors outrun the learner (worst lag {lags[-1]:,} versions and "
+            f"growing over {self.grow} progress lines): lower --actors (now {actors}) or "
+            "raise --batch, so the learner can apply what they send"
+        )
+
+
 class Progress:
     """Learner stats from Zenoh (latest wins), printed as one line every ``every_s``;
     malformed stats are counted (``ignored``) and never replace the last good ones."""
@@ -118,6 +151,7 @@ class Progress:
         self.next_try = self.next_print = time.monotonic() + 1.0
         self.last: dict | None = None  # the newest well-formed learner stats
         self.ignored = 0  # stats messages that did not decode or were malformed
+        self.lag = LagWatch()
 
     def _open(self) -> None:
         import json
@@ -174,6 +208,8 @@ class Progress:
             f"rejected {s['rejected']}",
             flush=True,
         )
+        if (warning := self.lag.note(s["worst_lag"], actors)) is not None:
+            print(warning, flush=True)
 
     def close(self) -> None:
         if self.ignored:

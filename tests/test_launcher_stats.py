@@ -64,3 +64,16 @@ def test_gpp_up_counts_and_ignores_forged_stats(procs, tmp_path):
     line = next(x for x in log.splitlines() if "malformed learner stats" in x)
     assert int(line.split("ignored ", 1)[1].split()[0]) >= 1
     assert "gpp up: episode" in log  # the real stats still made progress lines
+
+
+def test_growing_lag_is_reported_with_what_to_change():
+    from fleet.launcher import LagWatch
+
+    watch = LagWatch(grow=3, floor=64)
+    hovering = [3, 9, 5, 12, 4, 8, 6, 11, 7, 10]  # a learner that keeps up
+    assert all(watch.note(lag, 2) is None for lag in hovering)
+    said = [watch.note(lag, 4) for lag in (20, 40, 80, 120, 160, 200, 260)]
+    warnings = [w for w in said if w]
+    assert warnings and "lower --actors (now 4) or raise --batch" in warnings[0]
+    assert said.index(warnings[0]) == 2  # the third growing line past the floor
+    assert len(warnings) == 2  # again once it doubled (80 -> 160), not on every line
