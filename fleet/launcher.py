@@ -10,6 +10,7 @@ Progress comes from the learner's stats topic, read through a Zenoh client sessi
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import signal
@@ -130,7 +131,7 @@ class LagWatch:
     def note(self, worst_lag: int, actors: int) -> str | None:
         self.lags = (self.lags + [int(worst_lag)])[-(self.grow + 1) :]
         lags = self.lags
-        growing = len(lags) > self.grow and all(b > a for a, b in zip(lags, lags[1:]))
+        growing = len(lags) > self.grow and all(b > a for a, b in itertools.pairwise(lags))
         if not growing or lags[-1] < max(self.floor, 2 * self.warned_at):
             return None
         self.warned_at = lags[-1]
