@@ -45,22 +45,42 @@ class SnapshotDiffer:
         self._entry_bytes = index_dtype(size).itemsize + 8
         self._full_bytes = size * 8
         self.full_sent = self.delta_sent = 0
+        # Flat entries that may differ from the keyframe (None: unknown, compare all).
+        self._candidates: np.ndarray | None = None
 
-    def _diff(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        flat = q.reshape(-1)
-        idx = np.flatnonzero(flat != self.key_q.reshape(-1))
+    def _diff(
+        self, q: np.ndarray, touched: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        flat, key = q.reshape(-1), self.key_q.reshape(-1)
+        if touched is None or self._candidates is None:
+            idx = np.flatnonzero(flat != key)
+        else:
+            # Only entries written since the keyframe can differ from it: comparing those
+            # (not the whole table, 4M entries for vrp 2x3) gives the same delta at a cost
+            # that follows the delta's size. A third of the learner's time went here.
+            cand = np.unique(np.concatenate([self._candidates, touched]))
+            idx = cand[flat[cand] != key[cand]]
+        self._candidates = idx  # what differs now; later writes are added to it
         return idx, flat[idx].copy()
 
-    def broadcast(self, q: np.ndarray, version: int, **meta) -> SnapshotMessage:
-        """The message to broadcast for table ``q`` at ``version`` (full or delta)."""
+    def broadcast(
+        self, q: np.ndarray, version: int, touched: np.ndarray | None = None, **meta
+    ) -> SnapshotMessage:
+        """The message to broadcast for table ``q`` at ``version`` (full or delta).
+
+        ``touched``: flat indices (s * A + a, repeats allowed) of every entry written since
+        the previous broadcast, if the caller tracks them (None: the whole table is
+        compared with the keyframe).
+        """
         if self.key_q is not None and version > self.key_version:
-            idx, values = self._diff(q)
+            idx, values = self._diff(q, touched)
             if len(idx) * self._entry_bytes < self.delta_share * self._full_bytes:
                 self.delta_sent += 1
                 return SnapshotMessage(
                     version, self.key_version, self.shape, None, idx, values, **meta
                 )
         self.key_q, self.key_version = np.array(q, dtype=np.float64, copy=True), int(version)
+        self._candidates = np.zeros(0, np.int64)
         self.full_sent += 1
         return SnapshotMessage(version, version, self.shape, self.key_q, **meta)
 
@@ -68,6 +88,8 @@ class SnapshotDiffer:
         """A query reply: the keyframe plus the delta to ``q`` (a new keyframe if none)."""
         if self.key_q is None:
             self.key_q, self.key_version = np.array(q, dtype=np.float64, copy=True), int(version)
+        # A full comparison: writes since the last broadcast are not known here (they come
+        # with the next one), and queries are rare.
         idx, values = self._diff(q)
         return SnapshotMessage(
             version, self.key_version, self.shape, self.key_q, idx, values, **meta

@@ -50,12 +50,46 @@ class GuardedTable:
     views and snapshots see the same array as before.
     """
 
+    # Writers that bypass ``add``/``assign``: after one, which entries changed is unknown.
+    _BULK_WRITES = frozenset({"load", "load_items", "add_unique", "clear"})
+
     def __init__(self, inner, q_bound: float = Q_BOUND, counts: Counter | None = None):
         self.inner, self.q_bound = inner, float(q_bound)
         self.counts: Counter[str] = counts if counts is not None else Counter()
+        # Entries written since ``touched()`` was last called, so that the snapshot differ
+        # compares only those with its keyframe. Past a quarter of the table, tracking
+        # costs more than comparing everything: then "unknown" (None).
+        self._touched: list[np.ndarray] | None = []
+        self._touched_n = 0
+        self._touched_cap = max(1, inner.n_states * inner.n_actions // 4)
 
     def __getattr__(self, name):
+        if name in self._BULK_WRITES:
+            self._touched = None
         return getattr(self.inner, name)
+
+    def _touch(self, s, a) -> None:
+        if self._touched is None:
+            return
+        s_, a_ = np.broadcast_arrays(np.asarray(s, np.int64), np.asarray(a, np.int64))
+        key = (s_ * self.inner.n_actions + a_).reshape(-1)
+        self._touched.append(key)
+        self._touched_n += key.size
+        if self._touched_n > self._touched_cap:
+            self._touched = None
+
+    def assign(self, s: np.ndarray, a: np.ndarray, value: np.ndarray) -> None:
+        self._touch(s, a)
+        self.inner.assign(s, a, value)
+
+    def touched(self) -> np.ndarray | None:
+        """Flat indices (s * A + a, with repeats) written since the last call, or None if
+        that is unknown (a bulk write, or too many to track); starts tracking afresh."""
+        out = self._touched
+        self._touched, self._touched_n = [], 0
+        if out is None:
+            return None
+        return np.concatenate(out) if out else np.zeros(0, np.int64)
 
     def add(self, s: np.ndarray, a: np.ndarray, delta: np.ndarray) -> None:
         delta = np.asarray(delta, dtype=np.float64)
@@ -65,6 +99,7 @@ class GuardedTable:
             bad = ~np.isfinite(delta)
             self.counts["nonfinite_update"] += int(bad.sum())
             delta = np.where(bad, 0.0, delta)
+        self._touch(s, a)
         self.inner.add(s, a, delta)
         v = self.inner.get(s, a)
         if not v.size or (-self.q_bound <= v.min() and v.max() <= self.q_bound):

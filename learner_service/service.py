@@ -319,7 +319,10 @@ class LearnerService:
 
     def _broadcast(self, final: bool = False) -> None:
         q = self.learner.table.view()
-        msg = self.differ.broadcast(q, self.learner.version, **self._meta())
+        touched = getattr(self.learner.table, "touched", None)
+        msg = self.differ.broadcast(
+            q, self.learner.version, touched() if touched else None, **self._meta()
+        )
         msg.final, msg.seq = final, self.snap_seq
         self.snap_seq += 1
         self.pub.put(encode_snapshot(msg))
