@@ -46,21 +46,23 @@ class SnapshotDiffer:
         self._full_bytes = size * 8
         self.full_sent = self.delta_sent = 0
         # Flat entries that may differ from the keyframe (None: unknown, compare all).
-        self._candidates: np.ndarray | None = None
+        self._dirty: np.ndarray | None = None
 
     def _diff(
         self, q: np.ndarray, touched: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         flat, key = q.reshape(-1), self.key_q.reshape(-1)
-        if touched is None or self._candidates is None:
+        if touched is None or self._dirty is None:
             idx = np.flatnonzero(flat != key)
+            self._dirty = np.zeros(flat.size, bool)
+            self._dirty[idx] = True
         else:
-            # Only entries written since the keyframe can differ from it: comparing those
-            # (not the whole table, 4M entries for vrp 2x3) gives the same delta at a cost
-            # that follows the delta's size. A third of the learner's time went here.
-            cand = np.unique(np.concatenate([self._candidates, touched]))
+            # Only entries written since the keyframe can differ from it: a scan of a bool
+            # mask and a comparison of those entries, instead of comparing two float
+            # tables (64 MB for vrp 2x3), which was a third of the learner's time.
+            self._dirty[touched] = True
+            cand = np.flatnonzero(self._dirty)
             idx = cand[flat[cand] != key[cand]]
-        self._candidates = idx  # what differs now; later writes are added to it
         return idx, flat[idx].copy()
 
     def broadcast(
@@ -80,7 +82,7 @@ class SnapshotDiffer:
                     version, self.key_version, self.shape, None, idx, values, **meta
                 )
         self.key_q, self.key_version = np.array(q, dtype=np.float64, copy=True), int(version)
-        self._candidates = np.zeros(0, np.int64)
+        self._dirty = np.zeros(self.key_q.size, bool)
         self.full_sent += 1
         return SnapshotMessage(version, version, self.shape, self.key_q, **meta)
 
