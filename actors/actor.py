@@ -124,7 +124,7 @@ class Actor:
         self.id = int(settings.actor_id)
         self.stop = stop if stop is not None else StopFlag(install=False)
         self.check_config = check_config
-        self.assembler = SnapshotAssembler()
+        self.assembler = SnapshotAssembler(in_place=True)
         self.seq = 0
         self.sent_batches = self.sent_transitions = self.sent_bytes = 0
         self.acked = -1
@@ -262,7 +262,7 @@ class Actor:
         self.resyncs += 1
         if reset:  # a resumed learner may be at a lower version than we have seen
             rejected = self.assembler.rejected
-            self.assembler = SnapshotAssembler()
+            self.assembler = SnapshotAssembler(in_place=True)
             self.assembler.rejected = rejected
         q = self.assembler.apply(msg, trusted=True)
         if self.assembler.last_rejected is not None:

@@ -113,8 +113,15 @@ REJECT_REASONS = (
 class SnapshotAssembler:
     """Actor side: applies messages in arrival order, returns the rebuilt table."""
 
-    def __init__(self, window: int = VERSION_WINDOW):
-        self.window = int(window)
+    def __init__(self, window: int = VERSION_WINDOW, in_place: bool = False):
+        # in_place: every delta is applied to one working table, which is returned each
+        # time (the previous result changes with it), at a cost that follows the deltas:
+        # a copy of the keyframe per message was a fifth of an actor's time (32 MB for
+        # vrp 2x3). For a caller that acts only on the newest table, as an actor does.
+        self.window, self.in_place = int(window), bool(in_place)
+        self._work: np.ndarray | None = None  # keyframe + the last delta applied
+        self._work_key: np.ndarray | None = None  # the keyframe it was copied from
+        self._work_idx = np.zeros(0, np.int64)
         self.learner_id: int | None = None  # pinned by the first message adopted
         self.rejected: Counter[str] = Counter()
         self.last_rejected: str | None = None  # why the last ``apply`` refused, or None
@@ -159,6 +166,16 @@ class SnapshotAssembler:
             return None
         if msg.index is None or len(msg.index) == 0:
             q = self.key_q
+        elif self.in_place:
+            if self._work is None or self._work_key is not self.key_q:
+                self._work, self._work_key = self.key_q.copy(), self.key_q
+                self._work_idx = np.zeros(0, np.int64)
+            # Deltas go against the keyframe: undo the last one, then apply this one.
+            w, key = self._work.reshape(-1), self.key_q.reshape(-1)
+            w[self._work_idx] = key[self._work_idx]
+            w[msg.index] = msg.values
+            self._work_idx = np.asarray(msg.index, dtype=np.int64)
+            q = self._work
         else:
             q = self.key_q.copy()
             q.reshape(-1)[msg.index] = msg.values

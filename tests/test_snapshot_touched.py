@@ -56,3 +56,26 @@ def test_touched_gives_up_past_a_quarter_of_the_table():
     assert table.touched() is None  # 11 writes > 40 // 4
     table.add(np.array([1]), np.array([2]), np.ones(1))
     assert table.touched().tolist() == [6]
+
+
+def test_in_place_assembly_rebuilds_every_table():
+    """The actor's assembler applies each delta to one working table (undoing the last):
+    every table it returns equals the learner's at that version."""
+    from fleet_wire.snapshots import SnapshotAssembler
+
+    rng = np.random.default_rng(1)
+    S, A = 300, 5
+    table = GuardedTable(DenseTable(S, A))
+    differ = SnapshotDiffer((S, A), delta_share=0.2)
+    plain, fast = SnapshotAssembler(), SnapshotAssembler(in_place=True)
+    for v in range(1, 80):
+        n = int(rng.integers(1, 40))
+        table.add(rng.integers(0, S, n), rng.integers(0, A, n), rng.standard_normal(n))
+        msg = differ.broadcast(table.view(), v, table.touched())
+        msg.learner_id = 7
+        if rng.random() < 0.3 and msg.q is None:
+            continue  # a skipped message (latest-wins channel)
+        a, b = plain.apply(msg), fast.apply(msg)
+        np.testing.assert_array_equal(a, table.view())
+        np.testing.assert_array_equal(b, table.view())
+    assert differ.full_sent > 1  # keyframes changed on the way
