@@ -87,6 +87,7 @@ def distributed(episodes: int, actors: int) -> dict[str, float]:
         "transitions_per_s": s["transitions_per_s"],
         "updates_per_s": s["updates_per_s"],
         "bytes_per_transition": sum(x["sent_bytes"] for x in a) / max(sent, 1),
+        "idle_share": s.get("idle_share"),
         "adopt_p50_ms": statistics.median(x["adoption_ms_p50"] or 0 for x in a),
         "adopt_p99_ms": max(x["adoption_ms_p99"] or 0 for x in a),
         "gap_to_greedy": next(
@@ -128,23 +129,27 @@ def main() -> int:
         load_note(load0, load1),
         "",
         "| run | transitions/s | vs in-process | learner updates/s | bytes/transition "
-        "| snapshot adoption p50 / p99 ms |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| snapshot adoption p50 / p99 ms | learner idle |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for name in rows:
         tps, ups = med(name, "transitions_per_s"), med(name, "updates_per_s")
         bpt = med(name, "bytes_per_transition")
         p50, p99 = med(name, "adopt_p50_ms"), med(name, "adopt_p99_ms")
+        idle = med(name, "idle_share")
         lines.append(
             f"| {name} | {tps:,.0f} | {100 * tps / base:.0f}% | {ups:,.0f} | "
             + (f"{bpt:.1f} | {p50:.1f} / {p99:.1f} |" if bpt else "- | - |")
+            + (f" {100 * idle:.0f}% |" if idle is not None else " - |")
         )
     lines += [
         "",
         "transitions/s: transitions applied by the learner per second of wall time (first to "
         "last applied batch; in-process: over the whole training loop, rollout included). "
         "learner updates/s: Q updates per second spent inside `Learner.update` only. "
-        "Adoption latency: learner publish time to actor adoption (same machine clock).",
+        "Adoption latency: learner publish time to actor adoption (same machine clock). "
+        "Learner idle: share of the learner's wall time spent waiting with nothing to apply "
+        "(near 0: the learner is the limit).",
         "",
     ]
     Path(args.out).write_text("\n".join(lines))

@@ -135,6 +135,7 @@ class LearnerService:
             self.ingest.load_state(service_state)
         self._transitions0 = self.transitions  # rates count this process's work only
         self.wall0 = time.monotonic()
+        self.idle_s = 0.0  # seconds the loop slept with nothing to apply
         self.snap_seq = 0
         self.last_broadcast_version = -1
         self.stats_seq = 0
@@ -259,7 +260,9 @@ class LearnerService:
                     self.save_checkpoint(wait=False)  # written off the loop
                     next_ckpt = now + st.checkpoint_s
                 if not applied:
+                    t_idle = time.monotonic()
                     time.sleep(0.0005)
+                    self.idle_s += time.monotonic() - t_idle
             self._finished = True
             self._broadcast(final=True)
             self._policy_test()
@@ -426,6 +429,8 @@ class LearnerService:
             "wall_time": wall,
             "transitions_per_s": self.transitions_new / busy,
             "updates_per_s": self.transitions_new / ing.learn_time if ing.learn_time else 0.0,
+            # Time spent waiting with nothing to apply: near 0, the learner is the limit.
+            "idle_share": min(1.0, self.idle_s / wall),
         }
 
     @property

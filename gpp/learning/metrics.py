@@ -29,7 +29,9 @@ class VisitCounter:
         self.seen = np.zeros(n_states, dtype=bool)
 
     def add(self, s: np.ndarray, s2: np.ndarray | None = None) -> None:
-        self.counts += np.bincount(s, minlength=len(self.counts))
+        # O(batch), not O(states): a bincount over all 250k vrp states per batch was a
+        # tenth of the in-process trainer's time.
+        np.add.at(self.counts, s, 1)
         self.seen[s] = True
         if s2 is not None:
             self.seen[s2] = True
