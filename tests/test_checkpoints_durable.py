@@ -175,6 +175,12 @@ def test_learner_reports_an_unwritable_checkpoint_dir_and_keeps_learning(procs, 
         )
         assert procs.wait(actor, 90) == 0, procs.log("actor")
         if mode == "full":  # space comes back: the next periodic checkpoint succeeds
+            # Not before one write has failed: a fast actor can send its batches within
+            # one checkpoint period.
+            deadline = time.monotonic() + 20
+            while "checkpoint not written" not in procs.log("learner"):
+                assert time.monotonic() < deadline, procs.log("learner")
+                time.sleep(0.1)
             filler.unlink()
             deadline = time.monotonic() + 20
             while not (ck / "checkpoint.npz").exists():
