@@ -121,9 +121,10 @@ class LagWatch:
     it has doubled since the last warning.
     """
 
-    def __init__(self, grow: int = 3, floor: int = 64):
-        # floor: well above the hovering lag of a fleet that keeps up (actors x the
-        # learner's broadcast period of a few versions), so noise there is never reported.
+    def __init__(self, grow: int = 3, floor: int = 128):
+        # floor: above the hovering lag of a fleet that keeps up (vrp 2x3, 2 actors on 2
+        # cores: 6 to 63 versions on 2026-12-15; 4 actors, which outran the learner: 607,
+        # then 850), so noise there is never reported.
         self.grow, self.floor = int(grow), int(floor)
         self.lags: list[int] = []
         self.warned_at = 0

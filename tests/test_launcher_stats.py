@@ -73,6 +73,7 @@ def test_growing_lag_is_reported_with_what_to_change():
     hovering = [3, 9, 5, 12, 4, 8, 6, 11, 7, 10]  # a learner that keeps up
     assert all(watch.note(lag, 2) is None for lag in hovering)
     said = [watch.note(lag, 4) for lag in (20, 40, 80, 120, 160, 200, 260)]
+    assert LagWatch().floor > 63  # the largest lag measured in a fleet that kept up
     warnings = [w for w in said if w]
     assert warnings and "lower --actors (now 4) or raise --batch" in warnings[0]
     assert said.index(warnings[0]) == 2  # the third growing line past the floor
