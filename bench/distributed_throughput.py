@@ -1,6 +1,6 @@
 """Distributed vs in-process throughput on the same config, measured side by side.
 
-    python bench/distributed_throughput.py [--episodes 200000] [--repeats 3] [--out FILE]
+    python bench/distributed_throughput.py [--episodes 1000000] [--repeats 3] [--out FILE]
 
 For each repeat: the single-process trainer (``gpp.train.train``), then a learner with 1
 and with 2 actors as real OS processes over Zenoh on 127.0.0.1 (the learner's embedded
@@ -98,7 +98,7 @@ def distributed(episodes: int, actors: int) -> dict[str, float]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=200_000)
+    ap.add_argument("--episodes", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "docs/benchmarks/distributed.md"))
     args = ap.parse_args()
