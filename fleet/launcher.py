@@ -10,6 +10,7 @@ Progress comes from the learner's stats topic, read through a Zenoh client sessi
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import signal
@@ -126,6 +127,40 @@ def progress_fields(s: dict) -> dict | None:
     return out
 
 
+class LagWatch:
+    """Actors outrunning the learner (issue 12) show as lag growth, which must not be silent.
+
+    An actor's lag is the number of learner versions between the snapshot a batch was made
+    with and the one it is applied to. While the learner keeps up it hovers (the learner
+    makes one version per batch and broadcasts every few); when the actors produce faster
+    than it applies, batches queue and the worst lag grows from one progress line to the
+    next. ``note`` returns a one-line warning, with what to change, once the worst lag has
+    grown on ``grow`` lines in a row and exceeds ``floor`` versions; then again only once
+    it has doubled since the last warning.
+    """
+
+    def __init__(self, grow: int = 3, floor: int = 128):
+        # floor: above the hovering lag of a fleet that keeps up (vrp 2x3, 2 actors on 2
+        # cores: 6 to 63 versions on 2026-12-15; 4 actors, which outran the learner: 607,
+        # then 850), so noise there is never reported.
+        self.grow, self.floor = int(grow), int(floor)
+        self.lags: list[int] = []
+        self.warned_at = 0
+
+    def note(self, worst_lag: int, actors: int) -> str | None:
+        self.lags = (self.lags + [int(worst_lag)])[-(self.grow + 1) :]
+        lags = self.lags
+        growing = len(lags) > self.grow and all(b > a for a, b in itertools.pairwise(lags))
+        if not growing or lags[-1] < max(self.floor, 2 * self.warned_at):
+            return None
+        self.warned_at = lags[-1]
+        return (
+            f"gpp up: warning: actors outrun the learner (worst lag {lags[-1]:,} versions and "
+            f"growing over {self.grow} progress lines): lower --actors (now {actors}) or "
+            "raise --batch, so the learner can apply what they send"
+        )
+
+
 class Progress:
     """Learner stats from Zenoh (latest wins), printed as one line every ``every_s``;
     malformed stats are counted (``ignored``) and never replace the last good ones."""
@@ -138,6 +173,7 @@ class Progress:
         self.last: dict | None = None  # the newest well-formed learner stats
         self.ignored = 0  # stats messages that did not decode or were malformed
         self.first: tuple[float, float] | None = None  # (time, episodes) of the first line
+        self.lag = LagWatch()
 
     def _open(self) -> None:
         import json
@@ -205,6 +241,8 @@ class Progress:
             f"rejected {s['rejected']}",
             flush=True,
         )
+        if (warning := self.lag.note(s["worst_lag"], actors)) is not None:
+            print(warning, flush=True)
 
     def close(self) -> None:
         if self.ignored:

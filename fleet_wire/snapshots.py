@@ -45,22 +45,44 @@ class SnapshotDiffer:
         self._entry_bytes = index_dtype(size).itemsize + 8
         self._full_bytes = size * 8
         self.full_sent = self.delta_sent = 0
+        # Flat entries that may differ from the keyframe (None: unknown, compare all).
+        self._dirty: np.ndarray | None = None
 
-    def _diff(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        flat = q.reshape(-1)
-        idx = np.flatnonzero(flat != self.key_q.reshape(-1))
+    def _diff(
+        self, q: np.ndarray, touched: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        flat, key = q.reshape(-1), self.key_q.reshape(-1)
+        if touched is None or self._dirty is None:
+            idx = np.flatnonzero(flat != key)
+            self._dirty = np.zeros(flat.size, bool)
+            self._dirty[idx] = True
+        else:
+            # Only entries written since the keyframe can differ from it: a scan of a bool
+            # mask and a comparison of those entries, instead of comparing two float
+            # tables (64 MB for vrp 2x3), which was a third of the learner's time.
+            self._dirty[touched] = True
+            cand = np.flatnonzero(self._dirty)
+            idx = cand[flat[cand] != key[cand]]
         return idx, flat[idx].copy()
 
-    def broadcast(self, q: np.ndarray, version: int, **meta) -> SnapshotMessage:
-        """The message to broadcast for table ``q`` at ``version`` (full or delta)."""
+    def broadcast(
+        self, q: np.ndarray, version: int, touched: np.ndarray | None = None, **meta
+    ) -> SnapshotMessage:
+        """The message to broadcast for table ``q`` at ``version`` (full or delta).
+
+        ``touched``: flat indices (s * A + a, repeats allowed) of every entry written since
+        the previous broadcast, if the caller tracks them (None: the whole table is
+        compared with the keyframe).
+        """
         if self.key_q is not None and version > self.key_version:
-            idx, values = self._diff(q)
+            idx, values = self._diff(q, touched)
             if len(idx) * self._entry_bytes < self.delta_share * self._full_bytes:
                 self.delta_sent += 1
                 return SnapshotMessage(
                     version, self.key_version, self.shape, None, idx, values, **meta
                 )
         self.key_q, self.key_version = np.array(q, dtype=np.float64, copy=True), int(version)
+        self._dirty = np.zeros(self.key_q.size, bool)
         self.full_sent += 1
         return SnapshotMessage(version, version, self.shape, self.key_q, **meta)
 
@@ -68,6 +90,8 @@ class SnapshotDiffer:
         """A query reply: the keyframe plus the delta to ``q`` (a new keyframe if none)."""
         if self.key_q is None:
             self.key_q, self.key_version = np.array(q, dtype=np.float64, copy=True), int(version)
+        # A full comparison: writes since the last broadcast are not known here (they come
+        # with the next one), and queries are rare.
         idx, values = self._diff(q)
         return SnapshotMessage(
             version, self.key_version, self.shape, self.key_q, idx, values, **meta
@@ -89,8 +113,15 @@ REJECT_REASONS = (
 class SnapshotAssembler:
     """Actor side: applies messages in arrival order, returns the rebuilt table."""
 
-    def __init__(self, window: int = VERSION_WINDOW):
-        self.window = int(window)
+    def __init__(self, window: int = VERSION_WINDOW, in_place: bool = False):
+        # in_place: every delta is applied to one working table, which is returned each
+        # time (the previous result changes with it), at a cost that follows the deltas:
+        # a copy of the keyframe per message was a fifth of an actor's time (32 MB for
+        # vrp 2x3). For a caller that acts only on the newest table, as an actor does.
+        self.window, self.in_place = int(window), bool(in_place)
+        self._work: np.ndarray | None = None  # keyframe + the last delta applied
+        self._work_key: np.ndarray | None = None  # the keyframe it was copied from
+        self._work_idx = np.zeros(0, np.int64)
         self.learner_id: int | None = None  # pinned by the first message adopted
         self.rejected: Counter[str] = Counter()
         self.last_rejected: str | None = None  # why the last ``apply`` refused, or None
@@ -135,6 +166,16 @@ class SnapshotAssembler:
             return None
         if msg.index is None or len(msg.index) == 0:
             q = self.key_q
+        elif self.in_place:
+            if self._work is None or self._work_key is not self.key_q:
+                self._work, self._work_key = self.key_q.copy(), self.key_q
+                self._work_idx = np.zeros(0, np.int64)
+            # Deltas go against the keyframe: undo the last one, then apply this one.
+            w, key = self._work.reshape(-1), self.key_q.reshape(-1)
+            w[self._work_idx] = key[self._work_idx]
+            w[msg.index] = msg.values
+            self._work_idx = np.asarray(msg.index, dtype=np.int64)
+            q = self._work
         else:
             q = self.key_q.copy()
             q.reshape(-1)[msg.index] = msg.values
