@@ -211,6 +211,9 @@ class CheckpointWriter:
                 "failed", f"checkpoint not written to '{self.path}': {exc.strerror or exc}"
             )
             return None
+        except Exception as exc:  # on the writer thread nothing else would report it
+            self._failed("failed", f"checkpoint not written to '{self.path}': {exc!r}")
+            return None
         self.counts["written"] += 1
         self.last = str(self.path)
         return self.path
