@@ -59,6 +59,11 @@ def batch(actor, epoch, seq, b):
     )
 
 
+# Enough batches that the actor is still running when the forgeries arrive (a faster actor
+# once finished 400 before the forged snapshots reached it).
+BATCHES = 4000
+
+
 def test_forged_messages_change_nothing_for_the_real_actor(procs, tmp_path):
     port, run = free_port(), "forged"
     keys = Keys(run)
@@ -78,7 +83,7 @@ def test_forged_messages_change_nothing_for_the_real_actor(procs, tmp_path):
             "--batch",
             "64",
             "--max-batches",
-            "400",
+            str(BATCHES),
             "--summary",
             str(tmp_path / "actor0.json"),
         )
@@ -118,13 +123,13 @@ def test_forged_messages_change_nothing_for_the_real_actor(procs, tmp_path):
     assert procs.wait(learner, 30) == 0, procs.log("learner")
     summary = json.loads((tmp_path / "learner.json").read_text())
     sent = json.loads((tmp_path / "actor0.json").read_text())
-    assert sent["reason"] == "sent 400 batches", sent
+    assert sent["reason"] == f"sent {BATCHES} batches", sent
     assert sent["version"] < 2**62 and sent["newest"] < 2**62
     rej = sent["snapshot_rejected"]
     assert rej.get("version_jump", 0) >= 1 and rej.get("foreign_learner", 0) >= 1, sent
     assert rej.get("unconfirmed_final", 0) == 1, sent
     got = summary["actors"]["0"]
-    assert got["batches"] == sent["sent_batches"] == 400 and got["duplicates"] == 0
+    assert got["batches"] == sent["sent_batches"] == BATCHES and got["duplicates"] == 0
     assert got["transitions"] == sent["sent_transitions"] and summary["gaps"] == 0
     assert summary["rejected"]["seq_window"] == 1
     assert summary["rejected"]["reward_bound"] == 1

@@ -43,7 +43,8 @@ def test_gpp_up_counts_and_ignores_forged_stats(procs, tmp_path):
     # all (tests/test_access_control.py); the launcher must still survive one that can.
     up = procs.start(
         "up",
-        *["up", "--port", str(port), "--run", run, "--episodes", "400000", "--no-record"],
+        # Long enough for progress lines: a fleet that ends within a second prints none.
+        *["up", "--port", str(port), "--run", run, "--episodes", "3000000", "--no-record"],
         *["--checkpoint-dir", str(tmp_path / "ck"), "--insecure", *VRP22],
     )
     session = client(port)
