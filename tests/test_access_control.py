@@ -23,7 +23,7 @@ import pytest
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from procs import GPP, ROOT, Procs, free_port  # noqa: E402
+from procs import GPP, ROOT, free_port  # noqa: E402
 
 from fleet_wire.protocol import (  # noqa: E402
     Autonomy,
@@ -44,15 +44,6 @@ from fleet_wire.protocol import (  # noqa: E402
 
 RUN = "fleet"
 BLOCK = zenoh.CongestionControl.BLOCK
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = Procs(tmp_path)
-    try:
-        yield ps
-    finally:
-        ps.stop_all()
 
 
 def conf_for(port: int, creds: Path | None) -> zenoh.Config:
