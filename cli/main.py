@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from actors import cli as actor_cli
 from cli import experiment, problems, runs, train
 from fleet import cli as fleet_cli
-from gpp import __version__
+from gpp import VERSION
 from gpp.params import ParamError
 from learner_service import cli as learner_cli
 from operator_console import cli as console_cli
@@ -59,7 +59,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="gpp", description=__doc__.splitlines()[0])
-    parser.add_argument("--version", action="version", version=f"gpp {__version__}")
+    parser.add_argument("--version", action="version", version=f"gpp {VERSION}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in SUBCOMMANDS:
         module.register(sub)

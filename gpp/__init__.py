@@ -7,7 +7,8 @@ The notebook API (``gpp.learn``, ``gpp.load``, ``gpp.policy_test``, ``gpp.record
 see ``gpp.api``) is imported on first use, so ``import gpp`` stays cheap (no numpy).
 """
 
-__version__ = "0.1.0"
+VERSION = "0.1.0"  # pyproject.toml says the same (tests/test_packaging.py checks)
+__version__ = VERSION
 
 _API = ("learn", "load", "policy_test", "recording", "Policy", "Run")
 

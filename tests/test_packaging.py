@@ -25,3 +25,9 @@ def test_every_top_level_package_is_installed():
     assert not missing, f"packages not in the wheel: {missing}"
     script_pkg = PROJECT["project"]["scripts"]["gpp"].split(".")[0]
     assert script_pkg in packages
+
+
+def test_the_package_version_is_the_projects():
+    import gpp
+
+    assert gpp.VERSION == PROJECT["project"]["version"]
