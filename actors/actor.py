@@ -10,7 +10,17 @@ vectorised decision in B episodes, and every ``update_every`` steps publish the 
 tagged (actor, epoch, seq), reliably with BLOCK congestion control, through Zenoh's
 advanced publisher: it keeps the last ``cache`` batches, so a learner that (re)joins
 while this actor runs receives them as history and one that missed some (router restart)
-recovers them; the learner de-duplicates by the tag. In ``sync`` mode the
+recovers them; the learner de-duplicates by the tag.
+
+Exactly-once through a learner crash: a batch is safe only once a checkpoint holds it, so
+the actor keeps every batch above the ``durable`` watermark that snapshots carry (the
+acks of the learner's newest checkpoint written), at most ``unacked_mb`` of them; beyond
+that the oldest is dropped on purpose, counted (``dropped_unacked``) and announced in every
+later batch's ``floor``, so the learner writes it off as dropped rather than a gap. When
+the learner comes back (its liveliness token returns, or a snapshot from another learner
+process appears) the actor asks its queryable where it stands and re-sends every kept
+batch above that learner's ack: batches applied after its last checkpoint died with it and
+are applied again; ones it already holds are recognised as duplicates. In ``sync`` mode the
 actor then waits until a snapshot acknowledges that batch, so it acts exactly as the
 single-process trainer's rollout does (see docs/protocol.md, "Synchronous mode").
 
@@ -32,6 +42,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -39,6 +50,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from actors import DEFAULT_UNACKED_MB
 from fleet_wire.adapters import fetch_latest
 from fleet_wire.protocol import (
     Explore,
@@ -91,6 +103,7 @@ class ActorSettings:
     sync_timeout_s: float = 2.0  # in sync mode, re-query the learner after this long
     cache: int = DEFAULT_CACHE  # batches the advanced publisher keeps for the learner
     heartbeat_s: float = DEFAULT_HEARTBEAT_S  # its miss-detection heartbeat period
+    unacked_mb: float = DEFAULT_UNACKED_MB  # batches kept until a checkpoint holds them
 
 
 class ScheduleShift:
@@ -139,6 +152,17 @@ class Actor:
         self.paused = False
         self.control_rejected = 0
         self.explore_source = "config"
+        # Sent batches no checkpoint holds yet: (seq, payload), oldest first.
+        self.unacked: deque[tuple[int, bytes]] = deque()
+        self.unacked_bytes = 0
+        self.durable = -1  # last seq of this epoch the learner's newest checkpoint holds
+        self.floor = 0  # oldest seq still re-sendable (what was below it was dropped)
+        self.dropped_unacked = 0  # batches dropped from the full buffer before a checkpoint
+        self.resent = 0  # batches re-sent to a learner that came back
+        self.rejoins = 0  # times a (re)started learner was found and caught up
+        self._rejoin = False  # the learner came back: find out where it stands, re-send
+        self._next_rejoin = 0.0
+        self._suspect_at = 0.0  # when snapshots of another learner process were last probed
 
     # -- start-up -----------------------------------------------------------------------------
     def _wait_for_learner(self) -> SnapshotMessage:
@@ -196,6 +220,10 @@ class Actor:
         for a, e, s in msg.acks:
             if a == self.id and e == self.epoch:
                 self.acked = max(self.acked, s)
+        for a, e, s in msg.durable:
+            if a == self.id and e == self.epoch and s > self.durable:
+                self.durable = s
+                self._trim()
         self.policy.shift = max(0, msg.episodes - self.rollout.episodes_finished)
         self.final |= msg.final
 
@@ -214,6 +242,8 @@ class Actor:
             if msg.final and self.assembler.vet(msg) is None and not self._final_confirmed():
                 continue
             q = self.assembler.apply(msg)
+            if self.assembler.last_rejected == "foreign_learner":
+                self._probe_learner()
             if self.assembler.last_rejected is not None:  # counted by the assembler
                 self.bad_snapshots += 1
                 if self.bad_snapshots <= 10:
@@ -253,12 +283,12 @@ class Actor:
         print(f"actor {self.id}: ignored a final snapshot the learner denies", file=sys.stderr)
         return False
 
-    def _resync(self, reset: bool = False) -> None:
+    def _resync(self, reset: bool = False) -> SnapshotMessage | None:
         """Fetch the newest snapshot by query (missed keyframe, or a restarted learner)."""
         pinned = None if reset else self.assembler.learner_id
         msg = fetch_latest(self.session, self.keys, 1.0, pinned, who=f"actor {self.id}")
         if msg is None:
-            return
+            return None
         self.resyncs += 1
         if reset:  # a resumed learner may be at a lower version than we have seen
             rejected = self.assembler.rejected
@@ -266,7 +296,7 @@ class Actor:
             self.assembler.rejected = rejected
         q = self.assembler.apply(msg, trusted=True)
         if self.assembler.last_rejected is not None:
-            return
+            return None
         if q is not None:
             snap = PolicySnapshot(msg.version, q, {})
             if reset:
@@ -274,18 +304,57 @@ class Actor:
             else:
                 self.rollout.set_snapshot(snap)
         self.newest = msg.version if reset else max(self.newest, msg.version)
+        if reset:  # this learner's acks, not its predecessor's (it may have lost some)
+            self.acked = max([s for a, e, s in msg.acks if (a, e) == (self.id, self.epoch)] + [-1])
         self._note(msg)
         self._adopt_operator(msg)
+        return msg
 
     def _poll_liveliness(self) -> None:
         while (sample := self.alive_sub.try_recv()) is not None:
             present = sample.kind == zenoh.SampleKind.PUT
             if present and not self.learner_present:
                 print(f"actor {self.id}: learner is back; resynchronising", flush=True)
-                self._resync(reset=True)
+                self._rejoin, self._next_rejoin = True, 0.0
             elif not present and self.learner_present:
                 print(f"actor {self.id}: learner left; pausing", flush=True)
             self.learner_present = present
+        if self._rejoin and self.learner_present and time.monotonic() >= self._next_rejoin:
+            self._rejoin_learner()
+
+    def _probe_learner(self) -> None:
+        """Snapshots from another learner process: if the queryable names a new learner
+        (one restarted faster than its liveliness token was missed), rejoin it; a forged
+        id changes nothing (the queryable still answers with the real one)."""
+        now = time.monotonic()
+        if self._rejoin or now < self._suspect_at + 1.0:
+            return
+        self._suspect_at = now
+        reply = fetch_latest(self.session, self.keys, 1.0, who=f"actor {self.id}")
+        if reply is not None and reply.learner_id != self.assembler.learner_id:
+            print(f"actor {self.id}: a new learner process answers; resynchronising", flush=True)
+            self._rejoin, self._next_rejoin = True, 0.0
+
+    def _rejoin_learner(self) -> None:
+        """Adopt the (re)started learner's table, then re-send every kept batch above its
+        ack: what it applied after its last checkpoint was lost with its predecessor."""
+        msg = self._resync(reset=True)
+        if msg is None:  # not answering yet: ask again shortly
+            self._next_rejoin = time.monotonic() + 0.5
+            return
+        self._rejoin = False
+        self.rejoins += 1
+        ack = self.acked
+        todo = [(seq, p) for seq, p in self.unacked if seq > ack]
+        for _, payload in todo:
+            self.pub.put(payload)
+        self.resent += len(todo)
+        if todo:
+            print(
+                f"actor {self.id}: re-sent {len(todo):,} batches above the learner's ack "
+                f"{ack:,} (seq {todo[0][0]:,}..{todo[-1][0]:,})",
+                flush=True,
+            )
 
     def _await_learner(self) -> None:
         """Do not publish into the void: wait (bounded) for a learner to come back."""
@@ -367,9 +436,13 @@ class Actor:
                 lengths=finished.length,
                 returns=finished.ret,
                 sync=self.settings.sync,
+                floor=self.floor,
             )
         )
         self.pub.put(payload)
+        self.unacked.append((self.seq, payload))
+        self.unacked_bytes += len(payload)
+        self._trim()
         self.seq += 1
         self.sent_batches += 1
         self.sent_transitions += len(batch)
@@ -378,6 +451,26 @@ class Actor:
             while not self._wait_ack(self.seq - 1, 3600.0, self.settings.sync_timeout_s):
                 if self.stop or self.final:
                     break
+
+    def _trim(self) -> None:
+        """Forget what a checkpoint holds; beyond the bound, drop the oldest (counted)."""
+        q, cap = self.unacked, self.settings.unacked_mb * 1e6
+        while q and q[0][0] <= self.durable:
+            self.unacked_bytes -= len(q.popleft()[1])
+        while len(q) > 1 and self.unacked_bytes > cap:
+            seq, payload = q.popleft()
+            self.unacked_bytes -= len(payload)
+            self.floor = seq + 1
+            self.dropped_unacked += 1
+            if self.dropped_unacked in (1, 10, 100) or self.dropped_unacked % 1000 == 0:
+                print(
+                    f"actor {self.id}: unacknowledged buffer full ({cap / 1e6:g} MB): "
+                    f"dropped batch {seq:,}, {self.dropped_unacked:,} so far (a learner crash "
+                    "before its next checkpoint would lose them; raise --unacked-mb or "
+                    "checkpoint more often)",
+                    file=sys.stderr,
+                    flush=True,
+                )
 
     def _wait_ack(self, seq: int, timeout: float, requery_s: float | None = None) -> bool:
         """Adopt snapshots until one acknowledges ``seq`` (or final, stop, timeout)."""
@@ -409,6 +502,11 @@ class Actor:
                         "sent_transitions": self.sent_transitions,
                         "sent_bytes": self.sent_bytes,
                         "acked": self.acked,
+                        "durable": self.durable,
+                        "unacked": len(self.unacked),
+                        "unacked_bytes": self.unacked_bytes,
+                        "dropped_unacked": self.dropped_unacked,
+                        "resent": self.resent,
                         "episodes": self.rollout.episodes_finished,
                         "version": version,
                         "newest": self.newest,
@@ -511,6 +609,11 @@ class Actor:
             "sent_bytes": self.sent_bytes,
             "acked": self.acked,
             "all_acked": self.acked == self.seq - 1,
+            "durable": self.durable,
+            "unacked": len(self.unacked),
+            "dropped_unacked": self.dropped_unacked,
+            "resent": self.resent,
+            "rejoins": self.rejoins,
             "learner_finished": self.final,
             "episodes": ro.episodes_finished if ro else 0,
             "version": ro.snapshot.version if ro else -1,

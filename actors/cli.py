@@ -14,6 +14,7 @@ ACTOR_LOCAL = ("batch", "seed")
 
 
 def _add_args(p: argparse.ArgumentParser) -> None:
+    from actors import DEFAULT_UNACKED_MB
     from fleet_wire.zsession import DEFAULT_CACHE, DEFAULT_HEARTBEAT_S, add_zenoh_args
     from gpp.config import add_train_args
 
@@ -36,6 +37,15 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         type=float,
         default=DEFAULT_HEARTBEAT_S,
         help=f"miss-detection heartbeat period (default {DEFAULT_HEARTBEAT_S:g} s)",
+    )
+    p.add_argument(
+        "--unacked-mb",
+        type=float,
+        default=DEFAULT_UNACKED_MB,
+        metavar="MB",
+        help="sent batches kept until a learner checkpoint holds them, re-sent to a learner "
+        f"that restarts (default {DEFAULT_UNACKED_MB:g} MB; beyond it the oldest are dropped, "
+        "counted)",
     )
     p.add_argument(
         "--batch", dest="cfg_batch", default=None, help="concurrent episodes (default: the run's)"
@@ -107,6 +117,10 @@ def cmd_actor(args: argparse.Namespace) -> int:
         raise ParamError(
             f"parameter 'heartbeat_s' = {args.heartbeat_s} is out of range: must be > 0"
         )
+    if not args.unacked_mb >= 0:
+        raise ParamError(
+            f"parameter 'unacked_mb' = {args.unacked_mb} is out of range: must be >= 0"
+        )
     settings = ActorSettings(
         run=args.run,
         actor_id=args.id,
@@ -118,6 +132,7 @@ def cmd_actor(args: argparse.Namespace) -> int:
         stats_ms=args.stats_ms,
         cache=args.cache,
         heartbeat_s=args.heartbeat_s,
+        unacked_mb=args.unacked_mb,
     )
     check = config_checker(args)
     try:

@@ -182,6 +182,7 @@ def encode_transitions(msg: TransitionBatch) -> bytes:
             "newest": int(msg.newest),
             "sync": bool(msg.sync),
             "sent": float(msg.sent or time.time()),
+            "floor": int(msg.floor),
             "fields": {name: _wire(getattr(b, name), dt) for name, dt in SCHEMA.items()},
             "finished": {
                 "length": _wire(msg.lengths, LENGTH_DTYPE),
@@ -206,6 +207,7 @@ def decode_transitions(
     sent = msg.get("sent", 0.0)
     if not isinstance(sync, bool) or not isinstance(sent, float | int):
         raise WireError("header", "'sync' must be a bool and 'sent' a number")
+    floor = _int(msg, "floor", 0, seq + 1) if "floor" in msg else 0
     fields_ = msg.get("fields")
     if not isinstance(fields_, dict):
         raise WireError("fields", "'fields' must be a map of arrays")
@@ -254,6 +256,7 @@ def decode_transitions(
         returns=returns,
         sync=sync,
         sent=float(sent),
+        floor=floor,
     )
 
 
@@ -277,6 +280,7 @@ def encode_snapshot(msg: SnapshotMessage) -> bytes:
         "episodes": int(msg.episodes),
         "updates": int(msg.updates),
         "acks": [[int(a), int(e), int(s)] for a, e, s in msg.acks],
+        "durable": [[int(a), int(e), int(s)] for a, e, s in msg.durable],
         "final": bool(msg.final),
         "sent": float(msg.sent or time.time()),
         "learner_id": int(msg.learner_id),
@@ -324,11 +328,7 @@ def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> Sna
         raise WireError("value_range", "delta index outside the table")
     if not np.isfinite(values).all():
         raise WireError("nonfinite", "delta values have NaN or inf")
-    acks = msg.get("acks", [])
-    if not isinstance(acks, list) or not all(
-        isinstance(t, list) and len(t) == 3 and all(isinstance(x, int) for x in t) for t in acks
-    ):
-        raise WireError("header", "'acks' must be a list of [actor, epoch, seq]")
+    acks, durable = _acks(msg, "acks"), _acks(msg, "durable")
     config = msg.get("config")
     if config is not None and not isinstance(config, dict):
         raise WireError("header", "'config' must be a map")
@@ -344,7 +344,8 @@ def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> Sna
         values=values,
         episodes=_int(msg, "episodes"),
         updates=_int(msg, "updates"),
-        acks=[tuple(t) for t in acks],
+        acks=acks,
+        durable=durable,
         final=bool(msg.get("final", False)),
         config=config,
         operator=operator,
@@ -352,6 +353,18 @@ def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> Sna
         seq=_int(msg, "seq"),
         learner_id=_int(msg, "learner_id") if "learner_id" in msg else 0,
     )
+
+
+def _acks(msg: dict[str, Any], name: str) -> list[tuple[int, int, int]]:
+    acks = msg.get(name, [])
+    if not isinstance(acks, list) or not all(
+        isinstance(t, list)
+        and len(t) == 3
+        and all(isinstance(x, int) and not isinstance(x, bool) for x in t)
+        for t in acks
+    ):
+        raise WireError("header", f"'{name}' must be a list of [actor, epoch, seq]")
+    return [tuple(t) for t in acks]
 
 
 def _operator_state(op: Any) -> dict[str, Any]:

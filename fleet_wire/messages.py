@@ -56,6 +56,9 @@ class TransitionBatch:
     returns: np.ndarray  # their returns
     sync: bool = False  # the actor waits for the snapshot that includes this batch
     sent: float = 0.0  # sender's wall clock (time.time())
+    # Oldest seq the actor can still re-send: seqs below it that the learner lacks were
+    # dropped on purpose (its unacknowledged buffer overflowed) and will never come.
+    floor: int = 0
 
     kind: ClassVar[str] = "transitions"
 
@@ -84,6 +87,9 @@ class SnapshotMessage:
     episodes: int = 0  # episodes the learner has applied (for the actors' schedules)
     updates: int = 0  # Q updates applied
     acks: list[tuple[int, int, int]] = field(default_factory=list)  # (actor, epoch, last seq)
+    # The same, as held by the newest checkpoint written: what survives a learner crash.
+    # Actors keep (and re-send to a restarted learner) every batch above it.
+    durable: list[tuple[int, int, int]] = field(default_factory=list)
     final: bool = False  # the learner has finished: actors should stop
     config: dict[str, Any] | None = None  # the run's TrainConfig (query replies only)
     # The learner's operator state (w, paused, greedy_prob, eta; query replies only), so a

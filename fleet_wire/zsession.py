@@ -314,6 +314,19 @@ def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     )
 
 
+def latest_wins_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """For messages each of which supersedes the last (snapshots, stats): congestion control
+    DROP, so a subscriber that reads slowly or not at all (a stopped actor, a stuck viewer)
+    loses messages it would have skipped anyway instead of blocking the publisher. With
+    BLOCK a SIGSTOPped actor stalled the learner's put, and with it all learning, for
+    seconds (issue 10)."""
+    return session.declare_publisher(
+        key,
+        congestion_control=zenoh.CongestionControl.DROP,
+        reliability=zenoh.Reliability.RELIABLE,
+    )
+
+
 DEFAULT_CACHE = 1024  # batches an actor's advanced publisher keeps for recovery and history
 DEFAULT_HEARTBEAT_S = 0.5  # period of its miss-detection heartbeat
 

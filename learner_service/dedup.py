@@ -56,6 +56,7 @@ class _Stream:
     next: int = 0
     ahead: set[int] = field(default_factory=set)
     lost: int = 0  # seqs written off
+    dropped: int = 0  # seqs the sender said it dropped on purpose (below its floor)
     live: bool = False  # admitted a batch in this process
     probe: tuple[int, int] = (-1, 0)  # (next expected, run length) of refused far seqs
 
@@ -65,6 +66,19 @@ class _Stream:
         self.lost += max(0, seq - self.next - below)
         self.ahead = {x for x in self.ahead if x > seq}
         self.next = seq
+
+    def raise_floor(self, floor: int) -> None:
+        """The sender can no longer re-send anything below ``floor``: what is missing
+        there is written off as dropped by the sender, not as a gap."""
+        if floor <= self.next:
+            return
+        below = sum(1 for x in self.ahead if x < floor)
+        self.dropped += floor - self.next - below
+        self.ahead = {x for x in self.ahead if x >= floor}
+        self.next = floor
+        while self.next in self.ahead:
+            self.ahead.discard(self.next)
+            self.next += 1
 
     @property
     def missing(self) -> int:
@@ -113,11 +127,17 @@ class SequenceTracker:
             self._evicted_lost[actor] = self._evicted_lost.get(actor, 0) + epochs.pop(old).missing
         return st
 
-    def admit(self, actor: int, epoch: int, seq: int) -> str:
-        """``"new"`` (recorded as applied), ``"duplicate"``, or a ``REJECT_REASONS`` word."""
+    def admit(self, actor: int, epoch: int, seq: int, floor: int = 0) -> str:
+        """``"new"`` (recorded as applied), ``"duplicate"``, or a ``REJECT_REASONS`` word.
+
+        ``floor`` (at most ``seq``; the codec checks it) is the oldest seq the sender can
+        still re-send: seqs below it that never arrived are written off at once (counted as
+        ``dropped``), so the contiguous watermark, and with it the acks, keep moving."""
         st = self._stream(int(actor), int(epoch))
         if isinstance(st, str):
             return st
+        if st.next < floor <= seq < st.next + self.window:
+            st.raise_floor(int(floor))
         if seq < st.next or seq in st.ahead:
             self.duplicates += 1
             return DUPLICATE
@@ -173,6 +193,14 @@ class SequenceTracker:
         epochs = self._actors.get(int(actor), {})
         return self._evicted_lost.get(int(actor), 0) + sum(st.missing for st in epochs.values())
 
+    def dropped_of(self, actor: int) -> int:
+        """Batches the sender dropped on purpose before the learner had them."""
+        return sum(st.dropped for st in self._actors.get(int(actor), {}).values())
+
+    @property
+    def dropped(self) -> int:
+        return sum(self.dropped_of(a) for a in self._actors)
+
     def ack(self, actor: int, epoch: int) -> int:
         st = self._actors.get(int(actor), {}).get(int(epoch))
         return -1 if st is None else st.next - 1
@@ -188,7 +216,7 @@ class SequenceTracker:
     def state_dict(self) -> list[list]:
         """JSON-able state for checkpoints."""
         rows = [
-            [a, e, st.next, sorted(st.ahead), st.lost]
+            [a, e, st.next, sorted(st.ahead), st.lost, st.dropped]
             for a, epochs in self._actors.items()
             for e, st in epochs.items()
         ]
@@ -205,8 +233,9 @@ class SequenceTracker:
             if row[0] == "evicted_lost":
                 self._evicted_lost[int(row[1])] = int(row[2])
                 continue
-            a, e, nxt, ahead, lost = row
+            a, e, nxt, ahead, lost = row[:5]
+            dropped = row[5] if len(row) > 5 else 0  # checkpoints before the floor had none
             # Checkpoints are the learner's own state: loaded whole, caps apply to new ids.
             self._actors.setdefault(int(a), {})[int(e)] = _Stream(
-                int(nxt), set(map(int, ahead)), int(lost)
+                int(nxt), set(map(int, ahead)), int(lost), int(dropped)
             )

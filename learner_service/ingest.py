@@ -108,7 +108,7 @@ class Ingest:
             self.reject(WireError("value_range", f"{why}: a reward beyond ±{bound:g}"), key, why)
             return False, False
         # The tracker decides before an actor entry exists: refused ids leave no trace.
-        verdict = self.tracker.admit(msg.actor, msg.epoch, msg.seq)
+        verdict = self.tracker.admit(msg.actor, msg.epoch, msg.seq, msg.floor)
         aid = str(msg.actor)
         if verdict == DUPLICATE:
             if aid in self.actors:
@@ -188,8 +188,14 @@ class Ingest:
         """Per-actor counts and delivery figures (the stats and the summary share them)."""
         return {
             "actors": {
-                k: {**v, "gaps": self.tracker.gaps_of(int(k))} for k, v in self.actors.items()
+                k: {
+                    **v,
+                    "gaps": self.tracker.gaps_of(int(k)),
+                    "sender_dropped": self.tracker.dropped_of(int(k)),
+                }
+                for k, v in self.actors.items()
             },
+            "sender_dropped": self.tracker.dropped,
             "rejected": dict(self.rejected),
             "guarded": dict(self.guarded),
             "duplicates": self.tracker.duplicates,

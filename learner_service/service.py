@@ -9,6 +9,13 @@ Zenoh's advanced subscriber: it receives the actors' cached batches as history w
 (re)joins, recovers batches it missed from their caches, and reports what it could not
 recover to a miss listener that the loop polls (``zenoh_missed`` in the stats, per actor).
 
+Nothing here waits on one peer: snapshots, stats and query replies go out with congestion
+control DROP (each supersedes the last; a stopped actor or a subscriber that never reads
+loses messages instead of stalling the loop), and queries are answered before each drain,
+so a restarted learner serves snapshots while its backlog of history and re-sends drains.
+Snapshots carry, besides the live ``acks``, the ``durable`` acks of the newest checkpoint
+written: what survives a crash of this process; actors keep and re-send what lies above.
+
 Per batch: decode and validate (rejections are counted by reason, the table is untouched),
 de-duplicate by (actor, epoch, seq) (history and recovery can repeat a batch), apply
 ``Learner.update``, count episodes. Snapshots are broadcast every ``snapshot_every``
@@ -43,7 +50,7 @@ from fleet_wire.signals import StopFlag
 from fleet_wire.snapshots import SnapshotDiffer
 from fleet_wire.zsession import (
     advanced_subscriber,
-    reliable_publisher,
+    latest_wins_publisher,
     undeclare_all,
     undeclare_draining,
 )
@@ -133,6 +140,9 @@ class LearnerService:
         )
         if service_state:
             self.ingest.load_state(service_state)
+        # Watermarks a checkpoint holds (resumed: the loaded ones are); see _meta.
+        self.durable: list[tuple[int, int, int]] = self.tracker.acks()
+        self._pending_durable: tuple[int, list[tuple[int, int, int]]] | None = None
         self._transitions0 = self.transitions  # rates count this process's work only
         self.wall0 = time.monotonic()
         self.idle_s = 0.0  # seconds the loop slept with nothing to apply
@@ -198,8 +208,8 @@ class LearnerService:
             zenoh.handlers.FifoChannel(256),
             history=True,
         )
-        self.pub = reliable_publisher(s, k.policy)
-        self.stats_pub = reliable_publisher(s, k.stats("learner", 0))
+        self.pub = latest_wins_publisher(s, k.policy)
+        self.stats_pub = latest_wins_publisher(s, k.stats("learner", 0))
         self.token = s.liveliness().declare_token(k.alive("learner", 0))
 
     def _undeclare(self) -> None:
@@ -223,6 +233,7 @@ class LearnerService:
         changed_at: float | None = None
         try:
             self._broadcast()  # version 0 (or the resumed one) for actors already waiting
+            self._serve_queries()  # actors rejoining a restarted learner ask first
             while True:
                 if self.episodes >= self.config.episodes:
                     self.finish_reason = f"{self.config.episodes:,} episodes done"
@@ -231,11 +242,11 @@ class LearnerService:
                     self.finish_reason = f"stopped ({self.stop.reason})"
                     self._drain_after_stop()
                     break
+                self._serve_queries()  # before the backlog: a query waits for one drain at most
                 applied, sync = self._drain(32)
                 if applied:
                     updates_since += applied
                     changed_at = changed_at or time.monotonic()
-                self._serve_queries()
                 self._poll_control()
                 self._poll_liveliness()
                 self._poll_misses()
@@ -259,6 +270,7 @@ class LearnerService:
                 if st.checkpoint_dir is not None and now >= next_ckpt:
                     self.save_checkpoint(wait=False)  # written off the loop
                     next_ckpt = now + st.checkpoint_s
+                self._note_durable()
                 if not applied:
                     t_idle = time.monotonic()
                     time.sleep(0.0005)
@@ -313,10 +325,13 @@ class LearnerService:
 
     # -- snapshots ----------------------------------------------------------------------------
     def _meta(self) -> dict[str, Any]:
+        acks = self.tracker.acks()
         return {
             "episodes": self.episodes,
             "updates": self.learner.total_updates,
-            "acks": self.tracker.acks(),
+            "acks": acks,
+            # Without checkpoints nothing survives a crash anyway: actors need keep nothing.
+            "durable": acks if self.checkpoints is None else self.durable,
             "learner_id": self.learner_id,
         }
 
@@ -340,7 +355,11 @@ class LearnerService:
                 msg.config, msg.seq = config_dict(self.config), self.snap_seq
                 msg.final = self._finished
                 msg.operator = self.operator.state.wire()
-                query.reply(self.keys.policy_latest, encode_snapshot(msg))
+                query.reply(
+                    self.keys.policy_latest,
+                    encode_snapshot(msg),
+                    congestion_control=zenoh.CongestionControl.DROP,  # a stopped querier
+                )
             except zenoh.ZError as exc:
                 print(f"learner: query reply failed: {exc}", file=sys.stderr)
             finally:
@@ -385,12 +404,19 @@ class LearnerService:
                 print(f"learner: actor {ident} left ({len(self.live)} live)", flush=True)
 
     def _linger(self) -> None:
-        """Give actors that got the final snapshot time to leave while the router is up."""
+        """Give actors that got the final snapshot time to leave while the router is up;
+        the final snapshot and stats are repeated (they go out with DROP: one copy may have
+        met a full queue)."""
         deadline = time.monotonic() + self.settings.linger_s
+        again = time.monotonic() + 0.5
         while self.live and time.monotonic() < deadline:
             self._discard_late()
             self._serve_queries()
             self._poll_liveliness()
+            if time.monotonic() >= again:
+                self._broadcast(final=True)
+                self._publish_stats(done=True)
+                again = time.monotonic() + 0.5
             time.sleep(0.01)
         self._discard_late()
 
@@ -507,6 +533,9 @@ class LearnerService:
             return None
         lengths, returns = self.lengths()
         r = self.rates()
+        acks = self.tracker.acks()  # the watermarks this checkpoint will hold
+        ck = self.checkpoints
+        self._pending_durable = (self._ended_writes(), acks)
         result = checkpoints.freeze(
             self.config,
             self.learner,
@@ -517,7 +546,25 @@ class LearnerService:
             wall_time=r["wall_time"],
             updates_per_second=r["updates_per_s"],
         )
-        return self.checkpoints.save(result, self.episodes, wait)
+        path = ck.save(result, self.episodes, wait)
+        self._note_durable()
+        return path
+
+    def _ended_writes(self) -> int:
+        c = self.checkpoints.counts
+        return c["written"] + c["failed"] + c["withheld"]
+
+    def _note_durable(self) -> None:
+        """Once the pending checkpoint write has ended: if it was written, its watermarks
+        are what actors may forget (a failed write leaves the older ones in force)."""
+        if self._pending_durable is None:
+            return
+        ended_before, acks = self._pending_durable
+        if self._ended_writes() == ended_before:
+            return  # still being written
+        self._pending_durable = None
+        if self.checkpoints.last is not None:  # this write succeeded
+            self.durable = acks
 
     def summary(self) -> dict[str, Any]:
         return {
