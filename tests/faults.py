@@ -1,0 +1,143 @@
+"""Shared pieces of the fault tests (tests/test_faults_*.py): a standalone Zenoh router in
+the test process, the learner's stats read from it, bounded waits, and the checks of
+exactly-once delivery from the actors' and the learner's summaries.
+
+Every process listens on 127.0.0.1 (or inside network namespaces the test creates), is
+started by the test, and stopped by its pid (tests/procs.py).
+"""
+
+import json
+import time
+
+import zenoh
+
+from fleet_wire.protocol import Keys, WireError, decode_stats
+from gpp.train import load_checkpoint
+
+VRP22 = ["vrp", "m=2"]  # the small problem of tests/test_distributed_fleet.py
+
+
+def router(port: int, host: str = "127.0.0.1") -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"router"')
+    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/{host}:{port}"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
+
+
+def until(cond, timeout: float, what: str, poll=None, log=lambda: ""):
+    """``cond()`` once it is truthy, polling ``poll`` meanwhile; fails after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if poll is not None:
+            poll()
+        if (v := cond()) is not None and v is not False:
+            return v
+        time.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}\n{log()[-3000:]}")
+
+
+class LearnerStats:
+    """The newest learner stats seen on a session (a router or a client of one)."""
+
+    def __init__(self, session: zenoh.Session, run: str):
+        self.sub = session.declare_subscriber(
+            Keys(run).stats("learner", 0), zenoh.handlers.FifoChannel(4096)
+        )
+        self.last: dict = {}
+        self.t_last = 0.0  # when the last message came (monotonic)
+
+    def poll(self) -> dict:
+        while (s := self.sub.try_recv()) is not None:
+            try:
+                self.last = decode_stats(s.payload.to_bytes()).values
+                self.t_last = time.monotonic()
+            except WireError:
+                pass
+        return self.last
+
+    def batches(self) -> int:
+        return int(self.poll().get("batches", 0))
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+
+def learner_args(run: str, tmp, *, connect=None, listen=None, extra=()) -> list[str]:
+    zen = ["--connect", connect] if connect else ["--listen", listen]
+    return [
+        "learner",
+        "--run",
+        run,
+        *zen,
+        "--checkpoint-dir",
+        str(tmp / "ck"),
+        "--checkpoint-s",
+        "1",
+        "--stats-ms",
+        "100",
+        "--episodes",
+        "100000000",
+        "--batch",
+        "64",
+        "--quiet",
+        *extra,
+        *VRP22,
+    ]
+
+
+def actor_args(run: str, ident: int, endpoint: str, tmp, *extra: str) -> list[str]:
+    return [
+        "actor",
+        "--run",
+        run,
+        "--id",
+        str(ident),
+        "--connect",
+        endpoint,
+        "--wait-s",
+        "60",
+        "--summary",
+        str(tmp / f"actor{ident}.json"),
+        *extra,
+    ]
+
+
+def checkpoint_batches(tmp) -> int | None:
+    path = tmp / "ck" / "checkpoint.npz"
+    try:
+        return int(load_checkpoint(path).extra["service"]["batches"])
+    except Exception:  # not there yet, or being replaced
+        return None
+
+
+def read_json(path) -> dict:
+    return json.loads(path.read_text())
+
+
+def exactly_once(learner: dict, actors: list[dict]) -> list[str]:
+    """What breaks 'every batch an actor sent was applied exactly once, except what it
+    counted as dropped on purpose' (empty: nothing). Per actor id: the learner's applied
+    batches and transitions against the actor's sent ones, its gaps and its write-offs."""
+    bad = []
+    for a in actors:
+        got = learner["actors"].get(str(a["actor"]))
+        if got is None:
+            bad.append(f"actor {a['actor']}: nothing applied")
+            continue
+        dropped = got.get("sender_dropped", 0)
+        if got["batches"] + dropped != a["sent_batches"]:
+            bad.append(
+                f"actor {a['actor']}: applied {got['batches']} + dropped {dropped} != sent "
+                f"{a['sent_batches']}"
+            )
+        if dropped > a["dropped_unacked"]:
+            bad.append(f"actor {a['actor']}: learner wrote off {dropped} > {a['dropped_unacked']}")
+        if dropped == 0 and got["transitions"] != a["sent_transitions"]:
+            bad.append(
+                f"actor {a['actor']}: applied {got['transitions']} transitions != sent "
+                f"{a['sent_transitions']}"
+            )
+        if got["gaps"]:
+            bad.append(f"actor {a['actor']}: {got['gaps']} gaps")
+    return bad
