@@ -359,9 +359,13 @@ class Actor:
     def _await_learner(self) -> None:
         """Do not publish into the void: wait (bounded) for a learner to come back."""
         deadline = time.monotonic() + self.settings.wait_s
-        while not self.learner_present and not self.stop:
+        next_stats = time.monotonic()
+        while (not self.learner_present or self._rejoin) and not self.stop:
             if time.monotonic() > deadline:
                 raise ActorError(f"the learner has been gone for {self.settings.wait_s:g} s")
+            if time.monotonic() >= next_stats:  # alive, waiting: not stalled
+                self._publish_stats()
+                next_stats = time.monotonic() + self.settings.stats_ms / 1000
             time.sleep(0.05)
             self._poll_liveliness()
 

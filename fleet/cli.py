@@ -29,6 +29,26 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         help="continue the run (--run, or the latest): learner from its checkpoint, "
         "recording in a new segment run.N.rrd beside run.rrd",
     )
+    p.add_argument(
+        "--checkpoint-s",
+        type=float,
+        default=10.0,
+        help="seconds between learner checkpoints (default 10: what a learner crash can "
+        "lose, and what the actors keep to re-send, is at most this much)",
+    )
+    p.add_argument(
+        "--learner-restarts",
+        type=int,
+        default=5,
+        help="restarts (with --resume) of a learner that keeps dying before the run fails "
+        "(default 5; 0: a learner failure ends the run)",
+    )
+    p.add_argument(
+        "--stall-s",
+        type=float,
+        default=5.0,
+        help="an actor process that has not reported for this long is shown as stalled",
+    )
     p.add_argument("--snapshot-every", type=int, default=None, help="updates between snapshots")
     p.add_argument("--snapshot-ms", type=float, default=None, help="ms between snapshots")
     p.add_argument("--summary", default=None, help="learner writes a JSON summary here")
@@ -97,6 +117,12 @@ def cmd_up(args: argparse.Namespace) -> int:
     stop = StopFlag()
     if not 1 <= args.actors <= 256:  # with 0 nothing learns (and it used to overwrite the run)
         raise ParamError(f"parameter 'actors' = {args.actors} is out of range: must be in [1, 256]")
+    if not args.checkpoint_s > 0 or not args.stall_s > 0:
+        raise ParamError("parameters 'checkpoint-s' and 'stall-s' must be > 0")
+    if args.learner_restarts < 0:
+        raise ParamError(
+            f"parameter 'learner-restarts' = {args.learner_restarts} is out of range: must be >= 0"
+        )
     for flag in ("port", "web_port", "grpc_port"):
         value = getattr(args, flag)
         if not 1 <= value <= 65535:
@@ -153,7 +179,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         cred = {r: ["--credentials", str(access / f"{r}.json")] for r in ROLES}
     largv = [*base, "learner", "--run", args.run, "--listen", endpoint, "--quiet"]
     largv += cred.get("learner", [])
-    largv += ["--checkpoint-dir", str(folder)]
+    largv += ["--checkpoint-dir", str(folder), "--checkpoint-s", str(args.checkpoint_s)]
     if args.resume:
         largv.append("--resume")
     if args.snapshot_every is not None:
@@ -169,6 +195,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             f"actor {i}",
             [*base, "actor", "--run", args.run, "--id", str(i), "--connect", endpoint]
             + cred.get("actor", []),
+            ident=i,
         )
         for i in range(args.actors)
     ]
@@ -203,11 +230,11 @@ def cmd_up(args: argparse.Namespace) -> int:
         print("gpp up: --insecure: no authentication, anyone on this host can control the run")
     progress = None
     if not args.no_progress:
-        progress = Progress(args.run, endpoint, credentials=observer)
+        progress = Progress(args.run, endpoint, credentials=observer, stall_s=args.stall_s)
     try:
         code = supervise(
             learner, actors, progress, stop=stop, stop_timeout_s=args.stop_timeout,
-            recorder=recorder,
+            recorder=recorder, learner_restarts=args.learner_restarts,
         )  # fmt: skip
     finally:
         remove(folder)

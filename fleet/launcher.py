@@ -4,8 +4,12 @@ Children are real OS processes (``sys.executable -m cli ...``) in their own sess
 so a Ctrl-C reaches only the launcher, which then stops them in order: actors first (they
 flush), then the learner (it applies what they flushed and writes its final checkpoint).
 Each child is sent SIGTERM by pid, waited for, and SIGKILLed after a timeout. A crashed
-actor is restarted with exponential back-off; the run fails if the learner fails.
-Progress comes from the learner's stats topic, read through a Zenoh client session.
+actor is restarted with exponential back-off. A learner that dies is restarted with
+``--resume`` (from its last checkpoint; actors re-send what the crash lost) with back-off,
+at most ``learner_restarts`` times in a row, each said on the console; then the run fails.
+Progress comes from the learner's stats topic, read through a Zenoh client session; the
+same session watches the actors' stats, so an actor whose process exists but that has
+stopped reporting (SIGSTOP, a hang) is named as stalled and not counted as up.
 """
 
 from __future__ import annotations
@@ -25,6 +29,9 @@ from gpp.params import ParamError
 BACKOFF_FIRST_S = 0.5
 BACKOFF_MAX_S = 30.0
 STABLE_S = 60.0  # an actor that ran this long starts its back-off from scratch again
+LEARNER_RESTARTS = 5  # consecutive learner restarts before the run is given up
+# An actor reports every 0.5 s; one silent this long while the learner reports is stalled.
+STALL_S = 5.0
 
 
 @dataclass
@@ -38,6 +45,7 @@ class Child:
     restart_at: float | None = None
     done: bool = False
     history: list[int] = field(default_factory=list)  # exit codes
+    ident: int | None = None  # actor id (stats are matched to the process by it)
 
     def start(self, env: dict[str, str]) -> None:
         self.proc = subprocess.Popen(self.argv, env=env, start_new_session=True)
@@ -165,8 +173,20 @@ class Progress:
     """Learner stats from Zenoh (latest wins), printed as one line every ``every_s``;
     malformed stats are counted (``ignored``) and never replace the last good ones."""
 
-    def __init__(self, run: str, endpoint: str, every_s: float = 2.0, credentials=None):
+    def __init__(
+        self,
+        run: str,
+        endpoint: str,
+        every_s: float = 2.0,
+        credentials=None,
+        stall_s: float = STALL_S,
+    ):
         self.run, self.endpoint, self.every_s = run, endpoint, every_s
+        self.stall_s = float(stall_s)
+        self.actor_sub = None
+        self.heard: dict[int, float] = {}  # actor id -> when its last stats came
+        self.learner_heard = 0.0  # when the last well-formed learner stats came
+        self.stalled: dict[int, float] = {}  # actor id -> since when it is silent
         self.credentials = credentials  # fleet_wire.access.Credentials (observer) or None
         self.session = self.sub = None
         self.next_try = self.next_print = time.monotonic() + 1.0
@@ -198,8 +218,50 @@ class Progress:
         self.sub = self.session.declare_subscriber(
             Keys(self.run).stats("learner", 0), zenoh.handlers.RingChannel(1)
         )
+        self.actor_sub = self.session.declare_subscriber(
+            Keys(self.run).stats("actor", "*"), zenoh.handlers.RingChannel(256)
+        )
 
-    def poll(self, actors_up: int, actors: int) -> None:
+    def _hear_actors(self, now: float) -> None:
+        """Note which actors reported; the key names the actor, nothing is decoded."""
+        while (sample := self.actor_sub.try_recv()) is not None:
+            ident = str(sample.key_expr).rsplit("/", 1)[-1]
+            if ident.isdigit():
+                self.heard[int(ident)] = now
+
+    def watch(self, actors: list[Child], now: float | None = None) -> list[Child]:
+        """The running actors that are stalled: their process exists, but they have not
+        reported for ``stall_s`` while the learner does (an actor waiting for a missing
+        learner is not stalled). Says so once when one stalls and when it reports again."""
+        now = time.monotonic() if now is None else now
+        learner_up = now - self.learner_heard < self.stall_s
+        out = []
+        for a in actors:
+            if a.ident is None or a.proc is None or a.proc.poll() is not None:
+                self.stalled.pop(a.ident, None)
+                continue
+            last = max(self.heard.get(a.ident, 0.0), a.started)
+            silent = now - last
+            if a.ident in self.stalled:
+                if silent < self.stall_s:
+                    print(
+                        f"gpp up: {a.name} reports again after "
+                        f"{now - self.stalled.pop(a.ident):.0f} s",
+                        flush=True,
+                    )
+                else:
+                    out.append(a)
+            elif learner_up and silent >= self.stall_s and now - a.started > 2 * self.stall_s:
+                self.stalled[a.ident] = last
+                print(
+                    f"gpp up: {a.name} (pid {a.proc.pid}) is stalled: its process exists but "
+                    f"it has not reported for {silent:.0f} s (stopped, or stuck)",
+                    flush=True,
+                )
+                out.append(a)
+        return out
+
+    def poll(self, actors_up: int, actors: int, stalled: list[Child] = ()) -> None:
         from fleet_wire.protocol import WireError, decode_stats
 
         now = time.monotonic()
@@ -207,6 +269,7 @@ class Progress:
             if now >= self.next_try:
                 self._open()
             return
+        self._hear_actors(now)
         sample = self.sub.try_recv()
         if sample is not None:
             try:
@@ -219,6 +282,7 @@ class Progress:
                 self.ignored += 1
             else:
                 self.last = fields
+                self.learner_heard = now
         if self.last is None or now < self.next_print:
             return
         self.next_print = now + self.every_s
@@ -233,11 +297,14 @@ class Progress:
         rate = (s["episodes"] - e0) / (now - t0) if now > t0 else 0.0
         left = max(target - s["episodes"], 0)
         eta = f"ETA {left / rate:,.0f} s" if rate > 0 else "ETA -"
+        up = f"actors {actors_up}/{actors}"
+        if stalled:
+            up += f" (stalled: {', '.join(a.name for a in stalled)})"
         print(
             f"gpp up: episode {int(s['episodes']):,}/{target:,} ({share:.0f}%, {eta})  "
             f"{s['transitions_per_s']:,.0f} transitions/s  version {int(s['version']):,}  "
             f"worst lag {s['worst_lag']}  vs greedy "
-            f"{'-' if gap is None else f'{100 * gap:+.1f}%'}  actors {actors_up}/{actors}  "
+            f"{'-' if gap is None else f'{100 * gap:+.1f}%'}  {up}  "
             f"rejected {s['rejected']}",
             flush=True,
         )
@@ -247,8 +314,9 @@ class Progress:
     def close(self) -> None:
         if self.ignored:
             print(f"gpp up: ignored {self.ignored} malformed learner stats messages", flush=True)
-        if self.sub is not None:
-            self.sub.undeclare()
+        for sub in (self.actor_sub, self.sub):
+            if sub is not None:
+                sub.undeclare()
         if self.session is not None:
             self.session.close()
 
@@ -263,8 +331,11 @@ def supervise(
     stop_timeout_s: float = 10.0,
     recorder: Child | None = None,
     recorder_grace_s: float = 5.0,
+    learner_restarts: int = LEARNER_RESTARTS,
 ) -> int:
-    """Run until the learner exits (its code decides) or ``stop`` is set (130).
+    """Run until the learner finishes (exit 0), fails more than ``learner_restarts`` times
+    in a row (1), or ``stop`` is set (130). A failed learner is restarted with ``--resume``
+    after a back-off (its router goes with it: actors and the stats session reconnect).
 
     ``recorder`` (``gpp record``) is an observer: it is started after the learner, never
     restarted, its failure does not fail the run, and it is stopped last so that it sees
@@ -286,13 +357,34 @@ def supervise(
                 print(f"gpp up: {stop.reason}: stopping the fleet", flush=True)
                 code = 130
                 break
-            rc = learner.proc.poll()
-            if rc is not None:
-                ok = rc == 0
-                print(f"gpp up: learner {'finished' if ok else 'failed: ' + describe_exit(rc)}")
-                code = 0 if ok else 1
-                break
             now = time.monotonic()
+            if learner.restart_at is not None:
+                if now >= learner.restart_at:
+                    learner.restarts += 1
+                    learner.start(env)
+            elif (rc := learner.proc.poll()) is not None:
+                learner.history.append(rc)
+                if rc == 0:
+                    print("gpp up: learner finished", flush=True)
+                    code = 0
+                    break
+                learner.failures = 1 if now - learner.started > STABLE_S else learner.failures + 1
+                if learner.failures > learner_restarts:
+                    print(
+                        f"gpp up: learner failed: {describe_exit(rc)}; {learner.failures - 1} "
+                        f"restarts in a row did not help, giving up",
+                        flush=True,
+                    )
+                    code = 1
+                    break
+                delay = min(BACKOFF_FIRST_S * 2 ** (learner.failures - 1), BACKOFF_MAX_S)
+                learner.restart_at = now + delay
+                _resuming(learner)
+                print(
+                    f"gpp up: learner {describe_exit(rc)}; restarting it with --resume in "
+                    f"{delay:.1f} s (restart {learner.failures} of at most {learner_restarts})",
+                    flush=True,
+                )
             for a in actors:
                 if a.done:
                     continue
@@ -317,8 +409,9 @@ def supervise(
                     flush=True,
                 )
             if progress is not None:
+                stalled = progress.watch(actors) if progress.actor_sub is not None else []
                 up = sum(1 for a in actors if a.proc is not None and a.proc.poll() is None)
-                progress.poll(up, len(actors))
+                progress.poll(up - len(stalled), len(actors), stalled)
             time.sleep(0.05)
     finally:
         stop_children(actors, stop_timeout_s)
@@ -336,3 +429,12 @@ def supervise(
         if progress is not None:
             progress.close()
     return code
+
+
+def _resuming(learner: Child) -> None:
+    """The learner's argv for a restart: from its checkpoint, and retrying its router's
+    port for a while (the dead process's socket may still be closing)."""
+    if "--resume" not in learner.argv:
+        learner.argv.append("--resume")
+    if "--bind-retry-s" not in learner.argv:
+        learner.argv += ["--bind-retry-s", "10"]
