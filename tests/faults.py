@@ -41,9 +41,9 @@ class LearnerStats:
     """The newest learner stats seen on a session (a router or a client of one)."""
 
     def __init__(self, session: zenoh.Session, run: str):
-        self.sub = session.declare_subscriber(
-            Keys(run).stats("learner", 0), zenoh.handlers.FifoChannel(4096)
-        )
+        self.run = run
+        self.sub = None
+        self.attach(session)
         self.last: dict = {}
         self.t_last = 0.0  # when the last message came (monotonic)
 
@@ -59,8 +59,17 @@ class LearnerStats:
     def batches(self) -> int:
         return int(self.poll().get("batches", 0))
 
+    def attach(self, session: zenoh.Session) -> None:
+        """Read from ``session`` from now on (a router reopened by the test)."""
+        self.close()
+        self.sub = session.declare_subscriber(
+            Keys(self.run).stats("learner", 0), zenoh.handlers.FifoChannel(4096)
+        )
+
     def close(self) -> None:
-        self.sub.undeclare()
+        if self.sub is not None:
+            self.sub.undeclare()
+            self.sub = None
 
 
 def learner_args(run: str, tmp, *, connect=None, listen=None, extra=()) -> list[str]:
