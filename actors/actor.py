@@ -435,7 +435,9 @@ class Actor:
             except _Stopped:
                 self.exit_reason = "stopped before the learner answered"
                 return self.summary()
-            self.snap_sub = s.declare_subscriber(k.policy, zenoh.handlers.RingChannel(8))
+            # Links chain (each applies to the previous one): a ring deep enough that a
+            # descheduled actor rarely loses one, which would cost a keyframe query.
+            self.snap_sub = s.declare_subscriber(k.policy, zenoh.handlers.RingChannel(256))
             self.alive_sub = s.liveliness().declare_subscriber(
                 k.alive("learner", "*"), zenoh.handlers.FifoChannel(64), history=True
             )
@@ -519,6 +521,7 @@ class Actor:
             "resyncs": self.resyncs,
             "bad_snapshots": self.bad_snapshots,
             "snapshot_rejected": dict(self.assembler.rejected),
+            "missed_links": self.assembler.missed_links,
             "adoption_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else None,
             "adoption_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
         }

@@ -273,6 +273,7 @@ def encode_snapshot(msg: SnapshotMessage) -> bytes:
         "seq": int(msg.seq),
         "version": int(msg.version),
         "base": int(msg.base),
+        "prev": int(msg.base if msg.prev is None else msg.prev),
         "shape": [int(S), int(A)],
         "episodes": int(msg.episodes),
         "updates": int(msg.updates),
@@ -283,6 +284,10 @@ def encode_snapshot(msg: SnapshotMessage) -> bytes:
     }
     if msg.q is not None:
         out["q"] = _wire(msg.q.reshape(-1), Q_DTYPE)
+    elif msg.q_keys is not None:
+        out["q_keys"] = _wire(msg.q_keys, idt)
+        out["q_values"] = _wire(msg.q_values, Q_DTYPE)
+        out["init"] = float(msg.init)
     index = msg.index if msg.index is not None else np.empty(0, np.int64)
     values = msg.values if msg.values is not None else np.empty(0)
     out["index"] = _wire(index, idt)
@@ -294,13 +299,23 @@ def encode_snapshot(msg: SnapshotMessage) -> bytes:
     return _pack(out)
 
 
+def _keys(name: str, keys: np.ndarray, size: int) -> None:
+    """Flat keys must be strictly increasing and inside the table (a sparse table inserts
+    them as given, and one bad key would index outside a dense one)."""
+    if len(keys) and (int(keys[0]) < 0 or int(keys[-1]) >= size):
+        raise WireError("value_range", f"{name} outside the table")
+    if len(keys) > 1 and not (np.diff(keys) > 0).all():
+        raise WireError("value_range", f"{name} not strictly increasing")
+
+
 def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> SnapshotMessage:
     """Decode and validate a snapshot (against ``shape`` when the receiver knows it)."""
     msg = _unpack(payload, "snapshot")
     version = _int(msg, "version")
     base = _int(msg, "base")
-    if base > version:
-        raise WireError("header", f"base {base} is newer than version {version}")
+    prev = _int(msg, "prev") if "prev" in msg else base
+    if not base <= prev <= version:
+        raise WireError("header", f"base {base} <= prev {prev} <= version {version} fails")
     sh = msg.get("shape")
     if (
         not isinstance(sh, list)
@@ -311,17 +326,28 @@ def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> Sna
     S, A = sh
     if shape is not None and (S, A) != tuple(shape):
         raise WireError("length", f"snapshot shape {S}x{A}, expected {shape[0]}x{shape[1]}")
-    q = None
+    idt = index_dtype(S * A)
+    q = q_keys = q_values = None
+    init = 0.0
     if "q" in msg:
         q = _array("q", msg["q"], Q_DTYPE, S * A).reshape(S, A)
         if not np.isfinite(q).all():
             raise WireError("nonfinite", "snapshot values have NaN or inf")
-    elif base == version:
-        raise WireError("header", "a snapshot without 'q' must be a delta (base < version)")
-    index = _array("index", msg.get("index"), index_dtype(S * A))
+    elif "q_keys" in msg:
+        q_keys = _array("q_keys", msg["q_keys"], idt)
+        _keys("sparse keyframe keys", q_keys, S * A)
+        q_values = _array("q_values", msg.get("q_values"), Q_DTYPE, len(q_keys))
+        init = msg.get("init", 0.0)
+        if not isinstance(init, float | int) or isinstance(init, bool):
+            raise WireError("header", "'init' must be a number")
+        init = float(init)
+        if not (np.isfinite(q_values).all() and math.isfinite(init)):
+            raise WireError("nonfinite", "snapshot values have NaN or inf")
+    index = _array("index", msg.get("index"), idt)
     values = _array("values", msg.get("values"), Q_DTYPE, len(index))
-    if len(index) and (int(index.min()) < 0 or int(index.max()) >= S * A):
-        raise WireError("value_range", "delta index outside the table")
+    if q is None and q_keys is None and prev == version and len(index):
+        raise WireError("header", "a link with entries must have prev < version")
+    _keys("delta index", index, S * A)
     if not np.isfinite(values).all():
         raise WireError("nonfinite", "delta values have NaN or inf")
     acks = msg.get("acks", [])
@@ -351,6 +377,10 @@ def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> Sna
         sent=float(msg.get("sent", 0.0)),
         seq=_int(msg, "seq"),
         learner_id=_int(msg, "learner_id") if "learner_id" in msg else 0,
+        prev=prev,
+        q_keys=q_keys,
+        q_values=q_values,
+        init=init,
     )
 
 

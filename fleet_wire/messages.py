@@ -67,19 +67,23 @@ class TransitionBatch:
 # -- learner -> actors, consoles ---------------------------------------------------------------
 @dataclass
 class SnapshotMessage:
-    """A policy snapshot on the wire.
+    """A policy snapshot on the wire: a keyframe or a link of the learner's chain.
 
-    ``q`` is the full table at version ``base`` (present in full broadcasts and in query
-    replies); ``index``/``values`` are the flat entries that changed from ``base`` to
-    ``version`` (empty for a full snapshot, where ``base == version``). A receiver holding
-    the table of version ``base`` (its keyframe) can rebuild version ``version`` exactly.
+    A keyframe holds the full table at version ``base`` (== ``version`` from this
+    learner), dense (``q``) or sparse (``q_keys``: sorted flat keys s * A + a of the
+    entries that differ from ``init``, ``q_values`` their values). A link has no table:
+    ``index``/``values`` are the flat entries that changed from version ``prev`` (the
+    previous broadcast) to ``version``, and ``base`` names the chain's keyframe. A
+    receiver holding the table of exactly ``prev`` rebuilds version ``version`` exactly
+    (fleet_wire/snapshots.py). Older senders' deltas went against the keyframe: without
+    ``prev`` on the wire it is ``base``.
     """
 
     version: int
     base: int
     shape: tuple[int, int]
     q: np.ndarray | None = None  # (S, A) float64 at version `base`
-    index: np.ndarray | None = None  # flat indices into q.ravel()
+    index: np.ndarray | None = None  # flat indices into q.ravel(), strictly increasing
     values: np.ndarray | None = None
     episodes: int = 0  # episodes the learner has applied (for the actors' schedules)
     updates: int = 0  # Q updates applied
@@ -94,12 +98,21 @@ class SnapshotMessage:
     # Random id of the learner process that sent it, new at every start (0: not given).
     # Actors adopt snapshots, and honour ``final``, only from the learner they set up with.
     learner_id: int = 0
+    prev: int | None = None  # a link applies to the table of this version (None: base)
+    q_keys: np.ndarray | None = None  # sparse keyframe: sorted flat keys ...
+    q_values: np.ndarray | None = None  # ... and their values
+    init: float = 0.0  # the value of every entry a sparse keyframe does not list
 
     kind: ClassVar[str] = "snapshot"
 
+    def __post_init__(self):
+        if self.prev is None:
+            self.prev = self.base
+
     @property
     def is_delta(self) -> bool:
-        return self.q is None
+        """A link (no table in the message)."""
+        return self.q is None and self.q_keys is None
 
 
 @dataclass

@@ -23,6 +23,12 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--snapshot-every", type=int, default=4, help="updates between snapshots")
     p.add_argument("--snapshot-ms", type=float, default=50.0, help="ms between snapshots")
     p.add_argument("--stats-ms", type=float, default=500.0, help="ms between stats messages")
+    p.add_argument(
+        "--snapshot-budget-mib",
+        type=float,
+        default=64.0,
+        help="report snapshot messages larger than this (MiB; 0: never)",
+    )
     p.add_argument("--summary", default=None, help="write a JSON summary here at the end")
     p.add_argument("--bind-retry-s", type=float, default=0.0, help="retry opening this long")
     p.add_argument(
@@ -128,6 +134,7 @@ def cmd_learner(args: argparse.Namespace) -> int:
         autonomy=args.autonomy,
         snapshot_every=args.snapshot_every,
         snapshot_ms=args.snapshot_ms,
+        snapshot_budget_mib=args.snapshot_budget_mib,
         stats_ms=args.stats_ms,
         checkpoint_dir=ckdir,
         checkpoint_s=args.checkpoint_s,

@@ -40,7 +40,7 @@ from fleet_wire.protocol import (
     finite_or_none,
 )
 from fleet_wire.signals import StopFlag
-from fleet_wire.snapshots import SnapshotDiffer
+from fleet_wire.snapshots import SnapshotBudget, SnapshotDiffer
 from fleet_wire.zsession import (
     advanced_subscriber,
     reliable_publisher,
@@ -83,6 +83,9 @@ class LearnerSettings:
     reward_bound: float = 1e6  # largest |r| of a transition accepted (see guards.py)
     q_bound: float = 1e12  # no Q entry leaves [-q_bound, q_bound] (clipped, counted)
     quiet: bool = False  # no periodic progress lines
+    # A snapshot message above this many MiB is reported (stats, progress): every actor
+    # stalls while it decodes and adopts it. vrp 2x3's dense keyframe is 31 MiB.
+    snapshot_budget_mib: float = 64.0
 
 
 def config_dict(config: TrainConfig) -> dict[str, Any]:
@@ -112,7 +115,8 @@ class LearnerService:
         self.keys = Keys(settings.run)
         self.stop = stop if stop is not None else StopFlag(install=False)
         self.S, self.A = problem.n_states, problem.n_actions
-        self.differ = SnapshotDiffer((self.S, self.A))
+        self.differ = SnapshotDiffer((self.S, self.A), init=config.init)
+        self.snapshot_budget = SnapshotBudget(settings.snapshot_budget_mib * 2**20)
         # In every snapshot: actors adopt only this process's tables and final (new per
         # start, so a stale or forged sender is told apart from the learner they set up with).
         self.learner_id = secrets.randbits(63)
@@ -328,12 +332,19 @@ class LearnerService:
         )
         msg.final, msg.seq = final, self.snap_seq
         self.snap_seq += 1
-        self.pub.put(encode_snapshot(msg))
+        payload = encode_snapshot(msg)
+        if (warning := self.snapshot_budget.note(len(payload), msg)) is not None:
+            print(warning, file=sys.stderr, flush=True)
+        self.pub.put(payload)
         self.last_broadcast_version = self.learner.version
 
     def _serve_queries(self) -> None:
         while (query := self.queryable.try_recv()) is not None:
             try:
+                if self.learner.version != self.last_broadcast_version:
+                    # The reply must be the chain's head, or the next link would not apply
+                    # to it and the asker would ask again.
+                    self._broadcast(final=self._finished)
                 msg = self.differ.reply(
                     self.learner.table.view(), self.learner.version, **self._meta()
                 )
@@ -446,6 +457,7 @@ class LearnerService:
             "last_checkpoint": None if ck is None else ck.last,
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
+            **self.snapshot_budget.stats(),
         }
 
     def _publish_stats(self, done: bool = False) -> None:

@@ -149,11 +149,14 @@ def test_snapshot_deltas_rebuild_the_table_exactly():
         q.reshape(-1)[idx] += rng.normal(size=len(idx)) / 3
         msg = decode_snapshot(encode_snapshot(differ.broadcast(q, v, acks=[(3, 1, v)])), (S, A))
         kinds.append(msg.is_delta)
-        if v % 7 == 3:
-            continue  # skipped by a latest-wins channel: later messages still apply
+        if v % 7 == 3 and msg.is_delta:
+            continue  # dropped by a latest-wins channel: the next link asks for a resync
         got = asm.apply(msg)
+        if got is None:
+            assert asm.needs_resync and asm.missed_links > 0
+            got = asm.apply(decode_snapshot(encode_snapshot(differ.reply(q, v))), trusted=True)
         assert got is not None and got.tobytes() == q.tobytes() and asm.version == v
-    assert any(kinds) and not all(kinds)  # deltas while small, full keyframes when not
+    assert any(kinds) and not all(kinds)  # links while small, full keyframes when not
     assert msg.acks == [(3, 1, 29)]
 
 

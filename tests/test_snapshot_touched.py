@@ -1,6 +1,6 @@
-"""Deltas from the entries the learner touched are the deltas of a full comparison: the
-learner compares only what it wrote since the keyframe (issue 12: the full comparison of a
-4M-entry table was a third of the learner's time)."""
+"""Links from the entries the learner touched are the links of a full comparison: the
+learner compares only what it wrote since the last broadcast (issue 12: the full
+comparison of a 4M-entry table was a third of the learner's time)."""
 
 import numpy as np
 
@@ -15,26 +15,24 @@ def messages(track: bool, steps: int = 60):
     table = GuardedTable(DenseTable(S, A))
     differ = SnapshotDiffer((S, A), delta_share=0.3)
     out = []
+    last = np.zeros((S, A))  # the table as last broadcast
     for v in range(1, steps + 1):
         n = int(rng.integers(0, 60))
         s, a = rng.integers(0, S, n), rng.integers(0, A, n)
         delta = rng.standard_normal(n)
         delta[rng.random(n) < 0.2] = 0.0  # writes that change nothing
         table.add(s, a, delta)
-        if v % 7 == 0:  # an entry put back to its keyframe value
-            table.assign(
-                s[:1],
-                a[:1],
-                differ.key_q[s[:1], a[:1]] if differ.key_q is not None else np.zeros(1),
-            )
+        if v % 7 == 0:  # an entry put back to its value at the last broadcast
+            table.assign(s[:1], a[:1], last[s[:1], a[:1]])
         if v == 40:
             table.load(np.zeros((S, A)))  # a bulk write: tracking falls back to "unknown"
-        if v % 11 == 0:
-            reply = differ.reply(table.view(), v)
-            out.append(("reply", reply.version, reply.base, reply.index, reply.values))
         touched = table.touched() if track else None
         msg = differ.broadcast(table.view(), v, touched)
-        out.append((msg.version, msg.base, msg.index, msg.values, msg.q))
+        last = table.view().copy()
+        out.append((msg.version, msg.base, msg.prev, msg.index, msg.values, msg.q, msg.q_keys))
+        if v % 11 == 0:
+            reply = differ.reply(table.view(), v)
+            out.append(("reply", reply.version, reply.base, reply.q_keys, reply.q_values))
     return out, differ
 
 
@@ -59,23 +57,28 @@ def test_touched_gives_up_past_a_quarter_of_the_table():
 
 
 def test_in_place_assembly_rebuilds_every_table():
-    """The actor's assembler applies each delta to one working table (undoing the last):
-    every table it returns equals the learner's at that version."""
+    """The actor's assembler applies each link to one working table: every table it
+    returns equals the learner's at that version; a skipped link is recovered by a reply."""
     from fleet_wire.snapshots import SnapshotAssembler
 
     rng = np.random.default_rng(1)
     S, A = 300, 5
     table = GuardedTable(DenseTable(S, A))
-    differ = SnapshotDiffer((S, A), delta_share=0.2)
+    differ = SnapshotDiffer((S, A), delta_share=0.2, keyframe_ratio=1.0)
     plain, fast = SnapshotAssembler(), SnapshotAssembler(in_place=True)
     for v in range(1, 80):
         n = int(rng.integers(1, 40))
         table.add(rng.integers(0, S, n), rng.integers(0, A, n), rng.standard_normal(n))
         msg = differ.broadcast(table.view(), v, table.touched())
         msg.learner_id = 7
-        if rng.random() < 0.3 and msg.q is None:
+        if rng.random() < 0.2 and msg.is_delta:
             continue  # a skipped message (latest-wins channel)
         a, b = plain.apply(msg), fast.apply(msg)
+        if a is None:  # missed a link: the learner's reply is the chain's head
+            assert plain.needs_resync and fast.needs_resync
+            reply = differ.reply(table.view(), v, learner_id=7)
+            a, b = plain.apply(reply, trusted=True), fast.apply(reply, trusted=True)
         np.testing.assert_array_equal(a, table.view())
         np.testing.assert_array_equal(b, table.view())
+    assert plain.missed_links > 0 and plain.links > 0
     assert differ.full_sent > 1  # keyframes changed on the way
