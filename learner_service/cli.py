@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
+import time
 from pathlib import Path
 
+from gpp import runs
 from gpp.params import ParamError, check_value
 
 
@@ -15,11 +18,20 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     from fleet_wire.zsession import add_zenoh_args
     from gpp.config import add_test_args, add_train_args
 
-    p.add_argument("--run", default="fleet", help="run name (one key chunk; default fleet)")
+    p.add_argument(
+        "--run",
+        default=None,
+        help="run name and folder runs/<run> (default: a new id, <date>-<time>-<4 hex>; "
+        "with --resume, the latest run)",
+    )
     p.add_argument("--checkpoint-dir", default=None, help="checkpoint directory (runs/<run>)")
     p.add_argument("--no-checkpoint", action="store_true", help="write no checkpoints")
     p.add_argument("--checkpoint-s", type=float, default=30.0, help="seconds between checkpoints")
-    p.add_argument("--resume", action="store_true", help="continue from the checkpoint if any")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the run's checkpoint (--run, or the latest run)",
+    )
     p.add_argument("--snapshot-every", type=int, default=4, help="updates between snapshots")
     p.add_argument("--snapshot-ms", type=float, default=50.0, help="ms between snapshots")
     p.add_argument("--stats-ms", type=float, default=500.0, help="ms between stats messages")
@@ -72,6 +84,64 @@ def _resume_config(args, config, saved):
     return saved
 
 
+def _name_run(args: argparse.Namespace) -> None:
+    """A new unique run id unless --run (or --resume: the latest run) says which; a fixed
+    default would let two learners share one folder and overwrite each other's checkpoint."""
+    if args.run is not None:
+        return
+    if args.resume and not (args.checkpoint_dir or args.out):
+        args.run = runs.latest()
+        if args.run is None:
+            raise ParamError(
+                "--resume has no run to continue: there is no runs/latest; name one with "
+                "--run NAME (see gpp runs)"
+            )
+    else:
+        args.run = runs.new_run_id()
+
+
+def _launched_into(folder: Path) -> bool:
+    """True when `gpp up` started this learner: it holds the folder itself (its pid is in
+    the lock file), which is this run, not a collision."""
+    return runs.RunLock(folder).holder() == os.getppid()
+
+
+def _check_folder(folder: Path | None) -> None:
+    """Refuse, before reading or writing anything, a folder another run holds."""
+    if folder is None or _launched_into(folder):
+        return
+    holder = runs.RunLock(folder).holder()
+    if holder is not None:
+        raise ParamError(
+            f"run folder '{folder}' is in use by another run (pid {holder}); choose another "
+            "--run, or stop that one first"
+        )
+
+
+def _lock_folder(args: argparse.Namespace, folder: Path | None, problem: str):
+    """Hold the run folder for the learner's lifetime, as `gpp up` does (the kernel drops
+    the lock if the process dies), describe it in run.json and point runs/latest at it."""
+    if folder is None or _launched_into(folder):
+        return None
+    lock = runs.RunLock(folder).acquire("run folder")
+    from fleet_wire.zsession import DEFAULT_ENDPOINT
+
+    port = None
+    listen = args.listen or ([] if args.connect else [DEFAULT_ENDPOINT])
+    if len(listen) == 1 and listen[0].startswith("tcp/127.0.0.1:"):
+        port = int(listen[0].rsplit(":", 1)[1])  # lets `gpp console` find the run
+    runs.write_run_json(
+        folder,
+        kind="learner",
+        run=args.run,
+        problem=problem,
+        **({"port": port} if port else {}),
+        **({"resumed": time.time()} if args.resume else {"started": time.time()}),
+    )
+    runs.set_latest(folder)  # a no-op for a folder outside runs/
+    return lock
+
+
 def cmd_learner(args: argparse.Namespace) -> int:
     from fleet_wire.protocol import check_run
     from fleet_wire.signals import StopFlag
@@ -83,6 +153,7 @@ def cmd_learner(args: argparse.Namespace) -> int:
     from learner_service.service import LearnerService, LearnerSettings
 
     stop = StopFlag()
+    _name_run(args)
     check_run(args.run)
     for name in ("snapshot_every", "snapshot_ms", "stats_ms", "checkpoint_s"):
         _positive(name, getattr(args, name))
@@ -94,7 +165,8 @@ def cmd_learner(args: argparse.Namespace) -> int:
         )
     ckdir = None
     if not args.no_checkpoint:
-        ckdir = Path(args.checkpoint_dir or args.out or f"runs/{args.run}")
+        ckdir = Path(args.checkpoint_dir or args.out or runs.ROOT / args.run)
+    _check_folder(ckdir)  # before anything is read there
     problem = make_problem(config.problem, config.overrides)
     state, lengths, returns = None, None, None
     learner = None
@@ -135,6 +207,7 @@ def cmd_learner(args: argparse.Namespace) -> int:
         test_seed=args.test_seed,
         quiet=args.quiet,
     )
+    lock = _lock_folder(args, ckdir, config.problem)
     try:
         session = open_session(
             zenoh_config(args, role="learner"),
@@ -144,14 +217,17 @@ def cmd_learner(args: argparse.Namespace) -> int:
         )
     except SessionError as exc:
         print(f"gpp: error: {exc}", file=sys.stderr)
+        if lock is not None:
+            runs.write_run_json(ckdir, ended=time.time())
         return 1
     d = problem.describe()
     print(
         f"learner: run '{args.run}', {config.learner} on {d['problem']} ({d['view']}, "
         f"{d['states']:,} states, {d['actions']} actions), {config.episodes:,} episodes; "
-        f"zenoh {describe(args)}",
+        f"zenoh {describe(args)}" + (f"; folder {ckdir}" if ckdir is not None else ""),
         flush=True,
     )
+    summary = None
     try:
         service = LearnerService(
             config,
@@ -167,6 +243,10 @@ def cmd_learner(args: argparse.Namespace) -> int:
         summary = service.run()
     finally:
         session.close()
+        if lock is not None:
+            done = {"episodes": summary["episodes"]} if summary else {}
+            runs.write_run_json(ckdir, ended=time.time(), **done)
+            lock.release()
     print(
         f"learner: {summary['reason']}: version {summary['version']:,}, "
         f"{summary['episodes']:,} episodes, {summary['transitions']:,} transitions "
