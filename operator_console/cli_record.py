@@ -40,6 +40,13 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         default=0,
         help="number the first episode seen this (gpp up --resume: the checkpoint's episodes)",
     )
+    p.add_argument(
+        "--max-mb",
+        type=float,
+        default=None,
+        help="size budget of the .rrd file in MB (default 64); once reached, only the "
+        "learning-curve buckets and the learner's figures (once a minute) are recorded",
+    )
     p.add_argument("--quiet", action="store_true", help="no start/stop lines")
     add_zenoh_args(p, role="recorder")
 
@@ -53,7 +60,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from fleet_wire.protocol import check_run
     from fleet_wire.signals import StopFlag
     from fleet_wire.zsession import SessionError, zenoh_config
-    from operator_console.recorder import Recorder, Sink, web_url
+    from operator_console.recorder import MAX_MB, Recorder, Sink, web_url
 
     stop = StopFlag()
     runs.resolve_client(args)
@@ -87,12 +94,18 @@ def cmd_record(args: argparse.Namespace) -> int:
         raise ParamError(
             f"parameter 'episode-offset' = {args.episode_offset} is out of range: must be >= 0"
         )
+    max_mb = MAX_MB if args.max_mb is None else args.max_mb
+    if not (max_mb > 0 and max_mb < 1e7):  # also rejects NaN
+        raise ParamError(
+            f"parameter 'max-mb' = {args.max_mb} is out of range: must be in (0, 1e7) MB"
+        )
     rec = Recorder(
         args.run,
         zenoh_config(args, role="recorder"),
         sink,
         quiet=args.quiet,
         episode_offset=args.episode_offset,
+        max_bytes=int(max_mb * 2**20),
     )
     try:
         summary = rec.run(stop, exit_when_done=not args.keep_going)
@@ -106,7 +119,8 @@ def cmd_record(args: argparse.Namespace) -> int:
             where.append(web_url(args.web_port, args.grpc_port))
         print(
             f"gpp record: {summary['episodes']:,} episodes, {summary['stats']:,} stats, "
-            f"{summary['snapshots']:,} snapshots, {summary['dropped_batches']} batches dropped; "
+            f"{summary['snapshots']:,} snapshots, {summary['dropped_batches']} batches dropped"
+            f"{', over its size budget' if summary['over_budget'] else ''}; "
             f"open with: {' or '.join(where)}",
             flush=True,
         )

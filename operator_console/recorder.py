@@ -4,25 +4,35 @@
 recorder's own loop drains them; callbacks never log or decode. The transitions topic goes
 through a ring channel (oldest dropped when the recorder falls behind) because an observer
 must never back-pressure the actors; drops are counted from the batches' sequence numbers
-and logged. What it logs (entity paths; timelines in brackets):
+and logged.
 
-  metrics/episode_length, metrics/return  the learning curve and utility  [episode]
-  metrics/td_error      mean |TD error| of each batch under the newest snapshot  [learner_step]
+Everything is on the "episode" timeline (finished episodes: the recorder's count for what
+it makes, the learner's for its stats) and on "wall"; learner stats also on
+"learner_step" (policy version) and the watched episode on "episode_step". What it logs:
+
+  metrics/episode_length, metrics/return  the learning curve and utility: every episode of
+                        the first 2,048, then the mean per bucket, with .../min and .../max
+  metrics/td_error      mean |TD error| under the newest snapshot, per logging interval
   fleet/transitions_per_s, fleet/version, fleet/episodes, fleet/lag/<actor>,
-  fleet/live_actors, fleet/rejected, test/gap_to_greedy  learner stats  [learner_step]
-  fleet/members         liveliness count; events/fleet joins and leaves (TextLog)
+  fleet/lag/warning, fleet/live_actors, fleet/rejected, test/gap_to_greedy  learner stats
+  fleet/members         liveliness count; events/fleet joins, leaves, lag warnings (TextLog)
   human/value, events/human   every human/** sample (scalar of 'value' + TextLog)
   events/control        every control/** sample (TextLog)
-  test/lengths          policy test of the newest snapshot vs greedy (and optimal for the
-                        problems with value iteration): mean episode length per policy
-  world/..., cost/...   a watched episode replayed with the newest greedy policy  [episode_step]
-  maze/...              value function and greedy policy of a grid world  [learner_step]
+  test/lengths, test/mean_length/<policy>  policy test of the newest snapshot vs greedy
+                        (and optimal for the problems with value iteration)
+  world/..., cost/...   a watched episode replayed with the newest greedy policy, one
+                        decision per frame, paced over the time until the next one
+  maze/...              value function and greedy policy of a grid world
 
-Every sample also carries the "wall" timeline (time.time()).
+Bounded whatever the run length (series.py): per-episode series in geometric buckets,
+stats, TD error, policy tests and watched episodes at intervals that grow with the run;
+and a size budget (``max_bytes``, default 64 MB) after which only the learning-curve
+buckets and the learner's figures (at most once a minute) are recorded.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -55,13 +65,25 @@ from fleet_wire.signals import StopFlag
 from fleet_wire.snapshots import SnapshotAssembler
 from fleet_wire.zsession import undeclare_all
 from operator_console import rerun_world as rw
+from operator_console.series import Buckets, Interval, SizeBudget
 
 APP_ID = "gpp-fleet"
-WATCH_EVERY_S = 2.0  # at most one watched episode per this many seconds
-TEST_EVERY_S = 5.0  # policy test of the newest snapshot at most this often
+# (first interval s, intervals per elapsed time): a watched episode every 2 s at first,
+# then every elapsed/30; about 30 (1 + ln(T / 60 s)) replays in a run of T seconds.
+WATCH_EVERY = (2.0, 30.0)
+TEST_EVERY = (5.0, 20.0)  # policy test of the newest snapshot
+STATS_EVERY = (0.2, 400.0)  # learner and actor figures (the learner sends 2 a second)
+TD_EVERY = (0.5, 400.0)
+OVER_BUDGET_EVERY_S = 60.0  # learner figures once the budget is reached
+RAW_EPISODES = 2048  # every episode of these is kept, then buckets (series.Buckets)
+MAX_MB = 64.0
 WATCH_MAX_DECISIONS = 300  # long (MDP-view) episodes are cut short in the view
 WATCH_SEED = 4242
 TRANSITIONS_RING = 4096
+# The launcher's LagWatch floor (fleet/launcher.py): above it a fleet no longer keeps up.
+# The recorder cannot import the launcher (roles meet only on fleet_wire); a test keeps
+# the two equal.
+LAG_WARN = 128
 
 
 @dataclass
@@ -83,45 +105,59 @@ def web_url(web_port: int, grpc_port: int, host: str = "127.0.0.1") -> str:
 
 
 def blueprint(world_kind: str | None = "plane") -> rrb.Blueprint:
-    """The fixed layout: world and cost on the left, curves in the middle, logs right.
-    ``world_kind`` is the problem's ``capabilities(name).world``: "grid" (cells, values
-    and greedy policy), "plane" (agents and tasks, cost matrix J) or None (no world: the
-    policy test and the watched episode's length instead)."""
+    """The fixed layout on the "episode" timeline: the watched episode and J on the left,
+    the curves in the middle, lag, policy tests and logs on the right. ``world_kind`` is
+    the problem's ``capabilities(name).world``: "grid" (cells, values and greedy policy),
+    "plane" (agents and tasks, cost matrix J) or None (no world: the watched episode's
+    length instead)."""
     if world_kind == "grid":
-        world = rrb.Spatial2DView(origin="maze", name="grid: values and greedy policy")
-        cost = rrb.BarChartView(origin="test/lengths", name="policy test")
+        left = rrb.Vertical(
+            rrb.Spatial2DView(origin="maze", name="grid: values and greedy policy"),
+            rrb.TimeSeriesView(origin="watch/length", name="watched episode length"),
+            row_shares=[3, 2],
+        )
     elif world_kind == "plane":
-        world = rrb.Spatial2DView(origin="world", name="watched episode")
-        cost = rrb.Spatial2DView(origin="cost/heatmap", name="cost matrix J")
+        left = rrb.Vertical(
+            rrb.Spatial2DView(origin="world", name="watched episode"),
+            rrb.Spatial2DView(
+                origin="cost", contents=["cost/levels", "cost/labels"], name="cost matrix J"
+            ),
+            rrb.TextDocumentView(origin="cost/legend", name="J legend"),
+            row_shares=[5, 3, 2],
+        )
     else:
-        world = rrb.BarChartView(origin="test/lengths", name="policy test")
-        cost = rrb.TimeSeriesView(origin="watch/length", name="watched episode length")
+        left = rrb.Vertical(
+            rrb.TimeSeriesView(origin="watch/length", name="watched episode length"),
+            rrb.BarChartView(origin="test/lengths", name="policy test (bars)"),
+        )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(world, cost, row_shares=[3, 2]),
+            left,
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="metrics/episode_length", name="learning curve"),
                 rrb.TimeSeriesView(origin="metrics/return", name="utility (return)"),
                 rrb.TimeSeriesView(origin="metrics/td_error", name="TD / Bellman error"),
                 rrb.TimeSeriesView(origin="fleet/transitions_per_s", name="transitions/s"),
-                rrb.TimeSeriesView(origin="fleet/lag", name="policy lag per actor"),
             ),
             rrb.Vertical(
+                rrb.TimeSeriesView(origin="fleet/lag", name="policy lag per actor"),
+                rrb.TimeSeriesView(origin="test/mean_length", name="policy test"),
                 rrb.Tabs(
+                    rrb.TextLogView(origin="events/fleet", name="fleet"),
                     rrb.TimeSeriesView(origin="fleet/version", name="policy version"),
-                    rrb.TimeSeriesView(origin="test", name="vs greedy"),
-                    rrb.BarChartView(origin="test/lengths", name="policy test"),
+                    rrb.TimeSeriesView(origin="test/gap_to_greedy", name="vs greedy"),
+                    rrb.BarChartView(origin="test/lengths", name="policy test (bars)"),
                     rrb.TimeSeriesView(origin="human", name="human reward"),
+                    rrb.TextLogView(origin="events/human", name="human"),
+                    rrb.TextLogView(origin="events/control", name="control"),
                 ),
-                rrb.TextLogView(origin="events/fleet", name="fleet"),
-                rrb.TextLogView(origin="events/human", name="human"),
-                rrb.TextLogView(origin="events/control", name="control"),
+                row_shares=[2, 2, 3],
             ),
-            column_shares=[3, 3, 2],
+            column_shares=[3, 3, 3],
         ),
-        # Wall time carries every entity; without a choice the viewer picks a timeline
-        # on which only some views have data.
-        rrb.TimePanel(timeline="wall", play_state="following"),
+        # The whole run on one axis: every entity carries "episode" (wall time squeezed
+        # each watched episode into a few milliseconds and showed only its last frame).
+        rrb.TimePanel(timeline="episode", play_state="following"),
         collapse_panels=True,
     )
 
@@ -176,6 +212,14 @@ def _describe(msg: Any) -> str:
     return ", ".join(parts)
 
 
+def _copy_state(state: Any) -> Any:
+    """A snapshot of a problem's batched state (a Batch of numpy arrays, or a dict)."""
+    arrays = getattr(state, "arrays", None)
+    if isinstance(arrays, dict):
+        return type(state)({k: np.array(v, copy=True) for k, v in arrays.items()})
+    return copy.deepcopy(state)
+
+
 def _flush_and_close() -> None:
     """Flush every sink (the .rrd file is complete afterwards) and detach them."""
     rec = rr.get_global_data_recording()
@@ -193,11 +237,12 @@ class Recorder:
     def __init__(
         self,
         run: str,
-        zenoh_config: zenoh.Config,
+        zenoh_config: zenoh.Config | None,
         sink: Sink,
         *,
         quiet: bool = False,
         episode_offset: int = 0,
+        max_bytes: int = int(MAX_MB * 2**20),
     ):
         self.run_name, self.conf, self.sink, self.quiet = run, zenoh_config, sink, quiet
         self.keys = Keys(run)
@@ -210,18 +255,36 @@ class Recorder:
         # Finished episodes seen (arrival order), counted on from ``episode_offset``: a
         # resumed run's segment continues the first one's episode timeline.
         self.start_episode = self.episode = int(episode_offset)
+        self.learner_episodes = int(episode_offset)
+        self.curves = {
+            name: Buckets(RAW_EPISODES, start=self.episode) for name in ("episode_length", "return")
+        }
         self.members: set[str] = set()
         self.last_seq: dict[tuple[int, int], int] = {}
         self.dropped = 0
         self.watch_step = 0
         self.watched = 0
-        self.next_watch = 0.0
-        self.next_test = 0.0
+        self.frames: list[Any] = []  # the watched episode's states still to be logged
+        self.frame_at = 0.0
+        self.frame_every = 0.05
+        self.frame_episode = -1
+        self.trail = rw.PathTrail()
+        self.td_sum, self.td_n = 0.0, 0
         self.last_stats: Stats | None = None
         self.rejected: dict[str, int] = {}  # messages that did not decode, by reason
         self.final_seen = False
         self.counts = {"stats": 0, "snapshots": 0, "batches": 0, "human": 0, "control": 0}
+        self.lag_warned_at = 0
+        self.budget = SizeBudget(sink.rrd, max_bytes)
+        self._timers_from(time.monotonic())
         self._viewer: subprocess.Popen | None = None
+
+    def _timers_from(self, t0: float) -> None:
+        self.watch_timer = Interval(*WATCH_EVERY, t0=t0)
+        self.test_timer = Interval(*TEST_EVERY, t0=t0)
+        self.stats_timer = Interval(*STATS_EVERY, t0=t0)
+        self.td_timer = Interval(*TD_EVERY, t0=t0)
+        self.actor_timers: dict[tuple[str, str], Interval] = {}
 
     # -- set-up -------------------------------------------------------------------------------
     def _declare(self) -> None:
@@ -261,13 +324,16 @@ class Recorder:
                 continue
             if msg.config is None:
                 continue
-            from gpp.train import make_problem
-
-            self.config = msg.config
-            self.problem = make_problem(msg.config["problem"], msg.config.get("overrides"))
+            self.set_config(msg.config)
             self._apply_snapshot(msg)
             return True
         return False
+
+    def set_config(self, config: dict[str, Any]) -> None:
+        from gpp.train import make_problem
+
+        self.config = config
+        self.problem = make_problem(config["problem"], config.get("overrides"))
 
     # -- the loop -----------------------------------------------------------------------------
     def run(self, stop: StopFlag, *, exit_when_done: bool = True, linger_s: float = 1.0) -> dict:
@@ -282,27 +348,24 @@ class Recorder:
                 stop.wait(0.2)
             self._viewer = start_sinks(self.sink, self._caps().world if self.problem else None)
             self._log_static()
+            self._timers_from(time.monotonic())
             if not self.quiet:
                 print(f"recorder: recording run {self.run_name}", flush=True)
             done_at: float | None = None
             while not stop:
                 busy = self._poll()
                 now = time.monotonic()
-                if self.q is not None and now >= self.next_watch:
-                    self._watch()
-                    self.next_watch = time.monotonic() + WATCH_EVERY_S
-                if self.q is not None and now >= self.next_test:
-                    self._policy_test()
-                    self.next_test = time.monotonic() + TEST_EVERY_S
+                self.tick(now)
                 if exit_when_done and self.final_seen and done_at is None:
                     done_at = now
-                    self._watch()  # the final policy, whatever the rate limit says
-                    self._policy_test()
+                    self.finish()
                 if done_at is not None and now - done_at > linger_s:
                     break
                 if not busy:
                     stop.wait(0.01)
             self._poll()  # what arrived while stopping
+            if done_at is None:
+                self.finish()
         finally:
             self._undeclare()
             self.session.close()
@@ -311,8 +374,54 @@ class Recorder:
             "dropped_batches": self.dropped,
             "episodes": self.episode - self.start_episode,
             "rejected": dict(self.rejected),
+            "over_budget": self.budget.over,
             **self.counts,
         }
+
+    def tick(self, now: float) -> None:
+        """Everything the loop does besides draining the subscriptions."""
+        if self.budget.check(now):
+            self._say_over_budget()
+        if self.frames and now >= self.frame_at:
+            self._log_frame()
+            self.frame_at = now + self.frame_every
+        if self.budget.over:
+            self.frames.clear()
+            return
+        if self.q is not None and not self.frames and self.watch_timer.due(now):
+            self._watch(self.watch_timer.period(now))
+        if self.q is not None and self.test_timer.due(now):
+            self._policy_test()
+        if self.td_n and self.td_timer.due(now):
+            self._time(episode=self.episode, learner_step=self.version)
+            rr.log("metrics/td_error", rr.Scalars(self.td_sum / self.td_n))
+            self.td_sum, self.td_n = 0.0, 0
+
+    def finish(self) -> None:
+        """The end of the run: the last partial buckets, the final policy's watched
+        episode (all its frames at once) and policy test, whatever the intervals say."""
+        self._log_curves({name: b.flush() for name, b in self.curves.items()})
+        if self.budget.over:
+            return
+        while self.frames:
+            self._log_frame()
+        if self.q is not None:
+            self._watch(0.0)
+            while self.frames:
+                self._log_frame()
+            self._policy_test()
+
+    def _say_over_budget(self) -> None:
+        mb = self.budget.max_bytes / 2**20
+        text = (
+            f"recording reached its {mb:.0f} MB budget ({self.budget.path}); from here on only "
+            "the learning-curve buckets and the learner's figures (once a minute) are recorded, "
+            "no watched episodes, policy tests, TD error or actor figures (gpp record --max-mb)"
+        )
+        print(f"recorder: {text}", file=sys.stderr, flush=True)
+        self._time(episode=self.episode, learner_step=self.version)
+        rr.log("events/fleet", rr.TextLog(text, level="WARN"))
+        self.stats_timer = Interval(OVER_BUDGET_EVERY_S, 1e12, t0=time.monotonic())
 
     def _poll(self) -> bool:
         busy = False
@@ -349,14 +458,39 @@ class Recorder:
             rr.set_time(name, sequence=int(value))
 
     def _log_static(self) -> None:
-        rr.log("metrics/episode_length", rr.SeriesLines(names="episode length"), static=True)
-        rr.log("metrics/return", rr.SeriesLines(names="return"), static=True)
+        grey = (150, 150, 150, 255)
+        for name, label in (("episode_length", "episode length"), ("return", "return")):
+            rr.log(
+                f"metrics/{name}",
+                rr.SeriesLines(names=f"{label} (mean per bucket)", widths=2.0),
+                static=True,
+            )
+            for part in ("min", "max"):
+                rr.log(
+                    f"metrics/{name}/{part}",
+                    rr.SeriesLines(names=f"{part} per bucket", colors=grey, widths=0.5),
+                    static=True,
+                )
         rr.log("metrics/td_error", rr.SeriesLines(names="mean |TD error|"), static=True)
         rr.log("fleet/transitions_per_s", rr.SeriesLines(names="transitions/s"), static=True)
         rr.log("fleet/version", rr.SeriesLines(names="policy version"), static=True)
         rr.log("test/gap_to_greedy", rr.SeriesLines(names="gap to greedy"), static=True)
+        rr.log(
+            "fleet/lag/warning",
+            rr.SeriesLines(
+                names=f"warning: {LAG_WARN} versions", colors=(230, 40, 40, 255), widths=1.5
+            ),
+            static=True,
+        )
+        for policy, colour in rw.POLICY_COLOURS.items():
+            rr.log(
+                f"test/mean_length/{policy}",
+                rr.SeriesLines(names=policy, colors=colour, widths=2.0),
+                static=True,
+            )
         if self.problem is not None and self._caps().world == "plane":
             rw.log_bounds(self.problem)
+            rw.log_cost_legend(self.problem)
         desc = json.dumps(
             {k: self.config.get(k) for k in ("problem", "overrides", "learner", "episodes")}
             if self.config
@@ -373,7 +507,7 @@ class Recorder:
         if joined == (who in self.members):
             return
         (self.members.add if joined else self.members.discard)(who)
-        self._time(learner_step=self.version)
+        self._time(episode=self.episode, learner_step=self.version)
         rr.log(
             "events/fleet",
             rr.TextLog(
@@ -386,33 +520,72 @@ class Recorder:
     def _on_stats(self, sample: zenoh.Sample) -> None:
         st = decode_stats(sample.payload.to_bytes())
         self.counts["stats"] += 1
-        role, ident = st.role, st.ident
-        if role != "learner":
-            self._time(learner_step=self.version)
-            for name, v in st.values.items():
-                if (
-                    isinstance(v, int | float)
-                    and not isinstance(v, bool)
-                    and name not in ("seq", "t", "schema")
-                ):
-                    rr.log(f"stats/{role}/{ident}/{name}", rr.Scalars(float(v)))
+        if st.role != "learner":
+            self.log_actor_stats(st, time.monotonic())
+        else:
+            self.log_learner_stats(st, time.monotonic())
+
+    def log_actor_stats(self, st: Stats, now: float) -> None:
+        timer = self.actor_timers.get((st.role, st.ident))
+        if timer is None:
+            timer = self.actor_timers[(st.role, st.ident)] = Interval(*STATS_EVERY, t0=now)
+        if self.budget.over or not timer.due(now):
             return
+        self._time(episode=self.learner_episodes, learner_step=self.version)
+        for name, v in st.values.items():
+            if (
+                isinstance(v, int | float)
+                and not isinstance(v, bool)
+                and name not in ("seq", "t", "schema")
+            ):
+                rr.log(f"stats/{st.role}/{st.ident}/{name}", rr.Scalars(float(v)))
+
+    def log_learner_stats(self, st: Stats, now: float) -> None:
+        """The learner's figures on its own episode count; lag warnings are never thinned."""
         self.last_stats = st
-        self._time(learner_step=st["version"])
+        if isinstance(st.get("episodes"), int | float):
+            self.learner_episodes = max(self.learner_episodes, int(st["episodes"]))
+        lags = {
+            str(aid): float(info["lag"])
+            for aid, info in (st.get("actors") or {}).items()
+            if isinstance(info, dict) and isinstance(info.get("lag"), int | float)
+        }
+        done = bool(st.get("done"))
+        self._time(episode=self.learner_episodes, learner_step=st.get("version") or 0)
+        self._warn_lag(lags)
+        if not (done or self.stats_timer.due(now)):
+            return
         for name in ("transitions_per_s", "version", "episodes", "worst_lag", "updates"):
             if isinstance(st.get(name), int | float):
                 rr.log(f"fleet/{name}", rr.Scalars(float(st[name])))
         rr.log("fleet/live_actors", rr.Scalars(float(len(st.get("live_actors") or []))))
         rr.log("fleet/rejected", rr.Scalars(float(sum((st.get("rejected") or {}).values()))))
-        for aid, info in (st.get("actors") or {}).items():
-            if isinstance(info, dict) and isinstance(info.get("lag"), int | float):
-                rr.log(f"fleet/lag/actor{aid}", rr.Scalars(float(info["lag"])))
+        for aid, lag in lags.items():
+            rr.log(f"fleet/lag/actor{aid}", rr.Scalars(lag))
+        rr.log("fleet/lag/warning", rr.Scalars(float(LAG_WARN)))  # the threshold as a line
         gap = st.get("test_gap_to_greedy")
         if isinstance(gap, int | float):
             rr.log("test/gap_to_greedy", rr.Scalars(float(gap)))
-        if st.get("done"):
+        if done:
             rr.log("events/fleet", rr.TextLog(f"learner finished: {st.get('reason', '')}"))
             self.final_seen = True
+
+    def _warn_lag(self, lags: dict[str, float]) -> None:
+        """WARN once the worst lag passes LAG_WARN, then again each time it doubles."""
+        if not lags:
+            return
+        aid, worst = max(lags.items(), key=lambda kv: kv[1])
+        if worst <= max(LAG_WARN, 2 * self.lag_warned_at):
+            return
+        self.lag_warned_at = int(worst)
+        rr.log(
+            "events/fleet",
+            rr.TextLog(
+                f"policy lag of actor {aid} is {worst:,.0f} versions (warning above "
+                f"{LAG_WARN}): the actors outrun the learner; fewer actors or a larger batch",
+                level="WARN",
+            ),
+        )
 
     def _apply_snapshot(self, msg) -> None:
         q = self.assembler.apply(msg)
@@ -426,8 +599,6 @@ class Recorder:
         self._apply_snapshot(msg)
         if self.assembler.needs_resync:
             self._fetch_config(timeout=0.5)
-        if msg.final:
-            self.final_seen = self.final_seen or False  # the final stats decide
 
     def _on_human(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -445,19 +616,22 @@ class Recorder:
             value_bound=math.inf,
             potential_bound=math.inf,
         )
-        self._log_operator(key, "human", msg)
-        if isinstance(msg, Feedback | PairFeedback):
+        if self._log_operator(key, "human", msg) and isinstance(msg, Feedback | PairFeedback):
             rr.log("human/value", rr.Scalars(float(msg.value)))
 
     def _on_control(self, sample: zenoh.Sample) -> None:
         msg = decode_control(sample.payload.to_bytes(), str(sample.key_expr))
         self._log_operator(str(sample.key_expr), "control", msg)
 
-    def _log_operator(self, key: str, kind: str, msg: Any) -> None:
+    def _log_operator(self, key: str, kind: str, msg: Any) -> bool:
+        """Log one operator message (False over budget: then it is only counted)."""
         self.counts[kind] += 1
-        self._time(learner_step=self.version)
+        if self.budget.over:
+            return False
+        self._time(episode=self.episode, learner_step=self.version)
         short = key.split(f"/{kind}/", 1)[-1]
         rr.log(f"events/{kind}", rr.TextLog(f"{short}: {_describe(msg)}"[:500]))
+        return True
 
     def _on_transitions(self, sample: zenoh.Sample) -> None:
         if self.problem is None:
@@ -470,41 +644,55 @@ class Recorder:
         last = self.last_seq.get(tag)
         if last is not None and msg.seq > last + 1:
             self.dropped += msg.seq - last - 1  # the ring channel overflowed
+            self._time(episode=self.episode, learner_step=self.version)
+            rr.log("recorder/dropped_batches", rr.Scalars(float(self.dropped)))
         self.last_seq[tag] = max(msg.seq, last if last is not None else -1)
         if msg.episodes:
-            idx = np.arange(self.episode, self.episode + msg.episodes)
             self.episode += msg.episodes
-            rr.reset_time()
-            # Also on wall time (the viewer's default timeline, so every view shows at
-            # once) and on the snapshot version the actor acted on.
-            cols = [
-                rr.TimeColumn("episode", sequence=idx),
-                rr.TimeColumn("wall", timestamp=np.full(len(idx), time.time())),
-                rr.TimeColumn("learner_step", sequence=np.full(len(idx), msg.version)),
-            ]
-            rr.send_columns(
-                "metrics/episode_length",
-                indexes=cols,
-                columns=rr.Scalars.columns(scalars=msg.lengths.astype(np.float64)),
-            )
-            rr.send_columns(
-                "metrics/return",
-                indexes=cols,
-                columns=rr.Scalars.columns(scalars=msg.returns.astype(np.float64)),
-            )
-        if self.q is not None and len(msg.batch):
+            self.add_episodes(msg.lengths, msg.returns)
+        if self.q is not None and len(msg.batch) and not self.budget.over:
             b = msg.batch
             gamma = float((self.config or {}).get("gamma", 0.99))
             boot = np.where(b.terminated, 0.0, self.q[b.s2].max(axis=1))
             td = b.r + gamma ** b.k.astype(np.float64) * boot - self.q[b.s, b.a]
-            self._time(learner_step=self.version)
-            rr.log("metrics/td_error", rr.Scalars(float(np.abs(td).mean())))
-            if self.dropped:
-                rr.log("recorder/dropped_batches", rr.Scalars(float(self.dropped)))
+            self.td_sum += float(np.abs(td).sum())
+            self.td_n += len(td)
+
+    def add_episodes(self, lengths: np.ndarray, returns: np.ndarray) -> None:
+        """Finished episodes, in arrival order, into the learning-curve buckets."""
+        self._log_curves(
+            {
+                "episode_length": self.curves["episode_length"].add(lengths),
+                "return": self.curves["return"].add(returns),
+            }
+        )
+
+    def _log_curves(self, points: dict) -> None:
+        rr.reset_time()
+        for name, pts in points.items():
+            for entity, idx, vals in (
+                (f"metrics/{name}", pts.raw_index, pts.raw),
+                (f"metrics/{name}", pts.index, pts.mean),
+                (f"metrics/{name}/min", pts.index, pts.lo),
+                (f"metrics/{name}/max", pts.index, pts.hi),
+            ):
+                if not len(idx):
+                    continue
+                rr.send_columns(
+                    entity,
+                    indexes=[
+                        rr.TimeColumn("episode", sequence=idx),
+                        rr.TimeColumn("wall", timestamp=np.full(len(idx), time.time())),
+                    ],
+                    columns=rr.Scalars.columns(scalars=np.asarray(vals, np.float64)),
+                )
 
     # -- watched episodes and policy tests ----------------------------------------------------
-    def _watch(self) -> None:
-        """Replay one seeded episode with the newest greedy policy, decision by decision."""
+    def _watch(self, period_s: float) -> None:
+        """Play one seeded episode with the newest greedy policy and queue its states: the
+        loop logs one decision per frame, paced over ``period_s`` (the time until the next
+        replay), each at the episode count of that moment, so the replay runs along the
+        same timeline as the learning curve."""
         from gpp import evaluation as ev
 
         p, q = self.problem, self.q
@@ -514,39 +702,54 @@ class Recorder:
         rng = np.random.default_rng([WATCH_SEED, 1])
         state = p.reset(np.random.default_rng([WATCH_SEED, 0]), 1)
         self.watched += 1
-        self._time(learner_step=self.version)
+        self._time(episode=self.episode, learner_step=self.version)
         rr.log(
             "events/fleet",
             rr.TextLog(
                 f"watching episode {self.watched} (policy version {self.version})", level="DEBUG"
             ),
         )
-        world = self._caps().world
-        if world == "grid":
+        if self._caps().world == "grid":
             rw.log_maze(p, q)
-        trail = rw.PathTrail()
+        frames = []
         for _ in range(WATCH_MAX_DECISIONS):
-            self._time(episode_step=self.watch_step, learner_step=self.version)
-            self.watch_step += 1
-            if world == "grid":
-                rr.log(
-                    "maze/agent",
-                    rr.Points2D(state["pos"][:, ::-1] + 0.5, radii=0.3, colors=rw.AGENT_COLOURS[0]),
-                )
-            elif world == "plane":
-                rw.log_world(p, state, 0, trail=trail)
-                if hasattr(p, "cost_matrix"):  # a plane world without a joint J
-                    rw.log_cost_matrix(p, state, 0)
-            if p.done(state)[0] or state["t"][0] >= p.t_max:
+            over = bool(p.done(state)[0] or state["t"][0] >= p.t_max)
+            frames.append((_copy_state(state), over))
+            if over:
                 break
             budget = np.maximum(p.t_max - state["t"], 0)
             p.decide(state, policy(p, state, p.observe(state)), rng, budget=budget)
-        self._time(learner_step=self.version)
         rr.log("watch/length", rr.Scalars(float(state["t"][0])))
+        self.frames = frames
+        self.trail.clear()
+        self.frame_every = min(0.5, max(0.02, 0.8 * period_s / len(frames)))
+        self.frame_at = 0.0
+
+    def _log_frame(self) -> None:
+        """The next state of the watched episode: the world, and J at each decision (the
+        final state has no decision, and every task done would show J as one colour)."""
+        state, over = self.frames.pop(0)
+        p = self.problem
+        # One distinct episode index per frame, or the viewer would show only the last.
+        self.frame_episode = max(self.episode, self.frame_episode + 1)
+        self._time(
+            episode=self.frame_episode, episode_step=self.watch_step, learner_step=self.version
+        )
+        self.watch_step += 1
+        world = self._caps().world
+        if world == "grid":
+            rr.log(
+                "maze/agent",
+                rr.Points2D(state["pos"][:, ::-1] + 0.5, radii=0.3, colors=rw.AGENT_COLOURS[0]),
+            )
+        elif world == "plane":
+            rw.log_world(p, state, 0, trail=self.trail)
+            if hasattr(p, "cost_matrix") and not over:
+                rw.log_cost_matrix(p, state, 0)
 
     def _policy_test(self) -> None:
         """Mean episode length of the newest greedy policy vs greedy (and optimal where the
-        problem has exact value iteration)."""
+        problem has exact value iteration), as bars and as one series per policy."""
         from gpp import evaluation as ev
 
         p, q = self.problem, self.q
@@ -565,8 +768,11 @@ class Recorder:
                 self._optimal_q = np.asarray(getattr(vi, "Q", vi))
             tests.append(ev.run_policy(p, ev.table_policy(self._optimal_q), start, name="optimal"))
         means = [t.summary("length")["mean"] for t in tests]
-        self._time(learner_step=self.version)
+        self._time(episode=self.episode, learner_step=self.version)
         rr.log("test/lengths", rr.BarChart(np.nan_to_num(np.array(means), nan=0.0)))
+        for t, m in zip(tests, means, strict=True):
+            if math.isfinite(m):
+                rr.log(f"test/mean_length/{t.policy}", rr.Scalars(float(m)))
         rr.log(
             "events/fleet",
             rr.TextLog(

@@ -12,7 +12,10 @@ Entities written (``entity`` is the prefix):
   world/paths         LineStrips2D, each agent's recent trail (needs a PathTrail)
   world/bounds        LineStrips2D, the w x w world's border (static)
   cost/J              Tensor (agent x task) of the raw cost matrix
-  cost/heatmap        Image, the same matrix colour-mapped (dark = cheap, bright = dear)
+  cost/levels         SegmentationImage (agent x task) of J's levels, coloured by the
+                      static AnnotationContext at ``cost`` (level -> colour and label)
+  cost/labels         Points2D at the cell centres, each labelled with cost and level
+  cost/legend         TextDocument (static): which colour is which level and cost range
   maze/values         Image of max_a Q per cell (walls dark grey, goal green)
   maze/policy         Arrows2D of the greedy action per free cell
   maze/agent          Points2D of the agent's cell (when ``pos`` is given)
@@ -44,6 +47,17 @@ TASK_OPEN = (255, 255, 255, 255)
 TASK_CARRIED = (255, 200, 0, 255)
 TASK_DONE = (110, 110, 110, 160)
 DEST_COLOUR = (200, 120, 255, 200)
+# Policy-test series: one fixed colour per policy, apart from each other.
+POLICY_COLOURS = {
+    "learned": (66, 135, 245, 255),
+    "greedy": (245, 130, 48, 255),
+    "optimal": (60, 180, 75, 255),
+}
+# J's level colours: level 0 (task done) dark grey, levels 1..c-1 along a viridis-like
+# ramp (cheap dark blue -> dear yellow), and one more class for infeasible pairs.
+RAMP = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]])
+DONE_COLOUR = (70, 70, 70)
+INFEASIBLE_COLOUR = (200, 30, 30)
 
 
 def agent_colours(n: int) -> np.ndarray:
@@ -238,20 +252,126 @@ def heatmap_rgb(values: np.ndarray, scale: int = 1) -> np.ndarray:
     return rgb
 
 
-def log_cost_matrix(problem: Any, state: Any, row: int = 0, entity: str = "cost") -> np.ndarray:
-    """Log the cost matrix J (agents x tasks) of one episode; returns it.
+def _ramp(t: np.ndarray) -> np.ndarray:
+    x = np.clip(np.asarray(t, np.float64), 0.0, 1.0) * (len(RAMP) - 1)
+    i = np.clip(np.floor(x).astype(int), 0, len(RAMP) - 2)
+    f = (x - i)[..., None]
+    return (RAMP[i] * (1 - f) + RAMP[i + 1] * f).astype(np.uint8)
 
-    Done tasks are shown as NaN in the tensor (and red in the heatmap) so they stand out
-    from cheap ones; infinite (infeasible) costs likewise.
-    """
+
+def level_count(problem: Any) -> int:
+    """c, the number of J's levels (0 = done, 1..c-1 cost bins); 4 if it has none."""
+    c = getattr(getattr(problem, "params", None), "c", None)
+    return int(c) if isinstance(c, int | np.integer) and c >= 2 else 4
+
+
+def cost_levels(problem: Any, state: Any, row: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(raw cost (n, m), level (n, m)) of one episode: the problem's own J when it has one
+    (``levels``: what the learner sees), else equal bins of the largest finite cost."""
     cost = np.asarray(problem.cost_matrix(state), dtype=np.float64)[row]
-    done = _array(state, "done", row)
-    if done is not None:
-        cost = np.where(np.asarray(done, bool)[None, :], np.nan, cost)
-    shown = np.where(np.isfinite(cost), cost, np.nan)
+    n, m = cost.shape
+    c = level_count(problem)
+    lv = None
+    if hasattr(problem, "levels"):
+        flat = np.asarray(problem.levels(state))[row]
+        if flat.size >= n * m:
+            lv = flat[: n * m].reshape(n, m).astype(np.int64)
+    if lv is None:
+        done = _array(state, "done", row)
+        done = np.zeros(m, bool) if done is None else np.asarray(done, bool)
+        finite = np.isfinite(cost)
+        top = float(cost[finite].max()) if finite.any() else 1.0
+        lv = 1 + np.clip(np.floor(cost / max(top, 1e-12) * (c - 1)), 0, c - 2)
+        lv = np.where(done[None, :], 0, np.where(finite, lv, c - 1)).astype(np.int64)
+    return cost, lv
+
+
+def cost_legend(problem: Any) -> list[tuple[int, str, tuple[int, int, int]]]:
+    """(class id, label, RGB) for every class drawn in ``cost/levels``."""
+    c = level_count(problem)
+    p = getattr(problem, "params", None)
+    scale = getattr(p, "cost_scale", "absolute")
+    ref = None
+    if scale == "absolute" and hasattr(problem, "cost_reference"):
+        r = np.asarray(problem.cost_reference(), dtype=np.float64)
+        ref = float(r) if r.size == 1 else None
+    out = [(0, "level 0: task done", DONE_COLOUR)]
+    colours = _ramp(np.linspace(0.0, 1.0, max(c - 1, 2)))
+    for k in range(1, c):
+        if ref is not None:
+            lo, hi = (k - 1) * ref / (c - 1), k * ref / (c - 1)
+            rng = f"cost {lo:.3g} to {hi:.3g}" if k < c - 1 else f"cost >= {lo:.3g}"
+        else:
+            rng = {"relative": "share of the episode's dearest open cost",
+                   "rank": "rank of the agent for the task",
+                   "order": "rank among all open pairs"}.get(scale, "cost bin")  # fmt: skip
+            rng = f"{rng}, bin {k} of {c - 1}"
+        out.append((k, f"level {k}: {rng}", tuple(int(x) for x in colours[k - 1])))
+    return out
+
+
+_COLOUR_NAMES = ["dark purple", "blue", "teal", "green", "yellow"]
+
+
+def _colour_name(rgb: tuple[int, int, int]) -> str:
+    if tuple(rgb) == DONE_COLOUR:
+        return "dark grey"
+    d = ((RAMP - np.asarray(rgb)) ** 2).sum(axis=1)
+    return _COLOUR_NAMES[int(d.argmin())]
+
+
+def log_cost_legend(problem: Any, entity: str = "cost") -> None:
+    """The static colour legend of J: an AnnotationContext (the viewer colours and names
+    each level) and the same as text."""
+    legend = cost_legend(problem)
+    rr.log(
+        entity,
+        rr.AnnotationContext([rr.AnnotationInfo(id=k, label=lab, color=rgb) for k, lab, rgb in legend]),
+        static=True,
+    )
+    p = getattr(problem, "params", None)
+    lines = [
+        "**Cost matrix J** of the watched episode, at each decision: one row per agent, one "
+        f"column per task; what the learner sees (c = {level_count(problem)} levels, "
+        f"cost_scale = {getattr(p, 'cost_scale', 'n/a')}). Each cell is labelled "
+        "*cost (level)*.",
+        "",
+    ]
+    lines += [f"- {_colour_name(rgb)}: {lab}" for _, lab, rgb in legend]
+    rr.log(f"{entity}/legend", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
+
+
+def log_cost_matrix(problem: Any, state: Any, row: int = 0, entity: str = "cost") -> np.ndarray:
+    """Log one decision's cost matrix J (agents x tasks); returns the levels.
+
+    ``{entity}/J`` the raw costs (done tasks NaN), ``{entity}/levels`` the levels as a
+    segmentation image coloured by the legend (``log_cost_legend``), ``{entity}/labels``
+    each cell's cost and level as text at the cell centre (pixel (j, i) spans
+    [j, j+1] x [i, i+1]).
+    """
+    cost, lv = cost_levels(problem, state, row)
+    done = lv == 0
+    shown = np.where(done | ~np.isfinite(cost), np.nan, cost)
+    n, m = lv.shape
     rr.log(f"{entity}/J", rr.Tensor(shown, dim_names=("agent", "task")))
-    rr.log(f"{entity}/heatmap", rr.Image(heatmap_rgb(shown, scale=16)))
-    return cost
+    rr.log(f"{entity}/levels", rr.SegmentationImage(lv.astype(np.uint8)))
+    ii, jj = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
+    labels = [
+        "done" if d else f"{c:.2f} ({k})"
+        for c, k, d in zip(cost.ravel(), lv.ravel(), done.ravel(), strict=True)
+    ]
+    rr.log(
+        f"{entity}/labels",
+        rr.Points2D(
+            np.stack([jj.ravel() + 0.5, ii.ravel() + 0.5], axis=1),
+            radii=0.02,
+            colors=(255, 255, 255, 255),
+            labels=labels,
+            show_labels=True,
+            draw_order=50.0,
+        ),
+    )
+    return lv
 
 
 def log_maze(

@@ -13,10 +13,13 @@ from procs import Procs, free_port
 from rerun.chunk import RrdReader
 
 PROBLEM = ["vrp", "n=2", "m=2"]
-EPISODES = 3000
+EPISODES = 100_000  # several seconds of learning; past 2,048 raw episodes into buckets of 2..64
 
 
-def record_fleet(tmp: Path, run: str = "rec") -> Path:
+def record_fleet(
+    tmp: Path, run: str = "rec", problem: list[str] | None = None, episodes: int = EPISODES,
+    record_args: tuple[str, ...] = (),
+) -> Path:  # fmt: skip
     """Run learner + one actor + recorder to completion; returns the run directory."""
     tmp.mkdir(parents=True, exist_ok=True)
     port = free_port()
@@ -35,20 +38,23 @@ def record_fleet(tmp: Path, run: str = "rec") -> Path:
             "--summary",
             str(tmp / "learner.json"),
             "--quiet",
+            "--stats-ms",
+            "100",  # a few seconds of run: enough stats to span it
             "--episodes",
-            str(EPISODES),
-            *PROBLEM,
+            str(episodes),
+            *(problem or PROBLEM),
         )
         rec = procs.start(
-            "recorder", "record", "--run", run, "--connect", ep, "--rrd", str(tmp / "run.rrd")
-        )
+            "recorder", "record", "--run", run, "--connect", ep, "--rrd", str(tmp / "run.rrd"),
+            *record_args,
+        )  # fmt: skip
         # One actor, started once the recorder is subscribed: it sees every batch.
         deadline = time.monotonic() + 40
         while "recorder: recording run" not in procs.log("recorder"):
             assert time.monotonic() < deadline and rec.poll() is None, procs.log("recorder")
             time.sleep(0.1)
         actor = procs.start("actor", "actor", "--run", run, "--id", "0", "--connect", ep)
-        assert procs.wait(learner, 60) == 0, procs.log("learner")
+        assert procs.wait(learner, 120) == 0, procs.log("learner")
         assert procs.wait(actor, 30) == 0, procs.log("actor")
         assert procs.wait(rec, 30) == 0, procs.log("recorder")
     finally:
@@ -83,16 +89,34 @@ def column(batches: list, name: str, index: str | None = None) -> list:
     return [v for _, v in rows]
 
 
+def rows(batches: list, name: str, *index: str) -> list[tuple]:
+    """(index values..., value) for every row that has ``name`` and all ``index`` columns."""
+    out = []
+    for rb in batches:
+        if name not in rb.schema.names or any(i not in rb.schema.names for i in index):
+            continue
+        cols = [rb.column(i).cast("int64").to_pylist() for i in index]
+        for k, v in enumerate(rb.column(name).to_pylist()):
+            if v is not None:
+                out.append((*(c[k] for c in cols), v))
+    return sorted(out, key=lambda t: t[: len(index)])
+
+
 def test_recording_matches_the_learner(recorded):
+    from operator_console.series import Buckets
+
     ents = read_rrd(recorded / "run.rrd")
     for e in (
         "/metrics/episode_length",
+        "/metrics/episode_length/min",
+        "/metrics/episode_length/max",
         "/metrics/return",
         "/metrics/td_error",
         "/fleet/transitions_per_s",
         "/fleet/version",
         "/fleet/episodes",
         "/fleet/lag/actor0",
+        "/fleet/lag/warning",
         "/fleet/members",
         "/events/fleet",
         "/world/agents",
@@ -100,29 +124,44 @@ def test_recording_matches_the_learner(recorded):
         "/world/allocations",
         "/world/paths",
         "/cost/J",
-        "/cost/heatmap",
+        "/cost/levels",
+        "/cost/labels",
+        "/cost/legend",
         "/test/lengths",
+        "/test/mean_length/learned",
+        "/test/mean_length/greedy",
     ):
         assert e in ents, f"{e} missing; have {sorted(ents)}"
     summary = json.loads((recorded / "learner.json").read_text())
-    ck = (
-        np.load(sorted((recorded / "ck").glob("*.npz"))[-1], allow_pickle=True)
-        if list((recorded / "ck").glob("*.npz"))
-        else None
-    )
+    ck = np.load(recorded / "ck" / "checkpoint.npz", allow_pickle=True)
+    learned = ck["curve.lengths"].astype(float)  # every applied episode, in applied order
+    assert len(learned) == summary["episodes"] >= EPISODES
 
-    # Learning curve: the episode lengths the recorder logged, in the order the single actor
-    # sent them, start with exactly the episodes the learner applied (the learner stops at
-    # its target; the actor's last batches in flight reach the recorder but not the table).
-    lengths = [v[0] for v in column(ents["/metrics/episode_length"], "Scalars:scalars", "episode")]
-    assert len(lengths) >= summary["episodes"] >= EPISODES
-    if ck is not None and "curve.lengths" in ck.files:
-        learned = ck["curve.lengths"]
-        assert np.array_equal(np.array(lengths[: len(learned)]), learned.astype(float))
+    # Learning curve: every episode of the first 2,048 as the single actor sent them, then
+    # geometric buckets whose mean, min and max are those of the same learned episodes.
+    curve = rows(ents["/metrics/episode_length"], "Scalars:scalars", "episode")
+    raw = [v[0] for e, v in curve if e < 2048]
+    assert raw == list(learned[:2048])
+    b = Buckets(2048)
+    buckets = b.add(learned)
+    lo = dict(rows(ents["/metrics/episode_length/min"], "Scalars:scalars", "episode"))
+    hi = dict(rows(ents["/metrics/episode_length/max"], "Scalars:scalars", "episode"))
+    means = {e: v[0] for e, v in curve if e >= 2048}
+    assert len(buckets.index) >= 1000 and set(buckets.index) <= set(means)
+    for e, mn, mean, mx, n in zip(
+        buckets.index, buckets.lo, buckets.mean, buckets.hi, buckets.count, strict=True
+    ):
+        start = e - n // 2
+        assert n == b.width(start) and np.isclose(means[e], learned[start : start + n].mean())
+        assert lo[e][0] == mn and hi[e][0] == mx
+    widths = {int(n) for n in buckets.count}
+    assert {2, 4, 8, 16, 32} <= widths, widths
+    # Far fewer points than episodes: 2,048 + 1,024 per doubling.
+    assert len(curve) < 2048 + 1024 * 7 < summary["episodes"]
 
     # The learner's stats series: the last published values are the learner's final ones.
-    episodes = [v[0] for v in column(ents["/fleet/episodes"], "Scalars:scalars", "wall")]
-    version = [v[0] for v in column(ents["/fleet/version"], "Scalars:scalars", "wall")]
+    episodes = [v[0] for _, v in rows(ents["/fleet/episodes"], "Scalars:scalars", "episode")]
+    version = [v[0] for _, v in rows(ents["/fleet/version"], "Scalars:scalars", "episode")]
     assert episodes[-1] == summary["episodes"] and version[-1] == summary["version"]
     assert episodes == sorted(episodes) and version == sorted(version)
 
@@ -133,20 +172,121 @@ def test_recording_matches_the_learner(recorded):
     assert tasks and all(len(t) == 2 for t in tasks)
     assert column(ents["/fleet/members"], "Scalars:scalars")
 
-    # The blueprint is in the file, with the views the docs describe.
+    # The blueprint is in the file, with the views the docs describe, on "episode".
     reader = RrdReader(str(recorded / "run.rrd"))
     (bp,) = reader.blueprints()
-    names = set()
+    names, timelines = set(), set()
     for c in reader.stream(store=bp).to_chunks():
         rb = c.to_record_batch()
         if "ViewBlueprint:display_name" in rb.schema.names:
             names.update(x[0] for x in rb.column("ViewBlueprint:display_name").to_pylist() if x)
+        for col in rb.schema.names:
+            if col.endswith(":timeline") and "TimePanel" in col:
+                timelines.update(x[0] for x in rb.column(col).to_pylist() if x)
     assert {
         "watched episode",
         "cost matrix J",
+        "J legend",
         "learning curve",
         "TD / Bellman error",
         "transitions/s",
         "policy lag per actor",
+        "policy test",
         "fleet",
     } <= names, names
+    assert timelines == {"episode"}, timelines
+
+
+def test_everything_is_on_the_episode_timeline_across_the_whole_run(recorded):
+    """Curves, policy tests and fleet figures span the run's episodes (not a few hundred
+    milliseconds of wall time), and every logged entity carries the episode timeline."""
+    ents = read_rrd(recorded / "run.rrd")
+    total = json.loads((recorded / "learner.json").read_text())["episodes"]
+    for e in ents:
+        for rb in ents[e]:
+            if rb.num_rows and any(n in rb.schema.names for n in ("wall", "learner_step")):
+                assert "episode" in rb.schema.names, (e, rb.schema.names)
+    for e, lo_share in (
+        ("/metrics/episode_length", 0.0),
+        ("/metrics/return", 0.0),
+        ("/fleet/transitions_per_s", 0.5),
+        ("/fleet/episodes", 0.5),
+        ("/fleet/lag/actor0", 0.5),
+        ("/fleet/lag/warning", 0.5),
+        ("/test/mean_length/learned", 0.5),
+        ("/cost/J", 0.5),
+    ):
+        idx = [t[0] for t in rows(ents[e], "rerun.controls.RowId", "episode")]
+        assert idx, e
+        # From the start of the run (or its first half) to its end.
+        assert min(idx) <= lo_share * total and max(idx) >= 0.9 * total, (e, min(idx), max(idx))
+
+
+def test_cost_matrix_is_shown_per_decision_with_a_legend(recorded):
+    """J at each decision of the watched episodes: per-step values that change within an
+    episode, levels that are the problem's own J map of the raw costs, never only 'done'
+    (the old heatmap ended as one solid colour), and a legend for every level."""
+    from gpp.train import make_problem
+
+    ents = read_rrd(recorded / "run.rrd")
+    steps = rows(ents["/cost/levels"], "SegmentationImage:buffer", "episode_step", "episode")
+    raw = dict(rows(ents["/cost/J"], "Tensor:data", "episode_step"))
+    assert len(steps) >= 4, steps
+    assert len({s for s, _, _ in steps}) == len(steps)  # one frame per step
+    assert len({e for _, e, _ in steps}) == len(steps)  # each at its own episode index
+    levels = {s: np.array(v, dtype=np.uint8).reshape(2, 2) for s, _, v in steps}
+    assert len({lv.tobytes() for lv in levels.values()}) >= 2  # J changes during the run
+    ((ctx,),) = column(ents["/cost"], "AnnotationContext:context")
+    c = len(ctx)  # the legend's classes: level 0 (done) and c - 1 cost bins
+    ((run,),) = column(ents["/run"], "TextDocument:text")
+    config = json.loads(run.split(": ", 1)[1])
+    assert make_problem(config["problem"], config["overrides"]).params.c == c
+    for s, lv in levels.items():
+        assert (lv > 0).any(), f"step {s}: every task done (a solid frame)"
+        assert lv.max() < c
+        cost = np.array(raw[s][0]["buffer"], dtype=np.float64).reshape(2, 2)
+        assert np.array_equal(np.isnan(cost), lv == 0), (s, cost, lv)  # done <-> no cost
+    ids = sorted(x["class_id"] for x in ctx)
+    assert ids == list(range(c)), ids
+    assert all(x["class_description"]["info"]["label"] for x in ctx)
+    ((legend,),) = column(ents["/cost/legend"], "TextDocument:text")
+    assert all(f"level {k}" in legend for k in range(c)), legend
+    labels = column(ents["/cost/labels"], "Points2D:labels")
+    assert all(len(lab) == 4 for lab in labels)
+
+
+def test_lag_warning_line_and_text(tmp_path):
+    """The recorder draws the launcher's lag threshold as a line and logs a WARN when an
+    actor's lag passes it (then again only when it doubles). Driven with learner stats
+    directly into a real recording, read back with Rerun."""
+    import rerun as rr
+
+    from fleet.launcher import LagWatch
+    from fleet_wire.protocol import Stats
+    from operator_console import recorder as R
+
+    assert R.LAG_WARN == LagWatch().floor
+    rrd = tmp_path / "lag.rrd"
+    rr.init("lag-test", recording_id="lag-test", spawn=False)
+    rr.save(str(rrd))
+    rec = R.Recorder("lag", None, R.Sink(rrd=rrd))
+    lags = [10, 60, 120, 200, 250, 300, 390, 450, 500]
+    for i, lag in enumerate(lags):
+        st = Stats(
+            role="learner", ident="learner", seq=i,
+            values={"episodes": 1000 * (i + 1), "version": 10 * (i + 1),
+                    "actors": {"0": {"lag": lag}, "1": {"lag": 5}}},
+        )  # fmt: skip
+        rec.log_learner_stats(st, now=rec.stats_timer.t0 + 1000.0 * (i + 1))  # always due
+    R._flush_and_close()
+    ents = read_rrd(rrd)
+    texts = rows(ents["/events/fleet"], "TextLog:text", "episode")
+    warnings = [(e, t[0]) for e, t in texts if "policy lag" in t[0]]
+    levels = rows(ents["/events/fleet"], "TextLog:level", "episode")
+    assert [e for e, _ in warnings] == [4000, 8000], warnings  # 200 > 128, then 450 > 400
+    assert "actor 0" in warnings[0][1] and "200" in warnings[0][1]
+    assert [v[0] for e, v in levels if e in (4000, 8000)] == ["WARN", "WARN"]
+    line = rows(ents["/fleet/lag/warning"], "Scalars:scalars", "episode")
+    assert [v[0] for _, v in line] == [128.0] * len(lags)
+    actor0 = rows(ents["/fleet/lag/actor0"], "Scalars:scalars", "episode")
+    assert [v[0] for _, v in actor0] == [float(x) for x in lags]
