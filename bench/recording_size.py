@@ -88,12 +88,13 @@ def one_run(seconds: float, repo: Path, extra: list[str]) -> dict:
         text = (Path(tmp) / "up.log").read_text()
         files = sorted(folder.glob("run*.rrd"))
         size = sum(p.stat().st_size for p in files)
-        episodes = _recorded_episodes(files)
+        episodes, dropped = _recorded_episodes(files)
         live = [s for s in samples if s[1] > 0]
         quart = [live[min(len(live) - 1, int(len(live) * f))][1] for f in (0.25, 0.5, 0.75, 1.0)]
         return {
             "seconds": seconds,
             "episodes_recorded": episodes,
+            "batches_dropped_by_recorder": dropped,
             "rrd_bytes": size,
             "segments": [p.name for p in files],
             "rss_quartiles": quart,
@@ -106,25 +107,29 @@ def one_run(seconds: float, repo: Path, extra: list[str]) -> dict:
         }
 
 
-def _recorded_episodes(files: list[Path]) -> int | None:
-    """The highest episode index on the recording's 'episode' timeline (None if absent)."""
+def _recorded_episodes(files: list[Path]) -> tuple[int | None, int]:
+    """The highest episode index of the learning curve (None if absent) and the batches
+    the recorder said it dropped (its recorder/dropped_batches series)."""
     try:
         from rerun.chunk import RrdReader
     except ImportError:
-        return None
-    top = None
+        return None, 0
+    top, dropped = None, 0
     for f in files:
         try:
             for c in RrdReader(str(f)).stream().to_chunks():
+                rb = c.to_record_batch()
+                if str(c.entity_path) == "/recorder/dropped_batches" and rb.num_rows:
+                    vals = rb.column("Scalars:scalars").to_pylist()
+                    dropped = max([dropped] + [int(v[0]) for v in vals if v])
                 if str(c.entity_path) != "/metrics/episode_length":
                     continue
-                rb = c.to_record_batch()
                 if "episode" in rb.schema.names and rb.num_rows:
                     v = max(rb.column("episode").cast("int64").to_pylist())
                     top = v if top is None else max(top, v)
         except Exception as exc:  # a file cut short by SIGKILL: say so, keep the others
             print(f"{f}: {exc}", file=sys.stderr)
-    return None if top is None else top + 1
+    return (None if top is None else top + 1), dropped
 
 
 def main() -> None:
@@ -142,7 +147,8 @@ def main() -> None:
         results.append(r)
         mb = 1 / 2**20
         print(
-            f"{s:5.0f} s: {r['episodes_recorded'] or 0:>10,} episodes recorded, run.rrd "
+            f"{s:5.0f} s: {r['episodes_recorded'] or 0:>10,} episodes recorded "
+            f"({r['batches_dropped_by_recorder']:,} batches dropped), run.rrd "
             f"{r['rrd_bytes'] * mb:7.1f} MB ({', '.join(r['segments'])}), recorder RSS at "
             f"25/50/75/100%: {' / '.join(f'{x * mb:.0f}' for x in r['rss_quartiles'])} MB "
             f"(peak {r['rss_peak'] * mb:.0f}); file at 25/50/75/100%: "

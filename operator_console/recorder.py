@@ -74,12 +74,15 @@ WATCH_EVERY = (2.0, 30.0)
 TEST_EVERY = (5.0, 20.0)  # policy test of the newest snapshot
 STATS_EVERY = (0.2, 400.0)  # learner and actor figures (the learner sends 2 a second)
 TD_EVERY = (0.5, 400.0)
+CURVE_FLUSH_S = 1.0  # learning-curve points are sent this often
 OVER_BUDGET_EVERY_S = 60.0  # learner figures once the budget is reached
 RAW_EPISODES = 2048  # every episode of these is kept, then buckets (series.Buckets)
 MAX_MB = 64.0
 WATCH_MAX_DECISIONS = 300  # long (MDP-view) episodes are cut short in the view
 WATCH_SEED = 4242
-TRANSITIONS_RING = 4096
+# Batches held while the recorder is behind (oldest dropped, counted): with 4,096 the
+# recorder's RSS grew 412 -> 616 MB in a 20 s vrp run, with 512 it stayed at 411-423 MB.
+TRANSITIONS_RING = 512
 # The launcher's LagWatch floor (fleet/launcher.py): above it a fleet no longer keeps up.
 # The recorder cannot import the launcher (roles meet only on fleet_wire); a test keeps
 # the two equal.
@@ -270,6 +273,8 @@ class Recorder:
         self.frame_episode = -1
         self.trail = rw.PathTrail()
         self.td_sum, self.td_n = 0.0, 0
+        self.pending: dict[str, list] = {}  # learning-curve points not sent yet, by entity
+        self.curves_at = 0.0
         self.last_stats: Stats | None = None
         self.rejected: dict[str, int] = {}  # messages that did not decode, by reason
         self.final_seen = False
@@ -382,6 +387,9 @@ class Recorder:
         """Everything the loop does besides draining the subscriptions."""
         if self.budget.check(now):
             self._say_over_budget()
+        if self.pending and now >= self.curves_at:
+            self._log_curves()
+            self.curves_at = now + CURVE_FLUSH_S
         if self.frames and now >= self.frame_at:
             self._log_frame()
             self.frame_at = now + self.frame_every
@@ -400,7 +408,16 @@ class Recorder:
     def finish(self) -> None:
         """The end of the run: the last partial buckets, the final policy's watched
         episode (all its frames at once) and policy test, whatever the intervals say."""
-        self._log_curves({name: b.flush() for name, b in self.curves.items()})
+        for name, b in self.curves.items():
+            pts = b.flush()
+            for entity, vals in (
+                (f"metrics/{name}", pts.mean),
+                (f"metrics/{name}/min", pts.lo),
+                (f"metrics/{name}/max", pts.hi),
+            ):
+                if len(pts.index):
+                    self.pending.setdefault(entity, []).append((pts.index, vals))
+        self._log_curves()
         if self.budget.over:
             return
         while self.frames:
@@ -659,33 +676,35 @@ class Recorder:
             self.td_n += len(td)
 
     def add_episodes(self, lengths: np.ndarray, returns: np.ndarray) -> None:
-        """Finished episodes, in arrival order, into the learning-curve buckets."""
-        self._log_curves(
-            {
-                "episode_length": self.curves["episode_length"].add(lengths),
-                "return": self.curves["return"].add(returns),
-            }
-        )
-
-    def _log_curves(self, points: dict) -> None:
-        rr.reset_time()
-        for name, pts in points.items():
+        """Finished episodes, in arrival order, into the learning-curve buckets; the points
+        are sent in one chunk per entity and CURVE_FLUSH_S (a chunk per batch cost more
+        in chunk headers than the points themselves)."""
+        for name, values in (("episode_length", lengths), ("return", returns)):
+            pts = self.curves[name].add(values)
             for entity, idx, vals in (
                 (f"metrics/{name}", pts.raw_index, pts.raw),
                 (f"metrics/{name}", pts.index, pts.mean),
                 (f"metrics/{name}/min", pts.index, pts.lo),
                 (f"metrics/{name}/max", pts.index, pts.hi),
             ):
-                if not len(idx):
-                    continue
-                rr.send_columns(
-                    entity,
-                    indexes=[
-                        rr.TimeColumn("episode", sequence=idx),
-                        rr.TimeColumn("wall", timestamp=np.full(len(idx), time.time())),
-                    ],
-                    columns=rr.Scalars.columns(scalars=np.asarray(vals, np.float64)),
-                )
+                if len(idx):
+                    self.pending.setdefault(entity, []).append((idx, vals))
+
+    def _log_curves(self) -> None:
+        """Send the pending learning-curve points, one chunk per entity."""
+        pending, self.pending = self.pending, {}
+        rr.reset_time()
+        for entity, parts in pending.items():
+            idx = np.concatenate([i for i, _ in parts])
+            vals = np.concatenate([v for _, v in parts])
+            rr.send_columns(
+                entity,
+                indexes=[
+                    rr.TimeColumn("episode", sequence=idx),
+                    rr.TimeColumn("wall", timestamp=np.full(len(idx), time.time())),
+                ],
+                columns=rr.Scalars.columns(scalars=np.asarray(vals, np.float64)),
+            )
 
     # -- watched episodes and policy tests ----------------------------------------------------
     def _watch(self, period_s: float) -> None:
