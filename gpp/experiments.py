@@ -921,22 +921,15 @@ def mean_utility(run: RunResult) -> tuple[np.ndarray, np.ndarray]:
 
 
 def write_figures(result: ExperimentResult) -> list[Path]:
-    from gpp import plots
+    from gpp import figures, plots
 
     exp = result.experiment
     out = result.out_dir
-    files = [
-        plots.learning_curve(
-            {r.spec.label: mean_lengths(r) for r in result.runs},
-            out / "learning_curves.png",
-            title=f"{exp.name}: learning curve (mean of {exp.seeds} seed(s))",
-        ),
-        plots.utility_curve(
-            {r.spec.label: mean_utility(r) for r in result.runs},
-            out / "utility.png",
-            title=f"{exp.name}: utility (mean of {exp.seeds} seed(s))",
-        ),
-    ]
+    # One panel per problem size with the baselines as lines; the same code redraws them
+    # from results.json (python -m gpp.figures DIR).
+    files = figures.draw(
+        figures.runs_from_result(result), out, exp.name, exp.seeds, exp.sweep_param
+    )
     best = best_run(result)
     tests = [dataclasses.replace(best.test, policy=f"learned ({best.spec.label})")]
     tests += [t for t in (best.baselines.greedy, best.baselines.optimal) if t is not None]

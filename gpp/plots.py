@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import textwrap
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -106,6 +107,89 @@ def learning_curve(
     ax.grid(alpha=0.3)
     if results:
         ax.legend(fontsize="small")
+    return _save(fig, path)
+
+
+@dataclass
+class Panel:
+    """One problem size: its runs' curves (label -> (episodes, values)) and the reference
+    levels the results have for it (label, value, kind: greedy | optimal | planner)."""
+
+    title: str
+    curves: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    refs: list[tuple[str, float, str]] = field(default_factory=list)
+
+
+REF_STYLE = {"greedy": ("--", "black"), "optimal": (":", "black"), "planner": ("-.", "dimgray")}
+
+
+def palette(n: int) -> list[Any]:
+    """``n`` colours with no repeat (tab10 up to 10, then tab20, then an evenly spaced map)."""
+    plt = _pyplot()
+    if n <= 10:
+        return [plt.get_cmap("tab10")(i) for i in range(n)]
+    if n <= 20:
+        return [plt.get_cmap("tab20")(i) for i in range(n)]
+    return [plt.get_cmap("turbo")(x) for x in np.linspace(0.05, 0.95, n)]
+
+
+def needs_log_x(curves: Mapping[str, Curve], ratio: float = 3.0) -> bool:
+    """True when the runs' lengths differ by more than ``ratio`` (short runs would be a
+    sliver at the left of a linear axis)."""
+    ends = [float(_xy(c)[0][-1]) for c in curves.values() if len(_xy(c)[0])]
+    return len(ends) > 1 and min(ends) > 0 and max(ends) / min(ends) > ratio
+
+
+def learning_panels(
+    panels: Sequence[Panel],
+    path: str | os.PathLike,
+    *,
+    title: str,
+    xlabel: str = "learning episode",
+    ylabel: str = "episode length (primitive steps)",
+    note: str = "",
+) -> Path:
+    """One panel per problem size: each run's curve in its own colour, the greedy, planner
+    and optimal levels as horizontal lines, episodes on a log axis where the runs in a
+    panel differ in length. A curve of few points gets markers (a point per record)."""
+    plt = _pyplot()
+    n = max(len(panels), 1)
+    cols = 1 if n == 1 else 2 if n <= 4 else 3
+    rows = -(-n // cols)
+    size = (9.0, 5.6) if n == 1 else (6.4 * cols, 4.2 * rows)
+    fig, axes = plt.subplots(rows, cols, figsize=size, squeeze=False)
+    for ax, panel in zip(axes.ravel(), panels, strict=False):
+        colours = palette(len(panel.curves))
+        for colour, (label, curve) in zip(colours, panel.curves.items(), strict=True):
+            x, y = _xy(curve)
+            if len(x) > 60:  # many noisy records: faint as they are, a moving average on top
+                window = len(x) // 25
+                ax.plot(x, y, color=colour, linewidth=0.6, alpha=0.2)
+                y, label = smooth(y, window), f"{label} (avg of {window} records)"
+            ax.plot(
+                x, y, color=colour, linewidth=1.6, label=label,
+                marker="o" if len(x) <= 12 else None, markersize=3.5,
+            )  # fmt: skip
+        seen: dict[str, int] = {}
+        for label, value, kind in panel.refs:
+            style, colour = REF_STYLE.get(kind, ("--", "gray"))
+            k = seen[kind] = seen.get(kind, -1) + 1
+            if k:  # a second level of the same kind (another view): apart in grey and dash
+                colour, style = ("gray", (0, (6, 2, 1, 2))) if k == 1 else ("silver", style)
+            ax.axhline(value, linestyle=style, color=colour, linewidth=1.2,
+                       label=f"{label} ({value:.3g})")  # fmt: skip
+        if needs_log_x(panel.curves):
+            ax.set_xscale("log")
+        _title(ax, panel.title)
+        ax.set_xlabel(xlabel + (" (log scale)" if ax.get_xscale() == "log" else ""))
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize="small")
+    for ax in axes.ravel()[len(panels) :]:
+        ax.set_visible(False)
+    width = 100 if cols == 1 else 100 * cols // 2
+    head = "\n".join(textwrap.fill(t, width) for t in (title, note) if t)
+    fig.suptitle(head, fontsize="medium")
     return _save(fig, path)
 
 

@@ -326,7 +326,9 @@ def log_cost_legend(problem: Any, entity: str = "cost") -> None:
     legend = cost_legend(problem)
     rr.log(
         entity,
-        rr.AnnotationContext([rr.AnnotationInfo(id=k, label=lab, color=rgb) for k, lab, rgb in legend]),
+        rr.AnnotationContext(
+            [rr.AnnotationInfo(id=k, label=lab, color=rgb) for k, lab, rgb in legend]
+        ),
         static=True,
     )
     p = getattr(problem, "params", None)
@@ -338,7 +340,11 @@ def log_cost_legend(problem: Any, entity: str = "cost") -> None:
         "",
     ]
     lines += [f"- {_colour_name(rgb)}: {lab}" for _, lab, rgb in legend]
-    rr.log(f"{entity}/legend", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
+    rr.log(
+        f"{entity}/legend",
+        rr.TextDocument("\n".join(lines), media_type="text/markdown"),
+        static=True,
+    )
 
 
 def log_cost_matrix(problem: Any, state: Any, row: int = 0, entity: str = "cost") -> np.ndarray:

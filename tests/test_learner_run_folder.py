@@ -54,7 +54,9 @@ def _leg(procs: Procs, tmp: Path, name: str, episodes: int, *extra: str) -> tupl
     err = procs.log(f"{name}-second").strip().splitlines()
     assert len(err) == 1 and "is in use by another run" in err[0] and str(learner.pid) in err[0]
 
-    actor = procs.start(f"{name}-actor", "actor", "--run", run, "--id", "0", "--connect", ep, cwd=tmp)
+    actor = procs.start(
+        f"{name}-actor", "actor", "--run", run, "--id", "0", "--connect", ep, cwd=tmp
+    )
     assert procs.wait(learner, 90) == 0, procs.log(name)
     assert procs.wait(actor, 30) == 0, procs.log(f"{name}-actor")
     assert runs.RunLock(folder).holder() is None  # released at the end

@@ -152,7 +152,8 @@ def test_recording_matches_the_learner(recorded):
         buckets.index, buckets.lo, buckets.mean, buckets.hi, buckets.count, strict=True
     ):
         start = e - n // 2
-        assert n == b.width(start) and np.isclose(means[e], learned[start : start + n].mean())
+        assert n == b.width(start) and np.isclose(mean, learned[start : start + n].mean())
+        assert np.isclose(means[e], mean)
         assert lo[e][0] == mn and hi[e][0] == mx
     widths = {int(n) for n in buckets.count}
     assert {2, 4, 8, 16, 32} <= widths, widths
