@@ -431,7 +431,7 @@ class Recorder:
     def _say_over_budget(self) -> None:
         mb = self.budget.max_bytes / 2**20
         text = (
-            f"recording reached its {mb:.0f} MB budget ({self.budget.path}); from here on only "
+            f"recording reached its {mb:.3g} MB budget ({self.budget.path}); from here on only "
             "the learning-curve buckets and the learner's figures (once a minute) are recorded, "
             "no watched episodes, policy tests, TD error or actor figures (gpp record --max-mb)"
         )
