@@ -66,8 +66,8 @@ from fleet_wire.zsession import (
 )
 from gpp.learning.learners import PolicySnapshot
 from gpp.loop import RolloutLoop
-from gpp.rollout import FinishedEpisodes, Rollout
-from gpp.train import TrainConfig, build_policy, make_config, make_problem
+from gpp.rollout import FinishedEpisodes
+from gpp.train import TrainConfig, build_policy, build_rollout, make_config, make_problem
 from gpp.transitions import Transitions
 
 EPISODE_EPOCH_SHIFT = 28  # episode ids of epoch e start at e << 28 (below the 2**40 key limit)
@@ -176,13 +176,12 @@ class Actor:
         self.batch_size = st.batch or config.batch
         self.seed = config.seed + self.id if st.seed is None else st.seed
         q = self.assembler.apply(reply)
-        self.rollout = Rollout(
+        self.rollout = build_rollout(
+            config,
             self.problem,
             self.policy,
             batch=self.batch_size,
             seed=self.seed,
-            t_max=config.t_max,
-            gamma=config.gamma,
             snapshot=PolicySnapshot(reply.version, q, {}),
             episode_offset=offset,
         )

@@ -37,7 +37,11 @@ class TrainConfig:
 
     problem: str = param("maze", "problem name for gpp.problems.make")
     overrides: Mapping[str, Any] | None = None  # problem parameters (validated by the problem)
-    learner: str = param("q_lambda", "learning algorithm", choices=tuple(LEARNERS))
+    learner: str = param(
+        "q_lambda",
+        "learning algorithm (rollout_pi: SMDP-Q on rollout advantages, with policy=lookahead)",
+        choices=(*LEARNERS, "rollout_pi"),
+    )
     alpha: float = param(0.5, "learning rate alpha", lo=0, hi=1, lo_open=True)
     alpha_d: float = param(
         0.0, "learning decay rate: alpha / (1 + alpha_d n(s,a)); 0 = constant", lo=0, hi=1
@@ -55,7 +59,9 @@ class TrainConfig:
     )
     init: float = param(0.0, "initial Q value", lo=-1e6, hi=1e6)
     policy: str = param(
-        "egreedy", "behaviour policy", choices=("egreedy", "linear", "decay", "pi3")
+        "egreedy",
+        "behaviour policy (lookahead: rollouts over {table, greedy}, with learner=rollout_pi)",
+        choices=("egreedy", "linear", "decay", "pi3", "lookahead"),
     )
     greedy_prob: float = param(
         0.8, "thesis epsilon: probability of the GREEDY action (egreedy, decay)", lo=0, hi=1
@@ -105,6 +111,18 @@ class TrainConfig:
             raise ParamError(
                 f"parameter 'epsilon_min' = {self.epsilon_min} must be <= "
                 f"'epsilon_max' = {self.epsilon_max}"
+            )
+        # Rollout policy iteration is one method: the lookahead behaviour makes the rows
+        # (advantages, not transitions) that only its learner reads correctly.
+        if (self.learner == "rollout_pi") != (self.policy == "lookahead"):
+            raise ParamError(
+                f"parameter 'learner' = {self.learner!r} with 'policy' = {self.policy!r}: "
+                "learner rollout_pi and policy lookahead go together (use both or neither)"
+            )
+        if self.learner == "rollout_pi" and (self.shaping != "none" or self.sweeping):
+            raise ParamError(
+                "learner rollout_pi learns advantages, not returns: shaping and sweeping "
+                "do not apply (set shaping=none, sweeping=false)"
             )
         if self.overrides is not None and not isinstance(self.overrides, Mapping):
             raise ParamError("parameter 'overrides' must be a table of problem parameters")

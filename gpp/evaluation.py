@@ -305,6 +305,7 @@ def format_table(rows: list[dict[str, object]]) -> str:
             "replans",
             "plan_ms_median",
             "gap_to_optimal",
+            "gap_to_exact_upper",
             "gap_to_greedy",
         )
         if any(c in r for r in rows)
@@ -317,6 +318,7 @@ def format_table(rows: list[dict[str, object]]) -> str:
         "rejected_2sigma": "rejected",
         "distance_mean": "distance",
         "gap_to_optimal": "vs optimal",
+        "gap_to_exact_upper": "vs exact_upper",
         "gap_to_greedy": "vs greedy",
         "fallback_share": "unlearned",
         "latency_ms_median": "ms/decision",
@@ -353,6 +355,10 @@ def policy_report(problem: Problem, q, episodes: int, seed: int, reject_outliers
     """Learned table vs greedy (vs the exact optimum where it is defined) on one set of
     seeded test episodes: (tests, rows of ``compare``)."""
     start = start_states(problem, episodes, seed)
+    own = getattr(problem, "policy_test", None)
+    if own is not None:  # a problem with its own rows and reference (vrp-agent)
+        tests, reference = own(q, start, seed)
+        return tests, compare(tests, reject_outliers=reject_outliers, reference=reference)
     tests = [
         run_policy(problem, table_policy(q), start, name="learned", seed=seed),
         run_policy(problem, greedy_policy, start, name="greedy", seed=seed),

@@ -84,7 +84,8 @@ def build_learner(config: TrainConfig, problem: Problem | None, n_states: int, n
         budget_mib=config.table_budget,
     )
     return make_learner(
-        config.learner,
+        # rollout_pi's learner is SMDP-Q: its rows are terminated one-step targets.
+        "smdp_q" if config.learner == "rollout_pi" else config.learner,
         n_states,
         n_actions,
         table=table,
@@ -103,6 +104,10 @@ def build_learner(config: TrainConfig, problem: Problem | None, n_states: int, n
 
 def build_policy(config: TrainConfig, problem: Problem):
     """The behaviour policy a config describes (shared by the trainer and actors)."""
+    if config.policy == "lookahead":
+        from gpp.learning.rollout_pi import LookaheadBehaviour
+
+        return LookaheadBehaviour(problem, timeout=config.t_max)
     return make_policy(
         config.policy,
         problem,
@@ -112,6 +117,20 @@ def build_policy(config: TrainConfig, problem: Problem):
         epsilon_d=config.epsilon_d,
         eta=config.eta,
         episodes=config.episodes,
+    )
+
+
+def build_rollout(config: TrainConfig, problem: Problem, policy, **kw) -> Rollout:
+    """The rollout a config describes (shared by the trainer and actors): the plain one,
+    or for ``learner=rollout_pi`` the one whose steps are advantage rows."""
+    cls = Rollout
+    if config.learner == "rollout_pi":
+        from gpp.learning.rollout_pi import AdvantageRollout
+
+        cls = AdvantageRollout
+    return cls(
+        problem, policy, batch=kw.pop("batch", config.batch), t_max=config.t_max,
+        gamma=config.gamma, **kw,
     )
 
 
@@ -206,13 +225,11 @@ def train(
     S, A = problem.n_states, problem.n_actions
     learner = build_learner(config, problem, S, A)
     sweeper = Sweeper(S, A, gamma=config.gamma, pq_min=config.pq_min) if config.sweeping else None
-    rollout = Rollout(
+    rollout = build_rollout(
+        config,
         problem,
         build_policy(config, problem),
-        batch=config.batch,
         seed=config.seed,
-        t_max=config.t_max,
-        gamma=config.gamma,
         start=sweeper,
         snapshot=learner.snapshot(copy=False),
     )

@@ -64,13 +64,20 @@ class LookaheadPolicy:
         self.seed = seed
         self.decisions = self.simulated = 0
 
-    def scores(self, problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
-        """(B, A) completion score of each action: steps first, then total distance."""
+    def scores(
+        self, problem: Problem, state: Batch, s: np.ndarray, rng: np.random.Generator | None = None
+    ) -> np.ndarray:
+        """(B, A) completion score of each action: steps first, then total distance.
+
+        ``rng`` drives the simulated futures (default: one seeded by ``seed`` and the
+        decision count); a rollout passes its own so that a seed fixes the whole run.
+        """
         B, A = len(state), problem.n_actions
         timeout = problem.t_max if self.timeout is None else self.timeout
         rows = np.repeat(np.arange(B), A)
         acts = np.tile(np.arange(A), B)
-        rng = np.random.default_rng([self.seed, self.decisions])
+        if rng is None:
+            rng = np.random.default_rng([self.seed, self.decisions])
         first = state.take(rows)
         problem.decide(first, acts, rng, budget=np.maximum(timeout - first["t"], 0))
         best = np.full(B * A, np.inf)

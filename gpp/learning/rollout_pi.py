@@ -17,6 +17,20 @@ ties and in unseen states (A = 0 there). Iterating with the learned policy as th
 base is approximate policy iteration with rollouts (Bertsekas and Tsitsiklis 1996;
 Lagoudakis and Parr 2003). Experience comes from following the improved (lookahead)
 policy, so the table is trained on the states that policy visits.
+
+Two drivers share the advantage computation (``advantages``):
+
+- ``learn_advantages``: rounds in one process with a fixed base per round (greedy, then
+  the table of the round before), as ``scripts/scaling.py`` measures it;
+- ``AdvantageRollout`` (``learner=rollout_pi``, ``policy=lookahead`` in ``TrainConfig``):
+  the ``gpp.rollout.Rollout`` that ``gpp train`` and every fleet actor run through
+  ``gpp.loop.RolloutLoop``. Its behaviour (``LookaheadBehaviour``) is the rollout policy
+  over {the snapshot's table, greedy}, so the base improves with every snapshot
+  (optimistic policy iteration) instead of once per round; each step returns the
+  advantage rows of every episode's decision as an ordinary ``Transitions`` batch of
+  terminated, zero-duration rows (s2 = s), which the learner applies with SMDP-Q like any
+  other batch (target r, no bootstrap). The expensive part, B x K simulations to the end
+  of the episode per step, is in the actor; the learner's work per row is one update.
 """
 
 from __future__ import annotations
@@ -26,12 +40,121 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpp.evaluation import table_policy
+from gpp.evaluation import greedy_policy, table_policy
+from gpp.learning.behaviour import KIND_HEURISTIC, KIND_Q, Choice
 from gpp.learning.learners import SMDPQ
 from gpp.learning.lookahead import BasePolicy, LookaheadPolicy
 from gpp.learning.sparse import make_table
-from gpp.problems.base import Problem
+from gpp.problems.base import Batch, Problem
+from gpp.rollout import Rollout
 from gpp.transitions import Transitions
+
+
+def advantages(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """From the (B, A) completion scores of a lookahead: (ok, adv, action).
+
+    ``ok`` marks the actions whose advantage is defined (finite score, and finite for
+    slot 0, the reference); ``adv = (T_0 - T_a) / T_0``, 0 elsewhere; ``action`` is the
+    shortest completion (slot 0 when every action timed out).
+    """
+    ref = scores[:, :1]
+    ok = np.isfinite(scores) & np.isfinite(ref)
+    adv = np.where(ok, (ref - scores) / np.maximum(ref, 1e-9), 0.0)
+    action = np.where(np.isfinite(scores.min(axis=1)), scores.argmin(axis=1), 0)
+    return ok, adv, action
+
+
+def advantage_rows(
+    episode: np.ndarray, step: np.ndarray, s: np.ndarray, ok: np.ndarray, adv: np.ndarray
+) -> Transitions:
+    """One terminated, zero-duration row (s, a, adv, s2 = s) per defined advantage."""
+    r, c = np.nonzero(ok)
+    n = len(r)
+    return Transitions(
+        episode=episode[r],
+        step=step[r],
+        s=s[r],
+        a=c,
+        r=adv[r, c],
+        k=np.zeros(n),
+        s2=s[r],
+        terminated=np.ones(n, bool),
+        truncated=np.zeros(n, bool),
+        greedy=c == 0,
+    )
+
+
+@dataclass
+class ScoredChoice(Choice):
+    """A lookahead's decisions with the (B, A) completion scores they came from."""
+
+    scores: np.ndarray | None = None
+
+
+class LookaheadBehaviour:
+    """``policy=lookahead``: the rollout policy over {the table it is given, greedy}.
+
+    Every valid action of every episode is simulated to the end with each base; the
+    shortest completion is taken (``LookaheadPolicy``). It never explores at random: the
+    lookahead itself is the improvement step, and its scores (kept in the ``Choice``) are
+    what ``AdvantageRollout`` turns into the table's training rows.
+    """
+
+    def __init__(self, problem: Problem, timeout: int | None = None):
+        self.problem, self.timeout = problem, timeout
+
+    def act(self, q, s, state: Batch, episode, rng) -> ScoredChoice:
+        learned = table_policy(q)
+        look = LookaheadPolicy([learned, greedy_policy], timeout=self.timeout)
+        sc = look.scores(self.problem, state, s, rng=rng)
+        _, _, action = advantages(sc)
+        own = learned(self.problem, state, s)
+        greedy = action == own
+        kind = np.where(greedy, KIND_Q, KIND_HEURISTIC).astype(np.int8)
+        return ScoredChoice(action.astype(np.int64), greedy, kind, scores=sc)
+
+    def greedy_prob(self, episode) -> np.ndarray:
+        # No random actions: every decision is the improved (lookahead) policy's.
+        return np.ones(np.shape(episode))
+
+
+class AdvantageRollout(Rollout):
+    """The ``Rollout`` of ``learner=rollout_pi`` (see the module docstring).
+
+    Episodes, restarts, episode ids, durations and finished-episode records are the
+    plain rollout's; only what ``step`` returns differs: the advantage rows of the
+    decisions made, not the decisions themselves. The behaviour policy must return the
+    lookahead's scores (``LookaheadBehaviour``, possibly wrapped by an actor's schedule
+    shift, which passes its ``Choice`` through).
+    """
+
+    def step(self) -> Transitions:
+        p, state = self.problem, self.state
+        s = self._s if self._s_of is state else p.observe(state)
+        choice = self.policy.act(self.snapshot.q, s, state, self.episode, self.rng)
+        scores = getattr(choice, "scores", None)
+        if scores is None:
+            raise TypeError("learner rollout_pi needs policy=lookahead (a scored behaviour)")
+        ok, adv, _ = advantages(scores)
+        out = advantage_rows(self.episode, self.steps.astype(np.int32), s, ok, adv)
+        dec = p.decide(state, choice.action, self.rng, self.gamma, self.t_max - self.prim)
+        s2 = p.observe(state)
+        self.prim += dec.duration
+        terminated = np.asarray(dec.terminated, dtype=bool)
+        truncated = (
+            np.asarray(dec.truncated, dtype=bool) | (self.prim >= self.t_max)
+        ) & ~terminated
+        self.steps += 1
+        self.ret += dec.reward
+        self.decisions += self.B
+        ended = terminated | truncated
+        if ended.any():
+            self._finish(ended, terminated)
+            idx = np.flatnonzero(ended)
+            s2 = s2.copy()
+            s2[idx] = p.observe(state.take(idx))
+        self._s, self._s_of = s2, state
+        return out
 
 
 @dataclass
@@ -62,8 +185,6 @@ def learn_advantages(
     Round 1 uses the problem's greedy heuristic as base; each later round uses the
     policy learned so far (greedy where it has no preference).
     """
-    from gpp.evaluation import greedy_policy
-
     tab = make_table(table, problem.n_states, problem.n_actions, counts=alpha_d > 0)
     learner = SMDPQ(
         problem.n_states, problem.n_actions, alpha=alpha, alpha_d=alpha_d, gamma=1.0, table=tab
@@ -88,28 +209,15 @@ def learn_advantages(
             sub = state.take(idx)
             s = problem.observe(sub)
             sc = look.scores(problem, sub, s)  # (b, A), inf for invalid actions
-            ref = sc[:, :1]
-            ok = np.isfinite(sc) & np.isfinite(ref)
-            adv = np.where(ok, (ref - sc) / np.maximum(ref, 1e-9), 0.0)
-            r, c = np.nonzero(ok)
-            n = len(r)
+            ok, adv, action = advantages(sc)
+            n = int(ok.sum())
             if n:
-                learner.update(
-                    Transitions(
-                        episode=np.arange(row_id, row_id + n),
-                        step=np.zeros(n),
-                        s=s[r],
-                        a=c,
-                        r=adv[r, c],
-                        k=np.zeros(n),
-                        s2=s[r],
-                        terminated=np.ones(n, bool),
-                        truncated=np.zeros(n, bool),
-                        greedy=c == 0,
-                    )
-                )
+                # Every row its own episode id: one wave, every row reading the table as
+                # it was before the batch.
+                rows = advantage_rows(np.zeros(len(s), np.int64), np.zeros(len(s)), s, ok, adv)
+                rows.episode = np.arange(row_id, row_id + n)
+                learner.update(rows)
                 row_id += n
-            action = np.where(np.isfinite(sc.min(axis=1)), sc.argmin(axis=1), 0)
             full = np.zeros(len(state), np.int64)
             full[idx] = action
             problem.decide(state, full, rng, budget=budget)

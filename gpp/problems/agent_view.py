@@ -287,6 +287,48 @@ class AgentView(Problem):
         truncated = live & ~goal & ((left <= 0) | (state["t"] >= self.t_max))
         return Decision(reward, k, goal, truncated)
 
+    def policy_test(self, q, start: Batch, seed: int):
+        """The policy test's rows on ``start`` and the reference their gaps are taken to.
+
+        learned (the table alone, one look-up per decision), learned_lookahead (the
+        rollout policy over {table, greedy}: the policy the fleet's actors follow),
+        greedy (the project's heuristic, never interrupting a busy agent), with
+        ``interrupt`` also greedy_interrupt (the heuristic re-applied at every option
+        end), and exact_upper: the achievable upper bound of the continuous-time optimum
+        (``gpp.baselines.exact``: the better of two Held-Karp plans run in the simulator;
+        with the done radius r > 0 the true optimum may lie below it, down to the lower
+        bound the DP also gives). Gaps are to exact_upper where it runs.
+        """
+        from gpp import evaluation as ev
+        from gpp.baselines.exact import check_size
+        from gpp.learning.lookahead import LookaheadPolicy
+
+        p = self.params
+        plain = self if not p.interrupt else AgentView(dataclasses.replace(p, interrupt=False))
+        tests = [
+            ev.run_policy(self, ev.table_policy(q), start, name="learned", seed=seed),
+            ev.run_policy(
+                self,
+                LookaheadPolicy([ev.table_policy(q), ev.greedy_policy]),
+                start,
+                name="learned_lookahead",
+                seed=seed,
+            ),
+            ev.run_policy(plain, ev.greedy_policy, start, name="greedy", seed=seed),
+        ]
+        if p.interrupt:
+            tests.append(
+                ev.run_policy(self, ev.greedy_policy, start, name="greedy_interrupt", seed=seed)
+            )
+        try:
+            check_size(p.n, p.m, len(start))
+            exact = ev.exact_test(self.base, start)
+        except ParamError as exc:
+            print(f"(no exact optimum: {exc})")
+            return tests, "greedy"
+        tests.append(dataclasses.replace(exact, policy="exact_upper"))
+        return tests, "exact_upper"
+
     def describe(self):
         return {
             "problem": self.name,
