@@ -238,8 +238,10 @@ def decode_transitions(
         raise WireError("finished", "'finished' must map 'length' and 'ret' to arrays")
     lengths = _array("finished.length", fin["length"], LENGTH_DTYPE)
     returns = _array("finished.ret", fin["ret"], RETURN_DTYPE, len(lengths))
+    # Every finished episode has an ended row; not every ended row ends an episode
+    # (learner rollout_pi's advantage rows are terminated one-step targets).
     ended = int((arrays["terminated"] | arrays["truncated"]).sum()) if n else 0
-    if len(lengths) != ended:
+    if len(lengths) > ended:
         raise WireError("finished", f"{len(lengths)} finished episodes but {ended} ended rows")
     if len(lengths) and (lengths.min() < 0 or not np.isfinite(returns).all()):
         raise WireError("finished", "episode lengths must be >= 0 and returns finite")

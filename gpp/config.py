@@ -167,6 +167,24 @@ PRESETS: dict[str, Preset] = {
             "r_ndualalloc": 0.0,
         },
     ),
+    # Rollout policy iteration on the agent-centric view (docs/results/scaling.md): the
+    # actors simulate every slot of every decision to the end with {table, greedy} and
+    # send the advantages; SMDP-Q with a decaying step averages them per canonical state.
+    # The table (658,464 states x 3 slots whatever n and m) is dense: 15 MiB, 30 MiB with
+    # the visit counts, and its snapshots cost the learner no conversion.
+    "vrp-agent": Preset(
+        train={
+            "learner": "rollout_pi",
+            "policy": "lookahead",
+            "alpha": 0.5,
+            "alpha_d": 0.05,
+            "episodes": 3000,
+            "batch": 64,
+            "table": "dense",
+            "record_every": 100,
+        },
+        problem={"n": 3, "m": 3, "interrupt": True},
+    ),
 }
 
 # Policy test after training (gpp train, gpp learner, gpp up).

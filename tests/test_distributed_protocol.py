@@ -129,10 +129,13 @@ def test_rejections_have_reasons():
     b = batch()
     b.k[0] = -2
     assert reason(encode_transitions(message(b))) == "value_range"
-    bad = message()
-    bad.lengths = bad.lengths[:1]
-    bad.returns = bad.returns[:1]
+    bad = message()  # more finished episodes than ended rows
+    bad.lengths = np.concatenate([bad.lengths, bad.lengths])
+    bad.returns = np.concatenate([bad.returns, bad.returns])
     assert reason(encode_transitions(bad)) == "finished"
+    fewer = message()  # fewer is fine: an ended row need not end an episode (rollout_pi)
+    fewer.lengths, fewer.returns = fewer.lengths[:1], fewer.returns[:1]
+    assert decode_transitions(encode_transitions(fewer), S, A).episodes == 1
     assert set(REJECT_REASONS) >= {"undecodable", "schema", "dtype", "length", "nonfinite"}
 
 

@@ -59,7 +59,8 @@ def advantages(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     ref = scores[:, :1]
     ok = np.isfinite(scores) & np.isfinite(ref)
-    adv = np.where(ok, (ref - scores) / np.maximum(ref, 1e-9), 0.0)
+    with np.errstate(invalid="ignore"):  # inf - inf where an action timed out: not ok
+        adv = np.where(ok, (ref - scores) / np.maximum(ref, 1e-9), 0.0)
     action = np.where(np.isfinite(scores.min(axis=1)), scores.argmin(axis=1), 0)
     return ok, adv, action
 

@@ -1,0 +1,118 @@
+"""Rollout policy iteration (learner=rollout_pi) on the fleet, as real OS processes.
+
+The actors run the rollouts (every slot of every decision simulated to the end) and send
+the advantage rows as ordinary transition batches; the learner applies them with SMDP-Q.
+One --sync actor must leave the learner with exactly the table of the in-process trainer
+(the same loop, the same behaviour), and a 2-actor `gpp up` must learn a policy that beats
+greedy on fresh test episodes.
+"""
+
+import json
+
+import numpy as np
+from procs import free_port
+from test_distributed_fleet import actor_args, learner_args
+
+from gpp.config import run_defaults
+from gpp.learning.rollout_pi import AdvantageRollout, LookaheadBehaviour, advantages
+from gpp.problems import make
+from gpp.train import build_policy, build_rollout, load_checkpoint, make_config, train
+
+SMALL = ["vrp-agent", "n=2", "m=3", "interrupt=true"]
+RPI = ["--learner", "rollout_pi", "--policy", "lookahead", "--alpha-d", "0.05"]
+
+
+def test_advantage_rows_are_terminated_zero_duration_targets():
+    """Unit: each step returns one row per valid slot of every episode, r = (T_0 - T_a)/T_0."""
+    cfg = make_config(
+        {"problem": "vrp-agent", "learner": "rollout_pi", "policy": "lookahead", "batch": 8}
+    )
+    problem = make("vrp-agent", n=2, m=3)
+    ro = build_rollout(cfg, problem, build_policy(cfg, problem), seed=3)
+    assert isinstance(ro, AdvantageRollout) and isinstance(ro.policy, LookaheadBehaviour)
+    s = problem.observe(ro.state)
+    valid = problem.valid_actions(s)
+    out = ro.step()
+    assert out.terminated.all() and not out.truncated.any() and (out.k == 0).all()
+    assert np.array_equal(out.s, out.s2)
+    assert len(out) == int(valid.sum())  # every slot with a candidate, nothing else
+    assert (out.r[out.a == 0] == 0).all()  # slot 0 is the reference
+    ok, adv, action = advantages(np.array([[10.0, 8.0, np.inf], [np.inf, 5.0, 6.0]]))
+    assert ok.tolist() == [[True, True, False], [False, False, False]]
+    assert np.allclose(adv[0, :2], [0.0, 0.2]) and action.tolist() == [1, 1]
+
+
+def test_rollout_pi_needs_the_lookahead_behaviour():
+    import pytest
+
+    from gpp.params import ParamError
+
+    with pytest.raises(ParamError, match="rollout_pi and policy lookahead go together"):
+        make_config({"problem": "vrp-agent", "learner": "rollout_pi"})
+    with pytest.raises(ParamError, match="go together"):
+        make_config({"problem": "vrp-agent", "policy": "lookahead"})
+
+
+def test_sync_actor_reproduces_the_in_process_rollout_pi_trainer(procs, tmp_path):
+    """One --sync actor: the learner's table equals gpp.train.train's, bit for bit."""
+    port, run = free_port(), "rpi"
+    flags = ["--episodes", "300", "--batch", "32", "--seed", "5", *RPI]
+    learner = procs.start("learner", *learner_args(run, port, tmp_path, *flags, *SMALL))
+    actor = procs.start("actor0", *actor_args(run, port, 0), "--sync")
+    tuned = run_defaults("vrp-agent")
+    cfg = make_config(
+        {
+            **tuned,
+            "learner": "rollout_pi",
+            "policy": "lookahead",
+            "alpha_d": 0.05,
+            "overrides": {**tuned["overrides"], "n": 2, "m": 3, "interrupt": True},
+            "episodes": 300,
+            "batch": 32,
+            "seed": 5,
+        }
+    )
+    expected = train(cfg)
+    assert procs.wait(learner, 120) == 0, procs.log("learner")
+    assert procs.wait(actor, 30) == 0, procs.log("actor0")
+    got = load_checkpoint(tmp_path / "ck" / "checkpoint.npz")
+    assert got.config.learner == "rollout_pi"
+    assert got.snapshot.version == expected.snapshot.version
+    want = np.asarray(expected.snapshot.q)
+    assert (want != 0).sum() > 100  # it learned something to compare
+    assert np.array_equal(np.asarray(got.snapshot.q), want)
+    assert np.array_equal(got.lengths[: len(expected.lengths)], expected.lengths)
+
+
+def test_two_actor_fleet_learns_a_policy_that_beats_greedy(procs, tmp_path):
+    """`gpp up` with 2 actors: learned and learned+lookahead beat greedy on fresh seeds."""
+    port = free_port()
+    summary = tmp_path / "summary.json"
+    up = procs.start(
+        "up",
+        "up",
+        *SMALL,
+        *RPI,
+        "--episodes",
+        "1500",
+        "--batch",
+        "64",
+        "--port",
+        str(port),
+        "--run",
+        "rpi-up",
+        "--checkpoint-dir",
+        str(tmp_path / "ck"),
+        "--summary",
+        str(summary),
+        "--no-record",
+        "--no-progress",
+    )
+    assert procs.wait(up, 150) == 0, procs.log("up")
+    rows = {r["policy"]: r for r in json.loads(summary.read_text())["policy_test"]}
+    assert set(rows) >= {"learned", "learned_lookahead", "greedy", "exact_upper"}
+    assert all(r["timeouts"] == 0 for r in rows.values())
+    assert rows["learned"]["gap_to_greedy"] < 0, rows["learned"]
+    assert rows["learned_lookahead"]["gap_to_greedy"] < rows["learned"]["gap_to_greedy"]
+    # The lookahead cannot be worse than its greedy base; the table takes it near optimal.
+    assert rows["learned_lookahead"]["gap_to_exact_upper"] < 0.03, rows["learned_lookahead"]
