@@ -292,7 +292,9 @@ class AgentView(Problem):
 
         learned (the table alone, one look-up per decision), learned_lookahead (the
         rollout policy over {table, greedy}: the policy the fleet's actors follow),
-        greedy (the project's heuristic, never interrupting a busy agent), with
+        greedy_rollout (the same lookahead over greedy alone: what it gains without any
+        table, so the difference is what learning adds to it), greedy (the project's
+        heuristic, never interrupting a busy agent), with
         ``interrupt`` also greedy_interrupt (the heuristic re-applied at every option
         end), and exact_upper: the achievable upper bound of the continuous-time optimum
         (``gpp.baselines.exact``: the better of two Held-Karp plans run in the simulator;
@@ -312,6 +314,13 @@ class AgentView(Problem):
                 LookaheadPolicy([ev.table_policy(q), ev.greedy_policy]),
                 start,
                 name="learned_lookahead",
+                seed=seed,
+            ),
+            ev.run_policy(
+                self,
+                LookaheadPolicy([ev.greedy_policy]),
+                start,
+                name="greedy_rollout",
                 seed=seed,
             ),
             ev.run_policy(plain, ev.greedy_policy, start, name="greedy", seed=seed),
