@@ -12,7 +12,7 @@ from gpp.params import ParamError
 
 
 def _add_args(p: argparse.ArgumentParser) -> None:
-    from gpp.config import add_test_args, add_train_args
+    from gpp.config import UP_DEFAULT_PROBLEM, add_test_args, add_train_args
 
     p.add_argument("--actors", type=int, default=2, help="actor processes (default 2)")
     p.add_argument(
@@ -50,7 +50,7 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         help="no credentials and no access control (anyone who reaches the port can "
         "control the run; by default each run gets fresh passwords and a least-privilege ACL)",
     )
-    add_train_args(p)
+    add_train_args(p, default_problem=UP_DEFAULT_PROBLEM)
     add_test_args(p)
 
 
@@ -95,6 +95,11 @@ def cmd_up(args: argparse.Namespace) -> int:
     from gpp.train import checkpoint_episodes
 
     stop = StopFlag()
+    if args.resume:
+        # A resumed run is the checkpoint's problem (the learner reads it from there).
+        from gpp.config import DEFAULT_PROBLEM
+
+        args._problem_default = DEFAULT_PROBLEM
     if not 1 <= args.actors <= 256:  # with 0 nothing learns (and it used to overwrite the run)
         raise ParamError(f"parameter 'actors' = {args.actors} is out of range: must be in [1, 256]")
     for flag in ("port", "web_port", "grpc_port"):

@@ -130,6 +130,9 @@ class TrainConfig:
 
 # The problem the commands run when none is named.
 DEFAULT_PROBLEM = "vrp"
+# ... except `gpp up`, the main job: the problem where the fleet's learned policy gains
+# most over greedy within about a minute here (docs/results/fleet_main_job.md).
+UP_DEFAULT_PROBLEM = "vrp-agent"
 
 
 @dataclass(frozen=True)
@@ -178,7 +181,7 @@ PRESETS: dict[str, Preset] = {
             "policy": "lookahead",
             "alpha": 0.5,
             "alpha_d": 0.05,
-            "episodes": 3000,
+            "episodes": 4000,
             "batch": 64,
             "table": "dense",
             "record_every": 100,
@@ -240,7 +243,7 @@ def _shown(value: Any) -> str:
     return str(value).lower() if isinstance(value, bool) else str(value)
 
 
-def shown_default(field: str) -> str:
+def shown_default(field: str, default_problem: str = DEFAULT_PROBLEM) -> str:
     """``X`` or ``X; maze, taxi: Y``: the default problem's value first, then the others."""
     from gpp.problems import names
 
@@ -248,11 +251,11 @@ def shown_default(field: str) -> str:
         d = run_defaults(problem)
         return d[field] if field in d else TrainConfig.__dataclass_fields__[field].default
 
-    first = value(DEFAULT_PROBLEM)
+    first = value(default_problem)
     others: dict[str, list[str]] = {}
     for name in names():
         v = value(name)
-        if name != DEFAULT_PROBLEM and v != first:
+        if name != default_problem and v != first:
             others.setdefault(_shown(v), []).append(name)
     return "; ".join([_shown(first)] + [f"{', '.join(ps)}: {v}" for v, ps in others.items()])
 
@@ -293,7 +296,11 @@ def make_problem_from_args(args: argparse.Namespace):
 
 
 def add_train_args(
-    parser: argparse.ArgumentParser, *, local: tuple[str, ...] = (), follows: str | None = None
+    parser: argparse.ArgumentParser,
+    *,
+    local: tuple[str, ...] = (),
+    follows: str | None = None,
+    default_problem: str = DEFAULT_PROBLEM,
 ) -> None:
     """The problem, ``--config`` and one flag per learning field, with truthful defaults.
 
@@ -301,7 +308,7 @@ def add_train_args(
     whose run config comes from elsewhere (an actor takes the learner's) names that source
     in ``follows``: its flags are then checks, and their help says so.
     """
-    add_problem_args(parser)
+    add_problem_args(parser, default_problem)
     parser.add_argument(
         "--config",
         help="TOML experiment file: its fields replace the defaults of its problem, flags "
@@ -317,7 +324,11 @@ def add_train_args(
             metavar="X" if f.metadata.get("choices") is None else None,
             choices=_cli_choices(f),
             help=f"{f.metadata['help']}; {_allowed(f)} "
-            + (f"(must agree with {follows})" if follows else f"(default {shown_default(f.name)})"),
+            + (
+                f"(must agree with {follows})"
+                if follows
+                else f"(default {shown_default(f.name, default_problem)})"
+            ),
         )
 
 
@@ -355,7 +366,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         raise ParamError(f"parameter 'problem' = {file_problem!r}{where} must be a name")
     if not isinstance(file_overrides, Mapping):
         raise ParamError(f"parameter 'overrides'{where} must be a table of problem parameters")
-    name = problem or file_problem or DEFAULT_PROBLEM
+    name = problem or file_problem or getattr(args, "_problem_default", None) or DEFAULT_PROBLEM
     base = run_defaults(name)
     base.update(data)
     if file_problem in (None, name):
@@ -363,6 +374,19 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
     base["overrides"].update(parse_assignments(overrides))
     base.update(given_learning_flags(args))
     return make_config(base, where=where)
+
+
+def resolved_problem(args: argparse.Namespace) -> str:
+    """The problem the ``add_train_args`` arguments run: named, else the file's, else the
+    command's default."""
+    problem, _ = problem_args(args)
+    if problem:
+        return problem
+    if args.config:
+        named = read_experiment(args.config).get("problem")
+        if isinstance(named, str):
+            return named
+    return getattr(args, "_problem_default", None) or DEFAULT_PROBLEM
 
 
 def check_problem(config: TrainConfig) -> None:
@@ -376,6 +400,10 @@ def check_problem(config: TrainConfig) -> None:
 def learning_argv(args: argparse.Namespace) -> list[str]:
     """The problem, file and learning flags given, as argv for another ``gpp`` command."""
     problem, overrides = problem_args(args)
+    if problem is None:
+        # A command whose default problem is not the others' (gpp up) names it for them.
+        problem = resolved_problem(args)
+        problem = None if problem == DEFAULT_PROBLEM else problem
     out = ([problem] if problem else []) + overrides
     if args.config:
         out += ["--config", args.config]

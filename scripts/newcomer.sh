@@ -103,7 +103,8 @@ check 0 "cost_scale" gpp problems vrp
 check 2 "no run to continue" gpp up --resume # nothing to resume yet
 
 # -- README: the main job and the trainer, at small budgets -----------------------------------
-check 0 "vs greedy" gpp up --episodes 20000 --port "$(port)" --no-progress
+check 0 "learned_lookahead" gpp up --episodes 300 --port "$(port)" --no-progress
+check 0 "vs greedy" gpp up vrp --episodes 20000 --port "$(port)" --no-progress
 VRP_RUN=$(basename "$(readlink runs/latest)") # a vrp fleet's run, for gpp run below
 check 0 "policy test" gpp train maze --learner q_lambda --episodes 2000 --lambda 0.8 --greedy-prob 0.5
 check 0 "policy test" gpp test runs/latest/checkpoint.npz --episodes 20
@@ -162,7 +163,7 @@ if [ "$FAST" -eq 0 ]; then
     # A fleet running in the background: the console reaches it with no flags, a second
     # fleet on its port is refused, and `gpp console stop` ends it.
     P=$(port)
-    gpp up --episodes 100000000 --port "$P" --no-progress >"$WORK/bg.log" 2>&1 &
+    gpp up vrp --episodes 100000000 --port "$P" --no-progress >"$WORK/bg.log" 2>&1 &
     BG="$BG $!"
     i=0
     while ! grep -q "learner: run" "$WORK/bg.log" && [ $i -lt 120 ]; do

@@ -172,6 +172,7 @@ def test_only_the_console_identity_controls_a_gpp_up_fleet(procs, tmp_path):
     up = procs.start(
         "up",
         "up",
+        "vrp",  # the console's controls (explore, reward) act on a vrp fleet
         *("--run", RUN, "--port", str(port), "--checkpoint-dir", str(folder)),
         *("--actors", "1", "--episodes", "100000000", "--no-record", "--stop-timeout", "10"),
     )
@@ -381,7 +382,7 @@ def test_console_finds_the_runs_credentials_and_gpp_up_removes_them_at_the_end(t
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     log = open(tmp_path / "up.log", "w")
     up = subprocess.Popen(
-        [*GPP, "up", "--run", RUN, "--port", str(port), "--actors", "1"]
+        [*GPP, "up", "vrp", "--run", RUN, "--port", str(port), "--actors", "1"]
         + ["--episodes", "100000000", "--no-record", "--no-progress"],
         cwd=tmp_path,
         env=env,
