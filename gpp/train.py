@@ -129,8 +129,12 @@ def build_rollout(config: TrainConfig, problem: Problem, policy, **kw) -> Rollou
 
         cls = AdvantageRollout
     return cls(
-        problem, policy, batch=kw.pop("batch", config.batch), t_max=config.t_max,
-        gamma=config.gamma, **kw,
+        problem,
+        policy,
+        batch=kw.pop("batch", config.batch),
+        t_max=config.t_max,
+        gamma=config.gamma,
+        **kw,
     )
 
 
