@@ -53,6 +53,18 @@ def test_rollout_pi_needs_the_lookahead_behaviour():
         make_config({"problem": "vrp-agent", "policy": "lookahead"})
 
 
+def test_sparse_and_dense_tables_learn_the_same_advantages():
+    """The learner may keep the table sparse or dense: the same numbers either way."""
+    base = {**run_defaults("vrp-agent"), "episodes": 120, "batch": 16, "seed": 2}
+    base["overrides"] = {**base["overrides"], "n": 2, "m": 3}
+    dense = train(make_config({**base, "table": "dense"}))
+    sparse = train(make_config({**base, "table": "sparse"}))
+    q = np.asarray(dense.snapshot.q)
+    assert (q != 0).sum() > 20
+    assert np.array_equal(np.asarray(sparse.snapshot.q), q)
+    assert np.array_equal(sparse.lengths, dense.lengths)
+
+
 def test_sync_actor_reproduces_the_in_process_rollout_pi_trainer(procs, tmp_path):
     """One --sync actor: the learner's table equals gpp.train.train's, bit for bit."""
     port, run = free_port(), "rpi"
