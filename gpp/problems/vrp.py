@@ -25,6 +25,10 @@ from gpp.problems.base import Batch
 from gpp.problems.fleet import FleetProblem, discounted_duration, segment_entry_fraction
 from gpp.problems.fleet_params import FleetParams
 
+# Where episodes start: tasks uniform over the world (Example 6), tasks drawn around a few
+# random centres, or every agent starting together at one random point (a depot).
+LAYOUTS = ("uniform", "clustered", "depot")
+
 
 @dataclass(frozen=True)
 class VrpParams(FleetParams):
@@ -37,6 +41,22 @@ class VrpParams(FleetParams):
         True,
         "run deterministic line-agent options in closed form (same result)",
         choices=(True, False),
+    )
+    layout: str = param(
+        "uniform",
+        "start states: tasks uniform, tasks around a few random centres (clustered), or "
+        "all agents at one random point (depot)",
+        choices=LAYOUTS,
+    )
+    clusters: int = param(
+        3, "task centres of the clustered layout", lo=1, hi=64, integer=True
+    )
+    spread: float = param(
+        0.05,
+        "standard deviation of tasks around their centre, as a share of w (clustered)",
+        lo=0.0,
+        hi=1.0,
+        lo_open=True,
     )
 
     def check(self) -> None:
@@ -69,13 +89,28 @@ class Vrp(FleetProblem):
 
     def reset_tasks(self, rng, batch):
         p = self.params
-        return {
-            "task": rng.random((batch, p.m, 2)) * p.w,
-            "done": np.zeros((batch, p.m), bool),
-        }
+        if p.layout == "clustered":
+            # Each task picks one of the episode's centres and lies N(0, (spread w)^2)
+            # around it, clipped to the world.
+            centres = rng.random((batch, p.clusters, 2)) * p.w
+            which = rng.integers(0, p.clusters, (batch, p.m))
+            rows = np.arange(batch)[:, None]
+            offset = rng.standard_normal((batch, p.m, 2)) * (p.spread * p.w)
+            task = np.clip(centres[rows, which] + offset, 0.0, p.w)
+        else:
+            task = rng.random((batch, p.m, 2)) * p.w
+        return {"task": task, "done": np.zeros((batch, p.m), bool)}
+
+    def _fresh(self, rng, batch):
+        state = super().reset(rng, batch)
+        if self.params.layout == "depot":
+            # Drawn after the uniform draws, so the tasks are those of the uniform layout.
+            depot = rng.random((batch, 1, 2)) * self.params.w
+            state["pos"] = np.repeat(depot, self.params.n, axis=1)
+        return state
 
     def reset(self, rng, batch):
-        state = super().reset(rng, batch)
+        state = self._fresh(rng, batch)
         # An agent that starts on a waypoint has already visited it (C2). An episode that
         # would start at the goal has nothing to decide: draw it again (rare; each redraw
         # uses the same generator, so seeds still fix the episodes).
@@ -85,7 +120,7 @@ class Vrp(FleetProblem):
             again = np.flatnonzero(state["done"].all(axis=1))
             if again.size == 0:
                 return state
-            state.put(again, super().reset(rng, again.size))
+            state.put(again, self._fresh(rng, again.size))
 
     def targets(self, state):
         alloc = state["alloc"]
