@@ -1,0 +1,45 @@
+"""A joint-option problem whose action 0 is the greedy heuristic's own option.
+
+Rollout policy iteration (gpp/learning/rollout_pi.py) scores each action against action
+0, the base policy's choice, as it is on the agent view (slot 0 = greedy). On a joint
+view (vrp, taxi) action 0 is "every agent unallocated", which is never valid while tasks
+are open, so there nothing would be learned. This wrapper gives action 0 that meaning:
+it runs whatever the greedy heuristic picks in the full state, every other action is the
+problem's own option of the same index. Nothing is lost: option 0 was only ever valid
+when no task is open, where greedy also leaves everybody idle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gpp.problems.base import Batch, Decision, Problem
+
+
+class GreedyFirst:
+    """``problem`` with action 0 = its greedy option (see module); the rest delegates."""
+
+    def __init__(self, problem: Problem):
+        self.base = problem
+
+    def __getattr__(self, name):
+        return getattr(self.base, name)
+
+    def joint(self, state: Batch, action: np.ndarray) -> np.ndarray:
+        """The problem's own option index of each action."""
+        action = np.asarray(action, dtype=np.int64)
+        return np.where(action == 0, self.base.greedy(state), action)
+
+    def decide(self, state, action, rng, gamma=1.0, budget=None) -> Decision:
+        return self.base.decide(state, self.joint(state, action), rng, gamma, budget)
+
+    def greedy(self, state: Batch) -> np.ndarray:
+        return np.zeros(len(state), np.int64)
+
+    def valid_actions(self, s: np.ndarray) -> np.ndarray:
+        ok = np.asarray(self.base.valid_actions(s)).copy()
+        ok[:, 0] = True
+        return ok
+
+    def reset_where(self, state: Batch, mask: np.ndarray, rng: np.random.Generator) -> None:
+        self.base.reset_where(state, mask, rng)
