@@ -98,6 +98,11 @@ class TrainConfig:
     record_every: int = param(
         10, "finished episodes between metric records", lo=1, hi=10**9, integer=True
     )
+    intra_option: bool = param(
+        False,
+        "intra-option learning: also update every abstract state an option passes through "
+        "(vrp, continuous time, straight-line agents; smdp_q)",
+    )
 
     def check(self) -> None:
         """Reject combinations the ranges alone cannot catch."""
