@@ -118,8 +118,11 @@ def build_policy(config: TrainConfig, problem: Problem):
 class _LearnerSink:
     """The in-process sink: each group of steps is learned at once, and recorded."""
 
-    def __init__(self, config: TrainConfig, problem: Problem, learner, sweeper, progress):
+    def __init__(
+        self, config: TrainConfig, problem: Problem, learner, sweeper, progress, intra=None
+    ):
         self.config, self.learner, self.sweeper, self.progress = config, learner, sweeper, progress
+        self.intra = intra  # IntraOption: its queued rows are learned after each batch
         self.sparse = isinstance(learner.table, SparseTable)
         # A dense visit count is as large as the state space: sparse tables get sparse counts.
         counter = SparseVisitCounter if self.sparse else VisitCounter
@@ -132,6 +135,7 @@ class _LearnerSink:
         self.td_sum = self.td_max = 0.0
         self.td_n = 0
         self.next_record = config.record_every
+        self.intra_updates = 0
 
     def write(self, batch: Transitions, finished: FinishedEpisodes) -> None:
         learner = self.learner
@@ -140,6 +144,11 @@ class _LearnerSink:
             self.sweeper.prioritize(batch, learner.table, learner.shaper.shape(batch))
         with self.rate.timing(len(batch)):
             stats = learner.update(batch)
+        extra = self.intra.pop() if self.intra is not None else None
+        if extra is not None and len(extra):
+            with self.rate.timing(len(extra)):
+                more = learner.update(extra)
+            self.intra_updates += more["updates"]
         self.td_sum += stats["td_mean_abs"] * stats["updates"]
         self.td_n += stats["updates"]
         self.td_max = max(self.td_max, stats["td_max_abs"])
@@ -203,6 +212,12 @@ def train(
     t0 = time.perf_counter()
     if problem is None:
         problem = make_problem(config.problem, config.overrides)
+    intra = None
+    if config.intra_option:
+        from gpp.learning.intra_option import IntraOption, check_supported
+
+        check_supported(problem, config.learner)
+        problem = intra = IntraOption(problem)
     S, A = problem.n_states, problem.n_actions
     learner = build_learner(config, problem, S, A)
     sweeper = Sweeper(S, A, gamma=config.gamma, pq_min=config.pq_min) if config.sweeping else None
@@ -216,7 +231,7 @@ def train(
         start=sweeper,
         snapshot=learner.snapshot(copy=False),
     )
-    sink = _LearnerSink(config, problem, learner, sweeper, progress)
+    sink = _LearnerSink(config, problem, learner, sweeper, progress, intra)
     loop = RolloutLoop(
         rollout,
         sink,
@@ -236,7 +251,10 @@ def train(
         updates_per_second=sink.rate.per_second,
         wall_time=time.perf_counter() - t0,
         visits=sink.visits.counts.copy(),
-        extra=sweeper.stats() if sweeper is not None else {},
+        extra={
+            **(sweeper.stats() if sweeper is not None else {}),
+            **({"intra_option_updates": float(sink.intra_updates)} if intra else {}),
+        },
     )
 
 
