@@ -108,6 +108,46 @@ def one_run(args, intra: bool, seed: int) -> dict:
     }
 
 
+def overlap(args) -> int:
+    """Where the extra updates land: follow the pi_3-seeding greedy policy for --episodes
+    episodes on the wrapped problem and count how many intra-option rows update a state
+    that is also a decision state (one in which some option is chosen)."""
+    from gpp.learning.intra_option import IntraOption
+
+    overrides = {**PRESETS["vrp"].problem, "n": args.n, "m": args.m, "c": args.c}
+    problem = IntraOption(make("vrp", **overrides))
+    rng = np.random.default_rng([args.test_seed, 3])
+    state = problem.reset(rng, args.episodes)
+    decision, extra = [], []
+    while not problem.done(state).all():
+        s = problem.observe(state)
+        live = ~problem.done(state)
+        decision.append(s[live])
+        problem.decide(state, problem.greedy(state), rng, PRESETS["vrp"].train["gamma"])
+        got = problem.pop()
+        if got is not None:
+            extra.append(got.s)
+    d, e = np.concatenate(decision), np.concatenate(extra)
+    seen = np.isin(e, d)
+    row = {
+        "size": f"{args.n}x{args.m}",
+        "c": args.c,
+        "episodes": args.episodes,
+        "decisions": int(d.size),
+        "decision_states": int(np.unique(d).size),
+        "intra_rows": int(e.size),
+        "intra_states": int(np.unique(e).size),
+        "intra_rows_on_decision_states": float(seen.mean()),
+        "intra_states_that_are_decision_states": float(np.isin(np.unique(e), d).mean()),
+        "load1": os.getloadavg()[0],
+        "command": "python scripts/intra_option_compare.py " + " ".join(sys.argv[1:]),
+    }
+    print(json.dumps(row))
+    with open(Path(args.out).with_name("overlap.jsonl"), "a") as f:
+        f.write(json.dumps(row) + "\n")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2)
@@ -120,8 +160,11 @@ def main() -> int:
     ap.add_argument("--test-episodes", type=int, default=500)
     ap.add_argument("--test-seed", type=int, default=12345)
     ap.add_argument("--only", choices=("on", "off"), default=None)
+    ap.add_argument("--overlap", action="store_true", help="count where extra updates land")
     ap.add_argument("--out", default=str(ROOT / "docs/results/intra_option/results.jsonl"))
     args = ap.parse_args()
+    if args.overlap:
+        return overlap(args)
     flags = {"on": [True], "off": [False], None: [False, True]}[args.only]
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
