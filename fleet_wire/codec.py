@@ -228,11 +228,18 @@ def decode_transitions(
             raise WireError(
                 "action_range", f"'a' spans [{lo}, {hi}], table has {n_actions} actions"
             )
-        # k = 0 is what Problem.decide reports for an episode that is already done.
-        if int(arrays["k"].min()) < 0:
-            raise WireError("value_range", "duration 'k' must be >= 0")
+        # k = 0 is what Problem.decide reports for an episode that is already done. A float
+        # comparison, not int(): int(NaN) raised out of the decoder and int(-0.5) is 0.
+        k = arrays["k"]
+        if not (np.isfinite(k).all() and k.min() >= 0):
+            raise WireError("value_range", "duration 'k' must be finite and >= 0")
         if int(arrays["step"].min()) < 0 or int(arrays["episode"].min()) < 0:
             raise WireError("value_range", "'episode' and 'step' must be >= 0")
+        # A bool buffer byte other than 0 or 1 is no bool: numpy keeps the byte, and masks
+        # and sums built from it disagree with each other.
+        for name in ("terminated", "truncated", "greedy"):
+            if int(arrays[name].view(np.uint8).max()) > 1:
+                raise WireError("value_range", f"'{name}' has a byte that is not 0 or 1")
     fin = msg.get("finished")
     if not isinstance(fin, dict) or set(fin) != {"length", "ret"}:
         raise WireError("finished", "'finished' must map 'length' and 'ret' to arrays")
@@ -241,8 +248,10 @@ def decode_transitions(
     ended = int((arrays["terminated"] | arrays["truncated"]).sum()) if n else 0
     if len(lengths) != ended:
         raise WireError("finished", f"{len(lengths)} finished episodes but {ended} ended rows")
-    if len(lengths) and (lengths.min() < 0 or not np.isfinite(returns).all()):
-        raise WireError("finished", "episode lengths must be >= 0 and returns finite")
+    if len(lengths) and not (
+        np.isfinite(lengths).all() and lengths.min() >= 0 and np.isfinite(returns).all()
+    ):  # NaN passed `lengths.min() < 0`
+        raise WireError("finished", "episode lengths must be finite and >= 0, returns finite")
     return TransitionBatch(
         actor=actor,
         epoch=epoch,
@@ -335,6 +344,11 @@ def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> Sna
     operator = msg.get("operator")
     if operator is not None:
         operator = _operator_state(operator)
+    final = msg.get("final", False)
+    if not isinstance(final, bool):  # "no" would have been truthy
+        raise WireError("header", f"'final' = {final!r} must be a bool")
+    # A number or nothing: float("") raised ValueError out of the decoder.
+    sent = _number(msg, "sent", optional=True)
     return SnapshotMessage(
         version=version,
         base=base,
@@ -345,10 +359,10 @@ def decode_snapshot(payload: bytes, shape: tuple[int, int] | None = None) -> Sna
         episodes=_int(msg, "episodes"),
         updates=_int(msg, "updates"),
         acks=[tuple(t) for t in acks],
-        final=bool(msg.get("final", False)),
+        final=final,
         config=config,
         operator=operator,
-        sent=float(msg.get("sent", 0.0)),
+        sent=0.0 if sent is None else sent,
         seq=_int(msg, "seq"),
         learner_id=_int(msg, "learner_id") if "learner_id" in msg else 0,
     )
@@ -404,6 +418,9 @@ def decode_stats(payload: bytes) -> Stats:
             name not in msg
             or (isinstance(v, bool) and bool not in types)
             or not isinstance(v, types)
+            # msgpack carries uint64; readers hand these to numpy and Rerun (int64): a
+            # version of 2**64 - 1 raised OverflowError in the recorder.
+            or (isinstance(v, int) and not -(1 << 63) <= v < 1 << 63)
         ):
             raise WireError("header", f"{role} stats field '{name}' = {v!r} is missing or mistyped")
     values = {k: v for k, v in msg.items() if k not in _ENVELOPE}
@@ -492,7 +509,7 @@ def decode_control(payload: bytes, key: str | None = None) -> Control:
     (``.../control/<command>``, checked when given); raises ``WireError``."""
     msg = _unpack(payload, "control")
     command = msg.get("command")
-    if command not in CONTROL_TYPES:
+    if not isinstance(command, str) or command not in CONTROL_TYPES:  # a list is unhashable
         raise WireError("header", f"unknown control command {command!r}")
     # Receivers subscribe per key (control/** or single commands): a message on another
     # command's key would be obeyed by some of them and not seen by others.

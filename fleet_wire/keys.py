@@ -132,4 +132,9 @@ class Keys:
         if not key.startswith(head):
             return None
         tail = key[len(head) :]
-        return int(tail) if tail.isdigit() else None
+        # ASCII digits only, and at most as many as a uint32 has: str.isdigit() is true for
+        # '\u00b2', which int() refuses, and int() refuses 5,000 digits (both raised out of
+        # the learner's loop on a forged key).
+        if not (0 < len(tail) <= 10 and tail.isascii() and tail.isdigit()):
+            return None
+        return int(tail)
