@@ -98,6 +98,7 @@ REJECT_REASONS = (
     "unknown_feature",  # a named advice feature that does not exist for this problem
     "bad_window",  # credit window, seconds or decay out of range
     "no_history",  # the actor has no recent decisions to credit
+    "rate_limited",  # the sender (or all senders together) is over the learner's rate
 )
 
 

@@ -38,6 +38,14 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         help="step size of operator feedback: Q += alpha_h * w * value * decay^i",
     )
     p.add_argument(
+        "--operator-rate",
+        type=float,
+        default=10.0,
+        help="operator messages per second each console may send (0: no limit); more "
+        "are refused as rate_limited",
+    )
+    p.add_argument("--operator-burst", type=float, default=20.0, help="... in bursts of this many")
+    p.add_argument(
         "--autonomy",
         type=float,
         default=None,
@@ -118,6 +126,8 @@ def cmd_learner(args: argparse.Namespace) -> int:
         ("human_bound", args.human_bound, {"lo": 0.0, "hi": 1e6, "lo_open": True}),
         ("alpha_h", args.alpha_h, {"lo": 0.0, "hi": 1e3, "lo_open": True}),
         ("autonomy", args.autonomy, {"lo": 0.0, "hi": 1.0}),
+        ("operator_rate", args.operator_rate, {"lo": 0.0, "hi": 1e6}),
+        ("operator_burst", args.operator_burst, {"lo": 1.0, "hi": 1e6}),
     ):
         if value is not None:
             check_value(name, value, meta)
@@ -125,6 +135,8 @@ def cmd_learner(args: argparse.Namespace) -> int:
         run=args.run,
         human_bound=args.human_bound,
         alpha_h=args.alpha_h,
+        operator_rate=args.operator_rate,
+        operator_burst=args.operator_burst,
         autonomy=args.autonomy,
         snapshot_every=args.snapshot_every,
         snapshot_ms=args.snapshot_ms,

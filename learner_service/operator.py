@@ -25,6 +25,11 @@ Semantics (docs/protocol.md, "Operator messages"):
   by w (Eq. 5.3). Policy-invariant (Ng, Harada and Russell) for w < 1.
 * control: autonomy (w), pause/resume (the learner records it; actors obey), explore
   (recorded; actors apply it), policy_test (run now, result in the stats), stop.
+
+Every decoded message spends a token of its sender's bucket and of one shared by all
+(``rate_limit.RateLimit``: 10/s with bursts of 20 per sender by default); beyond that it is
+refused as ``rate_limited``, so no console, authenticated or not, can drive Q with
+thousands of rewards a second.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ from gpp.learning.human import HumanInputError
 from gpp.learning.learners import Learner
 from gpp.learning.shaping import frobenius_potential, state_table
 from gpp.problems.base import Problem
+from learner_service.rate_limit import BURST, RATE, RateLimit
 
 # HumanChannel's own reasons, mapped onto the wire's REJECT_REASONS.
 _CHANNEL_REASON = {"non_finite": "nonfinite", "bad_shape": "length"}
@@ -99,6 +105,8 @@ class OperatorInput:
         alpha_h: float,
         policy_test: Callable[[], dict[str, Any]],
         stop: Callable[[str], None],
+        rate: float = RATE,
+        burst: float = BURST,
     ):
         self.problem, self.learner = problem, learner
         self.actor_index = actor_index
@@ -111,6 +119,13 @@ class OperatorInput:
         self.accepted: Counter[str] = Counter()  # by kind/command
         self.rejected: Counter[str] = Counter()  # by reason
         self.acks: dict[str, int] = {}  # sender -> last seq handled (accepted or not)
+        # Per-sender and overall token buckets (rate_limit.py); the shared bucket is four
+        # senders' worth. Acks are kept for the senders the limit tracks, so forged ids
+        # cannot grow the stats.
+        self.limit = RateLimit(
+            rate, burst, total_rate=4 * rate, total_burst=4 * burst,
+            on_forget=lambda sender: self.acks.pop(sender, None),
+        )  # fmt: skip
         self.credited = 0  # (s, a) increments applied
         self.reward_sum = 0.0  # sum of accepted feedback values (before w)
         self.last: dict[str, Any] | None = None  # the last accepted message, for the stats
@@ -132,8 +147,17 @@ class OperatorInput:
                     value_bound=self.value_bound,
                     potential_bound=self.potential_bound,
                 )
-            # Acknowledged once decoded, whatever follows: the sender waits for it.
-            self._ack(msg.sender, msg.seq)
+            allowed = self.limit.allow(msg.sender)
+            # Acknowledged once decoded, whatever follows (the sender waits for it), if
+            # its sender is tracked: a sender refused at the id cap leaves no trace.
+            if msg.sender in self.limit:
+                self._ack(msg.sender, msg.seq)
+            if not allowed:
+                raise WireError(
+                    "rate_limited",
+                    f"sender {msg.sender!r} is over {self.limit.rate:g} messages/s "
+                    f"(bursts of {self.limit.burst:g})",
+                )
             self._handlers[type(msg)](msg)
             name = msg.command if isinstance(msg, m.Control) else msg.kind
             self.accepted[name] += 1
@@ -167,7 +191,7 @@ class OperatorInput:
     def _reject(self, reason: str, text: str, key: str) -> None:
         self.rejected[reason] += 1
         total = sum(self.rejected.values())
-        if total <= 20 or total % 1000 == 0:
+        if total <= 20 or total % 1000 == 0:  # say so, without flooding the log
             print(f"learner: rejected operator message on {key}: {text}", file=sys.stderr)
 
     def _ack(self, sender: str, seq: int) -> None:

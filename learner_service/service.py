@@ -78,6 +78,8 @@ class LearnerSettings:
     human_bound: float = DEFAULT_HUMAN_BOUND  # largest |value| of operator feedback accepted
     potential_bound: float = 1e6  # largest |Phi| of operator advice accepted
     alpha_h: float = 1.0  # step size of operator feedback: Q += alpha_h * w * value * ...
+    operator_rate: float = 10.0  # operator messages/s per sender (0: unlimited); rate_limit.py
+    operator_burst: float = 20.0  # ... in bursts of this many
     autonomy: float | None = None  # initial w (Eq. 5.3); None: the config's (resumed: saved)
     max_actors: int = 256  # actor ids tracked at once (forged ids beyond it are refused)
     reward_bound: float = 1e6  # largest |r| of a transition accepted (see guards.py)
@@ -162,6 +164,8 @@ class LearnerService:
             alpha_h=settings.alpha_h,
             policy_test=self._operator_test,
             stop=self.stop.set,
+            rate=settings.operator_rate,
+            burst=settings.operator_burst,
         )
         self._operator_news = False
         self._learned_length: float | None = None

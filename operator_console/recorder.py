@@ -403,7 +403,11 @@ class Recorder:
             if isinstance(st.get(name), int | float):
                 rr.log(f"fleet/{name}", rr.Scalars(float(st[name])))
         rr.log("fleet/live_actors", rr.Scalars(float(len(st.get("live_actors") or []))))
-        rr.log("fleet/rejected", rr.Scalars(float(sum((st.get("rejected") or {}).values()))))
+        # Only the numbers: the schema says 'rejected' is a map, not what is in it (a None
+        # there raised TypeError out of the recorder's loop).
+        counts = (st.get("rejected") or {}).values()
+        total = sum(float(v) for v in counts if isinstance(v, int | float))
+        rr.log("fleet/rejected", rr.Scalars(total))
         for aid, info in (st.get("actors") or {}).items():
             if isinstance(info, dict) and isinstance(info.get("lag"), int | float):
                 rr.log(f"fleet/lag/actor{aid}", rr.Scalars(float(info["lag"])))

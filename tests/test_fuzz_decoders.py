@@ -89,7 +89,10 @@ def unpack(payload: bytes) -> dict:
     return msgpack.unpackb(payload, raw=False)
 
 
-def rows(rng: np.random.Generator, n: int) -> tuple[Transitions, np.ndarray, np.ndarray]:
+def rows(
+    rng: np.random.Generator, n: int, shape=(S, A)
+) -> tuple[Transitions, np.ndarray, np.ndarray]:
+    S, A = shape  # noqa: N806
     ended = rng.random(n) < 0.3
     b = Transitions(
         episode=rng.integers(0, 1 << 30, n),
@@ -107,8 +110,8 @@ def rows(rng: np.random.Generator, n: int) -> tuple[Transitions, np.ndarray, np.
     return b, rng.uniform(0, 50, e), rng.normal(size=e)
 
 
-def valid_transitions(rng) -> bytes:
-    b, lengths, returns = rows(rng, int(rng.integers(0, 7)))
+def valid_transitions(rng, shape=(S, A)) -> bytes:
+    b, lengths, returns = rows(rng, int(rng.integers(0, 7)), shape)
     return codec.encode_transitions(
         m.TransitionBatch(
             int(rng.integers(0, ACTOR_ID_LIMIT)), int(rng.integers(0, 4)),
@@ -118,7 +121,8 @@ def valid_transitions(rng) -> bytes:
     )  # fmt: skip
 
 
-def valid_snapshot(rng) -> bytes:
+def valid_snapshot(rng, shape=(S, A)) -> bytes:
+    S, A = shape  # noqa: N806
     version = int(rng.integers(0, 100))
     full = rng.random() < 0.5
     base = version if full else int(rng.integers(0, version + 1))
@@ -157,14 +161,14 @@ ACTOR_STATS = {
 }  # fmt: skip
 
 
-def valid_stats(rng) -> bytes:
+def valid_stats(rng, shape=None) -> bytes:
     role = ["learner", "actor", "recorder"][int(rng.integers(0, 3))]
     values = {"learner": LEARNER_STATS, "actor": ACTOR_STATS}.get(role, {"x": 1})
     ident, seq = int(rng.integers(0, 9)), int(rng.integers(0, 99))
     return codec.encode_stats(m.Stats(role, ident, seq, values))
 
 
-def valid_control(rng) -> bytes:
+def valid_control(rng, shape=None) -> bytes:
     cls = list(m.CONTROL_TYPES.values())[int(rng.integers(0, len(m.CONTROL_TYPES)))]
     args = {
         m.Autonomy: {"w": float(rng.random())},
@@ -174,7 +178,7 @@ def valid_control(rng) -> bytes:
     return codec.encode_control(cls(seq=int(rng.integers(0, 99)), sender="console-1", **args))
 
 
-def valid_feedback(rng) -> bytes:
+def valid_feedback(rng, shape=None) -> bytes:
     return codec.encode_feedback(
         m.Feedback(int(rng.integers(0, 4)), float(rng.uniform(-BOUND, BOUND)),
                    int(rng.integers(1, 9)), None if rng.random() < 0.5 else 2.0,
@@ -182,7 +186,8 @@ def valid_feedback(rng) -> bytes:
     )  # fmt: skip
 
 
-def valid_pair_feedback(rng) -> bytes:
+def valid_pair_feedback(rng, shape=(S, A)) -> bytes:
+    S, A = shape  # noqa: N806
     return codec.encode_pair_feedback(
         m.PairFeedback(int(rng.integers(0, S)), int(rng.integers(0, A)),
                        float(rng.uniform(-BOUND, BOUND)), int(rng.integers(0, 99)), "run-1",
@@ -190,7 +195,8 @@ def valid_pair_feedback(rng) -> bytes:
     )  # fmt: skip
 
 
-def valid_advice(rng) -> bytes:
+def valid_advice(rng, shape=(S, A)) -> bytes:
+    S = shape[0]  # noqa: N806
     pick = rng.random()
     if pick < 0.4:
         k = int(rng.integers(0, 5))
@@ -230,10 +236,10 @@ def maps_of(msg: dict) -> list[dict]:
 
 
 @st.composite
-def mutated(draw, kind: str) -> tuple[bytes, int]:
+def mutated(draw, kind: str, shape=(S, A)) -> tuple[bytes, int]:
     """A real ``kind`` message with 0-3 hostile mutations; returns (payload, mutations)."""
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    msg = unpack(VALID[kind](rng))
+    msg = unpack(VALID[kind](rng, shape))
     n = draw(st.integers(0, 3))
     for _ in range(n):
         op = draw(st.sampled_from(["set", "set", "del", "add", "array", "array", "array"]))
