@@ -223,6 +223,9 @@ def _first_line(exc: BaseException) -> str:
     return text.split(" at /")[0]  # drop the Rust source location
 
 
+REFUSAL_PERSIST_S = 3.0  # seconds a reachable router must keep refusing us
+
+
 def open_session(
     conf: zenoh.Config, what: str, *, retry_s: float = 0.0, should_stop=None
 ) -> zenoh.Session:
@@ -236,16 +239,25 @@ def open_session(
     deadline = t0 + retry_s
     delay = 0.2
     noted = False
+    refused_since: float | None = None
     while True:
         try:
             return zenoh.open(conf)
         except zenoh.ZError as exc:
             msg = f"{what}: {_first_line(exc)}"
             refused = refusal(conf)
-            if refused:  # retrying cannot help: the same credentials fail the same way
-                raise ParamError(f"{what}: {refused}") from None
             now = time.monotonic()
-            if now + delay > deadline or (should_stop and should_stop()):
+            # A router that is still starting (or starved of CPU) accepts TCP but fails
+            # the handshake like a refused login; only a refusal that persists is one.
+            if not refused:
+                refused_since = None
+            elif refused_since is None:
+                refused_since = now
+            out_of_time = now + delay > deadline
+            if refused and (out_of_time or now - refused_since >= REFUSAL_PERSIST_S):
+                # retrying cannot help: the same credentials fail the same way
+                raise ParamError(f"{what}: {refused}") from None
+            if out_of_time or (should_stop and should_stop()):
                 raise SessionError(msg) from None
             if not noted and now - t0 >= retry_s / 2:
                 noted = True

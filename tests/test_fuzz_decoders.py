@@ -132,7 +132,7 @@ def valid_snapshot(rng, shape=(S, A)) -> bytes:
     msg = m.SnapshotMessage(
         version, base, (S, A),
         q=rng.normal(size=(S, A)) if full or rng.random() < 0.5 else None,
-        index=None if full else rng.integers(0, S * A, k).astype(np.int32),
+        index=None if full else np.sort(rng.choice(S * A, k, replace=False)).astype(np.int32),
         values=None if full else rng.normal(size=k),
         episodes=int(rng.integers(0, 1000)), updates=int(rng.integers(0, 1000)),
         acks=[(int(rng.integers(0, 4)), 0, int(rng.integers(-1, 99)))],
@@ -321,7 +321,8 @@ def check_transitions(msg: m.TransitionBatch) -> None:
         for name in ("terminated", "truncated", "greedy"):
             assert bools_are_bools(getattr(b, name)), name
     ended = int((b.terminated | b.truncated).sum()) if len(b) else 0
-    assert len(msg.lengths) == len(msg.returns) == ended
+    # Every finished episode has an ended row; rollout_pi's advantage rows end no episode.
+    assert len(msg.lengths) == len(msg.returns) <= ended
     assert finite(msg.lengths) and finite(msg.returns)
     assert (msg.lengths >= 0).all()
 
