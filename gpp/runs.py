@@ -156,8 +156,11 @@ class RunLock:
                 f"{what} '{self.folder}' is in use by another run (pid {pid}); choose "
                 "another --run, or stop that one first"
             ) from None
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
+        try:  # the pid only tells others who holds it; the flock is what excludes
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+        except OSError:
+            pass  # a full disk: the run still holds its folder
         self.fd = fd  # held until release() or the process ends; children do not inherit it
         return self
 

@@ -137,22 +137,34 @@ def _lock_folder(args: argparse.Namespace, folder: Path | None, problem: str):
     the lock if the process dies), describe it in run.json and point runs/latest at it."""
     if folder is None or _launched_into(folder):
         return None
-    lock = runs.RunLock(folder).acquire("run folder")
+    try:
+        lock = runs.RunLock(folder).acquire("run folder")
+    except OSError as exc:  # read-only: learning goes on, checkpoints report each failure
+        print(
+            f"learner: run folder '{folder}' cannot hold its lock ({exc.strerror}); "
+            "running without it",
+            file=sys.stderr,
+            flush=True,
+        )
+        return None
     from fleet_wire.zsession import DEFAULT_ENDPOINT
 
     port = None
     listen = args.listen or ([] if args.connect else [DEFAULT_ENDPOINT])
     if len(listen) == 1 and listen[0].startswith("tcp/127.0.0.1:"):
         port = int(listen[0].rsplit(":", 1)[1])  # lets `gpp console` find the run
-    runs.write_run_json(
-        folder,
-        kind="learner",
-        run=args.run,
-        problem=problem,
-        **({"port": port} if port else {}),
-        **({"resumed": time.time()} if args.resume else {"started": time.time()}),
-    )
-    runs.set_latest(folder)  # a no-op for a folder outside runs/
+    try:
+        runs.write_run_json(
+            folder,
+            kind="learner",
+            run=args.run,
+            problem=problem,
+            **({"port": port} if port else {}),
+            **({"resumed": time.time()} if args.resume else {"started": time.time()}),
+        )
+        runs.set_latest(folder)  # a no-op for a folder outside runs/
+    except OSError as exc:  # a full disk: the checkpoint writer reports it too
+        print(f"learner: run.json not written ({exc.strerror})", file=sys.stderr, flush=True)
     return lock
 
 
