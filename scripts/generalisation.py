@@ -28,8 +28,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -176,15 +174,16 @@ def report(path: str) -> int:
                 v = r["policies"].get(key, {}).get("vs_greedy")
                 return None if v is None else -v
 
-            def drop(key, r=r):
+            def drop(key, r=r, home=home):
                 if home is None or gain(key) is None or gain(key, home) is None:
                     return "-"
                 return f"{100 * (gain(key, home) - gain(key)):+.1f}"
 
-            def length(key):
+            def length(key, p=p):
                 v = p.get(key, {}).get("length")
                 return "-" if v is None else f"{v:.4f}"
 
+            la = p.get("learned_lookahead", {})
             pl = p.get("planner")
             pl_s = f"{pl['length']:.4f} ({pl['episodes']})" if pl else "-"
             print(
@@ -192,10 +191,10 @@ def report(path: str) -> int:
                 f"{length('learned')} | {length('learned_lookahead')} | {length('exact')} | "
                 f"{pl_s} | {_pct(gain('learned'), p['learned'].get('vs_greedy_se'))} | "
                 f"{drop('learned')} | "
-                f"{_pct(gain('learned_lookahead'), p.get('learned_lookahead', {}).get('vs_greedy_se'))}"
+                f"{_pct(gain('learned_lookahead'), la.get('vs_greedy_se'))}"
                 f" | {drop('learned_lookahead')} | "
                 f"{_pct(p['learned'].get('vs_planner'), p['learned'].get('vs_planner_se'))} | "
-                f"{_pct(p.get('learned_lookahead', {}).get('vs_planner'), p.get('learned_lookahead', {}).get('vs_planner_se'))}"
+                f"{_pct(la.get('vs_planner'), la.get('vs_planner_se'))}"
                 f" | {r['load1']:.1f} |"
             )
         t = group[0]

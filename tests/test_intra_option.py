@@ -86,7 +86,7 @@ def test_every_extra_update_is_the_executed_option_from_a_state_it_passed(size):
         assert np.all((tau > 0) & (tau < dec.duration[rows]))
         np.testing.assert_array_equal(p.observe(mid), s_mid)
         # Distinct per decision and never the option's own start state.
-        pairs = set(zip(rows.tolist(), s_mid.tolist()))
+        pairs = set(zip(rows.tolist(), s_mid.tolist(), strict=True))
         assert len(pairs) == len(rows)
         assert np.all(s_mid != s[rows])
         # Restarting the option from the passed-through full state gives the same end,

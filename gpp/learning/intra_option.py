@@ -35,6 +35,7 @@ import numpy as np
 from gpp.params import ParamError
 from gpp.problems.base import Batch, Decision, Problem
 from gpp.problems.fleet import discounted_duration
+from gpp.problems.vrp import Vrp
 from gpp.transitions import Transitions
 
 SAMPLES = 8  # the option's duration is cut into this many equal parts
@@ -44,7 +45,7 @@ def check_supported(problem: Problem, learner: str = "smdp_q") -> None:
     """One-line ParamError unless intra-option updates are exact for ``problem``."""
     p = getattr(problem, "params", None)
     ok = (
-        getattr(problem, "name", "") == "vrp"
+        isinstance(problem, Vrp)
         and getattr(problem, "smdp", False)
         and getattr(problem, "continuous", False)
         and problem.can_jump()

@@ -27,17 +27,8 @@ from gpp.problems.base import Batch, Problem
 
 
 def resample_hidden(problem: Problem, state: Batch, rng: np.random.Generator) -> None:
-    """Replace, in place, every waiting taxi fare's destination by a draw from its
-    distribution given the pickup (nothing for problems with no hidden destinations)."""
-    if getattr(problem, "name", "") != "taxi":
-        return
-    from gpp.problems.taxi import WAITING
-
-    p = problem.params
-    pick = state["task"]
-    draw = np.clip(pick + p.sigma * rng.standard_normal(pick.shape), 0.0, p.w)
-    waiting = (state["status"] == WAITING)[..., None]
-    state["dest"] = np.where(waiting, draw, state["dest"])
+    """What the policy could not observe (a waiting taxi fare's destination), re-drawn."""
+    problem.resample_hidden(state, rng)
 
 
 OBJECTIVES = ("length", "distance")
@@ -68,7 +59,9 @@ class ObservedLookahead:
     def _score(self, problem: Problem, sim: Batch) -> np.ndarray:
         m = problem.episode_metrics(sim)
         main, tie = (
-            (m["steps"], m["distance"]) if self.objective == "length" else (m["distance"], m["steps"])
+            (m["steps"], m["distance"])
+            if self.objective == "length"
+            else (m["distance"], m["steps"])
         )
         # The tie-breaker's weight stays below 1e-6 of the main score's unit.
         score = main + 1e-6 * tie / (1.0 + tie.max())

@@ -151,6 +151,11 @@ class Problem(abc.ABC):
         """Goal reached (all tasks done), bool (B,)."""
         return state["done"].all(axis=1)
 
+    def resample_hidden(self, state: Batch, rng: np.random.Generator) -> None:
+        """Replace, in place, what the policy cannot observe by a draw from its
+        distribution (a lookahead that must not read the future); nothing by default."""
+        del state, rng  # nothing hidden
+
     # -- metrics -------------------------------------------------------------------------------
     def episode_metrics(self, state: Batch) -> dict[str, np.ndarray]:
         """Normalised figures of the episodes so far: at least ``length`` and ``distance``."""

@@ -228,6 +228,14 @@ class Taxi(FleetProblem):
             self._slot_mean = self.nyc.mean_speed_mph(mid_hour)
 
     # -- episodes ------------------------------------------------------------------------------
+    def resample_hidden(self, state: Batch, rng: np.random.Generator) -> None:
+        """Every waiting fare's destination re-drawn from its distribution given the pickup."""
+        p = self.params
+        pick = state["task"]
+        draw = np.clip(pick + p.sigma * rng.standard_normal(pick.shape), 0.0, p.w)
+        waiting = (state["status"] == WAITING)[..., None]
+        state["dest"] = np.where(waiting, draw, state["dest"])
+
     def reset_tasks(self, rng, batch):
         p = self.params
         pick = rng.random((batch, p.m, 2)) * p.w
