@@ -111,6 +111,8 @@ def test_a_10_s_link_cut_between_namespaces_loses_and_doubles_nothing(procs, tmp
                 endpoint,
                 "--wait-s",
                 "60",
+                "--cache",  # tiny Zenoh cache: the actors' own re-send has to do the work
+                "16",
                 "--summary",
                 str(tmp_path / f"actor{i}.json"),
             )
