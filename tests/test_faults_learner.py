@@ -105,3 +105,58 @@ def test_ten_learner_sigkills_with_resume_apply_every_batch_exactly_once(procs, 
         f"{[s['resent'] for s in sent]}, duplicates recognised {got['duplicates']}, "
         f"zenoh_missed {got['zenoh_missed']}; {time.monotonic() - t0:.0f} s"
     )
+
+
+def test_a_full_unacknowledged_buffer_is_counted_and_written_off_not_a_gap(procs, tmp_path):
+    """Actors that may keep only ~50 kB (a dozen batches) cannot cover a checkpoint period:
+    after each learner crash what they dropped is gone. Nothing is silent: the actors count
+    their drops, announce them (floor), and the learner writes them off as sender_dropped;
+    applied + written off == sent, no gaps, never more written off than dropped."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    rt = router(port)
+    stats = LearnerStats(rt, RUN)
+    small = ("--cache", "16", "--unacked-mb", "0.05")
+    try:
+        learner = procs.start("learner0", *learner_args(RUN, tmp_path, connect=endpoint))
+        actors = [
+            procs.start(f"actor{i}", *actor_args(RUN, i, endpoint, tmp_path, *small))
+            for i in range(2)
+        ]
+        for k in range(3):
+            start = stats.batches() if k else 0
+            until(lambda start=start: stats.batches() > start + 20, 60, "learning")
+            time.sleep(1.5)
+            os.kill(learner.pid, signal.SIGKILL)
+            learner.wait(timeout=10)
+            learner = procs.start(
+                f"learner{k + 1}",
+                *learner_args(RUN, tmp_path, connect=endpoint, extra=["--resume"]),
+                "--summary",
+                str(tmp_path / "learner.json"),
+            )
+        start = stats.batches()
+        until(lambda: stats.batches() > start + 50, 60, "the last learner to learn")
+        for a in actors:
+            os.kill(a.pid, signal.SIGTERM)
+        for a in actors:
+            assert procs.wait(a, 30) == 0, procs.log(a.name)[-3000:]
+        os.kill(learner.pid, signal.SIGTERM)
+        assert procs.wait(learner, 30) == 0, procs.log(learner.name)[-3000:]
+    finally:
+        procs.stop_all()
+        stats.close()
+        rt.close()
+    got = read_json(tmp_path / "learner.json")
+    sent = [read_json(tmp_path / f"actor{i}.json") for i in range(2)]
+    assert exactly_once(got, sent) == [], (got["actors"], sent)
+    assert got["gaps"] == 0
+    assert sum(s["dropped_unacked"] for s in sent) > 0  # the buffer did overflow
+    assert "unacknowledged buffer full" in procs.log("actor0") + procs.log("actor1")
+    print(
+        f"\n50 kB buffers, 3 learner SIGKILLs: sent {[s['sent_batches'] for s in sent]}, "
+        f"dropped from the buffer {[s['dropped_unacked'] for s in sent]}, applied "
+        f"{[got['actors'][str(s['actor'])]['batches'] for s in sent]}, written off by the "
+        f"learner {[got['actors'][str(s['actor'])]['sender_dropped'] for s in sent]}, gaps "
+        f"{got['gaps']}"
+    )
