@@ -37,6 +37,13 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         "lose, and what the actors keep to re-send, is at most this much)",
     )
     p.add_argument(
+        "--unacked-mb",
+        type=float,
+        default=None,
+        help="per actor: sent batches kept until a checkpoint holds them (gpp actor's "
+        "default 128 MB covers --checkpoint-s 10 up to about 190 batches/s of B=1024)",
+    )
+    p.add_argument(
         "--learner-restarts",
         type=int,
         default=5,
@@ -194,7 +201,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         Child(
             f"actor {i}",
             [*base, "actor", "--run", args.run, "--id", str(i), "--connect", endpoint]
-            + cred.get("actor", []),
+            + cred.get("actor", [])
+            + ([] if args.unacked_mb is None else ["--unacked-mb", str(args.unacked_mb)]),
             ident=i,
         )
         for i in range(args.actors)
