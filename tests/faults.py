@@ -45,13 +45,15 @@ class LearnerStats:
         self.sub = None
         self.attach(session)
         self.last: dict = {}
-        self.t_last = 0.0  # when the last message came (monotonic)
+        self.t_last = 0.0  # when the last message was read (monotonic)
+        self.arrivals: list[float] = []  # when each was read
 
     def poll(self) -> dict:
         while (s := self.sub.try_recv()) is not None:
             try:
                 self.last = decode_stats(s.payload.to_bytes()).values
                 self.t_last = time.monotonic()
+                self.arrivals.append(self.t_last)
             except WireError:
                 pass
         return self.last

@@ -98,11 +98,13 @@ def test_gpp_up_reports_a_stopped_actor_and_restarts_a_killed_learner(procs, tmp
         assert re.search(r"actors 2/2 .*stalled", log()) is None  # never "2/2" while stalled
 
         # 2. SIGKILL the learner twice: restarted with --resume, learning goes on.
+        restarts = []  # (s to the restarted learner's first stats, s to pass the old count)
         for k in range(2):
             pid = pid_of(log(), "learner")
             until(lambda k=k: log().count("joined (2 live)") > k, 60, "both actors", log=log)
             before = stats.batches()
             os.kill(pid, signal.SIGKILL)
+            killed = time.monotonic()
             until(lambda k=k: log().count("restarting it with --resume") > k, 30, "restart")
             until(lambda pid=pid: pid_of(log(), "learner") != pid, 30, "a new learner")
             until(
@@ -111,6 +113,8 @@ def test_gpp_up_reports_a_stopped_actor_and_restarts_a_killed_learner(procs, tmp
                 "the restarted learner to catch up",
                 log=log,
             )
+            first = min(t for t in stats.arrivals if t > killed + 0.2)  # not the dead one's
+            restarts.append((round(first - killed, 1), round(time.monotonic() - killed, 1)))
 
         # 3. SIGKILL actor 0 three times while it sends: restarted each time, a new epoch.
         for k in range(3):
@@ -144,5 +148,6 @@ def test_gpp_up_reports_a_stopped_actor_and_restarts_a_killed_learner(procs, tmp
     print(
         f"\ngpp up faults: applied {got['actors']['0']['batches']} (actor 0, 4 epochs) and "
         f"{got['actors']['1']['batches']} (actor 1, sent {sent1[-1]}), duplicates recognised "
-        f"{got['duplicates']}, gaps {got['gaps']}; {time.monotonic() - t0:.0f} s"
+        f"{got['duplicates']}, gaps {got['gaps']}; learner restarts (s from SIGKILL to its "
+        f"first stats, to past the pre-crash count): {restarts}; {time.monotonic() - t0:.0f} s"
     )
