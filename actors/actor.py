@@ -83,6 +83,8 @@ from gpp.train import TrainConfig, build_policy, make_config, make_problem
 from gpp.transitions import Transitions
 
 EPISODE_EPOCH_SHIFT = 28  # episode ids of epoch e start at e << 28 (below the 2**40 key limit)
+REFILL_S = 3.0  # an ack stuck this long below what we sent, while snapshots come: a hole
+REFILL_BURST = 256  # batches re-sent per such period
 
 
 class ActorError(RuntimeError):
@@ -152,8 +154,8 @@ class Actor:
         self.paused = False
         self.control_rejected = 0
         self.explore_source = "config"
-        # Sent batches no checkpoint holds yet: (seq, payload), oldest first.
-        self.unacked: deque[tuple[int, bytes]] = deque()
+        # Sent batches no checkpoint holds yet: (seq, payload, sent at), oldest first.
+        self.unacked: deque[tuple[int, bytes, float]] = deque()
         self.unacked_bytes = 0
         self.durable = -1  # last seq of this epoch the learner's newest checkpoint holds
         self.floor = 0  # oldest seq still re-sendable (what was below it was dropped)
@@ -163,6 +165,8 @@ class Actor:
         self._rejoin = False  # the learner came back: find out where it stands, re-send
         self._next_rejoin = 0.0
         self._suspect_at = 0.0  # when snapshots of another learner process were last probed
+        self._ack_moved = self._adopted_at = 0.0  # when the ack last rose; a snapshot came
+        self.refills = 0  # times a hole below the learner's ack was re-sent
 
     # -- start-up -----------------------------------------------------------------------------
     def _wait_for_learner(self) -> SnapshotMessage:
@@ -218,8 +222,8 @@ class Actor:
     def _note(self, msg: SnapshotMessage) -> None:
         """Bookkeeping every snapshot message carries: acks, the fleet's episode count."""
         for a, e, s in msg.acks:
-            if a == self.id and e == self.epoch:
-                self.acked = max(self.acked, s)
+            if a == self.id and e == self.epoch and s > self.acked:
+                self.acked, self._ack_moved = s, time.monotonic()
         for a, e, s in msg.durable:
             if a == self.id and e == self.epoch and s > self.durable:
                 self.durable = s
@@ -257,6 +261,7 @@ class Actor:
             if q is not None:
                 newest = PolicySnapshot(msg.version, q, {})
                 self.adopted += 1
+                self._adopted_at = time.monotonic()
                 if msg.sent:
                     self.latencies.append(max(0.0, time.time() - msg.sent))
             self._note(msg)
@@ -345,7 +350,8 @@ class Actor:
         self._rejoin = False
         self.rejoins += 1
         ack = self.acked
-        todo = [(seq, p) for seq, p in self.unacked if seq > ack]
+        self._ack_moved = time.monotonic()
+        todo = [(seq, p) for seq, p, _ in self.unacked if seq > ack]
         for _, payload in todo:
             self.pub.put(payload)
         self.resent += len(todo)
@@ -444,7 +450,7 @@ class Actor:
             )
         )
         self.pub.put(payload)
-        self.unacked.append((self.seq, payload))
+        self.unacked.append((self.seq, payload, time.monotonic()))
         self.unacked_bytes += len(payload)
         self._trim()
         self.seq += 1
@@ -456,13 +462,42 @@ class Actor:
                 if self.stop or self.final:
                     break
 
+    def _refill(self) -> None:
+        """Re-send a hole the learner is stuck at while it lives on: a link that stopped
+        forwarding can make Zenoh drop queued batches (the transport is closed and
+        reopened) without the learner's liveliness ever changing here, and later batches
+        then pile up above the hole. Signs: our next batch was sent ``REFILL_S`` ago, the
+        ack has not moved since, and snapshots of this learner still arrive (a learner
+        that is only slow moves the ack; one that is gone sends no snapshots). Re-sends
+        at most ``REFILL_BURST`` batches per ``REFILL_S``; duplicates are dropped there."""
+        q, now = self.unacked, time.monotonic()
+        if not q or self.acked >= self.seq - 1 or not self.learner_present:
+            return
+        if now - self._ack_moved < REFILL_S or now - self._adopted_at > REFILL_S:
+            return
+        first = next((i for i, (seq, _, _) in enumerate(q) if seq > self.acked), None)
+        if first is None or now - q[first][2] < REFILL_S:
+            return
+        todo = [q[i] for i in range(first, min(first + REFILL_BURST, len(q)))]
+        for _, payload, _ in todo:
+            self.pub.put(payload)
+        self.resent += len(todo)
+        self.refills += 1
+        self._ack_moved = now  # wait another period before the next burst
+        if self.refills <= 10 or self.refills % 100 == 0:
+            print(
+                f"actor {self.id}: the learner's ack is stuck at {self.acked:,}; re-sent "
+                f"{len(todo)} batches (seq {todo[0][0]:,}..{todo[-1][0]:,})",
+                flush=True,
+            )
+
     def _trim(self) -> None:
         """Forget what a checkpoint holds; beyond the bound, drop the oldest (counted)."""
         q, cap = self.unacked, self.settings.unacked_mb * 1e6
         while q and q[0][0] <= self.durable:
             self.unacked_bytes -= len(q.popleft()[1])
         while len(q) > 1 and self.unacked_bytes > cap:
-            seq, payload = q.popleft()
+            seq, payload, _ = q.popleft()
             self.unacked_bytes -= len(payload)
             self.floor = seq + 1
             self.dropped_unacked += 1
@@ -580,6 +615,7 @@ class Actor:
                 break
             loop.adopt()
             self._poll_liveliness()
+            self._refill()
             self._poll_control()
             if self.paused:
                 # Publish what we hold first, so "paused" in the stats means "all sent".
@@ -618,6 +654,7 @@ class Actor:
             "dropped_unacked": self.dropped_unacked,
             "resent": self.resent,
             "rejoins": self.rejoins,
+            "refills": self.refills,
             "learner_finished": self.final,
             "episodes": ro.episodes_finished if ro else 0,
             "version": ro.snapshot.version if ro else -1,

@@ -74,6 +74,18 @@ class LearnerStats:
             self.sub = None
 
 
+def settle(stats: LearnerStats, timeout: float = 90.0, log=lambda: "") -> None:
+    """Wait until the learner reports no gaps: holes that Zenoh left under backpressure
+    are re-sent by the actors within seconds (actors.actor.REFILL_S), so an end taken
+    before that would count what is merely late."""
+    until(
+        lambda: stats.poll().get("gaps", 1) == 0 and stats.poll().get("batches", 0) > 0,
+        timeout,
+        "the learner to report no gaps",
+        log=log,
+    )
+
+
 def learner_args(run: str, tmp, *, connect=None, listen=None, extra=()) -> list[str]:
     zen = ["--connect", connect] if connect else ["--listen", listen]
     return [
