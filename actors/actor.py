@@ -9,8 +9,7 @@ Loop: adopt the newest snapshot from a latest-wins channel (RingChannel), make o
 vectorised decision in B episodes, and every ``update_every`` steps publish the batch,
 tagged (actor, epoch, seq), reliably with BLOCK congestion control, through Zenoh's
 advanced publisher: it keeps the last ``cache`` batches, so a learner that (re)joins
-while this actor runs receives them as history and one that missed some (router restart)
-recovers them; the learner de-duplicates by the tag.
+while this actor runs receives them as history; the learner de-duplicates by the tag.
 
 Exactly-once through a learner crash: a batch is safe only once a checkpoint holds it, so
 the actor keeps every batch above the ``durable`` watermark that snapshots carry (the

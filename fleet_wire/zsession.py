@@ -355,17 +355,21 @@ def advanced_publisher(
 
 def advanced_subscriber(session: zenoh.Session, key: str, handler) -> zenoh.ext.AdvancedSubscriber:
     """The subscriber side of ``advanced_publisher``: on declaration (and for every
-    publisher that appears later) it fetches the publishers' cached history, it recovers
-    samples it missed from their caches (gaps seen in sequence numbers or heartbeats), and
-    it announces itself to publishers. The receiver still de-duplicates: history and
-    recovery can deliver a sample it already has (for example one applied before a
-    checkpoint it resumed from)."""
+    publisher that appears later) it fetches the publishers' cached history, and it
+    announces itself to publishers.
+
+    No Zenoh recovery (``RecoveryConfig(heartbeat=True)``): under backpressure (a learner
+    behind by thousands of batches, load 20 on 2 cores) it reported batches still queued
+    behind a heartbeat as missed (``zenoh_missed`` 1,709 in one run) and they never
+    arrived; without it, 0 in the same test (tests/test_faults_learner.py). Lost batches
+    are the actors' business: they keep what no checkpoint holds and re-send it
+    (actors/actor.py). The receiver de-duplicates: history and re-sends deliver samples
+    it may already have (for example ones applied before the checkpoint it resumed from)."""
     return zenoh.ext.declare_advanced_subscriber(
         session,
         key,
         handler,
         history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
-        recovery=zenoh.ext.RecoveryConfig(heartbeat=True),
         subscriber_detection=True,
     )
 

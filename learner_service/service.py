@@ -6,8 +6,8 @@ channels and are handled between batches. FIFO for transitions matters: when the
 falls behind, the full channel blocks Zenoh's delivery, which (with the actors' BLOCK
 congestion control) slows the actors down instead of dropping data. The subscriber is
 Zenoh's advanced subscriber: it receives the actors' cached batches as history when it
-(re)joins, recovers batches it missed from their caches, and reports what it could not
-recover to a miss listener that the loop polls (``zenoh_missed`` in the stats, per actor).
+(re)joins, and reports sequence gaps it sees to a miss listener that the loop polls
+(``zenoh_missed`` in the stats, per actor); the actors re-send what is missing.
 
 Nothing here waits on one peer: snapshots, stats and query replies go out with congestion
 control DROP (each supersedes the last; a stopped actor or a subscriber that never reads
