@@ -82,8 +82,8 @@ from gpp.train import TrainConfig, build_policy, make_config, make_problem
 from gpp.transitions import Transitions
 
 EPISODE_EPOCH_SHIFT = 28  # episode ids of epoch e start at e << 28 (below the 2**40 key limit)
-REFILL_S = 3.0  # an ack stuck this long below what we sent, while snapshots come: a hole
-REFILL_BURST = 256  # batches re-sent per such period
+REFILL_S = 2.0  # an ack stuck this long below what we sent, while snapshots come: a hole
+REFILL_BURST = 512  # batches re-sent per such period
 
 
 class ActorError(RuntimeError):
@@ -461,21 +461,22 @@ class Actor:
                 if self.stop or self.final:
                     break
 
-    def _refill(self) -> None:
+    def _refill(self, force: bool = False) -> None:
         """Re-send a hole the learner is stuck at while it lives on: a link that stopped
         forwarding can make Zenoh drop queued batches (the transport is closed and
         reopened) without the learner's liveliness ever changing here, and later batches
         then pile up above the hole. Signs: our next batch was sent ``REFILL_S`` ago, the
         ack has not moved since, and snapshots of this learner still arrive (a learner
         that is only slow moves the ack; one that is gone sends no snapshots). Re-sends
-        at most ``REFILL_BURST`` batches per ``REFILL_S``; duplicates are dropped there."""
+        at most ``REFILL_BURST`` batches per ``REFILL_S``; duplicates are dropped there.
+        ``force``: now (an exit, or a synchronous actor whose batch got no ack)."""
         q, now = self.unacked, time.monotonic()
         if not q or self.acked >= self.seq - 1 or not self.learner_present:
             return
-        if now - self._ack_moved < REFILL_S or now - self._adopted_at > REFILL_S:
+        if not force and (now - self._ack_moved < REFILL_S or now - self._adopted_at > REFILL_S):
             return
         first = next((i for i, (seq, _, _) in enumerate(q) if seq > self.acked), None)
-        if first is None or now - q[first][2] < REFILL_S:
+        if first is None or (now - q[first][2] < REFILL_S and not force):
             return
         todo = [q[i] for i in range(first, min(first + REFILL_BURST, len(q)))]
         for _, payload, _ in todo:
@@ -520,6 +521,8 @@ class Actor:
             self._poll_liveliness()
             if requery_s is not None and time.monotonic() - last > requery_s:
                 self._resync()
+                if self.acked < seq and not self.final:
+                    self._refill(force=True)  # the batch itself may be lost: it is deduplicated
                 last = time.monotonic()
             if self.acked < seq:
                 time.sleep(0.0002)
@@ -634,6 +637,9 @@ class Actor:
         if self.sent_batches and not self.final:
             if not self._wait_ack(self.seq - 1, st.flush_s):
                 self._resync()
+            if self.acked < self.seq - 1 and self.learner_present and not self.final:
+                self._refill(force=True)  # a hole below what we sent: once more, and wait
+                self._wait_ack(self.seq - 1, st.flush_s)
         self._publish_stats()
 
     def summary(self) -> dict[str, Any]:
