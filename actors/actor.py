@@ -83,7 +83,8 @@ from gpp.transitions import Transitions
 
 EPISODE_EPOCH_SHIFT = 28  # episode ids of epoch e start at e << 28 (below the 2**40 key limit)
 REFILL_S = 2.0  # an ack stuck this long below what we sent, while snapshots come: a hole
-REFILL_BURST = 512  # batches re-sent per such period
+REFILL_MAX_S = 30.0  # the wait doubles after each refill the ack did not follow, up to this
+REFILL_BURST = 512  # batches re-sent per refill
 
 
 class ActorError(RuntimeError):
@@ -166,6 +167,7 @@ class Actor:
         self._suspect_at = 0.0  # when snapshots of another learner process were last probed
         self._ack_moved = self._adopted_at = 0.0  # when the ack last rose; a snapshot came
         self.refills = 0  # times a hole below the learner's ack was re-sent
+        self._refill_wait = REFILL_S  # doubles while refills do not move the ack
 
     # -- start-up -----------------------------------------------------------------------------
     def _wait_for_learner(self) -> SnapshotMessage:
@@ -223,6 +225,7 @@ class Actor:
         for a, e, s in msg.acks:
             if a == self.id and e == self.epoch and s > self.acked:
                 self.acked, self._ack_moved = s, time.monotonic()
+                self._refill_wait = REFILL_S
         for a, e, s in msg.durable:
             if a == self.id and e == self.epoch and s > self.durable:
                 self.durable = s
@@ -468,12 +471,15 @@ class Actor:
         then pile up above the hole. Signs: our next batch was sent ``REFILL_S`` ago, the
         ack has not moved since, and snapshots of this learner still arrive (a learner
         that is only slow moves the ack; one that is gone sends no snapshots). Re-sends
-        at most ``REFILL_BURST`` batches per ``REFILL_S``; duplicates are dropped there.
+        at most ``REFILL_BURST`` batches, then waits twice as long before the next refill
+        while the ack stays put (a learner far behind would otherwise drown in
+        duplicates: at load 15-20 refills every 2 s kept one from catching up for 90 s).
         ``force``: now (an exit, or a synchronous actor whose batch got no ack)."""
         q, now = self.unacked, time.monotonic()
         if not q or self.acked >= self.seq - 1 or not self.learner_present:
             return
-        if not force and (now - self._ack_moved < REFILL_S or now - self._adopted_at > REFILL_S):
+        wait = self._refill_wait
+        if not force and (now - self._ack_moved < wait or now - self._adopted_at > REFILL_S):
             return
         first = next((i for i, (seq, _, _) in enumerate(q) if seq > self.acked), None)
         if first is None or (now - q[first][2] < REFILL_S and not force):
@@ -483,7 +489,8 @@ class Actor:
             self.pub.put(payload)
         self.resent += len(todo)
         self.refills += 1
-        self._ack_moved = now  # wait another period before the next burst
+        self._ack_moved = now  # wait before the next burst, longer each time
+        self._refill_wait = min(2 * wait, REFILL_MAX_S)
         if self.refills <= 10 or self.refills % 100 == 0:
             print(
                 f"actor {self.id}: the learner's ack is stuck at {self.acked:,}; re-sent "

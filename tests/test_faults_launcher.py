@@ -91,7 +91,7 @@ def test_gpp_up_reports_a_stopped_actor_and_restarts_a_killed_learner(procs, tmp
             b0, s0 = stats.batches(), actors.poll().get(0, 0)
             until(lambda: "(stalled: actor 1)" in log(), 15, "the progress line", log=log)
             until(lambda: stats.batches() > b0 + 100, 30, "learning without actor 1", log=log)
-            assert actors.poll()[0] > s0  # actor 0 kept sending
+            until(lambda: actors.poll().get(0, 0) > s0 + 20, 30, "actor 0 to keep sending")
         finally:
             os.kill(a1, signal.SIGCONT)
         until(lambda: "actor 1 reports again" in log(), 30, "actor 1 back", log=log)
