@@ -45,13 +45,15 @@ class LearnerStats:
         self.sub = None
         self.attach(session)
         self.last: dict = {}
-        self.t_last = 0.0  # when the last message came (monotonic)
+        self.t_last = 0.0  # when the last message was read (monotonic)
+        self.arrivals: list[float] = []  # when each was read
 
     def poll(self) -> dict:
         while (s := self.sub.try_recv()) is not None:
             try:
                 self.last = decode_stats(s.payload.to_bytes()).values
                 self.t_last = time.monotonic()
+                self.arrivals.append(self.t_last)
             except WireError:
                 pass
         return self.last
@@ -70,6 +72,18 @@ class LearnerStats:
         if self.sub is not None:
             self.sub.undeclare()
             self.sub = None
+
+
+def settle(stats: LearnerStats, timeout: float = 90.0, log=lambda: "") -> None:
+    """Wait until the learner reports no gaps: holes that Zenoh left under backpressure
+    are re-sent by the actors within seconds (actors.actor.REFILL_S), so an end taken
+    before that would count what is merely late."""
+    until(
+        lambda: stats.poll().get("gaps", 1) == 0 and stats.poll().get("batches", 0) > 0,
+        timeout,
+        "the learner to report no gaps",
+        log=log,
+    )
 
 
 def learner_args(run: str, tmp, *, connect=None, listen=None, extra=()) -> list[str]:
