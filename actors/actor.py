@@ -70,6 +70,11 @@ from gpp.rollout import FinishedEpisodes, Rollout
 from gpp.train import TrainConfig, build_policy, make_config, make_problem
 from gpp.transitions import Transitions
 
+# A query returns at the first reply (or at once when no learner is there); the timeout
+# only bounds a learner that is slow to answer. A keyframe of a 10M-entry sparse table
+# (114 MiB) took over 1 s to build and send on a loaded machine: with a 1 s timeout the
+# actor asked again and again and never received one.
+REPLY_TIMEOUT_S = 30.0
 EPISODE_EPOCH_SHIFT = 28  # episode ids of epoch e start at e << 28 (below the 2**40 key limit)
 
 
@@ -145,7 +150,9 @@ class Actor:
         deadline = time.monotonic() + self.settings.wait_s
         said = False
         while True:
-            msg = fetch_latest(self.session, self.keys, timeout=1.0, who=f"actor {self.id}")
+            msg = fetch_latest(
+                self.session, self.keys, timeout=REPLY_TIMEOUT_S, who=f"actor {self.id}"
+            )
             if msg is not None and msg.config is not None:
                 return msg
             if self.stop:
@@ -256,7 +263,9 @@ class Actor:
     def _resync(self, reset: bool = False) -> None:
         """Fetch the newest snapshot by query (missed keyframe, or a restarted learner)."""
         pinned = None if reset else self.assembler.learner_id
-        msg = fetch_latest(self.session, self.keys, 1.0, pinned, who=f"actor {self.id}")
+        msg = fetch_latest(
+            self.session, self.keys, REPLY_TIMEOUT_S, pinned, who=f"actor {self.id}"
+        )
         if msg is None:
             return
         self.resyncs += 1

@@ -1,15 +1,27 @@
-"""Distributed vs in-process throughput on the same config, measured side by side.
+"""Distributed vs in-process throughput, scaling with actors, snapshot adoption on large
+tables and time to greedy parity, measured side by side in one run.
 
-    python bench/distributed_throughput.py [--episodes 1000000] [--repeats 3] [--out FILE]
+    python bench/distributed_throughput.py [--problems vrp,mdp,taxi,agent] [--actors 1,2,4]
+        [--repeats 3] [--scale 1.0] [--prefill 4000000,10000000] [--parity 3] [--out FILE]
 
-For each repeat: the single-process trainer (``gpp.train.train``), then a learner with 1
-and with 2 actors as real OS processes over Zenoh on 127.0.0.1 (the learner's embedded
-router). Reported, as medians over repeats: transitions/s applied by the learner (first to
-last applied batch; in-process: all transitions over the training wall time), learner
-updates/s (Q updates over the time spent inside ``Learner.update``), bytes on the wire per
-transition, and snapshot latency from learner publish to actor adoption (p50/p99 over the
-actors' adoptions). Writes docs/benchmarks/distributed.md. Not a test: numbers depend on
-the machine (this one has os.cpu_count() cores, shared by all processes).
+Scaling (per problem): the single-process trainer (``gpp.train.train``), then a learner
+with each number of actors as real OS processes over Zenoh on 127.0.0.1 (the learner's
+embedded router), one after the other within each repeat. Reported, as medians over
+repeats: transitions/s applied by the learner (first to last applied batch; in-process:
+all transitions over the training wall time), its ratio to the in-process figure, the
+learner's idle share, bytes on the wire per transition, and snapshot latency from learner
+publish to actor adoption (p50 over the actors' medians, p99 over all their adoptions).
+
+Adoption on large tables (``--prefill``): 2 actors while the learner's table starts with N
+stored entries (bench/prefilled_learner.py): vrp 2x3 (250,000 states x 16 actions, dense)
+and vrp 2x4 (9,765,625 states x 25 actions, sparse).
+
+Time to greedy parity (``--parity R``): `gpp up` on vrp 2x3 with 2 actors, R times; wall
+seconds from launching `gpp up` to the first progress line whose policy test (the
+learner's, every 5 s on 100 fixed episodes) shows the learned policy better than greedy.
+
+Writes docs/benchmarks/distributed.md. Not a test: numbers depend on the machine (this one
+has os.cpu_count() cores, shared by all processes and by other work: see the load line).
 """
 
 from __future__ import annotations
@@ -18,6 +30,8 @@ import argparse
 import json
 import os
 import platform
+import re
+import signal
 import socket
 import statistics
 import subprocess
@@ -33,6 +47,21 @@ from bench.machine import load_note, loadavg  # noqa: E402
 from gpp.config import run_defaults  # noqa: E402
 from gpp.train import make_config, make_problem, train  # noqa: E402
 
+# Every problem runs the vrp preset's learning settings (smdp_q, batch 1024) so the rows
+# compare the machinery, not the learners; episodes per measurement give each about the
+# same number of transitions at the speeds measured here.
+PROBLEMS = {
+    "vrp": ("vrp 2x3 (closed-form SMDP)", "vrp", [], 400_000),
+    "mdp": ("vrp 2x3, MDP view (primitive steps)", "vrp", ["view=mdp"], 40_000),
+    "taxi": ("taxi (stepped options)", "taxi", [], 8_000),
+    "agent": ("vrp-agent 4x6 (agent-centric, largest)", "vrp-agent", ["n=4", "m=6"], 150_000),
+}
+PREFILL = {  # rows of the adoption table: (label, problem args, table)
+    4_000_000: ("vrp 2x3, 250,000 states x 16 (dense, every entry)", ["vrp"]),
+    10_000_000: ("vrp 2x4, 9,765,625 states x 25 (sparse)", ["vrp", "m=4", "--table", "sparse"]),
+}
+LEARN = ["--learner", "smdp_q", "--batch", "1024"]
+
 
 def free_port() -> int:
     with socket.socket() as s:
@@ -40,31 +69,50 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def in_process(episodes: int) -> dict[str, float]:
-    cfg = make_config({**run_defaults("vrp"), "episodes": episodes})
-    problem = make_problem(cfg.problem, cfg.overrides)
+def overrides(args: list[str]) -> dict:
+    return dict(a.split("=", 1) for a in args)
+
+
+def in_process(problem: str, extra: list[str], episodes: int) -> dict[str, float]:
+    d = run_defaults(problem)
+    cfg = make_config(
+        {
+            **d,
+            "learner": "smdp_q",
+            "batch": 1024,
+            "episodes": episodes,
+            "overrides": {**d.get("overrides", {}), **overrides(extra)},
+        }
+    )
+    problem_ = make_problem(cfg.problem, cfg.overrides)
     t0 = time.perf_counter()
-    result = train(cfg, problem=problem)
+    result = train(cfg, problem=problem_)
     wall = time.perf_counter() - t0
     n = result.learner.total_updates  # smdp_q: one Q update per transition
     return {"transitions_per_s": n / wall, "updates_per_s": result.updates_per_second}
 
 
-def distributed(episodes: int, actors: int) -> dict[str, float]:
+def distributed(
+    problem_args: list[str], episodes: int, actors: int, prefill: int = 0
+) -> dict[str, float]:
     port, run = free_port(), f"bench{actors}"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     gpp = [sys.executable, "-m", "cli"]
+    head = [sys.executable, str(ROOT / "bench/prefilled_learner.py"), "--prefill", str(prefill)]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         learner = subprocess.Popen(
-            [*gpp, "learner", "--run", run, "--listen", f"tcp/127.0.0.1:{port}", "--quiet"]
-            + ["--no-checkpoint", "--episodes", str(episodes), "--summary", str(tmp / "l.json")],
+            [*(head if prefill else gpp), "learner", "--run", run]
+            + ["--listen", f"tcp/127.0.0.1:{port}", "--quiet", "--no-checkpoint"]
+            + ["--episodes", str(episodes), "--summary", str(tmp / "l.json"), *LEARN]
+            + problem_args,
             env=env,
             stdout=subprocess.DEVNULL,
+            stderr=open(tmp / "l.err", "w"),
         )
         procs = [
             subprocess.Popen(
-                [*gpp, "actor", "--run", run, "--id", str(i)]
+                [*gpp, "actor", "--run", run, "--id", str(i), "--wait-s", "120"]
                 + ["--connect", f"tcp/127.0.0.1:{port}", "--summary", str(tmp / f"a{i}.json")],
                 env=env,
                 stdout=subprocess.DEVNULL,
@@ -72,16 +120,20 @@ def distributed(episodes: int, actors: int) -> dict[str, float]:
             for i in range(actors)
         ]
         try:
-            learner.wait(timeout=600)
+            learner.wait(timeout=1800)
             for p in procs:
-                p.wait(timeout=30)
+                p.wait(timeout=60)
         finally:
             for p in [*procs, learner]:
                 if p.poll() is None:
                     p.kill()
                     p.wait()
-        s = json.loads((tmp / "l.json").read_text())
+        try:
+            s = json.loads((tmp / "l.json").read_text())
+        except OSError:
+            sys.exit("learner failed:\n" + (tmp / "l.err").read_text()[-3000:])
         a = [json.loads((tmp / f"a{i}.json").read_text()) for i in range(actors)]
+        warnings = [x for x in (tmp / "l.err").read_text().splitlines() if "warning" in x]
     sent = sum(x["sent_transitions"] for x in a)
     return {
         "transitions_per_s": s["transitions_per_s"],
@@ -90,66 +142,190 @@ def distributed(episodes: int, actors: int) -> dict[str, float]:
         "idle_share": s.get("idle_share"),
         "adopt_p50_ms": statistics.median(x["adoption_ms_p50"] or 0 for x in a),
         "adopt_p99_ms": max(x["adoption_ms_p99"] or 0 for x in a),
-        "gap_to_greedy": next(
-            r.get("gap_to_greedy") for r in s["policy_test"] if r["policy"] == "learned"
-        ),
+        "keyframes": s.get("snapshots_full"),
+        "links": s.get("snapshots_delta"),
+        "missed_links": sum(x.get("missed_links", 0) for x in a),
+        "largest_snapshot_mib": (s.get("snapshot_largest_bytes") or 0) / 2**20,
+        "warnings": warnings[:2],
     }
+
+
+PROGRESS = re.compile(r"vs greedy ([+-][0-9.]+)%")
+
+
+def parity(timeout_s: float = 120.0) -> dict[str, float | None]:
+    """Seconds from launching `gpp up` (vrp 2x3, 2 actors) to the first progress line
+    whose policy test beats greedy; the run is stopped (SIGTERM to its pid) then."""
+    port = free_port()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.monotonic()
+        up = subprocess.Popen(
+            [sys.executable, "-m", "cli", "up", "vrp", "--insecure", "--no-record"]
+            + ["--port", str(port), "--run", "parity", "--checkpoint-dir", tmp],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        found, first_gap = None, None
+        try:
+            for line in up.stdout:
+                m = PROGRESS.search(line)
+                if m and first_gap is None:
+                    first_gap = float(m.group(1))
+                if m and float(m.group(1)) < 0:
+                    found = (time.monotonic() - t0, float(m.group(1)))
+                    break
+                if time.monotonic() - t0 > timeout_s:
+                    break
+        finally:
+            up.send_signal(signal.SIGTERM)
+            try:
+                up.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                up.kill()
+                up.wait()
+    return {
+        "parity_s": None if found is None else found[0],
+        "gap_pct": None if found is None else found[1],
+    }
+
+
+def med(rows: list[dict], key: str) -> float | None:
+    vals = [x[key] for x in rows if x.get(key) is not None]
+    return statistics.median(vals) if vals else None
+
+
+def fmt(v, spec: str, unit: str = "") -> str:
+    return "-" if v is None else f"{v:{spec}}{unit}"
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=1_000_000)
+    ap.add_argument("--problems", default="vrp,mdp,taxi,agent")
+    ap.add_argument("--actors", default="1,2,4")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--scale", type=float, default=1.0, help="episodes x this")
+    ap.add_argument("--prefill", default="4000000,10000000", help="stored entries ('' none)")
+    ap.add_argument("--prefill-episodes", type=int, default=150_000)
+    ap.add_argument("--parity", type=int, default=3, help="gpp up runs (0: none)")
     ap.add_argument("--out", default=str(ROOT / "docs/benchmarks/distributed.md"))
     args = ap.parse_args()
-    rows: dict[str, list[dict[str, float]]] = {"in-process": [], "1 actor": [], "2 actors": []}
+    problems = [p for p in args.problems.split(",") if p]
+    counts = [int(x) for x in args.actors.split(",") if x]
+    prefills = [int(float(x)) for x in args.prefill.split(",") if x]
+    rows: dict[tuple[str, str], list[dict]] = {}
     load0 = loadavg()
+    t_start = time.time()
     for r in range(args.repeats):
-        rows["in-process"].append(in_process(args.episodes))
-        rows["1 actor"].append(distributed(args.episodes, 1))
-        rows["2 actors"].append(distributed(args.episodes, 2))
-        print(f"repeat {r + 1}/{args.repeats}: " + json.dumps({k: v[-1] for k, v in rows.items()}))
-
-    def med(name: str, key: str) -> float | None:
-        vals = [x[key] for x in rows[name] if x.get(key) is not None]
-        return statistics.median(vals) if vals else None
-
+        for p in problems:
+            label, name, extra, episodes = PROBLEMS[p]
+            episodes = max(1, int(episodes * args.scale))
+            rows.setdefault((p, "in-process"), []).append(in_process(name, extra, episodes))
+            for k in counts:
+                out = distributed([name, *extra], episodes, k)
+                rows.setdefault((p, f"{k} actor{'s' if k > 1 else ''}"), []).append(out)
+            print(f"repeat {r + 1}: {p}: " + json.dumps({k[1]: v[-1] for k, v in rows.items()
+                                                           if k[0] == p}, default=str), flush=True)
+        for n in prefills:
+            out = distributed(PREFILL[n][1], int(args.prefill_episodes * args.scale), 2, n)
+            rows.setdefault(("prefill", str(n)), []).append(out)
+            print(f"repeat {r + 1}: prefill {n:,}: {json.dumps(out, default=str)}", flush=True)
+        if r < args.parity:
+            rows.setdefault(("parity", "up"), []).append(parity())
+            print(f"repeat {r + 1}: parity {rows[('parity', 'up')][-1]}", flush=True)
     load1 = loadavg()
-    base = med("in-process", "transitions_per_s")
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(t_start))
+    cmd = (
+        f"python bench/distributed_throughput.py --problems {args.problems} --actors "
+        f"{args.actors} --repeats {args.repeats} --scale {args.scale:g} --prefill "
+        f"'{args.prefill}' --prefill-episodes {args.prefill_episodes} --parity {args.parity}"
+    )
     lines = [
         "# Distributed throughput (bench/distributed_throughput.py)",
         "",
-        f"Default run (vrp 2x3 SMDP, smdp_q, pi3, batch 1024), {args.episodes:,} episodes per "
-        f"measurement, medians of {args.repeats} repeats measured side by side in one run on "
+        f"Medians of {args.repeats} repeats measured side by side in one run on "
         f"{platform.machine()} with {os.cpu_count()} cores (learner, actors and the in-process "
-        f"trainer share them). Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}. "
-        f"Command: `python bench/distributed_throughput.py --episodes {args.episodes} "
-        f"--repeats {args.repeats}`.",
+        f"trainer share them, with other work on the machine). Started {when}, "
+        f"{(time.time() - t_start) / 60:.0f} minutes. Command: `{cmd}`.",
         "",
         load_note(load0, load1),
         "",
-        "| run | transitions/s | vs in-process | learner updates/s | bytes/transition "
-        "| snapshot adoption p50 / p99 ms | learner idle |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "Every problem runs smdp_q with B = 1024 (the vrp preset's learner and batch) and its "
+        "own behaviour policy (vrp: pi3; taxi, vrp-agent: egreedy).",
+        "",
+        "## Scaling with actors",
+        "",
+        "| problem | run | transitions/s | vs in-process | learner idle | bytes/transition "
+        "| adoption p50 / p99 ms | keyframes / links | missed links |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for name in rows:
-        tps, ups = med(name, "transitions_per_s"), med(name, "updates_per_s")
-        bpt = med(name, "bytes_per_transition")
-        p50, p99 = med(name, "adopt_p50_ms"), med(name, "adopt_p99_ms")
-        idle = med(name, "idle_share")
-        lines.append(
-            f"| {name} | {tps:,.0f} | {100 * tps / base:.0f}% | {ups:,.0f} | "
-            + (f"{bpt:.1f} | {p50:.1f} / {p99:.1f} |" if bpt else "- | - |")
-            + (f" {100 * idle:.0f}% |" if idle is not None else " - |")
-        )
+    for p in problems:
+        label, _, _, episodes = PROBLEMS[p]
+        base = med(rows[(p, "in-process")], "transitions_per_s")
+        for (q, run), rs in rows.items():
+            if q != p:
+                continue
+            tps = med(rs, "transitions_per_s")
+            idle = med(rs, "idle_share")
+            kf, ln = med(rs, "keyframes"), med(rs, "links")
+            lines.append(
+                f"| {label}, {int(episodes * args.scale):,} episodes | {run} | {tps:,.0f} | "
+                f"{100 * tps / base:.0f}% | {fmt(idle and 100 * idle, '.0f', '%')} | "
+                f"{fmt(med(rs, 'bytes_per_transition'), '.1f')} | "
+                + (
+                    f"{med(rs, 'adopt_p50_ms'):.1f} / {med(rs, 'adopt_p99_ms'):.1f} | "
+                    f"{kf:.0f} / {ln:,.0f} | {med(rs, 'missed_links'):.0f} |"
+                    if run != "in-process"
+                    else "- | - | - |"
+                )
+            )
+    if prefills:
+        lines += [
+            "",
+            "## Snapshot adoption on large tables (2 actors)",
+            "",
+            f"The learner's table starts with the stored entries shown "
+            f"(bench/prefilled_learner.py), then {int(args.prefill_episodes * args.scale):,} "
+            "episodes are learned.",
+            "",
+            "| table | stored entries | transitions/s | adoption p50 / p99 ms | largest snapshot "
+            "MiB | keyframes / links | missed links | learner warning |",
+            "|---|---:|---:|---:|---:|---:|---:|---|",
+        ]
+        for n in prefills:
+            rs = rows[("prefill", str(n))]
+            warn = next((w for x in rs for w in x["warnings"]), "")
+            lines.append(
+                f"| {PREFILL[n][0]} | {n:,} | {med(rs, 'transitions_per_s'):,.0f} | "
+                f"{med(rs, 'adopt_p50_ms'):.1f} / {med(rs, 'adopt_p99_ms'):.1f} | "
+                f"{med(rs, 'largest_snapshot_mib'):.1f} | {med(rs, 'keyframes'):.0f} / "
+                f"{med(rs, 'links'):,.0f} | {med(rs, 'missed_links'):.0f} | "
+                f"{warn.replace('|', '/')[:160]} |"
+            )
+    if ("parity", "up") in rows:
+        rs = rows[("parity", "up")]
+        each = ", ".join(fmt(x["parity_s"], ".1f", " s") for x in rs)
+        lines += [
+            "",
+            "## Time to greedy parity (vrp 2x3, `gpp up`, 2 actors)",
+            "",
+            f"Wall seconds from launching `gpp up vrp --insecure --no-record` to the first "
+            f"progress line whose policy test beats greedy: median "
+            f"{fmt(med(rs, 'parity_s'), '.1f', ' s')} (runs: {each}; gap then "
+            f"{', '.join(fmt(x['gap_pct'], '+.1f', '%') for x in rs)}). The learner tests "
+            "every 5 s and `gpp up` prints every 2 s, so this is an upper bound by up to 7 s.",
+        ]
     lines += [
         "",
         "transitions/s: transitions applied by the learner per second of wall time (first to "
         "last applied batch; in-process: over the whole training loop, rollout included). "
-        "learner updates/s: Q updates per second spent inside `Learner.update` only. "
         "Adoption latency: learner publish time to actor adoption (same machine clock). "
         "Learner idle: share of the learner's wall time spent waiting with nothing to apply "
-        "(near 0: the learner is the limit).",
+        "(near 0: the learner is the limit). Keyframes / links: snapshot messages by kind "
+        "(fleet_wire/snapshots.py); missed links: links an actor could not apply (it then "
+        "queried the learner for a keyframe).",
         "",
     ]
     Path(args.out).write_text("\n".join(lines))

@@ -345,13 +345,18 @@ class LearnerService:
                     # The reply must be the chain's head, or the next link would not apply
                     # to it and the asker would ask again.
                     self._broadcast(final=self._finished)
-                msg = self.differ.reply(
-                    self.learner.table.view(), self.learner.version, **self._meta()
-                )
-                msg.config, msg.seq = config_dict(self.config), self.snap_seq
-                msg.final = self._finished
-                msg.operator = self.operator.state.wire()
-                query.reply(self.keys.policy_latest, encode_snapshot(msg))
+                op = self.operator.state.wire()
+                key = (self.learner.version, self._finished, repr(op))
+                if getattr(self, "_reply", (None,))[0] != key:
+                    # Queries that arrive together get one encoding (a keyframe of a large
+                    # table takes seconds to build).
+                    msg = self.differ.reply(
+                        self.learner.table.view(), self.learner.version, **self._meta()
+                    )
+                    msg.config, msg.seq = config_dict(self.config), self.snap_seq
+                    msg.final, msg.operator = self._finished, op
+                    self._reply = (key, encode_snapshot(msg))
+                query.reply(self.keys.policy_latest, self._reply[1])
             except zenoh.ZError as exc:
                 print(f"learner: query reply failed: {exc}", file=sys.stderr)
             finally:
