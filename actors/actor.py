@@ -141,6 +141,8 @@ class Actor:
         self.resyncs = 0
         self.exit_reason = ""
         self.latencies: list[float] = []  # snapshot publish -> adoption, seconds
+        self.poll_gaps: list[float] = []  # with each: seconds since the channel was polled
+        self.put_s: list[float] = []  # seconds each batch's put took
         self.paused = False
         self.control_rejected = 0
         self.explore_source = "config"
@@ -210,6 +212,10 @@ class Actor:
         """The policy source: drain the latest-wins channel, applying messages in order
         (keyframes matter); the newest complete snapshot, or None."""
         newest = None
+        now = time.monotonic()
+        # Time since the last look at the channel: the part of an adoption's latency that
+        # is the actor's own loop (a step, a put blocked on a busy learner), not the wire.
+        gap, self._polled = now - getattr(self, "_polled", now), now
         while (sample := self.snap_sub.try_recv()) is not None:
             try:
                 msg = decode_snapshot(sample.payload.to_bytes(), self.rollout.snapshot.q.shape)
@@ -236,6 +242,7 @@ class Actor:
                 self.adopted += 1
                 if msg.sent:
                     self.latencies.append(max(0.0, time.time() - msg.sent))
+                    self.poll_gaps.append(gap)
             self._note(msg)
         if self.assembler.needs_resync:
             self._resync()
@@ -378,7 +385,9 @@ class Actor:
                 sync=self.settings.sync,
             )
         )
+        t_put = time.monotonic()
         self.pub.put(payload)
+        self.put_s.append(time.monotonic() - t_put)  # blocked while the learner is full
         self.seq += 1
         self.sent_batches += 1
         self.sent_transitions += len(batch)
@@ -533,6 +542,14 @@ class Actor:
             "missed_links": self.assembler.missed_links,
             "adoption_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else None,
             "adoption_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
+            # Of the slowest 1% of adoptions, how long the actor had not looked at its
+            # channel (its own loop: a step, or a put blocked on a busy learner).
+            "put_ms_p99": float(np.percentile(self.put_s, 99) * 1e3) if self.put_s else None,
+            "poll_gap_ms_slowest": float(
+                np.median(np.asarray(self.poll_gaps)[lat >= np.percentile(lat, 99)]) * 1e3
+            )
+            if lat.size
+            else None,
         }
 
 

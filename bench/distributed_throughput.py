@@ -147,6 +147,9 @@ def distributed(
         "missed_links": sum(x.get("missed_links", 0) for x in a),
         "largest_snapshot_mib": (s.get("snapshot_largest_bytes") or 0) / 2**20,
         "warnings": warnings[:2],
+        # Where the slowest adoptions went: the actor's own loop gap, its blocked puts.
+        "poll_gap_ms_slowest": max((x.get("poll_gap_ms_slowest") or 0) for x in a),
+        "put_ms_p99": max((x.get("put_ms_p99") or 0) for x in a),
     }
 
 
