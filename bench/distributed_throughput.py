@@ -112,7 +112,9 @@ def distributed(
         )
         procs = [
             subprocess.Popen(
-                [*gpp, "actor", "--run", run, "--id", str(i), "--wait-s", "120"]
+                [*gpp, "actor", "--run", run, "--id", str(i)]
+                # A prefilled learner opens its router only after filling its table.
+                + (["--wait-s", "120"] if prefill else [])
                 + ["--connect", f"tcp/127.0.0.1:{port}", "--summary", str(tmp / f"a{i}.json")],
                 env=env,
                 stdout=subprocess.DEVNULL,
@@ -122,7 +124,11 @@ def distributed(
         try:
             learner.wait(timeout=1800)
             for p in procs:
-                p.wait(timeout=60)
+                try:
+                    p.wait(timeout=90)
+                except subprocess.TimeoutExpired:
+                    print(f"bench: actor {p.args[5]} still running 90 s after the learner "
+                          "ended; killed (its summary is missing)", flush=True)
         finally:
             for p in [*procs, learner]:
                 if p.poll() is None:
@@ -132,7 +138,11 @@ def distributed(
             s = json.loads((tmp / "l.json").read_text())
         except OSError:
             sys.exit("learner failed:\n" + (tmp / "l.err").read_text()[-3000:])
-        a = [json.loads((tmp / f"a{i}.json").read_text()) for i in range(actors)]
+        a = [
+            json.loads((tmp / f"a{i}.json").read_text())
+            for i in range(actors)
+            if (tmp / f"a{i}.json").is_file()
+        ]
         warnings = [x for x in (tmp / "l.err").read_text().splitlines() if "warning" in x]
     sent = sum(x["sent_transitions"] for x in a)
     return {
