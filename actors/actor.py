@@ -448,14 +448,15 @@ class Actor:
         try:
             # Control first: what the learner's reply does not include yet arrives here.
             self.control_sub = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(64))
+            # Links chain (each applies to the previous one): subscribed before asking, so
+            # the links that follow the reply are not lost (older ones are ignored), in a
+            # ring deep enough that a descheduled actor rarely loses one (a keyframe query).
+            self.snap_sub = s.declare_subscriber(k.policy, zenoh.handlers.RingChannel(256))
             try:
                 reply = self._wait_for_learner()
             except _Stopped:
                 self.exit_reason = "stopped before the learner answered"
                 return self.summary()
-            # Links chain (each applies to the previous one): a ring deep enough that a
-            # descheduled actor rarely loses one, which would cost a keyframe query.
-            self.snap_sub = s.declare_subscriber(k.policy, zenoh.handlers.RingChannel(256))
             self.alive_sub = s.liveliness().declare_subscriber(
                 k.alive("learner", "*"), zenoh.handlers.FifoChannel(64), history=True
             )

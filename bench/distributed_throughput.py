@@ -205,6 +205,33 @@ def parity(timeout_s: float = 120.0) -> dict[str, float | None]:
     }
 
 
+LOG_LINE = re.compile(r"^repeat (\d+): (\w+)(?: ([0-9,]+))?: (\{.*\})$")
+
+
+def from_log(text: str) -> tuple[dict, int]:
+    """The rows of the repeats a run printed, and how many repeats it completed."""
+    rows: dict[tuple[str, str], list[dict]] = {}
+    done = 0
+    for line in text.splitlines():
+        if line.startswith("repeat ") and ": parity " in line:
+            r = int(line.split()[1].rstrip(":"))
+            d = line.split(": parity ", 1)[1].replace("None", "null").replace("'", '"')
+            rows.setdefault(("parity", "up"), []).append(json.loads(d))
+            continue
+        m = LOG_LINE.match(line)
+        if not m:
+            continue
+        r, what, n, d = int(m.group(1)), m.group(2), m.group(3), json.loads(m.group(4))
+        done = max(done, r)
+        if what == "prefill":
+            rows.setdefault(("prefill", n.replace(",", "")), []).append(d)
+        else:
+            for run, v in d.items():
+                rows.setdefault((what, run), []).append(v)
+    # Only repeats that ran every problem count (the last may have been cut short).
+    return rows, done
+
+
 def med(rows: list[dict], key: str) -> float | None:
     vals = [x[key] for x in rows if x.get(key) is not None]
     return statistics.median(vals) if vals else None
@@ -224,6 +251,14 @@ def main() -> int:
     ap.add_argument("--prefill-episodes", type=int, default=150_000)
     ap.add_argument("--parity", type=int, default=3, help="gpp up runs (0: none)")
     ap.add_argument("--out", default=str(ROOT / "docs/benchmarks/distributed.md"))
+    ap.add_argument(
+        "--from-log",
+        default=None,
+        help="render the repeats a run printed (its stdout) instead of measuring; with "
+        "--loads 'START|END' and --started 'YYYY-MM-DD HH:MM UTC'",
+    )
+    ap.add_argument("--loads", default="n/a|n/a")
+    ap.add_argument("--started", default="")
     args = ap.parse_args()
     problems = [p for p in args.problems.split(",") if p]
     counts = [int(x) for x in args.actors.split(",") if x]
@@ -231,6 +266,10 @@ def main() -> int:
     rows: dict[tuple[str, str], list[dict]] = {}
     load0 = loadavg()
     t_start = time.time()
+    if args.from_log:
+        rows, done = from_log(Path(args.from_log).read_text())
+        args.repeats = 0  # nothing to measure
+        load0, load1 = args.loads.split("|")
     for r in range(args.repeats):
         for p in problems:
             label, name, extra, episodes = PROBLEMS[p]
@@ -248,8 +287,11 @@ def main() -> int:
         if r < args.parity:
             rows.setdefault(("parity", "up"), []).append(parity())
             print(f"repeat {r + 1}: parity {rows[('parity', 'up')][-1]}", flush=True)
-    load1 = loadavg()
-    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(t_start))
+    if not args.from_log:
+        load1, done = loadavg(), args.repeats
+    when = args.started or time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(t_start))
+    minutes = "" if args.from_log else f", {(time.time() - t_start) / 60:.0f} minutes"
+    args.repeats = done
     cmd = (
         f"python bench/distributed_throughput.py --problems {args.problems} --actors "
         f"{args.actors} --repeats {args.repeats} --scale {args.scale:g} --prefill "
@@ -260,8 +302,9 @@ def main() -> int:
         "",
         f"Medians of {args.repeats} repeats measured side by side in one run on "
         f"{platform.machine()} with {os.cpu_count()} cores (learner, actors and the in-process "
-        f"trainer share them, with other work on the machine). Started {when}, "
-        f"{(time.time() - t_start) / 60:.0f} minutes. Command: `{cmd}`.",
+        f"trainer share them, with other work on the machine). Started {when}{minutes}. "
+        f"Command: `{cmd}`"
+        + (" (rendered from its output with --from-log)." if args.from_log else "."),
         "",
         load_note(load0, load1),
         "",
