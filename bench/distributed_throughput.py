@@ -289,6 +289,8 @@ def main() -> int:
             print(f"repeat {r + 1}: parity {rows[('parity', 'up')][-1]}", flush=True)
     if not args.from_log:
         load1, done = loadavg(), args.repeats
+    problems = [p for p in problems if (p, "in-process") in rows]
+    prefills = [n for n in prefills if ("prefill", str(n)) in rows]
     when = args.started or time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(t_start))
     minutes = "" if args.from_log else f", {(time.time() - t_start) / 60:.0f} minutes"
     args.repeats = done
@@ -314,8 +316,9 @@ def main() -> int:
         "## Scaling with actors",
         "",
         "| problem | run | transitions/s | vs in-process | learner idle | bytes/transition "
-        "| adoption p50 / p99 ms | keyframes / links | missed links |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| adoption p50 / p99 ms | slowest 1%: poll gap / put p99 ms | keyframes / links "
+        "| missed links |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for p in problems:
         label, _, _, episodes = PROBLEMS[p]
@@ -332,9 +335,11 @@ def main() -> int:
                 f"{fmt(med(rs, 'bytes_per_transition'), '.1f')} | "
                 + (
                     f"{med(rs, 'adopt_p50_ms'):.1f} / {med(rs, 'adopt_p99_ms'):.1f} | "
+                    f"{fmt(med(rs, 'poll_gap_ms_slowest'), '.0f')} / "
+                    f"{fmt(med(rs, 'put_ms_p99'), '.0f')} | "
                     f"{kf:.0f} / {ln:,.0f} | {med(rs, 'missed_links'):.0f} |"
                     if run != "in-process"
-                    else "- | - | - |"
+                    else "- | - | - | - |"
                 )
             )
     if prefills:
@@ -381,7 +386,10 @@ def main() -> int:
         "Learner idle: share of the learner's wall time spent waiting with nothing to apply "
         "(near 0: the learner is the limit). Keyframes / links: snapshot messages by kind "
         "(fleet_wire/snapshots.py); missed links: links an actor could not apply (it then "
-        "queried the learner for a keyframe).",
+        "queried the learner for a keyframe). Slowest 1%: for the adoptions at or above an "
+        "actor's p99 latency, the median time since that actor had last polled its snapshot "
+        "channel (its own loop: a step, or a put blocked on a full learner), and the p99 of "
+        "its transition puts.",
         "",
     ]
     Path(args.out).write_text("\n".join(lines))
