@@ -169,6 +169,7 @@ class LearnerService:
         )
         self._operator_news = False
         self._learned_length: float | None = None
+        self._test_s = 0.0  # seconds the last policy test took
 
     # What the loop reads of the ingest's counters (tests and the summary read them too).
     episodes = property(lambda self: self.ingest.episodes)
@@ -253,7 +254,9 @@ class LearnerService:
                     updates_since, changed_at = 0, None
                 if now >= next_test:
                     self._policy_test()
-                    next_test = now + st.test_every_s
+                    # The test runs in this loop and blocks ingest: at most a tenth of the
+                    # learner's time (the MDP view's took 87% of it at a 5 s period).
+                    next_test = time.monotonic() + max(st.test_every_s, 9 * self._test_s)
                 if now >= next_stats or self._operator_news:
                     self._publish_stats()
                     next_stats = now + st.stats_ms / 1000
@@ -418,6 +421,7 @@ class LearnerService:
 
     # -- stats, tests, checkpoints ------------------------------------------------------------
     def _policy_test(self) -> None:
+        t0 = time.monotonic()
         learned = ev.run_policy(
             self.problem,
             ev.table_policy(self.learner.table.view()),
@@ -433,6 +437,7 @@ class LearnerService:
             self.test_gap = float(
                 learned.length[both].mean() / self._greedy.length[both].mean() - 1.0
             )
+        self._test_s = time.monotonic() - t0
 
     def rates(self) -> dict[str, float]:
         wall = max(time.monotonic() - self.wall0, 1e-9)
