@@ -270,9 +270,7 @@ class Actor:
     def _resync(self, reset: bool = False) -> None:
         """Fetch the newest snapshot by query (missed keyframe, or a restarted learner)."""
         pinned = None if reset else self.assembler.learner_id
-        msg = fetch_latest(
-            self.session, self.keys, REPLY_TIMEOUT_S, pinned, who=f"actor {self.id}"
-        )
+        msg = fetch_latest(self.session, self.keys, REPLY_TIMEOUT_S, pinned, who=f"actor {self.id}")
         if msg is None:
             return
         self.resyncs += 1

@@ -127,8 +127,11 @@ def distributed(
                 try:
                     p.wait(timeout=90)
                 except subprocess.TimeoutExpired:
-                    print(f"bench: actor {p.args[5]} still running 90 s after the learner "
-                          "ended; killed (its summary is missing)", flush=True)
+                    print(
+                        f"bench: actor {p.args[5]} still running 90 s after the learner "
+                        "ended; killed (its summary is missing)",
+                        flush=True,
+                    )
         finally:
             for p in [*procs, learner]:
                 if p.poll() is None:
@@ -278,8 +281,11 @@ def main() -> int:
             for k in counts:
                 out = distributed([name, *extra], episodes, k)
                 rows.setdefault((p, f"{k} actor{'s' if k > 1 else ''}"), []).append(out)
-            print(f"repeat {r + 1}: {p}: " + json.dumps({k[1]: v[-1] for k, v in rows.items()
-                                                           if k[0] == p}, default=str), flush=True)
+            print(
+                f"repeat {r + 1}: {p}: "
+                + json.dumps({k[1]: v[-1] for k, v in rows.items() if k[0] == p}, default=str),
+                flush=True,
+            )
         for n in prefills:
             out = distributed(PREFILL[n][1], int(args.prefill_episodes * args.scale), 2, n)
             rows.setdefault(("prefill", str(n)), []).append(out)

@@ -5,8 +5,8 @@
 Snapshot cost grows with the table, not with the problem's simulator: to measure
 publish-to-adoption latency on a table of N stored entries without training for hours,
 the learner's table is filled with N random entries (distinct flat keys s * A + a spread
-over the table, values in [-1, 0)) before the service starts; everything else is the real `gpp learner`. Use
-with ``table=sparse`` for tables too large to make dense.
+over the table, values in [-1, 0)) before the service starts; everything else is the real
+`gpp learner`. Use with ``--table sparse`` for tables too large to make dense.
 """
 
 from __future__ import annotations

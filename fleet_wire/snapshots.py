@@ -295,8 +295,10 @@ class SnapshotAssembler:
                 self.needs_resync = True
                 return None
             if not self.in_place:
-                self._work = self._work.copy() if isinstance(self._work, np.ndarray) else (
-                    _copy_sparse(self._work)
+                self._work = (
+                    self._work.copy()
+                    if isinstance(self._work, np.ndarray)
+                    else (_copy_sparse(self._work))
                 )
             self.links += 1
         else:
@@ -346,8 +348,8 @@ class SnapshotBudget:
             return None
         self._warned_at = float(nbytes)
         S, A = msg.shape
-        entries = len(msg.index) if msg.is_delta else (
-            S * A if msg.q is not None else len(msg.q_keys)
+        entries = (
+            len(msg.index) if msg.is_delta else (S * A if msg.q is not None else len(msg.q_keys))
         )
         fix = (
             "broadcast more often (lower --snapshot-every / --snapshot-ms) so each link "

@@ -192,7 +192,8 @@ def test_a_real_learner_s_chain_with_dropped_links_ends_on_its_final_table(procs
     port, run = free_port(), "chain"
     keys = Keys(run)
     learner = procs.start(
-        "learner", *learner_args(run, port, tmp_path, "--episodes", "60000", "--batch", "64", *VRP22)
+        "learner",
+        *learner_args(run, port, tmp_path, "--episodes", "60000", "--batch", "64", *VRP22),
     )
     session = client(port)
     try:
@@ -202,7 +203,9 @@ def test_a_real_learner_s_chain_with_dropped_links_ends_on_its_final_table(procs
             assert time.monotonic() < deadline and learner.poll() is None, procs.log("learner")
         asm = SnapshotAssembler(in_place=True)
         assert asm.apply(reply) is not None
-        actor = procs.start("actor", *actor_args(run, port, 0), "--summary", str(tmp_path / "a.json"))
+        actor = procs.start(
+            "actor", *actor_args(run, port, 0), "--summary", str(tmp_path / "a.json")
+        )
         forger = session.declare_publisher(keys.policy)
         seen, dropped, resyncs, corrupt = 0, 0, 0, 0
         final = False
