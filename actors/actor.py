@@ -81,6 +81,11 @@ from gpp.rollout import FinishedEpisodes
 from gpp.train import TrainConfig, build_policy, build_rollout, make_config, make_problem
 from gpp.transitions import Transitions
 
+# A query returns at the first reply (or at once when no learner is there); the timeout
+# only bounds a learner that is slow to answer. A keyframe of a 10M-entry sparse table
+# (114 MiB) took over 1 s to build and send on a loaded machine: with a 1 s timeout the
+# actor asked again and again and never received one.
+REPLY_TIMEOUT_S = 30.0
 EPISODE_EPOCH_SHIFT = 28  # episode ids of epoch e start at e << 28 (below the 2**40 key limit)
 REFILL_S = 2.0  # an ack stuck this long below what we sent, while snapshots come: a hole
 REFILL_MAX_S = 30.0  # the wait doubles after each refill the ack did not follow, up to this
@@ -151,6 +156,8 @@ class Actor:
         self.resyncs = 0
         self.exit_reason = ""
         self.latencies: list[float] = []  # snapshot publish -> adoption, seconds
+        self.poll_gaps: list[float] = []  # with each: seconds since the channel was polled
+        self.put_s: list[float] = []  # seconds each batch's put took
         self.paused = False
         self.control_rejected = 0
         self.explore_source = "config"
@@ -174,7 +181,9 @@ class Actor:
         deadline = time.monotonic() + self.settings.wait_s
         said = False
         while True:
-            msg = fetch_latest(self.session, self.keys, timeout=1.0, who=f"actor {self.id}")
+            msg = fetch_latest(
+                self.session, self.keys, timeout=REPLY_TIMEOUT_S, who=f"actor {self.id}"
+            )
             if msg is not None and msg.config is not None:
                 return msg
             if self.stop:
@@ -236,6 +245,10 @@ class Actor:
         """The policy source: drain the latest-wins channel, applying messages in order
         (keyframes matter); the newest complete snapshot, or None."""
         newest = None
+        now = time.monotonic()
+        # Time since the last look at the channel: the part of an adoption's latency that
+        # is the actor's own loop (a step, a put blocked on a busy learner), not the wire.
+        gap, self._polled = now - getattr(self, "_polled", now), now
         while (sample := self.snap_sub.try_recv()) is not None:
             try:
                 msg = decode_snapshot(sample.payload.to_bytes(), self.rollout.snapshot.q.shape)
@@ -265,6 +278,7 @@ class Actor:
                 self._adopted_at = time.monotonic()
                 if msg.sent:
                     self.latencies.append(max(0.0, time.time() - msg.sent))
+                    self.poll_gaps.append(gap)
             self._note(msg)
         if self.assembler.needs_resync:
             self._resync()
@@ -292,7 +306,8 @@ class Actor:
     def _resync(self, reset: bool = False) -> SnapshotMessage | None:
         """Fetch the newest snapshot by query (missed keyframe, or a restarted learner)."""
         pinned = None if reset else self.assembler.learner_id
-        msg = fetch_latest(self.session, self.keys, 1.0, pinned, who=f"actor {self.id}")
+        who = f"actor {self.id}"
+        msg = fetch_latest(self.session, self.keys, REPLY_TIMEOUT_S, pinned, who=who)
         if msg is None:
             return None
         self.resyncs += 1
@@ -450,7 +465,9 @@ class Actor:
                 floor=self.floor,
             )
         )
+        t_put = time.monotonic()
         self.pub.put(payload)
+        self.put_s.append(time.monotonic() - t_put)  # blocked while the learner is full
         self.unacked.append((self.seq, payload, time.monotonic()))
         self.unacked_bytes += len(payload)
         self._trim()
@@ -575,14 +592,15 @@ class Actor:
         try:
             # Control first: what the learner's reply does not include yet arrives here.
             self.control_sub = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(64))
+            # Links chain (each applies to the previous one): subscribed before asking, so
+            # the links that follow the reply are not lost (older ones are ignored), in a
+            # ring deep enough that a descheduled actor rarely loses one (a keyframe query).
+            self.snap_sub = s.declare_subscriber(k.policy, zenoh.handlers.RingChannel(256))
             try:
                 reply = self._wait_for_learner()
             except _Stopped:
                 self.exit_reason = "stopped before the learner answered"
                 return self.summary()
-            # Links chain (each applies to the previous one): a ring deep enough that a
-            # descheduled actor rarely loses one, which would cost a keyframe query.
-            self.snap_sub = s.declare_subscriber(k.policy, zenoh.handlers.RingChannel(256))
             self.alive_sub = s.liveliness().declare_subscriber(
                 k.alive("learner", "*"), zenoh.handlers.FifoChannel(64), history=True
             )
@@ -679,6 +697,14 @@ class Actor:
             "missed_links": self.assembler.missed_links,
             "adoption_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else None,
             "adoption_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
+            # Of the slowest 1% of adoptions, how long the actor had not looked at its
+            # channel (its own loop: a step, or a put blocked on a busy learner).
+            "put_ms_p99": float(np.percentile(self.put_s, 99) * 1e3) if self.put_s else None,
+            "poll_gap_ms_slowest": float(
+                np.median(np.asarray(self.poll_gaps)[lat >= np.percentile(lat, 99)]) * 1e3
+            )
+            if lat.size
+            else None,
         }
 
 

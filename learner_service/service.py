@@ -183,6 +183,7 @@ class LearnerService:
         )
         self._operator_news = False
         self._learned_length: float | None = None
+        self._test_s = 0.0  # seconds the last policy test took
 
     # What the loop reads of the ingest's counters (tests and the summary read them too).
     episodes = property(lambda self: self.ingest.episodes)
@@ -268,7 +269,9 @@ class LearnerService:
                     updates_since, changed_at = 0, None
                 if now >= next_test:
                     self._policy_test()
-                    next_test = now + st.test_every_s
+                    # The test runs in this loop and blocks ingest: at most a tenth of the
+                    # learner's time (the MDP view's took 87% of it at a 5 s period).
+                    next_test = time.monotonic() + max(st.test_every_s, 9 * self._test_s)
                 if now >= next_stats or self._operator_news:
                     self._publish_stats()
                     next_stats = now + st.stats_ms / 1000
@@ -364,15 +367,21 @@ class LearnerService:
                     # The reply must be the chain's head, or the next link would not apply
                     # to it and the asker would ask again.
                     self._broadcast(final=self._finished)
-                msg = self.differ.reply(
-                    self.learner.table.view(), self.learner.version, **self._meta()
-                )
-                msg.config, msg.seq = config_dict(self.config), self.snap_seq
-                msg.final = self._finished
-                msg.operator = self.operator.state.wire()
+                op, meta = self.operator.state.wire(), self._meta()
+                # The acks are in the key: a restarted actor re-sends from the reply's.
+                key = (self.learner.version, self._finished, repr(op), repr(meta))
+                if getattr(self, "_reply", (None,))[0] != key:
+                    # Queries that arrive together get one encoding (a keyframe of a large
+                    # table takes seconds to build).
+                    msg = self.differ.reply(
+                        self.learner.table.view(), self.learner.version, **meta
+                    )
+                    msg.config, msg.seq = config_dict(self.config), self.snap_seq
+                    msg.final, msg.operator = self._finished, op
+                    self._reply = (key, encode_snapshot(msg))
                 query.reply(
                     self.keys.policy_latest,
-                    encode_snapshot(msg),
+                    self._reply[1],
                     congestion_control=zenoh.CongestionControl.DROP,  # a stopped querier
                 )
             except zenoh.ZError as exc:
@@ -443,6 +452,7 @@ class LearnerService:
 
     # -- stats, tests, checkpoints ------------------------------------------------------------
     def _policy_test(self) -> None:
+        t0 = time.monotonic()
         learned = ev.run_policy(
             self.problem,
             ev.table_policy(self.learner.table.view()),
@@ -458,6 +468,7 @@ class LearnerService:
             self.test_gap = float(
                 learned.length[both].mean() / self._greedy.length[both].mean() - 1.0
             )
+        self._test_s = time.monotonic() - t0
 
     def rates(self) -> dict[str, float]:
         wall = max(time.monotonic() - self.wall0, 1e-9)

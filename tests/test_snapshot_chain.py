@@ -203,8 +203,9 @@ def test_a_real_learner_s_chain_with_dropped_links_ends_on_its_final_table(procs
             assert time.monotonic() < deadline and learner.poll() is None, procs.log("learner")
         asm = SnapshotAssembler(in_place=True)
         assert asm.apply(reply) is not None
-        summary = str(tmp_path / "a.json")
-        actor = procs.start("actor", *actor_args(run, port, 0), "--summary", summary)
+        actor = procs.start(
+            "actor", *actor_args(run, port, 0), "--summary", str(tmp_path / "a.json")
+        )
         forger = session.declare_publisher(keys.policy)
         seen, dropped, resyncs, corrupt = 0, 0, 0, 0
         final = False
