@@ -419,6 +419,15 @@ transition batches as the actor identity: seq 2**62, rewards 1.7e308, NaN durati
 key/payload id mismatch); throughout, one console reward (|v| <= 1) every 2 s.
 {load_note(load0, load1)}
 
+Why `vrp m=2` and not the default problem (vrp 2x3, 250,000 states x 16 actions): on
+this machine at load 16-18 the default problem's fleet did not start in 2 minutes. Each
+`policy/latest` reply is the whole 32 MB table; encoding and sending one took longer than
+the 1 s the actors and the recorder wait for it, so they asked again, and the learner's
+loop spent its time answering queries whose askers had given up (py-spy: in
+`SnapshotDiffer.reply` and `encode_snapshot`, called from `_serve_queries`); the actors
+gave up after 30 s and were restarted, three times. Reported, not fixed here
+(learner_service/service.py and fleet_wire/snapshots.py are other work).
+
 Events injected: {", ".join(f"{k}: {v:,}" for k, v in events.items())}.
 
 Figures at the start (after {args.warmup_s:g} s of warm-up, the first checkpoint
