@@ -333,11 +333,18 @@ def check_snapshot(msg: m.SnapshotMessage, shape=(S, A)) -> None:
     assert s > 0 and a > 0 and (shape is None or msg.shape == shape)
     if msg.q is not None:
         assert msg.q.shape == (s, a) and finite(msg.q)
-    else:
-        assert msg.base < msg.version
+    elif msg.q_keys is not None:  # a sparse keyframe
+        assert len(msg.q_keys) == len(msg.q_values) and finite(msg.q_values)
+        if len(msg.q_keys):
+            assert msg.q_keys.min() >= 0 and msg.q_keys.max() < s * a
+            assert (np.diff(msg.q_keys) > 0).all()
+    else:  # a link of the chain: from prev to version; entries only if it moves
+        assert msg.base <= msg.prev <= msg.version
+        assert msg.prev < msg.version or not len(msg.index)
     assert len(msg.index) == len(msg.values) and finite(msg.values)
     if len(msg.index):
         assert msg.index.min() >= 0 and msg.index.max() < s * a
+        assert (np.diff(msg.index) > 0).all()
     assert all(len(t) == 3 and all(isinstance(x, int) for x in t) for t in msg.acks)
     assert msg.episodes >= 0 and msg.updates >= 0 and isinstance(msg.final, bool)
     if msg.operator is not None:
