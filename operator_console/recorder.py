@@ -80,9 +80,12 @@ RAW_EPISODES = 2048  # every episode of these is kept, then buckets (series.Buck
 MAX_MB = 64.0
 WATCH_MAX_DECISIONS = 300  # long (MDP-view) episodes are cut short in the view
 WATCH_SEED = 4242
-# Batches held while the recorder is behind (oldest dropped, counted): with 4,096 the
-# recorder's RSS grew 412 -> 616 MB in a 20 s vrp run, with 512 it stayed at 411-423 MB.
-TRANSITIONS_RING = 512
+# What the recorder holds while it is behind is its memory: batches (a ring, oldest dropped
+# and counted) and policy deltas (a FIFO: a lost delta costs a full-table resync). With
+# 4,096 and 256 its RSS grew 412 -> 616 MB in 20 s of vrp; with 512 and 256, 441 -> 615 MB
+# in 180 s; with 64 and 16, 435 -> 467 MB in 120 s (2026-12-15, load 13-20).
+TRANSITIONS_RING = 64
+POLICY_FIFO = 32
 # The launcher's LagWatch floor (fleet/launcher.py): above it a fleet no longer keeps up.
 # The recorder cannot import the launcher (roles meet only on fleet_wire); a test keeps
 # the two equal.
@@ -296,7 +299,7 @@ class Recorder:
         s, k = self.session, self.keys
         fifo = zenoh.handlers.FifoChannel
         self.stats_sub = s.declare_subscriber(k.stats_all, fifo(1024))
-        self.policy_sub = s.declare_subscriber(k.policy, fifo(256))
+        self.policy_sub = s.declare_subscriber(k.policy, fifo(POLICY_FIFO))
         self.human_sub = s.declare_subscriber(k.human_all, fifo(1024))
         self.control_sub = s.declare_subscriber(k.control_all, fifo(256))
         self.trans_sub = s.declare_subscriber(

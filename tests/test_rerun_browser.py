@@ -218,8 +218,12 @@ def _signal_group(p: subprocess.Popen, sig: int) -> None:
         pass
 
 
-def capture(rrd: Path, tmp: Path, settle_s: float = SETTLE_S) -> tuple[dict, list[bytes]]:
-    """Open the viewer; returns (facts, [png at 1 s, png after settle_s])."""
+def capture(
+    rrd: Path, tmp: Path, settle_s: float = SETTLE_S, max_wait_s: float = 35.0,
+    stable: bool = False,
+) -> tuple[dict, list[bytes]]:  # fmt: skip
+    """Open the viewer; returns (facts, [png at 1 s, png after settle_s, or later (at most
+    ``max_wait_s`` more) once the views have drawn their data])."""
     b = Browser(rrd, tmp)
     try:
         b.wait_web()
@@ -237,6 +241,20 @@ def capture(rrd: Path, tmp: Path, settle_s: float = SETTLE_S) -> tuple[dict, lis
         early, early_png = page.screenshot()
         time.sleep(settle_s)
         late, late_png = page.screenshot()
+        # A loaded machine can take longer to load the file: the empty layout ("no data")
+        # has almost no saturated pixels, drawn data has many. Wait for it, bounded.
+        deadline = time.monotonic() + max_wait_s
+        while drawn_share(late) < DRAWN and time.monotonic() < deadline:
+            time.sleep(5.0)
+            late, late_png = page.screenshot()
+        # For the docs: until the whole file is in (two shots 10 s apart look the same).
+        while stable and time.monotonic() < deadline:
+            time.sleep(10.0)
+            again, again_png = page.screenshot()
+            same = (np.abs(again.astype(int) - late.astype(int)).max(axis=2) > 30).mean()
+            late, late_png = again, again_png
+            if same < 0.002:
+                break
         title = page.call("Runtime.evaluate", expression="document.title")["result"].get("value")
         canvas = page.call(
             "Runtime.evaluate", expression="document.querySelectorAll('canvas').length"
@@ -245,6 +263,16 @@ def capture(rrd: Path, tmp: Path, settle_s: float = SETTLE_S) -> tuple[dict, lis
     finally:
         b.close()
     return {"early": early, "late": late, "title": title, "canvases": canvas}, [early_png, late_png]
+
+
+DRAWN = 0.01  # share of saturated pixels once data is drawn (empty layout: 0.0008)
+
+
+def drawn_share(img: np.ndarray) -> float:
+    """Share of strongly coloured pixels below the top bar and above the time panel: the
+    viewer's chrome is grey, the data (series, points, J's levels, the maze) is coloured."""
+    body = img[40:-120].astype(int)
+    return float(((body.max(axis=2) - body.min(axis=2)) > 80).mean())
 
 
 def shows_the_run(img: np.ndarray) -> dict[str, float]:
@@ -257,6 +285,7 @@ def shows_the_run(img: np.ndarray) -> dict[str, float]:
         "std": float(grey.std()),
         "colours": colours,
         "band_std": [float(x.std()) for x in bands],
+        "drawn": drawn_share(img),
     }
 
 
@@ -283,15 +312,31 @@ def test_web_viewer_shows_the_run(tmp_path):
     assert changed.mean() > 0.05, (changed.mean(), stats)
     assert stats["colours"] > 200, stats
     assert min(stats["band_std"]) > 5.0, stats
+    assert stats["drawn"] > DRAWN, stats  # the views show data, not "no data available"
 
 
-if __name__ == "__main__":  # make the docs screenshots: python tests/test_rerun_browser.py DIR
+# The docs screenshots, one per problem: (file, problem argv for the learner, episodes).
+SHOTS = [
+    ("rerun-viewer.png", ["vrp", "n=2", "m=3"], 100_000),
+    ("rerun-maze.png",
+     ["--learner", "q_lambda", "--policy", "egreedy", "--greedy-prob", "0.5", "--alpha", "0.5",
+      "--batch", "32", "maze"], 4000),
+    ("rerun-taxi.png", ["taxi"], 30_000),
+]  # fmt: skip
+
+
+if __name__ == "__main__":  # the docs screenshots: python tests/test_rerun_browser.py DIR [NAME]
     out = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/screenshots")
+    only = sys.argv[2:]
     out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as d:
-        run_dir = record_fleet(Path(d))
-        facts, pngs = capture(
-            run_dir / "run.rrd", Path(d), settle_s=float(os.environ.get("SETTLE_S", SETTLE_S))
-        )
-        (out / "rerun-viewer.png").write_bytes(pngs[1])
-        print(json.dumps(shows_the_run(facts["late"])), facts["title"], file=sys.stderr)
+    for name, problem, episodes in SHOTS:
+        if only and not any(o in name for o in only):
+            continue
+        with tempfile.TemporaryDirectory() as d:
+            run_dir = record_fleet(Path(d), problem=problem, episodes=episodes)
+            settle = float(os.environ.get("SETTLE_S", SETTLE_S))
+            facts, pngs = capture(
+                run_dir / "run.rrd", Path(d), settle_s=settle, max_wait_s=300, stable=True
+            )
+            (out / name).write_bytes(pngs[1])
+            print(name, json.dumps(shows_the_run(facts["late"])), facts["title"], file=sys.stderr)

@@ -139,11 +139,17 @@ def test_recording_matches_the_learner(recorded):
 
     # Learning curve: every episode of the first 2,048 as the single actor sent them, then
     # geometric buckets whose mean, min and max are those of the same learned episodes.
+    # A recorder that fell behind drops batches (counted, at the episode it noticed): the
+    # curve is exact up to there.
+    drops = [e for e, _ in rows(ents.get("/recorder/dropped_batches", []), "Scalars:scalars",
+                                "episode")]  # fmt: skip
+    exact = min(drops, default=len(learned))
+    assert exact > 16384, f"the recorder dropped batches from episode {exact}"
     curve = rows(ents["/metrics/episode_length"], "Scalars:scalars", "episode")
     raw = [v[0] for e, v in curve if e < 2048]
     assert raw == list(learned[:2048])
     b = Buckets(2048)
-    buckets = b.add(learned)
+    buckets = b.add(learned[:exact])  # complete buckets only: all before the first drop
     lo = dict(rows(ents["/metrics/episode_length/min"], "Scalars:scalars", "episode"))
     hi = dict(rows(ents["/metrics/episode_length/max"], "Scalars:scalars", "episode"))
     means = {e: v[0] for e, v in curve if e >= 2048}
@@ -156,7 +162,7 @@ def test_recording_matches_the_learner(recorded):
         assert np.isclose(means[e], mean)
         assert lo[e][0] == mn and hi[e][0] == mx
     widths = {int(n) for n in buckets.count}
-    assert {2, 4, 8, 16, 32} <= widths, widths
+    assert {2, 4, 8} <= widths, widths
     # Far fewer points than episodes: 2,048 + 1,024 per doubling.
     assert len(curve) < 2048 + 1024 * 7 < summary["episodes"]
 
