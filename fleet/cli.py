@@ -42,6 +42,12 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--rrd", default=None, help="Rerun recording (default <checkpoint-dir>/run.rrd)")
     p.add_argument("--no-record", action="store_true", help="do not record to Rerun")
+    p.add_argument(
+        "--record-mb",
+        type=float,
+        default=None,
+        help="size budget of the recording in MB (gpp record --max-mb; default 64)",
+    )
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (--viewer web)")
     p.add_argument("--grpc-port", type=int, default=9876, help="viewer gRPC port on 127.0.0.1")
     p.add_argument(
@@ -97,6 +103,10 @@ def cmd_up(args: argparse.Namespace) -> int:
     stop = StopFlag()
     if not 1 <= args.actors <= 256:  # with 0 nothing learns (and it used to overwrite the run)
         raise ParamError(f"parameter 'actors' = {args.actors} is out of range: must be in [1, 256]")
+    if args.record_mb is not None and not 0 < args.record_mb < 1e7:  # NaN fails too
+        raise ParamError(
+            f"parameter 'record-mb' = {args.record_mb} is out of range: must be in (0, 1e7) MB"
+        )
     for flag in ("port", "web_port", "grpc_port"):
         value = getattr(args, flag)
         if not 1 <= value <= 65535:
@@ -178,6 +188,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         rargv += cred.get("observer", ["--credentials", "none"])
         rargv += ["--quiet", "--web-port", str(args.web_port), "--grpc-port", str(args.grpc_port)]
         rargv += {"spawn": ["--spawn"], "web": ["--serve-web"]}.get(args.viewer, [])
+        if args.record_mb is not None:
+            rargv += ["--max-mb", str(args.record_mb)]
         done = checkpoint_episodes(Path(folder) / "checkpoint.npz") if args.resume else None
         if done:  # the new segment's episode timeline continues the earlier ones
             rargv += ["--episode-offset", str(done)]
