@@ -110,6 +110,17 @@ def web_url(web_port: int, grpc_port: int, host: str = "127.0.0.1") -> str:
     return f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy"
 
 
+def _series(origin: str, name: str) -> rrb.TimeSeriesView:
+    """A time series over the whole run: without a view range the viewer shows a window of
+    about a thousand episodes around the time cursor."""
+    whole = rrb.TimeRange(
+        start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite()
+    )
+    return rrb.TimeSeriesView(
+        origin=origin, name=name, axis_x=rrb.archetypes.TimeAxis(view_range=whole)
+    )
+
+
 def blueprint(world_kind: str | None = "plane") -> rrb.Blueprint:
     """The fixed layout on the "episode" timeline: the watched episode and J on the left,
     the curves in the middle, lag, policy tests and logs on the right. ``world_kind`` is
@@ -119,7 +130,7 @@ def blueprint(world_kind: str | None = "plane") -> rrb.Blueprint:
     if world_kind == "grid":
         left = rrb.Vertical(
             rrb.Spatial2DView(origin="maze", name="grid: values and greedy policy"),
-            rrb.TimeSeriesView(origin="watch/length", name="watched episode length"),
+            _series("watch/length", "watched episode length"),
             row_shares=[3, 2],
         )
     elif world_kind == "plane":
@@ -133,27 +144,27 @@ def blueprint(world_kind: str | None = "plane") -> rrb.Blueprint:
         )
     else:
         left = rrb.Vertical(
-            rrb.TimeSeriesView(origin="watch/length", name="watched episode length"),
+            _series("watch/length", "watched episode length"),
             rrb.BarChartView(origin="test/lengths", name="policy test (bars)"),
         )
     return rrb.Blueprint(
         rrb.Horizontal(
             left,
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="metrics/episode_length", name="learning curve"),
-                rrb.TimeSeriesView(origin="metrics/return", name="utility (return)"),
-                rrb.TimeSeriesView(origin="metrics/td_error", name="TD / Bellman error"),
-                rrb.TimeSeriesView(origin="fleet/transitions_per_s", name="transitions/s"),
+                _series("metrics/episode_length", "learning curve"),
+                _series("metrics/return", "utility (return)"),
+                _series("metrics/td_error", "TD / Bellman error"),
+                _series("fleet/transitions_per_s", "transitions/s"),
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="fleet/lag", name="policy lag per actor"),
-                rrb.TimeSeriesView(origin="test/mean_length", name="policy test"),
+                _series("fleet/lag", "policy lag per actor"),
+                _series("test/mean_length", "policy test"),
                 rrb.Tabs(
                     rrb.TextLogView(origin="events/fleet", name="fleet"),
-                    rrb.TimeSeriesView(origin="fleet/version", name="policy version"),
-                    rrb.TimeSeriesView(origin="test/gap_to_greedy", name="vs greedy"),
+                    _series("fleet/version", "policy version"),
+                    _series("test/gap_to_greedy", "vs greedy"),
                     rrb.BarChartView(origin="test/lengths", name="policy test (bars)"),
-                    rrb.TimeSeriesView(origin="human", name="human reward"),
+                    _series("human", "human reward"),
                     rrb.TextLogView(origin="events/human", name="human"),
                     rrb.TextLogView(origin="events/control", name="control"),
                 ),

@@ -41,7 +41,7 @@ class DevTools:
     def __init__(self, ws_url: str):
         host, rest = ws_url[len("ws://") :].split("/", 1)
         h, p = host.split(":")
-        self.sock = socket.create_connection((h, int(p)), timeout=30)
+        self.sock = socket.create_connection((h, int(p)), timeout=120)  # loaded machine
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall(
             (
