@@ -88,13 +88,14 @@ def one_run(seconds: float, repo: Path, extra: list[str]) -> dict:
         text = (Path(tmp) / "up.log").read_text()
         files = sorted(folder.glob("run*.rrd"))
         size = sum(p.stat().st_size for p in files)
-        episodes, dropped = _recorded_episodes(files)
+        episodes, dropped, learned = _recorded_episodes(files)
         live = [s for s in samples if s[1] > 0]
         quart = [live[min(len(live) - 1, int(len(live) * f))][1] for f in (0.25, 0.5, 0.75, 1.0)]
         return {
             "seconds": seconds,
             "episodes_recorded": episodes,
             "batches_dropped_by_recorder": dropped,
+            "learner_episodes": learned,
             "rrd_bytes": size,
             "segments": [p.name for p in files],
             "rss_quartiles": quart,
@@ -107,21 +108,26 @@ def one_run(seconds: float, repo: Path, extra: list[str]) -> dict:
         }
 
 
-def _recorded_episodes(files: list[Path]) -> tuple[int | None, int]:
-    """The highest episode index of the learning curve (None if absent) and the batches
-    the recorder said it dropped (its recorder/dropped_batches series)."""
+def _recorded_episodes(files: list[Path]) -> tuple[int | None, int, int]:
+    """The highest episode index of the learning curve (None if absent), the batches the
+    recorder said it dropped (recorder/dropped_batches) and the learner's last episode
+    count (fleet/episodes)."""
     try:
         from rerun.chunk import RrdReader
     except ImportError:
-        return None, 0
-    top, dropped = None, 0
+        return None, 0, 0
+    top, dropped, learned = None, 0, 0
     for f in files:
         try:
             for c in RrdReader(str(f)).stream().to_chunks():
                 rb = c.to_record_batch()
-                if str(c.entity_path) == "/recorder/dropped_batches" and rb.num_rows:
-                    vals = rb.column("Scalars:scalars").to_pylist()
-                    dropped = max([dropped] + [int(v[0]) for v in vals if v])
+                path = str(c.entity_path)
+                if path in ("/recorder/dropped_batches", "/fleet/episodes") and rb.num_rows:
+                    vals = [int(v[0]) for v in rb.column("Scalars:scalars").to_pylist() if v]
+                    if path == "/fleet/episodes":
+                        learned = max([learned, *vals])
+                    else:
+                        dropped = max([dropped, *vals])
                 if str(c.entity_path) != "/metrics/episode_length":
                     continue
                 if "episode" in rb.schema.names and rb.num_rows:
@@ -129,7 +135,7 @@ def _recorded_episodes(files: list[Path]) -> tuple[int | None, int]:
                     top = v if top is None else max(top, v)
         except Exception as exc:  # a file cut short by SIGKILL: say so, keep the others
             print(f"{f}: {exc}", file=sys.stderr)
-    return (None if top is None else top + 1), dropped
+    return (None if top is None else top + 1), dropped, learned
 
 
 def main() -> None:
@@ -147,8 +153,9 @@ def main() -> None:
         results.append(r)
         mb = 1 / 2**20
         print(
-            f"{s:5.0f} s: {r['episodes_recorded'] or 0:>10,} episodes recorded "
-            f"({r['batches_dropped_by_recorder']:,} batches dropped), run.rrd "
+            f"{s:5.0f} s: {r['episodes_recorded'] or 0:>10,} episodes recorded of the "
+            f"learner's {r['learner_episodes']:,} ({r['batches_dropped_by_recorder']:,} "
+            "batches dropped), run.rrd "
             f"{r['rrd_bytes'] * mb:7.1f} MB ({', '.join(r['segments'])}), recorder RSS at "
             f"25/50/75/100%: {' / '.join(f'{x * mb:.0f}' for x in r['rss_quartiles'])} MB "
             f"(peak {r['rss_peak'] * mb:.0f}); file at 25/50/75/100%: "
