@@ -61,7 +61,7 @@ def recorder_pid(launcher: int) -> int | None:
     return None
 
 
-def one_run(seconds: float, repo: Path, extra: list[str]) -> dict:
+def one_run(seconds: float, repo: Path, extra: list[str], keep: Path | None = None) -> dict:
     env = {**os.environ, "PYTHONPATH": str(repo)}
     with tempfile.TemporaryDirectory(prefix="gpp-rec-") as tmp:
         argv = [sys.executable, "-m", "cli", "up", "--episodes", "1000000000", "--no-progress",
@@ -88,6 +88,12 @@ def one_run(seconds: float, repo: Path, extra: list[str]) -> dict:
         text = (Path(tmp) / "up.log").read_text()
         files = sorted(folder.glob("run*.rrd"))
         size = sum(p.stat().st_size for p in files)
+        if keep is not None:
+            import shutil
+
+            keep.mkdir(parents=True, exist_ok=True)
+            for f in files:
+                shutil.copy(f, keep / f"{seconds:.0f}s-{f.name}")
         episodes, dropped, learned = _recorded_episodes(files)
         live = [s for s in samples if s[1] > 0]
         quart = [live[min(len(live) - 1, int(len(live) * f))][1] for f in (0.25, 0.5, 0.75, 1.0)]
@@ -105,6 +111,7 @@ def one_run(seconds: float, repo: Path, extra: list[str]) -> dict:
                 for f in (0.25, 0.5, 0.75, 1.0)
             ],
             "budget_line": next((ln for ln in text.splitlines() if "budget" in ln), None),
+            "log_tail": text.splitlines()[-8:] if not episodes else [],
         }
 
 
@@ -143,12 +150,13 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, nargs="+", default=[20.0, 180.0])
     ap.add_argument("--repo", default=str(Path(__file__).resolve().parents[1]))
     ap.add_argument("--json", default=None, help="also write the results here")
+    ap.add_argument("--keep", default=None, help="copy the recordings into this folder")
     ap.add_argument("extra", nargs="*", help="more `gpp up` arguments (after --)")
     args = ap.parse_args()
     results = []
     for s in args.seconds:
         before = loadavg()
-        r = one_run(s, Path(args.repo), args.extra)
+        r = one_run(s, Path(args.repo), args.extra, Path(args.keep) if args.keep else None)
         r["load_start"], r["load_end"] = before, loadavg()
         results.append(r)
         mb = 1 / 2**20
@@ -163,6 +171,8 @@ def main() -> None:
             f"load {r['load_start']} -> {r['load_end']}",
             flush=True,
         )
+        for line in r["log_tail"]:  # nothing recorded: what `gpp up` said
+            print(f"       | {line}", flush=True)
         if r["budget_line"]:
             print(f"       {r['budget_line']}", flush=True)
     if args.json:

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import datetime
 import json
 import math
 import subprocess
@@ -74,7 +75,11 @@ WATCH_EVERY = (2.0, 30.0)
 TEST_EVERY = (5.0, 20.0)  # policy test of the newest snapshot
 STATS_EVERY = (0.2, 400.0)  # learner and actor figures (the learner sends 2 a second)
 TD_EVERY = (0.5, 400.0)
-CURVE_FLUSH_S = 1.0  # learning-curve points are sent this often
+# Every chunk in an .rrd costs about 1.2 KB of header beside its rows (33 B a scalar row),
+# and the file sink keeps each chunk's metadata in memory until the file is closed. Rerun's
+# batcher cuts a chunk per entity every 200 ms; the recorder flushes by itself instead, every
+# 2 s at first, then every elapsed/50, at most once a minute, so chunks hold many rows.
+FLUSH_EVERY = (2.0, 50.0, 60.0)
 OVER_BUDGET_EVERY_S = 60.0  # learner figures once the budget is reached
 RAW_EPISODES = 2048  # every episode of these is kept, then buckets (series.Buckets)
 MAX_MB = 64.0
@@ -288,7 +293,6 @@ class Recorder:
         self.trail = rw.PathTrail()
         self.td_sum, self.td_n = 0.0, 0
         self.pending: dict[str, list] = {}  # learning-curve points not sent yet, by entity
-        self.curves_at = 0.0
         self.last_stats: Stats | None = None
         self.rejected: dict[str, int] = {}  # messages that did not decode, by reason
         self.final_seen = False
@@ -303,6 +307,7 @@ class Recorder:
         self.test_timer = Interval(*TEST_EVERY, t0=t0)
         self.stats_timer = Interval(*STATS_EVERY, t0=t0)
         self.td_timer = Interval(*TD_EVERY, t0=t0)
+        self.flush_timer = Interval(*FLUSH_EVERY[:2], t0=t0, cap_s=FLUSH_EVERY[2])
         self.actor_timers: dict[tuple[str, str], Interval] = {}
 
     # -- set-up -------------------------------------------------------------------------------
@@ -359,7 +364,15 @@ class Recorder:
         """Record until ``stop`` (or, with ``exit_when_done``, the learner's final stats)."""
         from fleet_wire.zsession import open_session
 
-        rr.init(APP_ID, recording_id=f"gpp-{self.run_name}", spawn=False)
+        # The recorder's own batching (FLUSH_EVERY): Rerun's timer only as a backstop.
+        rr.RecordingStream(
+            APP_ID,
+            recording_id=f"gpp-{self.run_name}",
+            make_default=True,
+            batcher_config=rr.ChunkBatcherConfig(
+                flush_tick=datetime.timedelta(seconds=2 * FLUSH_EVERY[2]), flush_num_bytes=2 << 20
+            ),
+        )
         self.session = open_session(self.conf, "recorder", retry_s=30.0, should_stop=lambda: stop)
         try:
             self._declare()
@@ -401,9 +414,11 @@ class Recorder:
         """Everything the loop does besides draining the subscriptions."""
         if self.budget.check(now):
             self._say_over_budget()
-        if self.pending and now >= self.curves_at:
+        if self.flush_timer.due(now):
             self._log_curves()
-            self.curves_at = now + CURVE_FLUSH_S
+            rec = rr.get_global_data_recording()
+            if rec is not None:
+                rec.flush(timeout_sec=5.0)
         if self.frames and now >= self.frame_at:
             self._log_frame()
             self.frame_at = now + self.frame_every
@@ -691,8 +706,8 @@ class Recorder:
 
     def add_episodes(self, lengths: np.ndarray, returns: np.ndarray) -> None:
         """Finished episodes, in arrival order, into the learning-curve buckets; the points
-        are sent in one chunk per entity and CURVE_FLUSH_S (a chunk per batch cost more
-        in chunk headers than the points themselves)."""
+        are sent in one chunk per entity at each flush (FLUSH_EVERY; a chunk per batch
+        cost more in chunk headers than the points themselves)."""
         for name, values in (("episode_length", lengths), ("return", returns)):
             pts = self.curves[name].add(values)
             for entity, idx, vals in (
@@ -705,7 +720,8 @@ class Recorder:
                     self.pending.setdefault(entity, []).append((idx, vals))
 
     def _log_curves(self) -> None:
-        """Send the pending learning-curve points, one chunk per entity."""
+        """Send the pending learning-curve points, one chunk per entity (send_columns
+        makes its chunk at once, beside the batcher)."""
         pending, self.pending = self.pending, {}
         rr.reset_time()
         for entity, parts in pending.items():

@@ -320,13 +320,13 @@ def _colour_name(rgb: tuple[int, int, int]) -> str:
     return _COLOUR_NAMES[int(d.argmin())]
 
 
-_LEGENDS: set[tuple[int, str]] = set()  # (recording, entity) that have their legend
+_LEGENDS: set[tuple[int, str]] = set()  # (problem, entity) whose legend is logged
 
 
 def log_cost_legend(problem: Any, entity: str = "cost") -> None:
     """The static colour legend of J: an AnnotationContext (the viewer colours and names
     each level) and the same as text."""
-    _LEGENDS.add((id(rr.get_global_data_recording()), entity))
+    _LEGENDS.add((id(problem), entity))
     legend = cost_legend(problem)
     rr.log(
         entity,
@@ -359,7 +359,7 @@ def log_cost_matrix(problem: Any, state: Any, row: int = 0, entity: str = "cost"
     each cell's cost and level as text at the cell centre (pixel (j, i) spans
     [j, j+1] x [i, i+1]).
     """
-    if (id(rr.get_global_data_recording()), entity) not in _LEGENDS:
+    if (id(problem), entity) not in _LEGENDS:
         log_cost_legend(problem, entity)  # without it the levels get arbitrary colours
     cost, lv = cost_levels(problem, state, row)
     done = lv == 0

@@ -135,12 +135,13 @@ class Interval:
     seconds, so a run of T seconds costs about ``per_elapsed * (1 + ln(T / T0))`` points
     (T0 = base_s * per_elapsed) instead of T / base_s."""
 
-    def __init__(self, base_s: float, per_elapsed: float, t0: float = 0.0):
+    def __init__(self, base_s: float, per_elapsed: float, t0: float = 0.0, cap_s: float = math.inf):
         self.base_s, self.per_elapsed, self.t0 = float(base_s), float(per_elapsed), float(t0)
+        self.cap_s = float(cap_s)
         self.next = float(t0)
 
     def period(self, now: float) -> float:
-        return max(self.base_s, (now - self.t0) / self.per_elapsed)
+        return min(self.cap_s, max(self.base_s, (now - self.t0) / self.per_elapsed))
 
     def due(self, now: float) -> bool:
         """True (and schedules the next time) when it is time to log."""
