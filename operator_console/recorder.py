@@ -141,9 +141,11 @@ def blueprint(world_kind: str | None = "plane") -> rrb.Blueprint:
     elif world_kind == "plane":
         left = rrb.Vertical(
             rrb.Spatial2DView(origin="world", name="watched episode"),
-            # The whole subtree: the view resolves the levels' colours from the annotation
-            # context at "cost" only when that entity is part of it.
-            rrb.Spatial2DView(origin="cost", name="cost matrix J"),
+            rrb.Spatial2DView(
+                origin="cost",
+                contents=["+ $origin/**", "- $origin/levels"],  # drawn as cost/colours
+                name="cost matrix J",
+            ),
             rrb.TextDocumentView(origin="cost/legend", name="J legend"),
             row_shares=[5, 3, 2],
         )

@@ -12,8 +12,9 @@ Entities written (``entity`` is the prefix):
   world/paths         LineStrips2D, each agent's recent trail (needs a PathTrail)
   world/bounds        LineStrips2D, the w x w world's border (static)
   cost/J              Tensor (agent x task) of the raw cost matrix
-  cost/levels         SegmentationImage (agent x task) of J's levels, coloured by the
+  cost/levels         SegmentationImage (agent x task) of J's levels, named by the
                       static AnnotationContext at ``cost`` (level -> colour and label)
+  cost/colours        Image, the same levels in the legend's colours
   cost/labels         Points2D at the cell centres, each labelled with cost and level
   cost/legend         TextDocument (static): which colour is which level and cost range
   maze/values         Image of max_a Q per cell (walls dark grey, goal green)
@@ -367,6 +368,15 @@ def log_cost_matrix(problem: Any, state: Any, row: int = 0, entity: str = "cost"
     n, m = lv.shape
     rr.log(f"{entity}/J", rr.Tensor(shown, dim_names=("agent", "task")))
     rr.log(f"{entity}/levels", rr.SegmentationImage(lv.astype(np.uint8)))
+    # The levels drawn in the legend's colours (the 0.41 web viewer did not apply the
+    # annotation context to the segmentation image: it showed its default class colours).
+    palette = np.zeros((max(level_count(problem), int(lv.max()) + 1), 3), np.uint8)
+    for k, _, rgb in cost_legend(problem):
+        palette[k] = rgb
+    rr.log(
+        f"{entity}/colours",
+        rr.Image(palette[lv], magnification_filter="Nearest", draw_order=0.0),
+    )
     ii, jj = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
     labels = [
         "done" if d else f"{c:.2f} ({k})"

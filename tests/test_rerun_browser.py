@@ -321,7 +321,7 @@ SHOTS = [
     ("rerun-maze.png",
      ["--learner", "q_lambda", "--policy", "egreedy", "--greedy-prob", "0.5", "--alpha", "0.5",
       "--batch", "32", "maze"], 4000),
-    ("rerun-taxi.png", ["taxi"], 30_000),
+    ("rerun-taxi.png", ["taxi"], 8000),
 ]  # fmt: skip
 
 

@@ -125,6 +125,7 @@ def test_recording_matches_the_learner(recorded):
         "/world/paths",
         "/cost/J",
         "/cost/levels",
+        "/cost/colours",
         "/cost/labels",
         "/cost/legend",
         "/test/lengths",
