@@ -73,13 +73,14 @@ APP_ID = "gpp-fleet"
 # then every elapsed/30; about 30 (1 + ln(T / 60 s)) replays in a run of T seconds.
 WATCH_EVERY = (2.0, 30.0)
 TEST_EVERY = (5.0, 20.0)  # policy test of the newest snapshot
-STATS_EVERY = (0.2, 400.0)  # learner and actor figures (the learner sends 2 a second)
+STATS_EVERY = (0.2, 200.0)  # the learner's figures (it sends 2 a second)
+ACTOR_STATS_EVERY = (5.0, 50.0)  # each actor's dozen counters: diagnostics, seldom
 TD_EVERY = (0.5, 400.0)
 # Every chunk in an .rrd costs about 1.2 KB of header beside its rows (33 B a scalar row),
 # and the file sink keeps each chunk's metadata in memory until the file is closed. Rerun's
 # batcher cuts a chunk per entity every 200 ms; the recorder flushes by itself instead, every
-# 2 s at first, then every elapsed/50, at most once a minute, so chunks hold many rows.
-FLUSH_EVERY = (2.0, 50.0, 60.0)
+# 2 s at first, then every elapsed/20, at most once a minute, so chunks hold many rows.
+FLUSH_EVERY = (2.0, 20.0, 60.0)
 OVER_BUDGET_EVERY_S = 60.0  # learner figures once the budget is reached
 RAW_EPISODES = 2048  # every episode of these is kept, then buckets (series.Buckets)
 MAX_MB = 64.0
@@ -576,7 +577,7 @@ class Recorder:
     def log_actor_stats(self, st: Stats, now: float) -> None:
         timer = self.actor_timers.get((st.role, st.ident))
         if timer is None:
-            timer = self.actor_timers[(st.role, st.ident)] = Interval(*STATS_EVERY, t0=now)
+            timer = self.actor_timers[(st.role, st.ident)] = Interval(*ACTOR_STATS_EVERY, t0=now)
         if self.budget.over or not timer.due(now):
             return
         self._time(episode=self.learner_episodes, learner_step=self.version)
