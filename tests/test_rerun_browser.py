@@ -250,7 +250,10 @@ def capture(
         # For the docs: until the whole file is in (two shots 10 s apart look the same).
         while stable and time.monotonic() < deadline:
             time.sleep(10.0)
-            again, again_png = page.screenshot()
+            try:
+                again, again_png = page.screenshot()
+            except TimeoutError:  # the renderer was starved (load 20+): try again
+                continue
             same = (np.abs(again.astype(int) - late.astype(int)).max(axis=2) > 30).mean()
             late, late_png = again, again_png
             if same < 0.002:
