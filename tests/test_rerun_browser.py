@@ -302,7 +302,7 @@ def chromium_or_skip() -> None:
 
 def test_web_viewer_shows_the_run(tmp_path):
     chromium_or_skip()
-    run_dir = record_fleet(tmp_path / "run")
+    run_dir = record_fleet(tmp_path / "run", episodes=20_000)  # the view, not the curve
     facts, pngs = capture(run_dir / "run.rrd", tmp_path)
     (tmp_path / "late.png").write_bytes(pngs[1])
     early, late = facts["early"], facts["late"]
@@ -324,7 +324,7 @@ SHOTS = [
     ("rerun-maze.png",
      ["--learner", "q_lambda", "--policy", "egreedy", "--greedy-prob", "0.5", "--alpha", "0.5",
       "--batch", "32", "maze"], 4000),
-    ("rerun-taxi.png", ["taxi"], 8000),
+    ("rerun-taxi.png", ["taxi"], 2000),  # taxi learns slowly: 8,000 took over 120 s
 ]  # fmt: skip
 
 
@@ -336,7 +336,7 @@ if __name__ == "__main__":  # the docs screenshots: python tests/test_rerun_brow
         if only and not any(o in name for o in only):
             continue
         with tempfile.TemporaryDirectory() as d:
-            run_dir = record_fleet(Path(d), problem=problem, episodes=episodes)
+            run_dir = record_fleet(Path(d), problem=problem, episodes=episodes, learner_timeout=600)
             settle = float(os.environ.get("SETTLE_S", SETTLE_S))
             facts, pngs = capture(
                 run_dir / "run.rrd", Path(d), settle_s=settle, max_wait_s=300, stable=True

@@ -18,7 +18,7 @@ EPISODES = 100_000  # several seconds of learning; past 2,048 raw episodes into 
 
 def record_fleet(
     tmp: Path, run: str = "rec", problem: list[str] | None = None, episodes: int = EPISODES,
-    record_args: tuple[str, ...] = (),
+    record_args: tuple[str, ...] = (), learner_timeout: float = 120.0,
 ) -> Path:  # fmt: skip
     """Run learner + one actor + recorder to completion; returns the run directory."""
     tmp.mkdir(parents=True, exist_ok=True)
@@ -54,7 +54,7 @@ def record_fleet(
             assert time.monotonic() < deadline and rec.poll() is None, procs.log("recorder")
             time.sleep(0.1)
         actor = procs.start("actor", "actor", "--run", run, "--id", "0", "--connect", ep)
-        assert procs.wait(learner, 120) == 0, procs.log("learner")
+        assert procs.wait(learner, learner_timeout) == 0, procs.log("learner")
         assert procs.wait(actor, 30) == 0, procs.log("actor")
         assert procs.wait(rec, 30) == 0, procs.log("recorder")
     finally:
