@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import datetime
 import json
 import math
 import subprocess
@@ -72,17 +73,25 @@ APP_ID = "gpp-fleet"
 # then every elapsed/30; about 30 (1 + ln(T / 60 s)) replays in a run of T seconds.
 WATCH_EVERY = (2.0, 30.0)
 TEST_EVERY = (5.0, 20.0)  # policy test of the newest snapshot
-STATS_EVERY = (0.2, 400.0)  # learner and actor figures (the learner sends 2 a second)
+STATS_EVERY = (0.2, 200.0)  # the learner's figures (it sends 2 a second)
+ACTOR_STATS_EVERY = (5.0, 50.0)  # each actor's dozen counters: diagnostics, seldom
 TD_EVERY = (0.5, 400.0)
-CURVE_FLUSH_S = 1.0  # learning-curve points are sent this often
+# Every chunk in an .rrd costs about 1.2 KB of header beside its rows (33 B a scalar row),
+# and the file sink keeps each chunk's metadata in memory until the file is closed. Rerun's
+# batcher cuts a chunk per entity every 200 ms; the recorder flushes by itself instead, every
+# 2 s at first, then every elapsed/20, at most once a minute, so chunks hold many rows.
+FLUSH_EVERY = (2.0, 20.0, 60.0)
 OVER_BUDGET_EVERY_S = 60.0  # learner figures once the budget is reached
 RAW_EPISODES = 2048  # every episode of these is kept, then buckets (series.Buckets)
 MAX_MB = 64.0
 WATCH_MAX_DECISIONS = 300  # long (MDP-view) episodes are cut short in the view
 WATCH_SEED = 4242
-# Batches held while the recorder is behind (oldest dropped, counted): with 4,096 the
-# recorder's RSS grew 412 -> 616 MB in a 20 s vrp run, with 512 it stayed at 411-423 MB.
-TRANSITIONS_RING = 512
+# What the recorder holds while it is behind is its memory: batches (a ring, oldest dropped
+# and counted) and policy deltas (a FIFO: a lost delta costs a full-table resync). With
+# 4,096 and 256 its RSS grew 412 -> 616 MB in 20 s of vrp; with 512 and 256, 441 -> 615 MB
+# in 180 s; with 64 and 16, 435 -> 467 MB in 120 s (2026-12-15, load 13-20).
+TRANSITIONS_RING = 64
+POLICY_FIFO = 32
 # The launcher's LagWatch floor (fleet/launcher.py): above it a fleet no longer keeps up.
 # The recorder cannot import the launcher (roles meet only on fleet_wire); a test keeps
 # the two equal.
@@ -107,6 +116,17 @@ def web_url(web_port: int, grpc_port: int, host: str = "127.0.0.1") -> str:
     return f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy"
 
 
+def _series(origin: str, name: str) -> rrb.TimeSeriesView:
+    """A time series over the whole run: without a view range the viewer shows a window of
+    about a thousand episodes around the time cursor."""
+    whole = rrb.TimeRange(
+        start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite()
+    )
+    return rrb.TimeSeriesView(
+        origin=origin, name=name, axis_x=rrb.archetypes.TimeAxis(view_range=whole)
+    )
+
+
 def blueprint(world_kind: str | None = "plane") -> rrb.Blueprint:
     """The fixed layout on the "episode" timeline: the watched episode and J on the left,
     the curves in the middle, lag, policy tests and logs on the right. ``world_kind`` is
@@ -116,41 +136,43 @@ def blueprint(world_kind: str | None = "plane") -> rrb.Blueprint:
     if world_kind == "grid":
         left = rrb.Vertical(
             rrb.Spatial2DView(origin="maze", name="grid: values and greedy policy"),
-            rrb.TimeSeriesView(origin="watch/length", name="watched episode length"),
+            _series("watch/length", "watched episode length"),
             row_shares=[3, 2],
         )
     elif world_kind == "plane":
         left = rrb.Vertical(
             rrb.Spatial2DView(origin="world", name="watched episode"),
             rrb.Spatial2DView(
-                origin="cost", contents=["cost/levels", "cost/labels"], name="cost matrix J"
+                origin="cost",
+                contents=["+ $origin/**", "- $origin/levels"],  # drawn as cost/colours
+                name="cost matrix J",
             ),
             rrb.TextDocumentView(origin="cost/legend", name="J legend"),
             row_shares=[5, 3, 2],
         )
     else:
         left = rrb.Vertical(
-            rrb.TimeSeriesView(origin="watch/length", name="watched episode length"),
+            _series("watch/length", "watched episode length"),
             rrb.BarChartView(origin="test/lengths", name="policy test (bars)"),
         )
     return rrb.Blueprint(
         rrb.Horizontal(
             left,
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="metrics/episode_length", name="learning curve"),
-                rrb.TimeSeriesView(origin="metrics/return", name="utility (return)"),
-                rrb.TimeSeriesView(origin="metrics/td_error", name="TD / Bellman error"),
-                rrb.TimeSeriesView(origin="fleet/transitions_per_s", name="transitions/s"),
+                _series("metrics/episode_length", "learning curve"),
+                _series("metrics/return", "utility (return)"),
+                _series("metrics/td_error", "TD / Bellman error"),
+                _series("fleet/transitions_per_s", "transitions/s"),
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="fleet/lag", name="policy lag per actor"),
-                rrb.TimeSeriesView(origin="test/mean_length", name="policy test"),
+                _series("fleet/lag", "policy lag per actor"),
+                _series("test/mean_length", "policy test"),
                 rrb.Tabs(
                     rrb.TextLogView(origin="events/fleet", name="fleet"),
-                    rrb.TimeSeriesView(origin="fleet/version", name="policy version"),
-                    rrb.TimeSeriesView(origin="test/gap_to_greedy", name="vs greedy"),
+                    _series("fleet/version", "policy version"),
+                    _series("test/gap_to_greedy", "vs greedy"),
                     rrb.BarChartView(origin="test/lengths", name="policy test (bars)"),
-                    rrb.TimeSeriesView(origin="human", name="human reward"),
+                    _series("human", "human reward"),
                     rrb.TextLogView(origin="events/human", name="human"),
                     rrb.TextLogView(origin="events/control", name="control"),
                 ),
@@ -274,7 +296,6 @@ class Recorder:
         self.trail = rw.PathTrail()
         self.td_sum, self.td_n = 0.0, 0
         self.pending: dict[str, list] = {}  # learning-curve points not sent yet, by entity
-        self.curves_at = 0.0
         self.last_stats: Stats | None = None
         self.rejected: dict[str, int] = {}  # messages that did not decode, by reason
         self.final_seen = False
@@ -289,6 +310,7 @@ class Recorder:
         self.test_timer = Interval(*TEST_EVERY, t0=t0)
         self.stats_timer = Interval(*STATS_EVERY, t0=t0)
         self.td_timer = Interval(*TD_EVERY, t0=t0)
+        self.flush_timer = Interval(*FLUSH_EVERY[:2], t0=t0, cap_s=FLUSH_EVERY[2])
         self.actor_timers: dict[tuple[str, str], Interval] = {}
 
     # -- set-up -------------------------------------------------------------------------------
@@ -296,7 +318,7 @@ class Recorder:
         s, k = self.session, self.keys
         fifo = zenoh.handlers.FifoChannel
         self.stats_sub = s.declare_subscriber(k.stats_all, fifo(1024))
-        self.policy_sub = s.declare_subscriber(k.policy, fifo(256))
+        self.policy_sub = s.declare_subscriber(k.policy, fifo(POLICY_FIFO))
         self.human_sub = s.declare_subscriber(k.human_all, fifo(1024))
         self.control_sub = s.declare_subscriber(k.control_all, fifo(256))
         self.trans_sub = s.declare_subscriber(
@@ -345,7 +367,15 @@ class Recorder:
         """Record until ``stop`` (or, with ``exit_when_done``, the learner's final stats)."""
         from fleet_wire.zsession import open_session
 
-        rr.init(APP_ID, recording_id=f"gpp-{self.run_name}", spawn=False)
+        # The recorder's own batching (FLUSH_EVERY): Rerun's timer only as a backstop.
+        rr.RecordingStream(
+            APP_ID,
+            recording_id=f"gpp-{self.run_name}",
+            make_default=True,
+            batcher_config=rr.ChunkBatcherConfig(
+                flush_tick=datetime.timedelta(seconds=2 * FLUSH_EVERY[2]), flush_num_bytes=2 << 20
+            ),
+        )
         self.session = open_session(self.conf, "recorder", retry_s=30.0, should_stop=lambda: stop)
         try:
             self._declare()
@@ -387,9 +417,11 @@ class Recorder:
         """Everything the loop does besides draining the subscriptions."""
         if self.budget.check(now):
             self._say_over_budget()
-        if self.pending and now >= self.curves_at:
+        if self.flush_timer.due(now):
             self._log_curves()
-            self.curves_at = now + CURVE_FLUSH_S
+            rec = rr.get_global_data_recording()
+            if rec is not None:
+                rec.flush(timeout_sec=5.0)
         if self.frames and now >= self.frame_at:
             self._log_frame()
             self.frame_at = now + self.frame_every
@@ -545,7 +577,7 @@ class Recorder:
     def log_actor_stats(self, st: Stats, now: float) -> None:
         timer = self.actor_timers.get((st.role, st.ident))
         if timer is None:
-            timer = self.actor_timers[(st.role, st.ident)] = Interval(*STATS_EVERY, t0=now)
+            timer = self.actor_timers[(st.role, st.ident)] = Interval(*ACTOR_STATS_EVERY, t0=now)
         if self.budget.over or not timer.due(now):
             return
         self._time(episode=self.learner_episodes, learner_step=self.version)
@@ -681,8 +713,8 @@ class Recorder:
 
     def add_episodes(self, lengths: np.ndarray, returns: np.ndarray) -> None:
         """Finished episodes, in arrival order, into the learning-curve buckets; the points
-        are sent in one chunk per entity and CURVE_FLUSH_S (a chunk per batch cost more
-        in chunk headers than the points themselves)."""
+        are sent in one chunk per entity at each flush (FLUSH_EVERY; a chunk per batch
+        cost more in chunk headers than the points themselves)."""
         for name, values in (("episode_length", lengths), ("return", returns)):
             pts = self.curves[name].add(values)
             for entity, idx, vals in (
@@ -695,7 +727,8 @@ class Recorder:
                     self.pending.setdefault(entity, []).append((idx, vals))
 
     def _log_curves(self) -> None:
-        """Send the pending learning-curve points, one chunk per entity."""
+        """Send the pending learning-curve points, one chunk per entity (send_columns
+        makes its chunk at once, beside the batcher)."""
         pending, self.pending = self.pending, {}
         rr.reset_time()
         for entity, parts in pending.items():

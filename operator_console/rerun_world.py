@@ -12,8 +12,9 @@ Entities written (``entity`` is the prefix):
   world/paths         LineStrips2D, each agent's recent trail (needs a PathTrail)
   world/bounds        LineStrips2D, the w x w world's border (static)
   cost/J              Tensor (agent x task) of the raw cost matrix
-  cost/levels         SegmentationImage (agent x task) of J's levels, coloured by the
+  cost/levels         SegmentationImage (agent x task) of J's levels, named by the
                       static AnnotationContext at ``cost`` (level -> colour and label)
+  cost/colours        Image, the same levels in the legend's colours
   cost/labels         Points2D at the cell centres, each labelled with cost and level
   cost/legend         TextDocument (static): which colour is which level and cost range
   maze/values         Image of max_a Q per cell (walls dark grey, goal green)
@@ -320,9 +321,13 @@ def _colour_name(rgb: tuple[int, int, int]) -> str:
     return _COLOUR_NAMES[int(d.argmin())]
 
 
+_LEGENDS: set[tuple[int, str]] = set()  # (problem, entity) whose legend is logged
+
+
 def log_cost_legend(problem: Any, entity: str = "cost") -> None:
     """The static colour legend of J: an AnnotationContext (the viewer colours and names
     each level) and the same as text."""
+    _LEGENDS.add((id(problem), entity))
     legend = cost_legend(problem)
     rr.log(
         entity,
@@ -355,12 +360,23 @@ def log_cost_matrix(problem: Any, state: Any, row: int = 0, entity: str = "cost"
     each cell's cost and level as text at the cell centre (pixel (j, i) spans
     [j, j+1] x [i, i+1]).
     """
+    if (id(problem), entity) not in _LEGENDS:
+        log_cost_legend(problem, entity)  # without it the levels get arbitrary colours
     cost, lv = cost_levels(problem, state, row)
     done = lv == 0
     shown = np.where(done | ~np.isfinite(cost), np.nan, cost)
     n, m = lv.shape
     rr.log(f"{entity}/J", rr.Tensor(shown, dim_names=("agent", "task")))
     rr.log(f"{entity}/levels", rr.SegmentationImage(lv.astype(np.uint8)))
+    # The levels drawn in the legend's colours (the 0.41 web viewer did not apply the
+    # annotation context to the segmentation image: it showed its default class colours).
+    palette = np.zeros((max(level_count(problem), int(lv.max()) + 1), 3), np.uint8)
+    for k, _, rgb in cost_legend(problem):
+        palette[k] = rgb
+    rr.log(
+        f"{entity}/colours",
+        rr.Image(palette[lv], magnification_filter="Nearest", draw_order=0.0),
+    )
     ii, jj = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
     labels = [
         "done" if d else f"{c:.2f} ({k})"
