@@ -36,18 +36,27 @@ class ActorStats:
         )
         self.sent: dict[int, int] = {}
         self.epoch: dict[int, int] = {}
+        self.t: dict[int, float] = {}  # when each actor's newest stats were read (monotonic)
 
     def poll(self):
         while (s := self.sub.try_recv()) is not None:
             st = decode_stats(s.payload.to_bytes())
             self.sent[int(st.ident)] = int(st["sent_batches"])
             self.epoch[int(st.ident)] = int(st["epoch"])
+            self.t[int(st.ident)] = time.monotonic()
         return self.sent
 
     def sending(self, ident: int, epoch: int) -> bool:
         """Actor ``ident`` runs as incarnation ``epoch`` and has sent batches."""
         self.poll()
         return self.epoch.get(ident) == epoch and self.sent.get(ident, 0) > 10
+
+
+def holds(learner: dict, actor: int, epoch: int, upto: int) -> bool:
+    """The learner has applied every batch of (actor, epoch) up to seq ``upto``: nothing
+    missing below the newest one seen, and it has seen ``upto`` or later."""
+    a = learner.get("actors", {}).get(str(actor))
+    return bool(a) and a["epoch"] == epoch and a["gaps"] == 0 and a["seq"] >= upto
 
 
 def test_gpp_up_reports_a_stopped_actor_and_restarts_a_killed_learner(procs, tmp_path):
@@ -116,6 +125,20 @@ def test_gpp_up_reports_a_stopped_actor_and_restarts_a_killed_learner(procs, tmp
             first = min(t for t in stats.arrivals if t > killed + 0.2)  # not the dead one's
             restarts.append((round(first - killed, 1), round(time.monotonic() - killed, 1)))
 
+        # Phase 3 starts once the learner holds all actor 0 sent before the crash: a batch
+        # handed to Zenoh is safe only once the learner has it. Killed while re-sending, an
+        # actor takes the rest with it, and the newest 1,024 (its cache, replayed by Zenoh's
+        # history) read as gaps: a learner and an actor crash in one recovery (docs/faults.md).
+        until(lambda: actors.poll() and actors.t.get(0, 0) > killed + 0.5, 60, "actor 0 stats")
+        sent0 = actors.sent[0]  # sent after the kill: includes all the dead learner had
+        until(
+            lambda: holds(stats.poll(), 0, 0, sent0 - 1),
+            120,
+            f"the restarted learner to hold actor 0's first {sent0:,} batches",
+            log=log,
+        )
+        held = round(time.monotonic() - killed, 1)
+
         # 3. SIGKILL actor 0 three times while it sends: restarted each time, a new epoch.
         for k in range(3):
             until(lambda k=k: actors.sending(0, k), 60, f"actor 0 epoch {k} to send", log=log)
@@ -149,5 +172,7 @@ def test_gpp_up_reports_a_stopped_actor_and_restarts_a_killed_learner(procs, tmp
         f"\ngpp up faults: applied {got['actors']['0']['batches']} (actor 0, 4 epochs) and "
         f"{got['actors']['1']['batches']} (actor 1, sent {sent1[-1]}), duplicates recognised "
         f"{got['duplicates']}, gaps {got['gaps']}; learner restarts (s from SIGKILL to its "
-        f"first stats, to past the pre-crash count): {restarts}; {time.monotonic() - t0:.0f} s"
+        f"first stats, to past the pre-crash count): {restarts}; the last one held the "
+        f"{sent0:,} batches actor 0 had sent {held} s after the kill; "
+        f"{time.monotonic() - t0:.0f} s"
     )
