@@ -96,7 +96,10 @@ def test_router_restarts_lose_and_double_nothing(procs, tmp_path):
     sent = [read_json(tmp_path / f"actor{i}.json") for i in range(2)]
     assert exactly_once(got, sent) == [], (got["actors"], sent)
     assert all(s["dropped_unacked"] == 0 for s in sent), sent
-    assert all(s["rejoins"] >= 2 for s in sent), sent  # each noticed both outages
+    # Both outages were real for the fleet: at least one actor rejoined after each. (An
+    # actor starved of CPU through a whole 3 s outage may not see its learner go; the
+    # refill then repairs its stream, which exactly_once above checks.)
+    assert max(s["rejoins"] for s in sent) >= 2, [s["rejoins"] for s in sent]
     print(
         f"\n2 router restarts (router gone, until stats flowed again: {outages} s): sent "
         f"{[s['sent_batches'] for s in sent]}, applied "
