@@ -1,6 +1,6 @@
 """Soak: `gpp up` for --minutes with faults on a schedule; is everything flat and exact?
 
-    python bench/soak.py [--minutes 10] [--actors 2] [--cycle-s 60]
+    python bench/soak.py [--minutes 10] [--actors 2] [--cycle-s 60] [--learner-every 2]
 
 Runs `gpp up` as a user would (default problem, per-run credentials and ACL, recorder
 on, a budget it does not reach) and, in every cycle of --cycle-s seconds:
@@ -8,9 +8,13 @@ on, a budget it does not reach) and, in every cycle of --cycle-s seconds:
 - +5 s   SIGKILL of one actor (alternating; the launcher restarts it with back-off)
 - +20 s  SIGSTOP of the other actor, SIGCONT 10 s later
 - +40 s  a hostile burst: 300 malformed operator messages and a flood of 200 rewards of
-         +10 from one sender (console identity: authenticated but misbehaving), and 40
+         +10 from one sender (console identity: authenticated but misbehaving), 40
          forged transition batches (actor identity: seq 2**62 on a real stream, rewards
-         of 1.7e308, NaN durations, a key that differs from the payload's id)
+         of 1.7e308, NaN durations, a key that differs from the payload's id), 20 of them
+         each from a new publisher on a new forged actor id, and 20 liveliness tokens of
+         forged actor ids (held until the next burst)
+- +50 s  in every --learner-every-th cycle: SIGKILL of the learner (`gpp up` restarts it
+         with --resume; its RSS just before each kill is reported, one row per life)
 - always one console reward (|value| <= 1) every 2 s, a human's pace
 
 At the start (after a warm-up that includes the first checkpoint) and at the end it
@@ -124,6 +128,9 @@ class Watch:
         self.lock = threading.Lock()
         self.learner: dict | None = None
         self.sent: dict[tuple[int, int], int] = {}  # (actor, epoch) -> sent_batches
+        # (actor, epoch) -> newest resent / dropped_unacked (batches dropped on purpose)
+        self.resent: dict[tuple[int, int], int] = {}
+        self.dropped: dict[tuple[int, int], int] = {}
         self.sub = s.declare_subscriber(keys.stats_all, self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
@@ -137,10 +144,19 @@ class Watch:
             elif st.role == "actor":
                 tag = (int(st.ident), int(st["epoch"]))
                 self.sent[tag] = max(self.sent.get(tag, 0), int(st["sent_batches"]))
+                for name, into in (("resent", self.resent), ("dropped_unacked", self.dropped)):
+                    v = st.values.get(name)
+                    if isinstance(v, int):
+                        into[tag] = max(into.get(tag, 0), v)
 
     def snapshot(self) -> tuple[dict, dict]:
         with self.lock:
             return dict(self.learner or {}), dict(self.sent)
+
+    def actor_totals(self) -> tuple[int, int]:
+        """(resent, dropped on purpose) summed over every actor epoch seen."""
+        with self.lock:
+            return sum(self.resent.values()), sum(self.dropped.values())
 
 
 # -- hostile input -----------------------------------------------------------------------------
@@ -200,6 +216,7 @@ def forged_batches(learner: dict, S: int, A: int) -> list[tuple[int, bytes]]:  #
 def measure(up_pid: int, folder: Path, watch: Watch) -> dict:
     kids = children(up_pid)
     learner, sent = watch.snapshot()
+    resent, dropped = watch.actor_totals()
     return {
         "t": time.monotonic(),
         "load": loadavg(),
@@ -211,6 +228,11 @@ def measure(up_pid: int, folder: Path, watch: Watch) -> dict:
         "sent": sum(sent.values()),
         "duplicates": learner.get("duplicates"),
         "gaps": learner.get("gaps"),
+        "resent": resent,
+        "dropped_unacked": dropped,
+        "sender_dropped": learner.get("sender_dropped"),
+        "zenoh_missed": dict(learner.get("zenoh_missed") or {}),
+        "capped": dict(learner.get("capped") or {}),
         "rejected": dict(learner.get("rejected") or {}),
         "operator_rejected": dict((learner.get("operator") or {}).get("rejected") or {}),
         "operator_accepted": dict((learner.get("operator") or {}).get("accepted") or {}),
@@ -222,6 +244,10 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--actors", type=int, default=2)
     ap.add_argument("--cycle-s", type=float, default=60.0, help="fault schedule period")
+    ap.add_argument(
+        "--learner-every", type=int, default=2,
+        help="SIGKILL the learner in every n-th cycle (0: never)",
+    )  # fmt: skip
     ap.add_argument("--warmup-s", type=float, default=45.0, help="start figures after this")
     ap.add_argument("--workdir", default=None, help="run folder (default: a temporary one)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "soak.md"))
@@ -246,7 +272,9 @@ def main() -> int:
     shown = "gpp up " + " ".join(cmd[4:])
     load0 = loadavg()
     log = open(work / "up.log", "w")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    # An existing PYTHONPATH is kept after ROOT (a profiling hook can ride along).
+    extra = os.environ.get("PYTHONPATH")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT)] + ([extra] if extra else []))}
     up = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=work)
     print(f"soak: {shown}  (log {work / 'up.log'})", flush=True)
     sessions = []
@@ -285,6 +313,8 @@ def main() -> int:
         seq = 0
         next_reward = t_start
         stopped: tuple[int, float] | None = None
+        lives: list[tuple[float, float | None]] = []  # (minute, learner RSS before its kill)
+        tokens: list = []  # forged liveliness tokens held until the next burst
         done_at: set[tuple[int, str]] = set()
         while time.monotonic() < end:
             if up.poll() is not None:
@@ -326,6 +356,32 @@ def main() -> int:
                 for actor, payload in forged_batches(learner, S, A):
                     put(forger, keys.transitions(actor), payload)
                     events["forged transition batches"] += 1
+                # New publishers on new forged ids (payload id 0: refused as key_mismatch,
+                # after the learner has noted the publisher), and forged liveliness tokens.
+                base = 10**5 + 20 * cycle
+                for i in range(20):
+                    _, payload = forged_batches(learner, S, A)[3]
+                    pub = forger.declare_publisher(keys.transitions(base + i),
+                                                   congestion_control=BLOCK)  # fmt: skip
+                    pub.put(payload)
+                    pub.undeclare()
+                events["forged batches from new publishers on new ids"] += 20
+                for t in tokens:
+                    t.undeclare()
+                tokens = [forger.liveliness().declare_token(keys.alive("actor", base + i))
+                          for i in range(20)]  # fmt: skip
+                events["forged liveliness tokens"] += 20
+            if (
+                args.learner_every
+                and cycle % args.learner_every == args.learner_every - 1
+                and at >= 50
+                and (cycle, "learner") not in done_at
+                and "learner" in kids
+            ):
+                done_at.add((cycle, "learner"))
+                lives.append(((now - t_start) / 60, rss_mb(kids["learner"])))
+                os.kill(kids["learner"], signal.SIGKILL)
+                events["SIGKILL learner (restarted with --resume)"] += 1
             if now >= next_reward:
                 value = float(rng.uniform(-1, 1))
                 fb = m.Feedback(0, value, 1, None, 1.0, seq, "soak-human")
@@ -336,8 +392,11 @@ def main() -> int:
             time.sleep(0.2)
         if stopped is not None:
             os.kill(stopped[0], signal.SIGCONT)
+        for t in tokens:
+            t.undeclare()
         time.sleep(3.0)  # the last stats of every process
         last = measure(up.pid, folder, watch)
+        lives.append(((time.monotonic() - t_start) / 60, last["rss"].get("learner")))
     finally:
         for s in sessions:
             try:
@@ -354,7 +413,7 @@ def main() -> int:
         log.close()
     summary = json.loads((work / "learner.json").read_text())
     load1 = loadavg()
-    report(args, shown, first, last, summary, events, code, load0, load1, work)
+    report(args, shown, first, last, summary, events, code, load0, load1, work, lives)
     return 0
 
 
@@ -368,13 +427,16 @@ def _ratio(a, b) -> str:
     return f"{b / a:.2f}"
 
 
-def report(args, shown, first, last, summary, events, code, load0, load1, work) -> None:
+def report(args, shown, first, last, summary, events, code, load0, load1, work, lives) -> None:
     minutes = (last["t"] - first["t"]) / 60
     table = []
     flat_fail = []
     for name in sorted(set(first["rss"]) | set(last["rss"])):
         a, b = first["rss"].get(name), last["rss"].get(name)
-        table.append((f"RSS {name} (MB)", a, b))
+        label = f"RSS {name} (MB)"
+        if name == "learner" and len(lives) > 1:
+            label += " (end: its last life, since the last kill)"
+        table.append((label, a, b))
     table.append(("checkpoint.npz (MB)", first["checkpoint_mb"], last["checkpoint_mb"]))
     table.append(("run.rrd (MB)", first["recording_mb"], last["recording_mb"]))
     lines = ["| figure | start | end | end/start |", "|---|---|---|---|"]
@@ -386,14 +448,22 @@ def report(args, shown, first, last, summary, events, code, load0, load1, work) 
             flat_fail.append(f"{label}: {fa} -> {fb} ({r}x)")
         lines.append(f"| {label} | {fa} | {fb} | {r} |")
     counts = [
-        ("episodes (learner)", first["episodes"], last["episodes"]),
-        ("batches sent (actors' stats, every epoch)", first["sent"], last["sent"]),
-        ("batches applied (learner)", first["applied"], last["applied"]),
-        ("duplicates applied twice (must be 0)", first["duplicates"], last["duplicates"]),
-        ("gaps (seqs never applied)", first["gaps"], last["gaps"]),
-    ]
-    for label, a, b in counts:
-        lines.append(f"| {label} | {_n(a)} | {_n(b)} | |")
+        ("episodes (learner)", "episodes"),
+        ("batches sent (actors' stats, every epoch)", "sent"),
+        ("batches applied (learner, carried across its restarts)", "applied"),
+        ("re-sent by actors (unacknowledged, after a learner restart or a miss)", "resent"),
+        ("dropped on purpose by actors (full buffer; `dropped_unacked`)", "dropped_unacked"),
+        ("written off by the learner as dropped by the sender (`sender_dropped`)",
+         "sender_dropped"),
+        ("repeats refused by de-duplication (received again, not applied)", "duplicates"),
+        ("gaps (seqs below an applied one never applied)", "gaps"),
+    ]  # fmt: skip
+    for label, key in counts:
+        lines.append(f"| {label} | {_n(first[key])} | {_n(last[key])} | |")
+    life_lines = ["| life | ended at (min) | RSS just before (MB) |", "|---|---|---|"]
+    for n, (t, mb) in enumerate(lives, 1):
+        end = "SIGKILL" if n < len(lives) else "end of soak"
+        life_lines.append(f"| {n} ({end}) | {t:.1f} | {'-' if mb is None else f'{mb:,.1f}'} |")
     rej = Counter(last["rejected"])
     rej.subtract(first["rejected"])
     orej = Counter(last["operator_rejected"])
@@ -402,21 +472,32 @@ def report(args, shown, first, last, summary, events, code, load0, load1, work) 
     oacc.subtract(first["operator_accepted"])
     final = {
         k: summary.get(k)
-        for k in ("episodes", "batches", "duplicates", "gaps", "after_end", "zenoh_missed")
-    }
+        for k in (
+            "episodes", "batches", "duplicates", "gaps", "sender_dropped", "after_end",
+            "zenoh_missed", "capped",
+        )
+    }  # fmt: skip
+    kills = (
+        f"; in every {args.learner_every}. cycle, at +50 s, SIGKILL of the learner (the "
+        "launcher restarts it with --resume)"
+        if args.learner_every
+        else ""
+    )
     text = f"""# Soak: `gpp up` for {args.minutes:g} minutes with faults on a schedule
 
 Command (bench/soak.py, {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}):
 
     python bench/soak.py --minutes {args.minutes:g} --actors {args.actors} \\
-        --cycle-s {args.cycle_s:g} {" ".join(args.problem)}
+        --cycle-s {args.cycle_s:g} --learner-every {args.learner_every} {" ".join(args.problem)}
 
 which runs `{shown}` (per-run credentials and ACL, recorder on) and,
 every {args.cycle_s:g} s: SIGKILL of one actor (alternating; the launcher restarts it),
 SIGSTOP of the other for 10 s, and a hostile burst (300 malformed operator messages and
 200 rewards of +10 from one console sender, as the console identity; 40 forged
 transition batches as the actor identity: seq 2**62, rewards 1.7e308, NaN durations,
-key/payload id mismatch); throughout, one console reward (|v| <= 1) every 2 s.
+key/payload id mismatch; 20 more from a new publisher each on new forged actor ids; 20
+liveliness tokens of forged actor ids){kills}; throughout, one console reward (|v| <= 1)
+every 2 s.
 {load_note(load0, load1)}
 
 Why `vrp m=2` and not the default problem (vrp 2x3, 250,000 states x 16 actions): on
@@ -425,8 +506,8 @@ this machine at load 16-18 the default problem's fleet did not start in 2 minute
 the 1 s the actors and the recorder wait for it, so they asked again, and the learner's
 loop spent its time answering queries whose askers had given up (py-spy: in
 `SnapshotDiffer.reply` and `encode_snapshot`, called from `_serve_queries`); the actors
-gave up after 30 s and were restarted, three times. Reported, not fixed here
-(learner_service/service.py and fleet_wire/snapshots.py are other work).
+gave up after 30 s and were restarted, three times (measured before the soak helper's
+work; not retried here).
 
 Events injected: {", ".join(f"{k}: {v:,}" for k, v in events.items())}.
 
@@ -435,29 +516,33 @@ included) and at the end, {minutes:.1f} minutes later:
 
 {chr(10).join(lines)}
 
+The learner's resident memory at the end of each of its lives (minutes since the schedule
+started):
+
+{chr(10).join(life_lines)}
+
 Rejections in between (learner, by reason): batches {dict(+rej) or "{}"}; operator
 messages {dict(+orej) or "{}"}; operator messages accepted {dict(+oacc) or "{}"}.
+Refused or forgotten by the learner's caps (whole run): {last["capped"] or "{}"}.
+Zenoh misses (whole run, per actor): {last["zenoh_missed"] or "{}"}.
 
 The learner's own summary after `gpp up` stopped (exit code {code}): {json.dumps(final)}.
 """
     sent, applied = last["sent"], last["applied"]
     verdict = []
-    if last["duplicates"]:
-        verdict.append(f"**{last['duplicates']} batches were applied twice.**")
-    else:
-        verdict.append("No batch was applied twice (duplicates 0).")
     verdict.append(
-        f"Sent {sent:,} and applied {applied:,} batches: the actors' figure is the newest "
-        "stats of each actor epoch, so an epoch ended by SIGKILL is short by what it sent in "
-        "its last 0.5 s before the kill (stats interval); the learner's gaps "
-        f"({last['gaps']}) count the seqs below an applied one that never arrived."
+        f"Sent {sent:,} and applied {applied:,} batches, {last['dropped_unacked']:,} dropped on "
+        f"purpose by the actors, {last['gaps']} gaps. The actors' figure is the newest stats "
+        "of each actor epoch (every 0.5 s), so an epoch ended by SIGKILL is short by what it "
+        "sent after its last stats, and what a SIGKILLed actor had not yet had acknowledged "
+        "died with it (it is neither a gap nor applied). The learner's repeats "
+        f"({last['duplicates']:,}) were received again (re-sent after a learner restart, or "
+        "by Zenoh's recovery) and refused, not applied: the tracker applies each (actor, "
+        "epoch, seq) once, and after a learner restart it is the checkpoint's tracker, "
+        "restored with the table it belongs to."
     )
     if flat_fail:
-        verdict.append(
-            "**Not flat within 10%:** " + "; ".join(flat_fail) + ". Bounding the recorder and "
-            "the learner's state is other work in progress (issue 10, item 4); these are "
-            "the numbers on this branch."
-        )
+        verdict.append("**Not flat within 10%:** " + "; ".join(flat_fail) + ".")
     else:
         verdict.append("Memory, checkpoint and recording stayed within 10% of their start.")
     text += "\n" + "\n\n".join(verdict) + f"\n\nRun folder and log: {work} (not kept).\n"

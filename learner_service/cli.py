@@ -14,6 +14,24 @@ from gpp import runs
 from gpp.params import ParamError, check_value
 
 
+def learner_zenoh_config(args: argparse.Namespace):
+    """The learner's session config, with Zenoh's shared-memory transport off unless an
+    explicit --zenoh-config says otherwise.
+
+    Zenoh 1.10 enables it by default: every session that sends a message over 3 KB makes
+    a 16 MiB pool, and the learner (the fleet's router) maps each peer's pool and kept the
+    pools of SIGKILLed actors mapped: 3 minutes into a soak (bench/soak.py) its RSS held
+    six 16 MiB pools (106 MB of 285 MB; live pools: its own and two actors'), one more per
+    actor restart, while its Python heap stayed at 17 MB. Clients connect to the learner
+    only, so without shared memory here no link of the fleet uses it."""
+    from fleet_wire.zsession import zenoh_config
+
+    conf = zenoh_config(args, role="learner")
+    if not args.zenoh_config:
+        conf.insert_json5("transport/shared_memory/enabled", "false")
+    return conf
+
+
 def _add_args(p: argparse.ArgumentParser) -> None:
     from fleet_wire.zsession import add_zenoh_args
     from gpp.config import add_test_args, add_train_args
@@ -171,7 +189,7 @@ def _lock_folder(args: argparse.Namespace, folder: Path | None, problem: str):
 def cmd_learner(args: argparse.Namespace) -> int:
     from fleet_wire.protocol import check_run
     from fleet_wire.signals import StopFlag
-    from fleet_wire.zsession import SessionError, describe, open_session, zenoh_config
+    from fleet_wire.zsession import SessionError, describe, open_session
     from gpp.config import train_config
     from gpp.evaluation import format_table, policy_report
     from gpp.train import build_learner, make_problem
@@ -241,7 +259,7 @@ def cmd_learner(args: argparse.Namespace) -> int:
     lock = _lock_folder(args, ckdir, config.problem)
     try:
         session = open_session(
-            zenoh_config(args, role="learner"),
+            learner_zenoh_config(args),
             f"learner cannot open its Zenoh session ({describe(args)})",
             retry_s=args.bind_retry_s,
             should_stop=lambda: bool(stop),

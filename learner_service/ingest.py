@@ -27,6 +27,15 @@ from learner_service.dedup import DUPLICATE, NEW, SequenceTracker
 from learner_service.guards import GuardedTable, check_batch
 from learner_service.history import EpisodeHistory
 
+# Publishers remembered (their 'zid/eid' -> actor id, for naming Zenoh's miss reports),
+# per tracked actor id: every actor restart is a new publisher, and a hostile identity can
+# declare publishers without end. Beyond the cap the oldest is forgotten (its later misses,
+# if any, are reported under its 'zid/eid'), and counted.
+SOURCES_PER_ACTOR = 4
+# Names under which Zenoh misses are counted, beyond which they go under OTHER (counted
+# still, so nothing missed goes unreported): unknown publishers must not grow the stats.
+OTHER = "other"
+
 
 class Ingest:
     """Everything the learner does with one transition sample, and what it counted."""
@@ -54,7 +63,11 @@ class Ingest:
         # Samples Zenoh reported missing and could not recover, per source (the actor id
         # once a sample from that publisher has been seen, else its 'zid/eid').
         self.zenoh_missed: Counter[str] = Counter()
-        self._sources: dict[str, str] = {}  # publisher 'zid/eid' -> actor id
+        self._sources: dict[str, str] = {}  # publisher 'zid/eid' -> actor id, oldest first
+        self.max_sources = SOURCES_PER_ACTOR * max_actors
+        self.max_missed_names = max_actors + 1
+        # What the caps above refused or forgot (the stats report it as "capped").
+        self.capped: Counter[str] = Counter()
         self.actors: dict[str, dict[str, Any]] = {}  # str(actor id) -> counters
         self.history = history  # recent episodes plus whole-run totals: memory stays flat
         self.episodes = history.count
@@ -171,12 +184,18 @@ class Ingest:
         if label not in self._sources:
             actor = self.keys.actor_of(str(sample.key_expr))
             if actor is not None:
+                while len(self._sources) >= self.max_sources:
+                    del self._sources[next(iter(self._sources))]
+                    self.capped["sources_forgotten"] += 1
                 self._sources[label] = str(actor)
 
     def count_miss(self, miss) -> None:
         """One of Zenoh's miss reports (samples its recovery could not get back)."""
         label = source_label(miss.source)
         who = self._sources.get(label, label)
+        if who not in self.zenoh_missed and len(self.zenoh_missed) >= self.max_missed_names:
+            who = OTHER
+            self.capped["missed_names"] += 1
         self.zenoh_missed[who] += int(miss.nb)
         if sum(self.zenoh_missed.values()) <= 10 * int(miss.nb):  # do not flood the log
             print(
@@ -202,4 +221,5 @@ class Ingest:
             "gaps": self.tracker.gaps,
             "zenoh_missed": dict(self.zenoh_missed),
             "after_end": self.after_end,
+            "capped": dict(self.capped),
         }

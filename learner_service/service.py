@@ -420,7 +420,11 @@ class LearnerService:
         while (sample := self.alive_sub.try_recv()) is not None:
             ident = str(sample.key_expr).rsplit("/", 1)[-1]
             if sample.kind == zenoh.SampleKind.PUT:
-                if ident not in self.live:
+                if ident not in self.live and len(self.live) >= self.settings.max_actors:
+                    # Any fleet identity may declare tokens: forged ones must not grow the
+                    # set (nor the stats' live_actors); refused ones are counted.
+                    self.ingest.capped["live_refused"] += 1
+                elif ident not in self.live:
                     self.live.add(ident)
                     print(f"learner: actor {ident} joined ({len(self.live)} live)", flush=True)
             elif ident in self.live:
