@@ -452,7 +452,8 @@ def report(args, shown, first, last, summary, events, code, load0, load1, work, 
         ("batches sent (actors' stats, every epoch)", "sent"),
         ("batches applied (learner, carried across its restarts)", "applied"),
         ("re-sent by actors (unacknowledged, after a learner restart or a miss)", "resent"),
-        ("dropped on purpose by actors (full buffer; `dropped_unacked`)", "dropped_unacked"),
+        ("dropped on purpose from actors' re-send buffers (full; `dropped_unacked`)",
+         "dropped_unacked"),
         ("written off by the learner as dropped by the sender (`sender_dropped`)",
          "sender_dropped"),
         ("repeats refused by de-duplication (received again, not applied)", "duplicates"),
@@ -466,10 +467,12 @@ def report(args, shown, first, last, summary, events, code, load0, load1, work, 
         life_lines.append(f"| {n} ({end}) | {t:.1f} | {'-' if mb is None else f'{mb:,.1f}'} |")
     rej = Counter(last["rejected"])
     rej.subtract(first["rejected"])
-    orej = Counter(last["operator_rejected"])
-    orej.subtract(first["operator_rejected"])
-    oacc = Counter(last["operator_accepted"])
-    oacc.subtract(first["operator_accepted"])
+    # Operator counters are not checkpointed: after a learner restart they are its last
+    # life's, so they are shown as they are then rather than as a difference.
+    orej, oacc = Counter(last["operator_rejected"]), Counter(last["operator_accepted"])
+    if len(lives) == 1:
+        orej.subtract(first["operator_rejected"])
+        oacc.subtract(first["operator_accepted"])
     final = {
         k: summary.get(k)
         for k in (
@@ -522,7 +525,8 @@ started):
 {chr(10).join(life_lines)}
 
 Rejections in between (learner, by reason): batches {dict(+rej) or "{}"}; operator
-messages {dict(+orej) or "{}"}; operator messages accepted {dict(+oacc) or "{}"}.
+messages{" (the learner's last life)" if len(lives) > 1 else ""} {dict(+orej) or "{}"};
+operator messages accepted {dict(+oacc) or "{}"}.
 Refused or forgotten by the learner's caps (whole run): {last["capped"] or "{}"}.
 Zenoh misses (whole run, per actor): {last["zenoh_missed"] or "{}"}.
 
@@ -531,9 +535,13 @@ The learner's own summary after `gpp up` stopped (exit code {code}): {json.dumps
     sent, applied = last["sent"], last["applied"]
     verdict = []
     verdict.append(
-        f"Sent {sent:,} and applied {applied:,} batches, {last['dropped_unacked']:,} dropped on "
-        f"purpose by the actors, {last['gaps']} gaps. The actors' figure is the newest stats "
-        "of each actor epoch (every 0.5 s), so an epoch ended by SIGKILL is short by what it "
+        f"Sent {sent:,} and applied {applied:,} batches, {last['gaps']} gaps, "
+        f"{last['sender_dropped']} written off as dropped by the sender. The "
+        f"{last['dropped_unacked']:,} batches the actors dropped from full re-send buffers had "
+        "been sent; they were lost only where a learner kill came before the checkpoint that "
+        "holds them, and then the learner writes them off as `sender_dropped`. The actors' "
+        "figure is the newest stats of each actor epoch (every 0.5 s), so an epoch ended by "
+        "SIGKILL is short by what it "
         "sent after its last stats, and what a SIGKILLed actor had not yet had acknowledged "
         "died with it (it is neither a gap nor applied). The learner's repeats "
         f"({last['duplicates']:,}) were received again (re-sent after a learner restart, or "
