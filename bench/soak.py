@@ -509,8 +509,8 @@ this machine at load 16-18 the default problem's fleet did not start in 2 minute
 the 1 s the actors and the recorder wait for it, so they asked again, and the learner's
 loop spent its time answering queries whose askers had given up (py-spy: in
 `SnapshotDiffer.reply` and `encode_snapshot`, called from `_serve_queries`); the actors
-gave up after 30 s and were restarted, three times (measured before the soak helper's
-work; not retried here).
+gave up after 30 s and were restarted, three times (seen in an earlier soak run on this
+machine; not retried here).
 
 Events injected: {", ".join(f"{k}: {v:,}" for k, v in events.items())}.
 
