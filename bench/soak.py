@@ -481,8 +481,8 @@ def report(args, shown, first, last, summary, events, code, load0, load1, work, 
         )
     }  # fmt: skip
     kills = (
-        f"; in every {args.learner_every}. cycle, at +50 s, SIGKILL of the learner (the "
-        "launcher restarts it with --resume)"
+        f"; every {args.learner_every} cycles (at +50 s of the last), SIGKILL of the learner "
+        "(the launcher restarts it with --resume)"
         if args.learner_every
         else ""
     )
