@@ -373,9 +373,7 @@ class LearnerService:
                 if getattr(self, "_reply", (None,))[0] != key:
                     # Queries that arrive together get one encoding (a keyframe of a large
                     # table takes seconds to build).
-                    msg = self.differ.reply(
-                        self.learner.table.view(), self.learner.version, **meta
-                    )
+                    msg = self.differ.reply(self.learner.table.view(), self.learner.version, **meta)
                     msg.config, msg.seq = config_dict(self.config), self.snap_seq
                     msg.final, msg.operator = self._finished, op
                     self._reply = (key, encode_snapshot(msg))

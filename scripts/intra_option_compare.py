@@ -73,8 +73,11 @@ def one_run(args, intra: bool, seed: int) -> dict:
                 "wall_s": time.perf_counter() - t0,
             }
         )
-        print(f"  intra={intra} seed={seed} ep {curve[-1]['episode']}: {gap:+.2%} "
-              f"({t.timeouts} timeouts)", flush=True)
+        print(
+            f"  intra={intra} seed={seed} ep {curve[-1]['episode']}: {gap:+.2%} "
+            f"({t.timeouts} timeouts)",
+            flush=True,
+        )
 
     gtrain.build_learner = build
     try:
@@ -82,8 +85,11 @@ def one_run(args, intra: bool, seed: int) -> dict:
     finally:
         gtrain.build_learner = real_build
     parity = next(
-        (c["episode"] for c in curve if c["vs_greedy"] is not None and c["vs_greedy"] <= 0
-         and c["timeouts"] == 0),
+        (
+            c["episode"]
+            for c in curve
+            if c["vs_greedy"] is not None and c["vs_greedy"] <= 0 and c["timeouts"] == 0
+        ),
         None,
     )
     return {
@@ -173,8 +179,11 @@ def main() -> int:
             row = one_run(args, intra, seed)
             with open(path, "a") as f:
                 f.write(json.dumps(row) + "\n")
-            print(f"intra={intra} seed={seed}: parity at {row['parity_episode']}, final "
-                  f"{row['final_vs_greedy']:+.2%}, {row['train_s']:.0f} s", flush=True)
+            print(
+                f"intra={intra} seed={seed}: parity at {row['parity_episode']}, final "
+                f"{row['final_vs_greedy']:+.2%}, {row['train_s']:.0f} s",
+                flush=True,
+            )
     return 0
 
 

@@ -89,9 +89,11 @@ def measure(args) -> int:
         t = time.perf_counter()
         tests[name] = ev.run_policy(prob, policy, start, name=name, seed=args.test_seed)
         info.setdefault(name, {})["test_s"] = time.perf_counter() - t
-        print(f"{name}: length {tests[name].length.mean():.4f} "
-              f"distance {tests[name].distance.mean():.4f} ({info[name]['test_s']:.0f} s)",
-              flush=True)
+        print(
+            f"{name}: length {tests[name].length.mean():.4f} "
+            f"distance {tests[name].distance.mean():.4f} ({info[name]['test_s']:.0f} s)",
+            flush=True,
+        )
 
     run("greedy", ev.greedy_policy)
     if "qlambda" in wanted:
@@ -170,8 +172,15 @@ def measure(args) -> int:
             "distance": float(tr.distance[ok].mean()) if ok.any() else None,
             **info.get(name, {}),
         }
-        for key in ("latency_ms_median", "latency_ms_p95", "latency_kind", "replans",
-                    "plan_ms_median", "plan_fallbacks", "description"):
+        for key in (
+            "latency_ms_median",
+            "latency_ms_p95",
+            "latency_kind",
+            "replans",
+            "plan_ms_median",
+            "plan_fallbacks",
+            "description",
+        ):
             if key in tr.extra:
                 row[key] = tr.extra[key]
         for metric in ("length", "distance"):

@@ -15,8 +15,14 @@ from gpp.train import train
 
 RUN = {
     "problem": "vrp",
-    "overrides": {"n": 2, "m": 3, "c": 5, "cost_scale": "relative", "r_nloiter": 0.0,
-                  "r_ndualalloc": 0.0},
+    "overrides": {
+        "n": 2,
+        "m": 3,
+        "c": 5,
+        "cost_scale": "relative",
+        "r_nloiter": 0.0,
+        "r_ndualalloc": 0.0,
+    },
     "learner": "smdp_q",
     "policy": "pi3",
     "alpha": 0.5,
@@ -131,5 +137,15 @@ def test_unsupported_settings_are_refused_in_one_line(problem, over, learner):
         check_supported(make(problem, **over), learner)
     assert "intra_option" in str(e.value) and "\n" not in str(e.value)
     with pytest.raises(ParamError):
-        train(make_config({**RUN, "problem": problem, "overrides": over, "learner": learner,
-                           "intra_option": True, "episodes": 10}))
+        train(
+            make_config(
+                {
+                    **RUN,
+                    "problem": problem,
+                    "overrides": over,
+                    "learner": learner,
+                    "intra_option": True,
+                    "episodes": 10,
+                }
+            )
+        )

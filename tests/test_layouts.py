@@ -50,6 +50,7 @@ def test_clustered_tasks_lie_around_few_centres():
     assert 0.03 * w < sd < 0.055 * w
     _, u = _draw("uniform")
     assert u["task"].std(axis=1).mean() > 0.25 * w
+
     # Several centres: nearest-neighbour distances between tasks are much shorter than in
     # the uniform layout.
     def nearest(t):

@@ -51,10 +51,11 @@ def check_supported(problem: Problem, learner: str = "smdp_q") -> None:
         and problem.can_jump()
     )
     if not ok:
-        got = (
-            f"{getattr(problem, 'name', '?')}"
-            + (f" view={p.view} time={p.time} agent={p.agent} env={p.env} task={p.task} "
-               f"p_fail={p.p_fail:g}" if p is not None and hasattr(p, "time") else "")
+        got = f"{getattr(problem, 'name', '?')}" + (
+            f" view={p.view} time={p.time} agent={p.agent} env={p.env} task={p.task} "
+            f"p_fail={p.p_fail:g}"
+            if p is not None and hasattr(p, "time")
+            else ""
         )
         raise ParamError(
             "parameter 'intra_option' = true needs vrp options in continuous time with "

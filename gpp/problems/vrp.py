@@ -48,9 +48,7 @@ class VrpParams(FleetParams):
         "all agents at one random point (depot)",
         choices=LAYOUTS,
     )
-    clusters: int = param(
-        3, "task centres of the clustered layout", lo=1, hi=64, integer=True
-    )
+    clusters: int = param(3, "task centres of the clustered layout", lo=1, hi=64, integer=True)
     spread: float = param(
         0.05,
         "standard deviation of tasks around their centre, as a share of w (clustered)",
