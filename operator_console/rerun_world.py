@@ -321,13 +321,22 @@ def _colour_name(rgb: tuple[int, int, int]) -> str:
     return _COLOUR_NAMES[int(d.argmin())]
 
 
-_LEGENDS: set[tuple[int, str]] = set()  # (problem, entity) whose legend is logged
+# (recording, entity, legend) already logged: a recorder that rebuilds its problem (a
+# resync brings the config again) must not log the same static legend twice.
+_LEGENDS: set[tuple[str | None, str, str]] = set()
+
+
+def _legend_key(problem: Any, entity: str) -> tuple[str | None, str, str]:
+    return (rr.get_recording_id(), entity, repr(cost_legend(problem)))
 
 
 def log_cost_legend(problem: Any, entity: str = "cost") -> None:
     """The static colour legend of J: an AnnotationContext (the viewer colours and names
-    each level) and the same as text."""
-    _LEGENDS.add((id(problem), entity))
+    each level) and the same as text; once per recording, entity and legend."""
+    key = _legend_key(problem, entity)
+    if key in _LEGENDS:
+        return
+    _LEGENDS.add(key)
     legend = cost_legend(problem)
     rr.log(
         entity,
@@ -360,8 +369,7 @@ def log_cost_matrix(problem: Any, state: Any, row: int = 0, entity: str = "cost"
     each cell's cost and level as text at the cell centre (pixel (j, i) spans
     [j, j+1] x [i, i+1]).
     """
-    if (id(problem), entity) not in _LEGENDS:
-        log_cost_legend(problem, entity)  # without it the levels get arbitrary colours
+    log_cost_legend(problem, entity)  # once; without it the levels get arbitrary colours
     cost, lv = cost_levels(problem, state, row)
     done = lv == 0
     shown = np.where(done | ~np.isfinite(cost), np.nan, cost)

@@ -53,7 +53,11 @@ def record_fleet(
         while "recorder: recording run" not in procs.log("recorder"):
             assert time.monotonic() < deadline and rec.poll() is None, procs.log("recorder")
             time.sleep(0.1)
-        actor = procs.start("actor", "actor", "--run", run, "--id", "0", "--connect", ep)
+        # Its stats (and so its policy lag) from the first 0.1 s: on an idle machine the
+        # whole run lasts about a second, and the default 0.5 s put the first lag mid-run.
+        actor = procs.start(
+            "actor", "actor", "--run", run, "--id", "0", "--connect", ep, "--stats-ms", "100"
+        )
         assert procs.wait(learner, learner_timeout) == 0, procs.log("learner")
         assert procs.wait(actor, 30) == 0, procs.log("actor")
         assert procs.wait(rec, 30) == 0, procs.log("recorder")
