@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpp.learning.lookahead import run_to_end
+from gpp.learning.lookahead import LookaheadPolicy, run_to_end
 from gpp.problems.base import Batch, Problem
 
 
@@ -34,8 +34,9 @@ def resample_hidden(problem: Problem, state: Batch, rng: np.random.Generator) ->
 OBJECTIVES = ("length", "distance")
 
 
-class ObservedLookahead:
-    """Rollout policy over ``bases`` on copies whose hidden parts are sampled."""
+class ObservedLookahead(LookaheadPolicy):
+    """Rollout policy over ``bases`` on copies whose hidden parts are sampled; acts as
+    ``LookaheadPolicy`` does, on these scores."""
 
     def __init__(
         self,
@@ -45,16 +46,13 @@ class ObservedLookahead:
         timeout: int | None = None,
         objective: str = "length",
     ):
-        if not bases:
-            raise ValueError("a lookahead needs at least one base policy")
+        super().__init__(bases, timeout=timeout, seed=seed)
         if samples < 1:
             raise ValueError(f"samples must be >= 1, got {samples}")
         if objective not in OBJECTIVES:
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
-        self.bases = list(bases)
-        self.samples, self.seed, self.timeout, self.objective = samples, seed, timeout, objective
+        self.samples, self.objective = samples, objective
         self.rng = np.random.default_rng([seed, 11])
-        self.decisions = self.simulated = 0
 
     def _score(self, problem: Problem, sim: Batch) -> np.ndarray:
         m = problem.episode_metrics(sim)
@@ -67,9 +65,10 @@ class ObservedLookahead:
         score = main + 1e-6 * tie / (1.0 + tie.max())
         return np.where(problem.done(sim), score, np.inf)
 
-    def scores(self, problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
+    def scores(self, problem: Problem, state: Batch, s: np.ndarray, rng=None) -> np.ndarray:
         """(B, A) mean completion score over ``samples`` draws of the hidden state (inf
-        where any draw timed out, and for invalid actions)."""
+        where any draw timed out, and for invalid actions). ``rng`` is not used: each draw
+        is seeded by (seed, decision, draw), so a run reproduces on its own."""
         B, A = len(state), problem.n_actions
         timeout = problem.t_max if self.timeout is None else self.timeout
         rows = np.repeat(np.arange(B), A)
@@ -92,19 +91,3 @@ class ObservedLookahead:
         if valid is not None:
             out = np.where(valid(s), out, np.inf)
         return out
-
-    def __call__(self, problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
-        live = ~problem.done(state)
-        action = np.zeros(len(state), np.int64)
-        idx = np.flatnonzero(live)
-        if idx.size:
-            sub = state.take(idx)
-            sc = self.scores(problem, sub, s[idx])
-            pick = sc.argmin(axis=1)
-            # Every action timed out: keep the first base's own choice.
-            stuck = ~np.isfinite(sc.min(axis=1))
-            if stuck.any():
-                pick[stuck] = self.bases[0](problem, sub, s[idx])[stuck]
-            action[idx] = pick
-        self.decisions += 1
-        return action
