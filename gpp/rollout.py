@@ -156,14 +156,7 @@ class Rollout:
         if self.start is not None:
             self.start.observe(state, s)
         choice = self.policy.act(self.snapshot.q, s, state, self.episode, self.rng)
-        budget = self.t_max - self.prim
-        dec = p.decide(state, choice.action, self.rng, self.gamma, budget)
-        s2 = p.observe(state)
-        self.prim += dec.duration
-        terminated = np.asarray(dec.terminated, dtype=bool)
-        truncated = (
-            np.asarray(dec.truncated, dtype=bool) | (self.prim >= self.t_max)
-        ) & ~terminated
+        dec, s2, terminated, truncated = self._decide(state, choice.action)
         out = Transitions(
             episode=self.episode.copy(),
             step=self.steps.copy(),
@@ -176,6 +169,23 @@ class Rollout:
             truncated=truncated,
             greedy=choice.greedy,
         )
+        self._advance(state, dec, s2, terminated, truncated)
+        return out
+
+    def _decide(self, state: Batch, action: np.ndarray):
+        """Run ``action`` in every episode: (decision, next states, terminated, truncated)."""
+        p = self.problem
+        dec = p.decide(state, action, self.rng, self.gamma, self.t_max - self.prim)
+        s2 = p.observe(state)
+        self.prim += dec.duration
+        terminated = np.asarray(dec.terminated, dtype=bool)
+        truncated = (
+            np.asarray(dec.truncated, dtype=bool) | (self.prim >= self.t_max)
+        ) & ~terminated
+        return dec, s2, terminated, truncated
+
+    def _advance(self, state: Batch, dec, s2: np.ndarray, terminated, truncated) -> None:
+        """Count the step; record and restart the episodes that ended."""
         self.steps += 1
         self.ret += dec.reward
         self.decisions += self.B
@@ -185,9 +195,8 @@ class Rollout:
             # Restarted rows are observed on their own: the others' s2 is the next s.
             idx = np.flatnonzero(ended)
             s2 = s2.copy()
-            s2[idx] = p.observe(state.take(idx))
+            s2[idx] = self.problem.observe(state.take(idx))
         self._s, self._s_of = s2, state
-        return out
 
     def _finish(self, ended: np.ndarray, terminated: np.ndarray) -> None:
         metrics = self.problem.episode_metrics(self.state)

@@ -138,23 +138,7 @@ class AdvantageRollout(Rollout):
             raise TypeError("learner rollout_pi needs policy=lookahead (a scored behaviour)")
         ok, adv, _ = advantages(scores)
         out = advantage_rows(self.episode, self.steps.astype(np.int32), s, ok, adv)
-        dec = p.decide(state, choice.action, self.rng, self.gamma, self.t_max - self.prim)
-        s2 = p.observe(state)
-        self.prim += dec.duration
-        terminated = np.asarray(dec.terminated, dtype=bool)
-        truncated = (
-            np.asarray(dec.truncated, dtype=bool) | (self.prim >= self.t_max)
-        ) & ~terminated
-        self.steps += 1
-        self.ret += dec.reward
-        self.decisions += self.B
-        ended = terminated | truncated
-        if ended.any():
-            self._finish(ended, terminated)
-            idx = np.flatnonzero(ended)
-            s2 = s2.copy()
-            s2[idx] = p.observe(state.take(idx))
-        self._s, self._s_of = s2, state
+        self._advance(state, *self._decide(state, choice.action))
         return out
 
 
