@@ -7,6 +7,8 @@ started by the test, and stopped by its pid (tests/procs.py).
 """
 
 import json
+import os
+import signal
 import time
 
 import zenoh
@@ -164,3 +166,13 @@ def exactly_once(learner: dict, actors: list[dict]) -> list[str]:
         if got["gaps"]:
             bad.append(f"actor {a['actor']}: {got['gaps']} gaps")
     return bad
+
+
+def stop_fleet(procs, actors, learner) -> None:
+    """SIGTERM the actors (each must exit 0), then the learner (which writes its summary)."""
+    for a in actors:
+        os.kill(a.pid, signal.SIGTERM)
+    for a in actors:
+        assert procs.wait(a, 30) == 0, procs.log(a.name)[-3000:]
+    os.kill(learner.pid, signal.SIGTERM)
+    assert procs.wait(learner, 30) == 0, procs.log(learner.name)[-3000:]

@@ -25,6 +25,7 @@ from faults import (  # noqa: E402
     read_json,
     router,
     settle,
+    stop_fleet,
     until,
 )
 from procs import free_port  # noqa: E402
@@ -79,12 +80,7 @@ def test_ten_learner_sigkills_with_resume_apply_every_batch_exactly_once(procs, 
             log=lambda: procs.log(f"learner{KILLS}"),
         )
         settle(stats)
-        for a in actors:
-            os.kill(a.pid, signal.SIGTERM)  # flush, wait for the ack, exit 0
-        for a in actors:
-            assert procs.wait(a, 30) == 0, procs.log(a.name)[-3000:]
-        os.kill(learner.pid, signal.SIGTERM)
-        assert procs.wait(learner, 30) == 0, procs.log(learner.name)[-3000:]
+        stop_fleet(procs, actors, learner)  # actors flush, wait for the ack, exit 0
     finally:
         procs.stop_all()
         stats.close()
@@ -140,12 +136,7 @@ def test_a_full_unacknowledged_buffer_is_counted_and_written_off_not_a_gap(procs
         start = stats.batches()
         until(lambda: stats.batches() > start + 50, 60, "the last learner to learn")
         settle(stats)
-        for a in actors:
-            os.kill(a.pid, signal.SIGTERM)
-        for a in actors:
-            assert procs.wait(a, 30) == 0, procs.log(a.name)[-3000:]
-        os.kill(learner.pid, signal.SIGTERM)
-        assert procs.wait(learner, 30) == 0, procs.log(learner.name)[-3000:]
+        stop_fleet(procs, actors, learner)
     finally:
         procs.stop_all()
         stats.close()

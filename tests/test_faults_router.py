@@ -7,8 +7,6 @@ what the learner does not have. Then a client that subscribes to the policy and 
 reads it: the learner must go on learning (snapshots go out with congestion control DROP).
 """
 
-import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -24,6 +22,7 @@ from faults import (  # noqa: E402
     read_json,
     router,
     settle,
+    stop_fleet,
     until,
 )
 from procs import client_config, free_port, open_when_up  # noqa: E402
@@ -82,12 +81,7 @@ def test_router_restarts_lose_and_double_nothing(procs, tmp_path):
         before = stats.batches()
         until(lambda: stats.batches() > before + 100, 60, "learning after the restarts")
         settle(stats)
-        for a in actors:
-            os.kill(a.pid, signal.SIGTERM)
-        for a in actors:
-            assert procs.wait(a, 30) == 0, procs.log(a.name)[-3000:]
-        os.kill(learner.pid, signal.SIGTERM)
-        assert procs.wait(learner, 30) == 0, procs.log("learner")[-3000:]
+        stop_fleet(procs, actors, learner)
     finally:
         procs.stop_all()
         stats.close()
