@@ -301,6 +301,7 @@ class Recorder:
         self.final_seen = False
         self.counts = {"stats": 0, "snapshots": 0, "batches": 0, "human": 0, "control": 0}
         self.lag_warned_at = 0
+        self.lag_actors: set[str] = set()  # actors whose lag has been logged at least once
         self.budget = SizeBudget(sink.rrd, max_bytes)
         self._timers_from(time.monotonic())
         self._viewer: subprocess.Popen | None = None
@@ -602,7 +603,11 @@ class Recorder:
         done = bool(st.get("done"))
         self._time(episode=self.learner_episodes, learner_step=st.get("version") or 0)
         self._warn_lag(lags)
-        if not (done or self.stats_timer.due(now)):
+        # An actor's first lag is logged at once, not at the next thinned tick: on an idle
+        # machine a short run is over in a few ticks, and its lag curve started mid-run.
+        joined = not set(lags) <= self.lag_actors
+        self.lag_actors.update(lags)
+        if not (done or joined or self.stats_timer.due(now)):
             return
         for name in ("transitions_per_s", "version", "episodes", "worst_lag", "updates"):
             if isinstance(st.get(name), int | float):
