@@ -427,6 +427,8 @@ class Actor:
     def _explore(self, greedy_prob: float | None, eta: float | None) -> None:
         """Change the behaviour policy in place (the next decision uses it)."""
         inner = self.policy.inner
+        if not (hasattr(inner, "schedule") or hasattr(inner, "eps_min")):
+            return  # lookahead never acts at random; the learner refuses it to the console
         if greedy_prob is not None:
             if hasattr(inner, "schedule"):  # EpsilonGreedy: the schedule becomes constant
                 inner.schedule, inner.p = "constant", greedy_prob

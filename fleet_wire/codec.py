@@ -99,6 +99,7 @@ REJECT_REASONS = (
     "bad_window",  # credit window, seconds or decay out of range
     "no_history",  # the actor has no recent decisions to credit
     "rate_limited",  # the sender (or all senders together) is over the learner's rate
+    "not_applicable",  # a valid command this run cannot carry out (explore with lookahead)
 )
 
 

@@ -107,6 +107,7 @@ class OperatorInput:
         stop: Callable[[str], None],
         rate: float = RATE,
         burst: float = BURST,
+        explores: bool = True,
     ):
         self.problem, self.learner = problem, learner
         self.actor_index = actor_index
@@ -119,12 +120,16 @@ class OperatorInput:
         self.accepted: Counter[str] = Counter()  # by kind/command
         self.rejected: Counter[str] = Counter()  # by reason
         self.acks: dict[str, int] = {}  # sender -> last seq handled (accepted or not)
+        # sender -> its last refused message (seq, reason, text): an ack alone would tell
+        # the console "done" for a command that did nothing.
+        self.refused: dict[str, dict[str, Any]] = {}
+        self.explores = explores  # False: the behaviour policy never acts at random
         # Per-sender and overall token buckets (rate_limit.py); the shared bucket is four
         # senders' worth. Acks are kept for the senders the limit tracks, so forged ids
         # cannot grow the stats.
         self.limit = RateLimit(
             rate, burst, total_rate=4 * rate, total_burst=4 * burst,
-            on_forget=lambda sender: self.acks.pop(sender, None),
+            on_forget=self._forget,
         )  # fmt: skip
         self.credited = 0  # (s, a) increments applied
         self.reward_sum = 0.0  # sum of accepted feedback values (before w)
@@ -135,6 +140,7 @@ class OperatorInput:
     # -- dispatch -----------------------------------------------------------------------------
     def handle(self, key: str, payload: bytes, kind: str) -> bool:
         """Handle one message from ``key`` (``kind``: control, or the human/<kind> chunk)."""
+        msg = None
         try:
             if kind == m.Control.kind:
                 msg = decode_control(payload, key)
@@ -165,11 +171,11 @@ class OperatorInput:
                 self.last = {"kind": name, "sender": msg.sender, "seq": msg.seq, "t": time.time()}
             return True
         except WireError as exc:
-            self._reject(exc.reason, str(exc), key)
+            self._reject(exc.reason, str(exc), key, msg)
         except HumanInputError as exc:
-            self._reject(_CHANNEL_REASON.get(exc.reason, exc.reason), str(exc), key)
+            self._reject(_CHANNEL_REASON.get(exc.reason, exc.reason), str(exc), key, msg)
         except Exception as exc:  # the learner must survive anything an operator sends
-            self._reject("apply_error", f"{type(exc).__name__}: {exc}", key)
+            self._reject("apply_error", f"{type(exc).__name__}: {exc}", key, msg)
         return False
 
     @property
@@ -188,11 +194,18 @@ class OperatorInput:
             m.OperatorCommand: self._command,
         }
 
-    def _reject(self, reason: str, text: str, key: str) -> None:
+    def _reject(self, reason: str, text: str, key: str, msg: Any = None) -> None:
         self.rejected[reason] += 1
+        # Only a decoded message of a tracked sender: forged ids cannot grow the stats.
+        if msg is not None and msg.sender in self.limit:
+            self.refused[msg.sender] = {"seq": msg.seq, "reason": reason, "text": text}
         total = sum(self.rejected.values())
         if total <= 20 or total % 1000 == 0:  # say so, without flooding the log
             print(f"learner: rejected operator message on {key}: {text}", file=sys.stderr)
+
+    def _forget(self, sender: str) -> None:
+        self.acks.pop(sender, None)
+        self.refused.pop(sender, None)
 
     def _ack(self, sender: str, seq: int) -> None:
         self.acks[sender] = max(seq, self.acks.get(sender, -1))
@@ -294,6 +307,12 @@ class OperatorInput:
         self.state.paused = False
 
     def _explore(self, msg: m.Explore) -> None:
+        if not self.explores:
+            raise WireError(
+                "not_applicable",
+                "this run's behaviour policy is lookahead, which never acts at random: "
+                "explore sets the greedy probability of pi3, egreedy, linear and decay",
+            )
         if msg.greedy_prob is not None:
             self.state.greedy_prob = msg.greedy_prob
         if msg.eta is not None:
@@ -321,6 +340,7 @@ class OperatorInput:
             "accepted": dict(self.accepted),
             "rejected": dict(self.rejected),
             "acks": dict(self.acks),
+            "refused": dict(self.refused),
             "credited": self.credited,
             "reward_sum": self.reward_sum,
             "last": self.last,

@@ -180,6 +180,7 @@ class LearnerService:
             stop=self.stop.set,
             rate=settings.operator_rate,
             burst=settings.operator_burst,
+            explores=config.policy != "lookahead",
         )
         self._operator_news = False
         self._learned_length: float | None = None

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 from gpp import runs
@@ -43,11 +44,16 @@ def _client(args: argparse.Namespace):
     return client
 
 
-def _report(rec: dict, note: str | None = None) -> None:
+def _report(rec: dict, note: str | None = None) -> int:
+    if rec.get("refused"):
+        print(f"console: {rec['kind']} #{rec['seq']} refused by the learner: {rec['refused']}",
+              file=sys.stderr)  # fmt: skip
+        return 1
     acked = "acknowledged by the learner" if rec["acked"] else "sent (no acknowledgement yet)"
     if rec["acked"] is None:
         acked = "sent"
     print(f"console: {rec['kind']} #{rec['seq']} {acked}" + (f"; {note}" if note else ""))
+    return 0
 
 
 def cmd_console(args: argparse.Namespace) -> int:
@@ -60,6 +66,7 @@ def cmd_console(args: argparse.Namespace) -> int:
     try:
         _learner_stats(client, 1.0)
         wait = not args.no_wait
+        rc = 0
         if action == "reward":
             rec = client.reward(
                 args.actor,
@@ -69,7 +76,7 @@ def cmd_console(args: argparse.Namespace) -> int:
                 decay=args.decay,
                 wait=wait,
             )
-            _report(rec, SAFE_NOTE["feedback"])
+            rc = _report(rec, SAFE_NOTE["feedback"])
         elif action == "advise":
             near = tuple(args.near) if args.near else None
             rec = client.advise(
@@ -81,22 +88,22 @@ def cmd_console(args: argparse.Namespace) -> int:
                 clear=args.clear,
                 wait=wait,
             )
-            _report(rec, SAFE_NOTE["potential"])
+            rc = _report(rec, SAFE_NOTE["potential"])
         elif action == "autonomy":
-            _report(client.autonomy(args.w, wait=wait))
+            rc = _report(client.autonomy(args.w, wait=wait))
         elif action in ("pause", "resume", "stop"):
-            _report(getattr(client, action)(wait=wait))
+            rc = _report(getattr(client, action)(wait=wait))
         elif action == "explore":
-            _report(client.explore(args.greedy_prob, args.eta, wait=wait))
+            rc = _report(client.explore(args.greedy_prob, args.eta, wait=wait))
         elif action == "test":
             rec = client.policy_test(wait=True)
-            _report(rec)
+            rc = _report(rec)
             print(json.dumps(client.status()["policy_test"]))
         elif action == "status":
             print(json.dumps(client.status(), indent=None if args.json else 2, default=str))
         elif action == "script":
             return _script(client, args)
-        return 0
+        return rc
     finally:
         client.close()
 

@@ -150,8 +150,10 @@ class ConsoleClient:
             "policy_test": op.get("policy_test"),
             "w": op.get("w"),
             "paused": op.get("paused"),
+            "explore": op.get("explore"),  # the console's greedy_prob/eta (None: the config's)
             "human_accepted": op.get("accepted", {}),
             "human_rejected": op.get("rejected", {}),
+            "refused": op.get("refused", {}),  # sender -> its last refused message, and why
             "rejected": st.get("rejected", {}),
             "stats_rejected": self.bad_stats,  # stats messages this console could not decode
             "sent": dict(self.sent),
@@ -191,6 +193,9 @@ class ConsoleClient:
         del self.history[:-200]
         if wait:
             record["acked"] = self.wait_ack(seq)
+            refused = ((self.learner.get("operator") or {}).get("refused") or {}).get(self.sender)
+            if record["acked"] and isinstance(refused, dict) and refused.get("seq") == seq:
+                record["refused"] = str(refused.get("text", refused.get("reason", "")))
         return record
 
     def wait_ack(self, seq: int, timeout: float | None = None) -> bool:

@@ -38,6 +38,7 @@ class ConsoleUI:
         self._fleet_at = 0.0
         self.greedy_prob: float | None = None
         self.eta: float | None = None
+        self._refused_seq = -1  # the learner's last refusal of ours already shown
 
     # -- keys ---------------------------------------------------------------------------------
     def key(self, ch: str) -> bool:
@@ -138,6 +139,13 @@ class ConsoleUI:
     # -- screen -------------------------------------------------------------------------------
     def refresh(self) -> None:
         self.client.poll()
+        # Keys send without waiting; a refusal arrives with a later stats message.
+        op = self.client.learner.get("operator") or {}
+        mine = (op.get("refused") or {}).get(self.client.sender)
+        if isinstance(mine, dict) and isinstance(mine.get("seq"), int):
+            if mine["seq"] > self._refused_seq:
+                self._refused_seq = mine["seq"]
+                self.message = f"refused by the learner: {mine.get('text', mine.get('reason'))}"
         now = time.monotonic()
         if now - self._fleet_at > 1.0:
             self._fleet_at = now
