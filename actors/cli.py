@@ -98,13 +98,22 @@ def config_checker(args: argparse.Namespace):
 
 def cmd_actor(args: argparse.Namespace) -> int:
     from actors.actor import Actor, ActorError, ActorSettings
+    from fleet_wire.access import check_actor
     from fleet_wire.protocol import check_actor_id, check_run
     from fleet_wire.signals import StopFlag
-    from fleet_wire.zsession import SessionError, describe, open_session, zenoh_config
+    from fleet_wire.zsession import (
+        SessionError,
+        credentials_of,
+        describe,
+        open_session,
+        zenoh_config,
+    )
 
     stop = StopFlag()
     check_run(args.run)
     check_actor_id(args.id)
+    if (creds := credentials_of(args, role="actor")) is not None:
+        check_actor(creds, args.id)
     batch = None if args.cfg_batch is None else int(args.cfg_batch)
     seed = None if args.cfg_seed is None else int(args.cfg_seed)
     if batch is not None and batch < 1:

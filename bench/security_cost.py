@@ -48,8 +48,8 @@ def fleet(episodes: int, secure: bool, actors: int = 2) -> float:
         tmp = Path(tmp)
         cred = {}
         if secure:
-            access = generate(tmp, run)
-            cred = {r: ["--credentials", str(access / f"{r}.json")] for r in ("learner", "actor")}
+            access = generate(tmp, run, range(actors))  # as `gpp up`: one identity per actor
+            cred = {p.stem: ["--credentials", str(p)] for p in access.glob("*.json")}
         learner = subprocess.Popen(
             [*gpp, "learner", "--run", run, "--listen", f"tcp/127.0.0.1:{port}", "--quiet"]
             + ["--no-checkpoint", "--episodes", str(episodes), "--summary", str(tmp / "l.json")]
@@ -60,7 +60,7 @@ def fleet(episodes: int, secure: bool, actors: int = 2) -> float:
         procs = [
             subprocess.Popen(
                 [*gpp, "actor", "--run", run, "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}"]
-                + cred.get("actor", []),
+                + cred.get(f"actor{i}", []),
                 env=env,
                 stdout=subprocess.DEVNULL,
             )
@@ -88,7 +88,7 @@ def small_messages(n: int, secure: bool) -> float:
 
     port, prefix = free_port(), "gpp/bench"
     with tempfile.TemporaryDirectory() as tmp:
-        access = generate(Path(tmp), "bench")
+        access = generate(Path(tmp), "bench", [0])  # actor 0's own identity, as `gpp up`
 
         def conf(mode: str, role: str) -> zenoh.Config:
             c = zenoh.Config()
@@ -101,7 +101,7 @@ def small_messages(n: int, secure: bool) -> float:
             return c
 
         router = zenoh.open(conf("router", "learner"))
-        sub_s, pub_s = zenoh.open(conf("client", "learner")), zenoh.open(conf("client", "actor"))
+        sub_s, pub_s = zenoh.open(conf("client", "learner")), zenoh.open(conf("client", "actor0"))
         got = [0]
         done = __import__("threading").Event()
 

@@ -288,7 +288,7 @@ def main() -> int:
             time.sleep(0.2)
         observer = session(port, access / "observer.json")
         console = session(port, access / "console.json")
-        forger = session(port, access / "actor.json")
+        forger = session(port, access / "actor0.json")  # actor 0's own identity
         sessions = [observer, console, forger]
         watch = Watch(observer, keys)
         while watch.snapshot()[0].get("batches", 0) < 1:

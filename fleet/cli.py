@@ -16,6 +16,15 @@ def _add_args(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--actors", type=int, default=2, help="actor processes (default 2)")
     p.add_argument(
+        "--remote-actors",
+        type=int,
+        default=0,
+        metavar="N",
+        help="credentials for N more actor ids, started elsewhere (ids --actors .. "
+        "--actors+N-1; runs/<run>/access/actor<id>.json): the router's ACL is fixed at its "
+        "start, so an actor id it does not know then cannot publish",
+    )
+    p.add_argument(
         "--run",
         default=None,
         help="run name and folder runs/<run> (default: a new id, <date>-<time>-<4 hex>; "
@@ -135,6 +144,11 @@ def cmd_up(args: argparse.Namespace) -> int:
         args._problem_default = DEFAULT_PROBLEM
     if not 1 <= args.actors <= 256:  # with 0 nothing learns (and it used to overwrite the run)
         raise ParamError(f"parameter 'actors' = {args.actors} is out of range: must be in [1, 256]")
+    if not 0 <= args.remote_actors <= 256 - args.actors:  # the learner tracks 256 ids
+        raise ParamError(
+            f"parameter 'remote-actors' = {args.remote_actors} is out of range: must be in "
+            f"[0, {256 - args.actors}] (at most 256 actors in all)"
+        )
     if not args.checkpoint_s > 0 or not args.stall_s > 0:
         raise ParamError("parameters 'checkpoint-s' and 'stall-s' must be > 0")
     if args.learner_restarts < 0:
@@ -190,15 +204,16 @@ def cmd_up(args: argparse.Namespace) -> int:
         runs.set_latest(folder)
     endpoint = f"tcp/127.0.0.1:{args.port}"
     base = [sys.executable, "-m", "cli"]
-    cred = {}  # role -> ["--credentials", path]; paths only, never a password in argv
-    from fleet_wire.access import ROLES, generate, remove
+    cred = {}  # user -> ["--credentials", path]; paths only, never a password in argv
+    from fleet_wire.access import actor_user, generate, remove
 
     # Passwords live as long as the run: a file left behind would only lock tools out of
     # the next --insecure fleet (they pick the run's file up by themselves).
     remove(folder)
     if not args.insecure:
-        access = generate(folder, args.run)
-        cred = {r: ["--credentials", str(access / f"{r}.json")] for r in ROLES}
+        # One identity per actor id: the ACL lets actor i publish on its own keys only.
+        access = generate(folder, args.run, range(args.actors + args.remote_actors))
+        cred = {p.stem: ["--credentials", str(p)] for p in access.glob("*.json")}
     largv = [*base, "learner", "--run", args.run, "--listen", endpoint, "--quiet"]
     largv += cred.get("learner", [])
     largv += ["--checkpoint-dir", str(folder), "--checkpoint-s", str(args.checkpoint_s)]
@@ -216,7 +231,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         Child(
             f"actor {i}",
             [*base, "actor", "--run", args.run, "--id", str(i), "--connect", endpoint]
-            + cred.get("actor", [])
+            + cred.get(actor_user(i), [])
             + ([] if args.unacked_mb is None else ["--unacked-mb", str(args.unacked_mb)]),
             ident=i,
         )
@@ -251,6 +266,14 @@ def cmd_up(args: argparse.Namespace) -> int:
             f"operator console: {' '.join(console)}",
             flush=True,
         )
+        if args.remote_actors:
+            lo, hi = args.actors, args.actors + args.remote_actors - 1
+            print(
+                f"gpp up: remote actors: ids {lo}..{hi}, each with its own "
+                f"{folder / 'access'}/actor<id>.json (gpp actor --id <id> --connect "
+                "<this host> --credentials actor<id>.json)",
+                flush=True,
+            )
     else:
         print("gpp up: --insecure: no authentication, anyone on this host can control the run")
     progress = None

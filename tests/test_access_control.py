@@ -13,6 +13,7 @@ the console identity pauses the fleet (acknowledged) and stops it.
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -191,7 +192,7 @@ def test_only_the_console_identity_controls_a_gpp_up_fleet(procs, tmp_path):
 
         # The default problem (vrp 2x3): a one-entry delta on top of the learner's version.
         forge = {"base": first["version"], "shape": (250_000, 16)}
-        for who, creds in (("anonymous", None), ("actor identity", access / "actor.json")):
+        for who, creds in (("anonymous", None), ("actor identity", access / "actor0.json")):
             answers: list[int] = []
 
             def during(out: list[int] = answers) -> None:
@@ -393,7 +394,7 @@ def test_console_finds_the_runs_credentials_and_gpp_up_removes_them_at_the_end(t
     try:
         Watch(port, access / "observer.json").close()
         assert sorted(p.name for p in access.iterdir()) == sorted(
-            ["dictionary.txt", "learner.json", "actor.json", "console.json", "observer.json"]
+            ["dictionary.txt", "learner.json", "actor0.json", "console.json", "observer.json"]
         )
         assert all(p.stat().st_mode & 0o077 == 0 for p in [access, *access.iterdir()])
 
@@ -418,3 +419,150 @@ def test_console_finds_the_runs_credentials_and_gpp_up_removes_them_at_the_end(t
                 up.kill()
                 up.wait()
         log.close()
+
+
+def actor_process(port: int, actor: int) -> tuple[int, Path]:
+    """The pid of `gpp up`'s actor ``actor`` and the credentials file it was started with
+    (read from its command line: whatever identity the launcher chose is the one a stolen
+    file gives)."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            argv = (proc / "cmdline").read_bytes().decode().split("\0")
+        except OSError:
+            continue
+        if "actor" in argv and endpoint in argv and argv[argv.index("--id") + 1] == str(actor):
+            return int(proc.name), Path(argv[argv.index("--credentials") + 1])
+    pytest.fail(f"no actor {actor} process on {endpoint}")
+
+
+def valid_batches(actor: int, epoch: int, seqs, shape, *, floor: int = 0) -> list[bytes]:
+    """Batches the learner would apply: in range, finite, each finishing episodes."""
+    from fleet_wire.protocol import TransitionBatch, encode_transitions
+    from gpp.transitions import Transitions
+
+    S, A = shape
+    out = []
+    for seq in seqs:
+        rng = np.random.default_rng(seq)
+        n = 32
+        b = Transitions(
+            episode=np.arange(n),
+            step=np.zeros(n, np.int64),
+            s=rng.integers(0, S, n),
+            a=rng.integers(0, A, n),
+            r=np.full(n, -1.0),
+            k=np.ones(n, np.int64),
+            s2=rng.integers(0, S, n),
+            terminated=np.ones(n, bool),
+            truncated=np.zeros(n, bool),
+            greedy=np.ones(n, bool),
+        )
+        lengths = np.ones(n, np.int64)
+        msg = TransitionBatch(actor, epoch, seq, b, 0, 0, lengths, -lengths.astype(float))
+        msg.floor = min(floor, seq)
+        out.append(encode_transitions(msg))
+    return out
+
+
+def publish(port: int, creds: Path, items: list[tuple[str, bytes]]) -> None:
+    """Put ``items`` (key, payload) from a session logged in with ``creds``."""
+    s = zenoh.open(conf_for(port, creds))
+    try:
+        pubs = {key: s.declare_publisher(key, congestion_control=BLOCK) for key, _ in items}
+        time.sleep(1.0)  # let the router learn the learner's subscription first
+        for key, payload in items:
+            pubs[key].put(payload)
+        time.sleep(0.5)
+        for p in pubs.values():
+            p.undeclare()
+    finally:
+        s.close()
+
+
+def test_an_actor_identity_cannot_publish_under_another_actors_id(procs, tmp_path):
+    """Issue 10: "forged actor ids with valid data were learned from". With actor 0's
+    identity, valid batches on actor 1's key (a new epoch, and a far seq whose floor would
+    write off actor 1's stream), actor 1's stats and liveliness token are dropped by the
+    router: the learner's table and its counters for actor 1 do not move. The same batches
+    from actor 1's identity on its own key are applied."""
+    port = free_port()
+    folder = tmp_path / "run"
+    up = procs.start(
+        "up",
+        *("up", "vrp", "m=2", "--run", RUN, "--port", str(port)),
+        *("--checkpoint-dir", str(folder), "--actors", "2", "--episodes", "100000000"),
+        *("--no-record", "--stop-timeout", "10"),
+    )
+    watch = Watch(port, folder / "access" / "observer.json")
+    k = Keys(RUN)
+    stopped: list[int] = []
+    try:
+        watch.wait(
+            lambda: (st := watch.learner()) and {"0", "1"} <= set(st["actors"]),
+            60,
+            "batches from both actors",
+        )
+        pids, creds = zip(*(actor_process(port, i) for i in (0, 1)), strict=True)
+        for pid in pids:  # the table must hold still for "unchanged" to mean it
+            os.kill(pid, signal.SIGSTOP)
+            stopped.append(pid)
+
+        def settled():
+            a = watch.learner()["batches"]
+            time.sleep(1.5)
+            b = watch.learner()
+            return b if b["batches"] == a else None
+
+        before = watch.wait(settled, 30, "the learner to apply what the actors sent")
+        reply = next(r for r in watch.session.get(k.policy_latest, timeout=5.0) if r.ok)
+        snap0 = decode_snapshot(reply.ok.payload.to_bytes())
+        shape = snap0.shape
+        one = before["actors"]["1"]
+        epoch, seq = int(one["epoch"]), int(one["seq"])
+        forged = [(k.transitions(1), p) for p in valid_batches(1, epoch + 1, range(20), shape)]
+        far = seq + 100  # its floor would write off seqs seq+1 .. seq+99 as sender_dropped
+        forged += [(k.transitions(1), valid_batches(1, epoch, [far], shape, floor=far)[0])]
+        marker = {"run": RUN, "forged": True}
+        forged += [(k.stats("actor", 1), encode_stats(Stats("actor", 1, 10**6, marker)))]
+        publish(port, creds[0], forged)
+        s = zenoh.open(conf_for(port, creds[0]))  # a token as actor 1, briefly
+        token = s.liveliness().declare_token(k.alive("actor", 1))
+        time.sleep(1.0)
+        token.undeclare()
+        s.close()
+        time.sleep(2.0)  # several stats periods: anything that got through shows by now
+        after = watch.learner()
+        reply = next(r for r in watch.session.get(k.policy_latest, timeout=5.0) if r.ok)
+        snap1 = decode_snapshot(reply.ok.payload.to_bytes())
+        for field in ("version", "batches", "transitions", "episodes", "updates"):
+            assert after[field] == before[field], (field, before[field], after[field])
+        assert after["actors"]["1"] == before["actors"]["1"], (before["actors"], after["actors"])
+        for field in ("rejected", "sender_dropped", "gaps", "duplicates"):
+            assert after[field] == before[field], (field, before[field], after[field])
+        assert snap1.version == snap0.version
+        for name in ("q", "q_keys", "q_values"):
+            a, b = getattr(snap0, name), getattr(snap1, name)
+            assert (a is None) == (b is None) and (a is None or np.array_equal(a, b)), name
+        assert not watch.latest["actor/1"].values.get("forged"), "forged actor 1 stats arrived"
+
+        # Actor 1's own identity on its own key: the same kind of batch is learned from.
+        mine = valid_batches(1, epoch, range(seq + 1, seq + 6), shape)
+        own = [(k.transitions(1), p) for p in mine]
+        publish(port, creds[1], own)
+        got = watch.wait(
+            lambda: (st := watch.learner())["actors"]["1"]["batches"] == one["batches"] + 5 and st,
+            20,
+            "actor 1's own batches to be applied",
+        )
+        assert got["version"] > before["version"]
+        assert got["actors"]["1"]["seq"] == seq + 5
+    finally:
+        for pid in stopped:
+            os.kill(pid, signal.SIGCONT)
+        watch.close()
+    r = console(port, folder / "access" / "console.json", "stop")
+    assert r.returncode == 0, r.stdout + r.stderr
+    procs.wait(up, 60)
