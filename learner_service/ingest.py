@@ -88,6 +88,11 @@ class Ingest:
             "dedup": self.tracker.state_dict(),
             "actors": self.actors,
             "history": self.history.totals(),
+            # Whole-run figures too, so a resumed learner's stats continue, not restart.
+            "guarded": dict(self.guarded),
+            "zenoh_missed": dict(self.zenoh_missed),
+            "capped": dict(self.capped),
+            "after_end": self.after_end,
         }
 
     def load_state(self, st: dict[str, Any]) -> None:
@@ -96,6 +101,9 @@ class Ingest:
         self.rejected.update(st.get("rejected", {}))
         self.tracker.load_state_dict(st.get("dedup", []))
         self.actors = {str(k): dict(v) for k, v in st.get("actors", {}).items()}
+        for name in ("guarded", "zenoh_missed", "capped"):  # absent in older checkpoints
+            getattr(self, name).update({str(k): int(v) for k, v in st.get(name, {}).items()})
+        self.after_end = int(st.get("after_end", 0))
 
     def actor_index(self, actor: int) -> int | None:
         info = self.actors.get(str(int(actor)))

@@ -309,6 +309,21 @@ class OperatorInput:
         """For `gpp run`: the learner only acknowledges it."""
 
     # -- stats --------------------------------------------------------------------------------
+    def counts(self) -> dict[str, Any]:
+        """The whole-run counts a checkpoint carries (``load_counts`` restores them)."""
+        return {
+            "accepted": dict(self.accepted),
+            "rejected": dict(self.rejected),
+            "credited": self.credited,
+            "reward_sum": self.reward_sum,
+        }
+
+    def load_counts(self, st: dict[str, Any]) -> None:
+        self.accepted.update({str(k): int(v) for k, v in st.get("accepted", {}).items()})
+        self.rejected.update({str(k): int(v) for k, v in st.get("rejected", {}).items()})
+        self.credited = int(st.get("credited", 0))
+        self.reward_sum = float(st.get("reward_sum", 0.0))
+
     def stats(self) -> dict[str, Any]:
         return {
             "w": self.state.w,

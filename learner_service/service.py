@@ -181,6 +181,8 @@ class LearnerService:
             rate=settings.operator_rate,
             burst=settings.operator_burst,
         )
+        if service_state:  # the operator's whole-run counts continue too
+            self.operator.load_counts(service_state.get("operator", {}))
         self._operator_news = False
         self._learned_length: float | None = None
         self._test_s = 0.0  # seconds the last policy test took
@@ -197,7 +199,11 @@ class LearnerService:
 
     # -- state carried in checkpoints ---------------------------------------------------------
     def service_state(self) -> dict[str, Any]:
-        return {"run": self.settings.run, **self.ingest.state_dict()}
+        return {
+            "run": self.settings.run,
+            **self.ingest.state_dict(),
+            "operator": self.operator.counts(),
+        }
 
     # -- declarations -------------------------------------------------------------------------
     def _declare(self) -> None:
