@@ -384,6 +384,7 @@ def test_console_finds_the_runs_credentials_and_gpp_up_removes_them_at_the_end(t
     log = open(tmp_path / "up.log", "w")
     up = subprocess.Popen(
         [*GPP, "up", "vrp", "--run", RUN, "--port", str(port), "--actors", "1"]
+        + ["--remote-actors", "2"]
         + ["--episodes", "100000000", "--no-record", "--no-progress"],
         cwd=tmp_path,
         env=env,
@@ -394,7 +395,8 @@ def test_console_finds_the_runs_credentials_and_gpp_up_removes_them_at_the_end(t
     try:
         Watch(port, access / "observer.json").close()
         assert sorted(p.name for p in access.iterdir()) == sorted(
-            ["dictionary.txt", "learner.json", "actor0.json", "console.json", "observer.json"]
+            ["dictionary.txt", "learner.json", "console.json", "observer.json"]
+            + ["actor0.json", "actor1.json", "actor2.json"]  # one local, two remote actors
         )
         assert all(p.stat().st_mode & 0o077 == 0 for p in [access, *access.iterdir()])
 
@@ -566,3 +568,52 @@ def test_an_actor_identity_cannot_publish_under_another_actors_id(procs, tmp_pat
     r = console(port, folder / "access" / "console.json", "stop")
     assert r.returncode == 0, r.stdout + r.stderr
     procs.wait(up, 60)
+
+
+def test_an_actor_refuses_another_actors_credentials_in_one_line(tmp_path):
+    """The router would drop everything it published: it is told at once, not after
+    waiting for acknowledgements that cannot come."""
+    from fleet_wire.access import generate
+
+    access = generate(tmp_path / "run", RUN, [0, 1])
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    argv = [*GPP, "actor", "--run", RUN, "--id", "1", "--connect", f"tcp/127.0.0.1:{free_port()}"]
+    r = subprocess.run(
+        argv + ["--credentials", str(access / "actor0.json")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
+    assert r.returncode == 2
+    assert "is actor 0's identity, not actor 1's" in one_error_line(r)
+    assert "actor1.json" in r.stderr
+
+
+def test_per_actor_acl_names_only_its_own_keys_and_follows_the_dictionary(tmp_path):
+    from fleet_wire.access import acl, actor_identities, dictionary_users, generate, main
+
+    rules = acl("gpp/r", [3], shared_actor=False)
+    by_id = {r["id"]: r for r in rules["rules"]}
+    own = [by_id[i] for p in rules["policies"] if p["id"] == "actor3" for i in p["rules"]]
+    keys = {k for r in own for k in r["key_exprs"]}
+    assert keys == {
+        "gpp/r/transitions/3",
+        "gpp/r/transitions/3/@adv/**",
+        "gpp/r/stats/actor/3",
+        "gpp/r/alive/actor/3",
+    }
+    assert all("ingress" in r["flows"] for r in own)
+    assert [s["id"] for s in rules["subjects"]] == ["learner", "actor3", "console", "observer"]
+    # deploy/'s shared identity may publish under any id; it is there only when asked for.
+    shared = {
+        k for r in acl("gpp/*")["rules"] if r["id"].startswith("actor-") for k in r["key_exprs"]
+    }
+    assert "gpp/*/transitions/*" in shared
+    access = generate(tmp_path, RUN, [0, 2])
+    assert actor_identities(dictionary_users(access / "dictionary.txt")) == ([0, 2], False)
+    assert main([str(tmp_path / "d"), "--actor-ids", "0-2,7", "--shared-actor"]) == 0
+    users = dictionary_users(tmp_path / "d" / "access" / "dictionary.txt")
+    assert actor_identities(users) == ([0, 1, 2, 7], True)
+    with pytest.raises(SystemExit):
+        main(["--acl", "gpp/*", "--actor-ids", "5-2"])
