@@ -84,23 +84,33 @@ def _write_private(path: Path, text: str) -> None:
 
 
 def generate(
-    folder: Path, run: str, actor_ids: Iterable[int] | None = None, *, shared_actor: bool = False
+    folder: Path,
+    run: str,
+    actor_ids: Iterable[int] | None = None,
+    *,
+    shared_actor: bool = False,
+    keep: bool = False,
 ) -> Path:
     """Fresh random passwords for every identity of ``run``, written under
     ``folder/access``; returns that folder. ``actor_ids``: one ``actor<i>`` identity per
     id (``gpp up``); None: the shared ``actor`` identity only (deploy/, where ids are
     made up at start). ``shared_actor`` adds the shared one to per-actor identities. Each
-    `gpp up` makes new ones, so a password that leaked from an earlier run is worthless."""
+    `gpp up` makes new ones, so a password that leaked from an earlier run is worthless.
+    ``keep``: identities already in the folder's dictionary keep their passwords and
+    files, only the missing ones are made (more actors for a deployment; its router reads
+    the dictionary when it starts)."""
     d = Path(folder) / ACCESS_DIR
     d.mkdir(parents=True, exist_ok=True)
     os.chmod(d, 0o700)
     actors = [] if actor_ids is None else [actor_user(i) for i in sorted(set(actor_ids))]
     if actor_ids is None or shared_actor:
         actors.insert(0, SHARED_ACTOR)
+    old = _dictionary(d / DICTIONARY) if keep and (d / DICTIONARY).is_file() else {}
     users = ["learner", *actors, "console", "observer"]
-    passwords = {u: secrets.token_urlsafe(24) for u in users}  # no ':' in the alphabet
+    new = {u: secrets.token_urlsafe(24) for u in users if u not in old}  # no ':' in it
+    passwords = {**old, **new}
     _write_private(d / DICTIONARY, "".join(f"{u}:{p}\n" for u, p in passwords.items()))
-    for user, pw in passwords.items():
+    for user, pw in new.items():
         body = {"run": run, "user": user, "password": pw}
         if user == "learner":
             body["dictionary_file"] = DICTIONARY
@@ -108,13 +118,19 @@ def generate(
     return d
 
 
-def dictionary_users(path: Path) -> list[str]:
-    """The usernames of a router dictionary (``user:password`` lines)."""
+def _dictionary(path: Path) -> dict[str, str]:
+    """user -> password of a router dictionary (``user:password`` lines)."""
     try:
         lines = Path(path).read_text().splitlines()
     except OSError as exc:
         raise ParamError(f"dictionary '{path}' cannot be read: {exc.strerror or exc}") from None
-    return [ln.split(":", 1)[0].strip() for ln in lines if ":" in ln]
+    pairs = (ln.split(":", 1) for ln in lines if ":" in ln)
+    return {u.strip(): p.strip() for u, p in pairs}
+
+
+def dictionary_users(path: Path) -> list[str]:
+    """The usernames of a router dictionary."""
+    return list(_dictionary(path))
 
 
 def actor_identities(users: Iterable[str]) -> tuple[list[int], bool]:
@@ -318,7 +334,8 @@ def main(argv: list[str] | None = None) -> int:
     ``--acl PREFIX`` prints the router's access_control block instead. Both take
     ``--actor-ids 0-7,12`` for one identity per actor id (the router's ACL then lets
     actor i publish on its own keys only) instead of the shared ``actor`` identity;
-    ``--shared-actor`` keeps the shared one besides."""
+    ``--shared-actor`` keeps the shared one besides; ``--add`` adds identities to FOLDER
+    without changing the ones it has."""
     import argparse
 
     p = argparse.ArgumentParser(prog="python -m fleet_wire.access", description=main.__doc__)
@@ -327,6 +344,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--acl", metavar="PREFIX", help="print the ACL for keys under PREFIX")
     p.add_argument("--actor-ids", metavar="IDS", help="one identity per actor id (0-7,12)")
     p.add_argument("--shared-actor", action="store_true", help="the shared actor identity too")
+    p.add_argument(
+        "--add",
+        action="store_true",
+        help="keep the identities FOLDER already has (their passwords and files) and add "
+        "the missing ones; restart the router (a learner: with --resume) to admit them",
+    )
     args = p.parse_args(argv)
     try:
         ids = None if args.actor_ids is None else parse_ids(args.actor_ids)
@@ -338,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.folder:
         p.error("give FOLDER or --acl PREFIX")
-    d = generate(Path(args.folder), args.run, ids, shared_actor=shared)
+    d = generate(Path(args.folder), args.run, ids, shared_actor=shared, keep=args.add)
     who = ", ".join(sorted(p.stem for p in d.glob("*.json")))
     print(f"credentials for {who} in {d} (0600; the router needs {DICTIONARY})")
     return 0

@@ -617,3 +617,12 @@ def test_per_actor_acl_names_only_its_own_keys_and_follows_the_dictionary(tmp_pa
     assert actor_identities(users) == ([0, 1, 2, 7], True)
     with pytest.raises(SystemExit):
         main(["--acl", "gpp/*", "--actor-ids", "5-2"])
+    # --add: two more actors; every identity already there keeps its password and file.
+    d = tmp_path / "d" / "access"
+    before = {p.name: p.read_text() for p in d.glob("*.json")}
+    assert main([str(tmp_path / "d"), "--actor-ids", "8-9", "--add"]) == 0
+    after = {p.name: p.read_text() for p in d.glob("*.json")}
+    assert {n: after[n] for n in before} == before
+    assert set(after) - set(before) == {"actor8.json", "actor9.json"}
+    ids, shared = actor_identities(dictionary_users(d / "dictionary.txt"))
+    assert ids == [0, 1, 2, 7, 8, 9] and shared
