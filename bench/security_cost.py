@@ -81,14 +81,16 @@ def fleet(episodes: int, secure: bool, actors: int = 2) -> float:
         return json.loads((tmp / "l.json").read_text())["transitions_per_s"]
 
 
-def small_messages(n: int, secure: bool) -> float:
+def small_messages(n: int, secure: bool, actor: str = "actor0") -> float:
+    """32-byte puts on transitions/0 through a router, published as ``actor``: actor 0's
+    own identity (as `gpp up`) or ``actor``, deploy/'s shared one."""
     import zenoh
 
     from fleet_wire.access import apply
 
     port, prefix = free_port(), "gpp/bench"
     with tempfile.TemporaryDirectory() as tmp:
-        access = generate(Path(tmp), "bench", [0])  # actor 0's own identity, as `gpp up`
+        access = generate(Path(tmp), "bench", None if actor == "actor" else [0])
 
         def conf(mode: str, role: str) -> zenoh.Config:
             c = zenoh.Config()
@@ -101,7 +103,7 @@ def small_messages(n: int, secure: bool) -> float:
             return c
 
         router = zenoh.open(conf("router", "learner"))
-        sub_s, pub_s = zenoh.open(conf("client", "learner")), zenoh.open(conf("client", "actor0"))
+        sub_s, pub_s = zenoh.open(conf("client", "learner")), zenoh.open(conf("client", actor))
         got = [0]
         done = __import__("threading").Event()
 
@@ -133,13 +135,41 @@ def small_messages(n: int, secure: bool) -> float:
         return rate
 
 
+def actor_acl(n: int, repeats: int) -> int:
+    """Whether one identity per actor (exact keys per subject) costs more per message than
+    deploy/'s shared identity (wildcard keys): the three back to back, order rotated."""
+    kinds = {"per-actor": (True, "actor0"), "shared": (True, "actor"), "none": (False, "actor0")}
+    runs: dict[str, list[float]] = {k: [] for k in kinds}
+    names = list(kinds)
+    for i in range(repeats):
+        for k in names[i % 3 :] + names[: i % 3]:
+            secure, actor = kinds[k]
+            runs[k].append(small_messages(n, secure, actor))
+            print(k, f"{runs[k][-1]:,.0f}", flush=True)
+    med = {k: statistics.median(v) for k, v in runs.items()}
+    pairs = sorted(a / b for a, b in zip(runs["per-actor"], runs["shared"], strict=True))
+    print("medians (messages/s): " + ", ".join(f"{k} {v:,.0f}" for k, v in med.items()))
+    print(
+        f"per-actor / shared: medians {100 * med['per-actor'] / med['shared']:.0f}%, paired "
+        f"{100 * statistics.median(pairs):.0f}% [{100 * pairs[0]:.0f}%, {100 * pairs[-1]:.0f}%]"
+    )
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=200_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--messages", type=int, default=100_000)
     ap.add_argument("--out", default=str(ROOT / "docs/benchmarks/security.md"))
+    ap.add_argument(
+        "--actor-acl",
+        action="store_true",
+        help="only small messages: per-actor identity vs the shared one vs none (prints)",
+    )
     args = ap.parse_args()
+    if args.actor_acl:
+        return actor_acl(args.messages, args.repeats)
     runs: dict[str, list[float]] = {"fleet on": [], "fleet off": [], "msg on": [], "msg off": []}
     for i in range(args.repeats):
         for secure in (i % 2 == 0, i % 2 == 1):  # alternate the order: drift hits both
