@@ -626,3 +626,57 @@ def test_per_actor_acl_names_only_its_own_keys_and_follows_the_dictionary(tmp_pa
     assert set(after) - set(before) == {"actor8.json", "actor9.json"}
     ids, shared = actor_identities(dictionary_users(d / "dictionary.txt"))
     assert ids == [0, 1, 2, 7, 8, 9] and shared
+
+
+def test_zenoh_history_passes_the_acl_only_on_the_actors_own_key(tmp_path):
+    """A router with the fleet's ACL (opened here, as the learner's embedded one), the
+    learner's advanced subscriber joining after two actors published: it gets each
+    actor's cached batches as history, and none of those actor 0's identity published on
+    actor 1's key (its cache would answer with them)."""
+    from fleet_wire.access import apply, generate, load
+    from fleet_wire.zsession import advanced_publisher, advanced_subscriber
+
+    access = generate(tmp_path, RUN, [0, 1])
+    port = free_port()
+    k = Keys(RUN)
+
+    def conf(mode: str, user: str) -> zenoh.Config:
+        c = conf_for(port, None)
+        c.insert_json5("mode", json.dumps(mode))
+        if mode == "router":
+            c.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+            c.insert_json5("connect/endpoints", "[]")
+        apply(c, load(access / f"{user}.json"), router=mode == "router", prefix=k.prefix)
+        return c
+
+    router = zenoh.open(conf("router", "learner"))
+    a0, a1, learner = (zenoh.open(conf("client", u)) for u in ("actor0", "actor1", "learner"))
+    pubs = [
+        advanced_publisher(a0, k.transitions(0), cache=16),
+        advanced_publisher(a1, k.transitions(1), cache=16),
+        advanced_publisher(a0, k.transitions(1), cache=16),  # actor 0 as actor 1
+    ]
+    got: list[bytes] = []
+    sub = None
+    try:
+        for i in range(5):
+            for who, p in zip((b"a0", b"a1", b"forged"), pubs, strict=True):
+                p.put(who + b"-%d" % i)
+        time.sleep(0.5)
+        sub = advanced_subscriber(
+            learner, k.transitions_all, lambda s: got.append(s.payload.to_bytes())
+        )
+        deadline = time.monotonic() + 10
+        while len(got) < 10 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)  # anything more (the forged cache) would have come by now
+        assert sorted(got) == sorted(
+            [b"a0-%d" % i for i in range(5)] + [b"a1-%d" % i for i in range(5)]
+        )
+    finally:
+        if sub is not None:
+            sub.undeclare()
+        for p in pubs:
+            p.undeclare()
+        for s in (a0, a1, learner, router):
+            s.close()
