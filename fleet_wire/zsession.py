@@ -67,7 +67,7 @@ def add_zenoh_args(p: argparse.ArgumentParser, *, role: str) -> None:
     )
     g.add_argument("--zenoh-config", default=None, help="zenoh json5 config file (flags win)")
     g.add_argument("--scout", action="store_true", help="enable multicast scouting")
-    ident = IDENTITY[role]
+    ident = "actor<id>" if role == "actor" else IDENTITY[role]  # one identity per actor id
     g.add_argument(
         "--credentials",
         default=None,
