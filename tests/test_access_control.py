@@ -13,6 +13,7 @@ the console identity pauses the fleet (acknowledged) and stops it.
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -191,7 +192,7 @@ def test_only_the_console_identity_controls_a_gpp_up_fleet(procs, tmp_path):
 
         # The default problem (vrp 2x3): a one-entry delta on top of the learner's version.
         forge = {"base": first["version"], "shape": (250_000, 16)}
-        for who, creds in (("anonymous", None), ("actor identity", access / "actor.json")):
+        for who, creds in (("anonymous", None), ("actor identity", access / "actor0.json")):
             answers: list[int] = []
 
             def during(out: list[int] = answers) -> None:
@@ -383,6 +384,7 @@ def test_console_finds_the_runs_credentials_and_gpp_up_removes_them_at_the_end(t
     log = open(tmp_path / "up.log", "w")
     up = subprocess.Popen(
         [*GPP, "up", "vrp", "--run", RUN, "--port", str(port), "--actors", "1"]
+        + ["--remote-actors", "2"]
         + ["--episodes", "100000000", "--no-record", "--no-progress"],
         cwd=tmp_path,
         env=env,
@@ -393,7 +395,8 @@ def test_console_finds_the_runs_credentials_and_gpp_up_removes_them_at_the_end(t
     try:
         Watch(port, access / "observer.json").close()
         assert sorted(p.name for p in access.iterdir()) == sorted(
-            ["dictionary.txt", "learner.json", "actor.json", "console.json", "observer.json"]
+            ["dictionary.txt", "learner.json", "console.json", "observer.json"]
+            + ["actor0.json", "actor1.json", "actor2.json"]  # one local, two remote actors
         )
         assert all(p.stat().st_mode & 0o077 == 0 for p in [access, *access.iterdir()])
 
@@ -418,3 +421,262 @@ def test_console_finds_the_runs_credentials_and_gpp_up_removes_them_at_the_end(t
                 up.kill()
                 up.wait()
         log.close()
+
+
+def actor_process(port: int, actor: int) -> tuple[int, Path]:
+    """The pid of `gpp up`'s actor ``actor`` and the credentials file it was started with
+    (read from its command line: whatever identity the launcher chose is the one a stolen
+    file gives)."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            argv = (proc / "cmdline").read_bytes().decode().split("\0")
+        except OSError:
+            continue
+        if "actor" in argv and endpoint in argv and argv[argv.index("--id") + 1] == str(actor):
+            return int(proc.name), Path(argv[argv.index("--credentials") + 1])
+    pytest.fail(f"no actor {actor} process on {endpoint}")
+
+
+def valid_batches(actor: int, epoch: int, seqs, shape, *, floor: int = 0) -> list[bytes]:
+    """Batches the learner would apply: in range, finite, each finishing episodes."""
+    from fleet_wire.protocol import TransitionBatch, encode_transitions
+    from gpp.transitions import Transitions
+
+    S, A = shape
+    out = []
+    for seq in seqs:
+        rng = np.random.default_rng(seq)
+        n = 32
+        b = Transitions(
+            episode=np.arange(n),
+            step=np.zeros(n, np.int64),
+            s=rng.integers(0, S, n),
+            a=rng.integers(0, A, n),
+            r=np.full(n, -1.0),
+            k=np.ones(n, np.int64),
+            s2=rng.integers(0, S, n),
+            terminated=np.ones(n, bool),
+            truncated=np.zeros(n, bool),
+            greedy=np.ones(n, bool),
+        )
+        lengths = np.ones(n, np.int64)
+        msg = TransitionBatch(actor, epoch, seq, b, 0, 0, lengths, -lengths.astype(float))
+        msg.floor = min(floor, seq)
+        out.append(encode_transitions(msg))
+    return out
+
+
+def publish(port: int, creds: Path, items: list[tuple[str, bytes]]) -> None:
+    """Put ``items`` (key, payload) from a session logged in with ``creds``."""
+    s = zenoh.open(conf_for(port, creds))
+    try:
+        pubs = {key: s.declare_publisher(key, congestion_control=BLOCK) for key, _ in items}
+        time.sleep(1.0)  # let the router learn the learner's subscription first
+        for key, payload in items:
+            pubs[key].put(payload)
+        time.sleep(0.5)
+        for p in pubs.values():
+            p.undeclare()
+    finally:
+        s.close()
+
+
+def test_an_actor_identity_cannot_publish_under_another_actors_id(procs, tmp_path):
+    """Issue 10: "forged actor ids with valid data were learned from". With actor 0's
+    identity, valid batches on actor 1's key (a new epoch, and a far seq whose floor would
+    write off actor 1's stream), actor 1's stats and liveliness token are dropped by the
+    router: the learner's table and its counters for actor 1 do not move. The same batches
+    from actor 1's identity on its own key are applied."""
+    port = free_port()
+    folder = tmp_path / "run"
+    up = procs.start(
+        "up",
+        *("up", "vrp", "m=2", "--run", RUN, "--port", str(port)),
+        *("--checkpoint-dir", str(folder), "--actors", "2", "--episodes", "100000000"),
+        *("--no-record", "--stop-timeout", "10"),
+    )
+    watch = Watch(port, folder / "access" / "observer.json")
+    k = Keys(RUN)
+    stopped: list[int] = []
+    try:
+        watch.wait(
+            lambda: (st := watch.learner()) and {"0", "1"} <= set(st["actors"]),
+            60,
+            "batches from both actors",
+        )
+        pids, creds = zip(*(actor_process(port, i) for i in (0, 1)), strict=True)
+        for pid in pids:  # the table must hold still for "unchanged" to mean it
+            os.kill(pid, signal.SIGSTOP)
+            stopped.append(pid)
+
+        def settled():
+            a = watch.learner()["batches"]
+            time.sleep(1.5)
+            b = watch.learner()
+            return b if b["batches"] == a else None
+
+        before = watch.wait(settled, 30, "the learner to apply what the actors sent")
+        reply = next(r for r in watch.session.get(k.policy_latest, timeout=5.0) if r.ok)
+        snap0 = decode_snapshot(reply.ok.payload.to_bytes())
+        shape = snap0.shape
+        one = before["actors"]["1"]
+        epoch, seq = int(one["epoch"]), int(one["seq"])
+        forged = [(k.transitions(1), p) for p in valid_batches(1, epoch + 1, range(20), shape)]
+        far = seq + 100  # its floor would write off seqs seq+1 .. seq+99 as sender_dropped
+        forged += [(k.transitions(1), valid_batches(1, epoch, [far], shape, floor=far)[0])]
+        marker = {"run": RUN, "forged": True}
+        forged += [(k.stats("actor", 1), encode_stats(Stats("actor", 1, 10**6, marker)))]
+        publish(port, creds[0], forged)
+        s = zenoh.open(conf_for(port, creds[0]))  # a token as actor 1, briefly
+        token = s.liveliness().declare_token(k.alive("actor", 1))
+        time.sleep(1.0)
+        token.undeclare()
+        s.close()
+        time.sleep(2.0)  # several stats periods: anything that got through shows by now
+        after = watch.learner()
+        reply = next(r for r in watch.session.get(k.policy_latest, timeout=5.0) if r.ok)
+        snap1 = decode_snapshot(reply.ok.payload.to_bytes())
+        for field in ("version", "batches", "transitions", "episodes", "updates"):
+            assert after[field] == before[field], (field, before[field], after[field])
+        assert after["actors"]["1"] == before["actors"]["1"], (before["actors"], after["actors"])
+        for field in ("rejected", "sender_dropped", "gaps", "duplicates"):
+            assert after[field] == before[field], (field, before[field], after[field])
+        assert snap1.version == snap0.version
+        for name in ("q", "q_keys", "q_values"):
+            a, b = getattr(snap0, name), getattr(snap1, name)
+            assert (a is None) == (b is None) and (a is None or np.array_equal(a, b)), name
+        assert not watch.latest["actor/1"].values.get("forged"), "forged actor 1 stats arrived"
+
+        # Actor 1's own identity on its own key: the same kind of batch is learned from.
+        mine = valid_batches(1, epoch, range(seq + 1, seq + 6), shape)
+        own = [(k.transitions(1), p) for p in mine]
+        publish(port, creds[1], own)
+        got = watch.wait(
+            lambda: (st := watch.learner())["actors"]["1"]["batches"] == one["batches"] + 5 and st,
+            20,
+            "actor 1's own batches to be applied",
+        )
+        assert got["version"] > before["version"]
+        assert got["actors"]["1"]["seq"] == seq + 5
+    finally:
+        for pid in stopped:
+            os.kill(pid, signal.SIGCONT)
+        watch.close()
+    r = console(port, folder / "access" / "console.json", "stop")
+    assert r.returncode == 0, r.stdout + r.stderr
+    procs.wait(up, 60)
+
+
+def test_an_actor_refuses_another_actors_credentials_in_one_line(tmp_path):
+    """The router would drop everything it published: it is told at once, not after
+    waiting for acknowledgements that cannot come."""
+    from fleet_wire.access import generate
+
+    access = generate(tmp_path / "run", RUN, [0, 1])
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    argv = [*GPP, "actor", "--run", RUN, "--id", "1", "--connect", f"tcp/127.0.0.1:{free_port()}"]
+    r = subprocess.run(
+        argv + ["--credentials", str(access / "actor0.json")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
+    assert r.returncode == 2
+    assert "is actor 0's identity, not actor 1's" in one_error_line(r)
+    assert "actor1.json" in r.stderr
+
+
+def test_per_actor_acl_names_only_its_own_keys_and_follows_the_dictionary(tmp_path):
+    from fleet_wire.access import acl, actor_identities, dictionary_users, generate, main
+
+    rules = acl("gpp/r", [3], shared_actor=False)
+    by_id = {r["id"]: r for r in rules["rules"]}
+    own = [by_id[i] for p in rules["policies"] if p["id"] == "actor3" for i in p["rules"]]
+    keys = {k for r in own for k in r["key_exprs"]}
+    assert keys == {
+        "gpp/r/transitions/3",
+        "gpp/r/transitions/3/@adv/**",
+        "gpp/r/stats/actor/3",
+        "gpp/r/alive/actor/3",
+    }
+    assert all("ingress" in r["flows"] for r in own)
+    assert [s["id"] for s in rules["subjects"]] == ["learner", "actor3", "console", "observer"]
+    # deploy/'s shared identity may publish under any id; it is there only when asked for.
+    shared = {
+        k for r in acl("gpp/*")["rules"] if r["id"].startswith("actor-") for k in r["key_exprs"]
+    }
+    assert "gpp/*/transitions/*" in shared
+    access = generate(tmp_path, RUN, [0, 2])
+    assert actor_identities(dictionary_users(access / "dictionary.txt")) == ([0, 2], False)
+    assert main([str(tmp_path / "d"), "--actor-ids", "0-2,7", "--shared-actor"]) == 0
+    users = dictionary_users(tmp_path / "d" / "access" / "dictionary.txt")
+    assert actor_identities(users) == ([0, 1, 2, 7], True)
+    with pytest.raises(SystemExit):
+        main(["--acl", "gpp/*", "--actor-ids", "5-2"])
+    # --add: two more actors; every identity already there keeps its password and file.
+    d = tmp_path / "d" / "access"
+    before = {p.name: p.read_text() for p in d.glob("*.json")}
+    assert main([str(tmp_path / "d"), "--actor-ids", "8-9", "--add"]) == 0
+    after = {p.name: p.read_text() for p in d.glob("*.json")}
+    assert {n: after[n] for n in before} == before
+    assert set(after) - set(before) == {"actor8.json", "actor9.json"}
+    ids, shared = actor_identities(dictionary_users(d / "dictionary.txt"))
+    assert ids == [0, 1, 2, 7, 8, 9] and shared
+
+
+def test_zenoh_history_passes_the_acl_only_on_the_actors_own_key(tmp_path):
+    """A router with the fleet's ACL (opened here, as the learner's embedded one), the
+    learner's advanced subscriber joining after two actors published: it gets each
+    actor's cached batches as history, and none of those actor 0's identity published on
+    actor 1's key (its cache would answer with them)."""
+    from fleet_wire.access import apply, generate, load
+    from fleet_wire.zsession import advanced_publisher, advanced_subscriber
+
+    access = generate(tmp_path, RUN, [0, 1])
+    port = free_port()
+    k = Keys(RUN)
+
+    def conf(mode: str, user: str) -> zenoh.Config:
+        c = conf_for(port, None)
+        c.insert_json5("mode", json.dumps(mode))
+        if mode == "router":
+            c.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+            c.insert_json5("connect/endpoints", "[]")
+        apply(c, load(access / f"{user}.json"), router=mode == "router", prefix=k.prefix)
+        return c
+
+    router = zenoh.open(conf("router", "learner"))
+    a0, a1, learner = (zenoh.open(conf("client", u)) for u in ("actor0", "actor1", "learner"))
+    pubs = [
+        advanced_publisher(a0, k.transitions(0), cache=16),
+        advanced_publisher(a1, k.transitions(1), cache=16),
+        advanced_publisher(a0, k.transitions(1), cache=16),  # actor 0 as actor 1
+    ]
+    got: list[bytes] = []
+    sub = None
+    try:
+        for i in range(5):
+            for who, p in zip((b"a0", b"a1", b"forged"), pubs, strict=True):
+                p.put(who + b"-%d" % i)
+        time.sleep(0.5)
+        sub = advanced_subscriber(
+            learner, k.transitions_all, lambda s: got.append(s.payload.to_bytes())
+        )
+        deadline = time.monotonic() + 10
+        while len(got) < 10 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)  # anything more (the forged cache) would have come by now
+        assert sorted(got) == sorted(
+            [b"a0-%d" % i for i in range(5)] + [b"a1-%d" % i for i in range(5)]
+        )
+    finally:
+        if sub is not None:
+            sub.undeclare()
+        for p in pubs:
+            p.undeclare()
+        for s in (a0, a1, learner, router):
+            s.close()
