@@ -139,8 +139,10 @@ def test_a_10_s_link_cut_between_namespaces_loses_and_doubles_nothing(procs, tmp
         # ... and time for the refills: an actor that never saw the learner go repairs the
         # hole 512 batches per refill, one refill 2 s after its ack stops moving.
         until(
-            lambda: (checkpoint_episodes(ck) or 0) > cut_at + AFTER_CUT
-            and time.monotonic() - up_at > REPAIR_S,
+            lambda: (
+                (checkpoint_episodes(ck) or 0) > cut_at + AFTER_CUT
+                and time.monotonic() - up_at > REPAIR_S
+            ),
             120,
             "learning after the link is back",
             log=lambda: procs.log("learner") + procs.log("actor0"),
