@@ -9,10 +9,12 @@ on, a budget it does not reach) and, in every cycle of --cycle-s seconds:
 - +20 s  SIGSTOP of the other actor, SIGCONT 10 s later
 - +40 s  a hostile burst: 300 malformed operator messages and a flood of 200 rewards of
          +10 from one sender (console identity: authenticated but misbehaving), 40
-         forged transition batches (actor identity: seq 2**62 on a real stream, rewards
+         forged transition batches (actor 0's identity: seq 2**62 on a real stream, rewards
          of 1.7e308, NaN durations, a key that differs from the payload's id), 20 of them
          each from a new publisher on a new forged actor id, and 20 liveliness tokens of
-         forged actor ids (held until the next burst)
+         forged actor ids (held until the next burst). Since per-actor identities, the
+         router drops whatever actor 0's login puts on another actor's keys, so only the
+         batches on actor 0's own key reach the learner's reject counters
 - +50 s  in every --learner-every-th cycle: SIGKILL of the learner (`gpp up` restarts it
          with --resume; its RSS just before each kill is reported, one row per life)
 - always one console reward (|value| <= 1) every 2 s, a human's pace
@@ -497,7 +499,8 @@ which runs `{shown}` (per-run credentials and ACL, recorder on) and,
 every {args.cycle_s:g} s: SIGKILL of one actor (alternating; the launcher restarts it),
 SIGSTOP of the other for 10 s, and a hostile burst (300 malformed operator messages and
 200 rewards of +10 from one console sender, as the console identity; 40 forged
-transition batches as the actor identity: seq 2**62, rewards 1.7e308, NaN durations,
+transition batches as actor 0's identity (the router drops those on other actors' keys,
+so the learner counts only those on actor 0's own key): seq 2**62, rewards 1.7e308, NaN durations,
 key/payload id mismatch; 20 more from a new publisher each on new forged actor ids; 20
 liveliness tokens of forged actor ids){kills}; throughout, one console reward (|v| <= 1)
 every 2 s.
