@@ -132,6 +132,8 @@ def progress_fields(s: dict) -> dict | None:
     if not _number(total):  # 1e308 + 1e308
         return None
     out["gap"], out["rejected"] = gap, int(total)
+    base = s.get("test_baseline")
+    out["baseline"] = base if base in ("greedy", "greedy_interrupt") else "greedy"
     return out
 
 
@@ -303,7 +305,7 @@ class Progress:
         print(
             f"gpp up: episode {int(s['episodes']):,}/{target:,} ({share:.0f}%, {eta})  "
             f"{s['transitions_per_s']:,.0f} transitions/s  version {int(s['version']):,}  "
-            f"worst lag {s['worst_lag']}  vs greedy "
+            f"worst lag {s['worst_lag']}  vs {s['baseline']} "
             f"{'-' if gap is None else f'{100 * gap:+.1f}%'}  {up}  "
             f"rejected {s['rejected']}",
             flush=True,

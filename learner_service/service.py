@@ -162,6 +162,10 @@ class LearnerService:
         self._greedy = ev.run_policy(
             problem, ev.greedy_policy, self._start, name="greedy", seed=settings.test_seed
         )
+        # On an interruptible view the heuristic is re-applied at every option end, which
+        # is a stronger baseline than the project's greedy: every "vs" says which it was.
+        interrupt = bool(getattr(getattr(problem, "params", None), "interrupt", False))
+        self.test_baseline = "greedy_interrupt" if interrupt else "greedy"
         if settings.autonomy is not None:
             w = settings.autonomy
         elif service_state:  # resumed: the w in effect when the checkpoint was written
@@ -534,6 +538,7 @@ class LearnerService:
             "live_actors": sorted(self.live),
             **self._delivery(),
             "test_gap_to_greedy": finite_or_none(self.test_gap) if self.test_gap else None,
+            "test_baseline": self.test_baseline,
             "operator": self.operator.stats(),
         }
         self._operator_news = False
@@ -549,7 +554,7 @@ class LearnerService:
         print(
             f"learner: episode {self.episodes:,}/{self.config.episodes:,}  version "
             f"{self.learner.version:,}  {self.rates()['transitions_per_s']:,.0f} transitions/s  "
-            f"actors {len(self.live)}  vs greedy {gap}",
+            f"actors {len(self.live)}  vs {self.test_baseline} {gap}",
             flush=True,
         )
 
@@ -614,5 +619,6 @@ class LearnerService:
             **self.rates(),
             **self._delivery(),
             "test_gap_to_greedy": self.test_gap,
+            "test_baseline": self.test_baseline,
             "operator": self.operator.stats(),
         }

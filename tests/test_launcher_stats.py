@@ -37,6 +37,16 @@ def test_progress_fields_of_real_stats():
     assert got["episodes"] == 10 and got["episodes_target"] == 1 and got["rejected"] == 0
 
 
+def test_progress_names_the_baseline_its_gap_is_against():
+    """On an interruptible view the learner's test compares with greedy_interrupt (a
+    stronger baseline than greedy); the progress line must not call it greedy."""
+    base = {"episodes": 10, "version": 4, "test_gap_to_greedy": -0.1}
+    assert progress_fields(base)["baseline"] == "greedy"  # an older learner: no name sent
+    got = progress_fields({**base, "test_baseline": "greedy_interrupt"})
+    assert got["baseline"] == "greedy_interrupt"
+    assert progress_fields({**base, "test_baseline": "x" * 10_000})["baseline"] == "greedy"
+
+
 def test_gpp_up_counts_and_ignores_forged_stats(procs, tmp_path):
     port, run = free_port(), "forgedstats"
     # --insecure: with access control on, an anonymous forger cannot reach the stats key at
