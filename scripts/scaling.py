@@ -6,6 +6,12 @@ Appends one JSON row to docs/results/scaling/.
 
     python scripts/scaling.py --n 3 --m 5 --episodes 10000 [--interrupt] [--iterations 1]
         [--task wandering | --env windy | --p-fail 0.1] [--planner-episodes 50]
+        [--samples 1,4,8] [--crn-samples 4] [--route regret]
+
+--samples and --crn-samples add one learned + lookahead row per K futures averaged per
+action (independent, or on common random numbers); --route adds the insertion-route base
+(gpp/learning/route_base.py) alone, the lookahead over it alone, and the lookahead over
+{learned, greedy, route}. None of them uses the planner.
 
 Every policy's decision latency is recorded: for the batched policies (greedy, learned,
 lookahead) a call's wall time divided by the decisions it made, for the planner each
@@ -31,6 +37,7 @@ from gpp import evaluation as ev  # noqa: E402
 from gpp.baselines.exact import check_size  # noqa: E402
 from gpp.learning.lookahead import LookaheadPolicy  # noqa: E402
 from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
+from gpp.learning.route_base import RULES, RouteBase  # noqa: E402
 from gpp.params import ParamError  # noqa: E402
 from gpp.problems import make  # noqa: E402
 
@@ -133,6 +140,10 @@ def compare_rows(tests: dict) -> dict:
     return rows
 
 
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x.strip()]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, required=True)
@@ -145,6 +156,24 @@ def main() -> int:
     ap.add_argument("--test-episodes", type=int, default=500)
     ap.add_argument("--test-seed", type=int, default=12345)
     ap.add_argument("--no-lookahead", action="store_true", help="skip the lookahead policies")
+    ap.add_argument(
+        "--samples",
+        default="1",
+        help="futures averaged per action by learned + lookahead, comma-separated: one row "
+        "per K (K=1: learned_lookahead, else learned_lookahead_kK; independent futures)",
+    )
+    ap.add_argument(
+        "--route",
+        choices=RULES,
+        default=None,
+        help="also the insertion-route base (gpp/learning/route_base.py): rows route, "
+        "route_rollout and learned_route_lookahead (bases learned, greedy, route)",
+    )
+    ap.add_argument(
+        "--crn-samples",
+        default="",
+        help="the same with common random numbers across actions (rows learned_lookahead_kK_crn)",
+    )
     ap.add_argument("--task", default=None, help="vrp task model (static, wandering, ...)")
     ap.add_argument("--env", default=None, help="vrp environment (static, windy, ...)")
     ap.add_argument("--p-fail", type=float, default=None, help="action failure probability")
@@ -186,7 +215,7 @@ def main() -> int:
     states = int(np.unique(keys // problem.n_actions).size)
 
     start = ev.start_states(problem, args.test_episodes, args.test_seed)
-    tests, timing = {}, {}
+    tests, timing, variants = {}, {}, {}
 
     def run(name, prob, policy):
         t = time.perf_counter()
@@ -200,8 +229,23 @@ def main() -> int:
     run("learned", problem, learned)
     if not args.no_lookahead:
         run("greedy_rollout", problem, LookaheadPolicy([ev.greedy_policy]))
-        both = LookaheadPolicy([ev.table_policy(table.view()), ev.greedy_policy])
-        run("learned_lookahead", problem, both)
+        if args.route:
+            run("route", problem, RouteBase(args.route))
+            run("route_rollout", problem, LookaheadPolicy([RouteBase(args.route)]))
+            variants["route_rollout"] = {"samples": 1, "crn": False, "bases": ["route"]}
+        kinds = [(False, "learned_lookahead", ["learned", "greedy"])]
+        if args.route:
+            kinds.append((True, "learned_route_lookahead", ["learned", "greedy", "route"]))
+        for with_route, stem, names in kinds:
+            for k, crn in [(k, False) for k in _ints(args.samples)] + [
+                (k, True) for k in _ints(args.crn_samples)
+            ]:
+                name = stem + (f"_k{k}" if k > 1 or crn else "") + ("_crn" * crn)
+                bases = [ev.table_policy(table.view()), ev.greedy_policy]
+                if with_route:
+                    bases.append(RouteBase(args.route))
+                run(name, problem, LookaheadPolicy(bases, samples=k, crn=crn))
+                variants[name] = {"samples": k, "crn": crn, "bases": names}
     # The exact optimum and the planner run on the wrapped vrp (joint options): same
     # simulator, parameters and start states as the agent view.
     vrp = plain.base
@@ -256,6 +300,7 @@ def main() -> int:
         "test_seed": args.test_seed,
         "fallback_share": learned.fallbacks / max(learned.decisions, 1),
         "policies": rows,
+        "lookahead_variants": variants,
     }
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -13,8 +13,10 @@ current state; the next decision then starts exactly where that continuation wen
 again one of its candidates is the base's continuation from there. The completion time
 the policy commits to therefore never increases along the episode, and the final one is
 at most the base's from the start (a test checks this episode by episode against greedy).
-With stochastic dynamics it is a sampled estimate and the guarantee holds in expectation
-only if the rollouts are averaged; this module simulates each action once.
+With stochastic dynamics a completion is a sampled estimate and the guarantee holds in
+expectation only if the rollouts are averaged: ``samples`` = K averages K futures per
+action, on common random numbers across the actions of a row as far as the simulator
+allows (see ``LookaheadPolicy``); the default K = 1 simulates each action once.
 """
 
 from __future__ import annotations
@@ -49,49 +51,134 @@ def run_to_end(problem: Problem, state: Batch, policy: BasePolicy, rng, timeout:
             state.put(idx, sub)
 
 
+def tie_break(problem, sim, main, tie, rowwise: bool) -> np.ndarray:
+    """``main`` plus less than 1e-6 of ``tie``, inf where the episode did not finish.
+
+    The tie-breaker cannot outweigh a real difference in the main score. Scaled by the
+    batch's largest tie (the original lookahead) it compares rows of one batch only; with
+    common random numbers each action is its own batch, so it is scaled row by row.
+    """
+    scale = 1.0 + (tie if rowwise else tie.max())
+    return np.where(problem.done(sim), main + 1e-6 * tie / scale, np.inf)
+
+
 class LookaheadPolicy:
     """Rollout policy: try each action, finish with each base, keep the best (see module).
+
+    ``samples`` = K averages each action's completion over K sampled futures. With
+    ``crn`` (the default when K > 1) they are common random numbers: every candidate
+    action of a row is simulated in its own batch of the B rows, all from the same
+    generator seed per future (and one per base for the completion), so the actions of a
+    row start from the same draws. The simulator draws per primitive step for its whole
+    (sub-)batch, so the streams stay aligned only while the actions' batches shrink alike
+    (the first option, usually); after that the futures are independent again. Exact
+    common numbers need draws keyed by episode row, which the simulator does not offer.
+    K = 1 without ``crn`` is the original single-future lookahead, bit for bit.
 
     ``decisions`` and ``simulated`` count decisions made and rows simulated, so a caller
     can report the lookahead's cost.
     """
 
-    def __init__(self, bases: Sequence[BasePolicy], timeout: int | None = None, seed: int = 0):
+    def __init__(
+        self,
+        bases: Sequence[BasePolicy],
+        timeout: int | None = None,
+        seed: int = 0,
+        samples: int = 1,
+        crn: bool | None = None,
+    ):
         if not bases:
             raise ValueError("a lookahead needs at least one base policy")
+        if samples < 1:
+            raise ValueError(f"samples must be >= 1, got {samples}")
         self.bases = list(bases)
         self.timeout = timeout
         self.seed = seed
+        self.samples = samples
+        self.crn = samples > 1 if crn is None else bool(crn)
         self.decisions = self.simulated = 0
+
+    # K = 1 without crn runs the original single batch seeded by (seed, decision); a
+    # subclass that always seeded futures by (seed, decision, k) turns it off.
+    one_future_batch = True
+
+    # -- hooks a subclass may change -------------------------------------------------------
+    def _hide(self, problem: Problem, batch: Batch, rng: np.random.Generator) -> None:
+        """Replace what the policy may not read in a simulated copy (nothing here)."""
+
+    def _score(self, problem: Problem, sim: Batch) -> np.ndarray:
+        """Completion score of finished simulations: steps, then total distance."""
+        m = problem.episode_metrics(sim)
+        return tie_break(problem, sim, m["steps"], m["distance"], self.crn)
+
+    # -- scoring ----------------------------------------------------------------------------
+    def _complete(self, problem, first, rngs, timeout) -> np.ndarray:
+        """Best score over the bases of each row of ``first`` (its first action applied);
+        base i runs on ``rngs[i]`` (one generator may serve them all)."""
+        best = np.full(len(first), np.inf)
+        for base, rng in zip(self.bases, rngs, strict=True):
+            sim = first.copy() if len(self.bases) > 1 else first
+            run_to_end(problem, sim, base, rng, timeout)
+            best = np.minimum(best, self._score(problem, sim))
+        return best
+
+    def _entropy(self, rng: np.random.Generator | None, k: int) -> list[int]:
+        """Seed material of future ``k``: from (seed, decision, k), or from ``rng``'s draws
+        (``scores`` takes them once per call) when a caller passes its own."""
+        if rng is None:
+            return [self.seed, self.decisions, k]
+        return [int(self._drawn[k])]
 
     def scores(
         self, problem: Problem, state: Batch, s: np.ndarray, rng: np.random.Generator | None = None
     ) -> np.ndarray:
-        """(B, A) completion score of each action: steps first, then total distance.
+        """(B, A) completion score of each action, the mean over ``samples`` futures: steps
+        first, then total distance (inf where a future timed out, and for invalid actions).
 
-        ``rng`` drives the simulated futures (default: one seeded by ``seed`` and the
+        ``rng`` drives the simulated futures (default: generators seeded by ``seed`` and the
         decision count); a rollout passes its own so that a seed fixes the whole run.
         """
         B, A = len(state), problem.n_actions
         timeout = problem.t_max if self.timeout is None else self.timeout
-        rows = np.repeat(np.arange(B), A)
-        acts = np.tile(np.arange(A), B)
-        if rng is None:
-            rng = np.random.default_rng([self.seed, self.decisions])
-        first = state.take(rows)
-        problem.decide(first, acts, rng, budget=np.maximum(timeout - first["t"], 0))
-        best = np.full(B * A, np.inf)
-        for base in self.bases:
-            sim = first.copy() if len(self.bases) > 1 else first
-            run_to_end(problem, sim, base, rng, timeout)
-            m = problem.episode_metrics(sim)
-            # Distance only breaks ties of equal makespan: its weight stays below 1e-6 of
-            # a step, so it cannot outweigh a real difference in completion time.
-            score = m["steps"] + 1e-6 * m["distance"] / (1.0 + m["distance"].max())
-            score = np.where(problem.done(sim), score, np.inf)
-            best = np.minimum(best, score)
-        self.simulated += B * A
-        out = best.reshape(B, A)
+        budget = np.maximum(timeout - state["t"], 0)
+        nb = len(self.bases)
+        if self.samples == 1 and not self.crn and self.one_future_batch:
+            # One future for all B x A rows in one batch: the original lookahead.
+            rows = np.repeat(np.arange(B), A)
+            acts = np.tile(np.arange(A), B)
+            if rng is None:
+                rng = np.random.default_rng([self.seed, self.decisions])
+            first = state.take(rows)
+            self._hide(problem, first, rng)
+            problem.decide(first, acts, rng, budget=budget[rows])
+            total = self._complete(problem, first, [rng] * nb, timeout)
+            self.simulated += B * A
+            out = total.reshape(B, A)
+        else:
+            if rng is not None:
+                self._drawn = rng.integers(0, 2**63 - 1, size=self.samples)
+            out = np.zeros((B, A))
+            for k in range(self.samples):
+                ent = self._entropy(rng, k)
+                if not self.crn:
+                    rows = np.repeat(np.arange(B), A)
+                    acts = np.tile(np.arange(A), B)
+                    g = np.random.default_rng(ent)
+                    first = state.take(rows)
+                    self._hide(problem, first, g)
+                    problem.decide(first, acts, g, budget=budget[rows])
+                    out += self._complete(problem, first, [g] * nb, timeout).reshape(B, A)
+                    continue
+                for a in range(A):
+                    # The same seeds for every action: common random numbers.
+                    g = np.random.default_rng(ent)
+                    first = state.copy()
+                    self._hide(problem, first, g)
+                    problem.decide(first, np.full(B, a, np.int64), g, budget=budget)
+                    rngs = [np.random.default_rng(ent + [1 + i]) for i in range(nb)]
+                    out[:, a] += self._complete(problem, first, rngs, timeout)
+            self.simulated += B * A * self.samples
+            out /= self.samples
         valid = getattr(problem, "valid_actions", None)
         if valid is not None:
             out = np.where(valid(s), out, np.inf)

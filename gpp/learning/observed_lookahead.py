@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpp.learning.lookahead import LookaheadPolicy, run_to_end
+from gpp.learning.lookahead import LookaheadPolicy, tie_break
 from gpp.problems.base import Batch, Problem
 
 
@@ -36,7 +36,15 @@ OBJECTIVES = ("length", "distance")
 
 class ObservedLookahead(LookaheadPolicy):
     """Rollout policy over ``bases`` on copies whose hidden parts are sampled; acts as
-    ``LookaheadPolicy`` does, on these scores."""
+    ``LookaheadPolicy`` does, on these scores.
+
+    Without ``crn`` (the default, how docs/results/taxi.md was measured) every future is
+    seeded by (seed, decision, draw) and the hidden parts come from one stream of their
+    own; with ``crn`` they are drawn from each future's common generator, so every action
+    of a row plans on the same destinations.
+    """
+
+    one_future_batch = False
 
     def __init__(
         self,
@@ -45,14 +53,16 @@ class ObservedLookahead(LookaheadPolicy):
         seed: int = 0,
         timeout: int | None = None,
         objective: str = "length",
+        crn: bool = False,
     ):
-        super().__init__(bases, timeout=timeout, seed=seed)
-        if samples < 1:
-            raise ValueError(f"samples must be >= 1, got {samples}")
+        super().__init__(bases, timeout=timeout, seed=seed, samples=samples, crn=crn)
         if objective not in OBJECTIVES:
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
-        self.samples, self.objective = samples, objective
+        self.objective = objective
         self.rng = np.random.default_rng([seed, 11])
+
+    def _hide(self, problem: Problem, batch: Batch, rng: np.random.Generator) -> None:
+        resample_hidden(problem, batch, rng if self.crn else self.rng)
 
     def _score(self, problem: Problem, sim: Batch) -> np.ndarray:
         m = problem.episode_metrics(sim)
@@ -61,33 +71,10 @@ class ObservedLookahead(LookaheadPolicy):
             if self.objective == "length"
             else (m["distance"], m["steps"])
         )
-        # The tie-breaker's weight stays below 1e-6 of the main score's unit.
-        score = main + 1e-6 * tie / (1.0 + tie.max())
-        return np.where(problem.done(sim), score, np.inf)
+        return tie_break(problem, sim, main, tie, self.crn)
 
     def scores(self, problem: Problem, state: Batch, s: np.ndarray, rng=None) -> np.ndarray:
         """(B, A) mean completion score over ``samples`` draws of the hidden state (inf
         where any draw timed out, and for invalid actions). ``rng`` is not used: each draw
         is seeded by (seed, decision, draw), so a run reproduces on its own."""
-        B, A = len(state), problem.n_actions
-        timeout = problem.t_max if self.timeout is None else self.timeout
-        rows = np.repeat(np.arange(B), A)
-        acts = np.tile(np.arange(A), B)
-        total = np.zeros(B * A)
-        for k in range(self.samples):
-            rng = np.random.default_rng([self.seed, self.decisions, k])
-            first = state.take(rows)
-            resample_hidden(problem, first, self.rng)
-            problem.decide(first, acts, rng, budget=np.maximum(timeout - first["t"], 0))
-            best = np.full(B * A, np.inf)
-            for base in self.bases:
-                sim = first.copy() if len(self.bases) > 1 else first
-                run_to_end(problem, sim, base, rng, timeout)
-                best = np.minimum(best, self._score(problem, sim))
-            total += best
-            self.simulated += B * A
-        out = (total / self.samples).reshape(B, A)
-        valid = getattr(problem, "valid_actions", None)
-        if valid is not None:
-            out = np.where(valid(s), out, np.inf)
-        return out
+        return super().scores(problem, state, s, None)
