@@ -144,6 +144,44 @@ def dynamic(rows) -> None:
         )
 
 
+BASE_NAMES = {
+    "greedy",
+    "greedy_interrupt",
+    "learned",
+    "learned_lookahead",
+    "greedy_rollout",
+    "exact",
+    "planner",
+}
+BASES_OF = {"route": "(route base alone)", "greedy_rollout": "greedy"}
+
+
+def variants(rows) -> None:
+    """Every lookahead variant and extra base beside the headline columns: one line per
+    (run, policy), with the K=1 lookahead over {learned, greedy} repeated for reference."""
+    print(
+        "| run | policy | bases | futures per action | length | vs greedy | vs exact "
+        "| vs planner | latency ms (median / p95) | test wall s |"
+    )
+    print("|---|---|---|---|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        pol, var = r["policies"], r.get("lookahead_variants", {})
+        for name in ["learned_lookahead"] + [k for k in pol if k not in BASE_NAMES]:
+            if name not in pol:
+                continue
+            p, v = pol[name], var.get(name, {})
+            bases = ", ".join(v.get("bases", [])) or BASES_OF.get(name, "learned, greedy")
+            k = v.get("samples", 1)
+            futures = f"{k}" + (" (common)" if v.get("crn") else "")
+            if name == "route":
+                futures = "-"
+            print(
+                f"| {label(r)} | {name} | {bases} | {futures} | {num(p['length'])} | "
+                f"{gap(p, 'vs_greedy')} | {pct(p.get('vs_exact'))} | {gap(p, 'vs_planner')} | "
+                f"{ms(p)} | {p.get('test_s', float('nan')):.1f} |"
+            )
+
+
 def main() -> int:
     paths = [Path(a) for a in sys.argv[1:]] or [ROOT / "docs/results/scaling/results.jsonl"]
     rows = [
@@ -162,6 +200,10 @@ def main() -> int:
         dynamic(varied)
         print("\nDecision latency, ms per decision (median / p95):\n")
         latency(varied)
+    extra = [r for r in rows if set(r["policies"]) - BASE_NAMES]
+    if extra:
+        print("\nLookahead variants and extra bases:\n")
+        variants(extra)
     print()
     for r in rows:
         print(f"- {label(r)}: `PYTHONPATH=. {r['command']}`")

@@ -51,3 +51,40 @@ def test_gaps_are_paired_on_the_planners_episodes_and_completed_ones():
     # standard error of the paired gap: differences (0, 2) against the planner's mean 0.75
     assert learned["vs_planner_se"] == pytest.approx(np.std([0.0, 2.0], ddof=1) / np.sqrt(2) / 0.75)
     assert planner["vs_planner_se"] == 0.0
+
+
+def test_report_lists_every_lookahead_variant_with_its_bases_and_futures(capsys):
+    spec = importlib.util.spec_from_file_location(
+        "scaling_report", ROOT / "scripts/scaling_report.py"
+    )
+    report = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(report)
+    policies = _script().compare_rows(
+        {
+            "greedy": _test("greedy", [1.0, 2.0]),
+            "learned_lookahead": _test("learned_lookahead", [0.9, 1.8]),
+            "learned_lookahead_k8_crn": _test("k8", [0.8, 1.6]),
+            "route": _test("route", [0.95, 1.9]),
+            "planner": _test("planner", [0.8, 1.6]),
+        }
+    )
+    row = {
+        "size": "2x3",
+        "world": {"p_fail": 0.1},
+        "interrupt": True,
+        "train_episodes": 10,
+        "policies": policies,
+        "lookahead_variants": {
+            "learned_lookahead_k8_crn": {"samples": 8, "crn": True, "bases": ["learned", "greedy"]}
+        },
+    }
+    report.variants([row])
+    lines = capsys.readouterr().out.splitlines()[2:]
+    assert [line.split(" | ")[1] for line in lines] == [
+        "learned_lookahead",
+        "learned_lookahead_k8_crn",
+        "route",
+    ]
+    # Paired gap to greedy with its standard error: differences (-0.2, -0.4) over 1.5.
+    assert "| 8 (common) | 1.2000 | -20.0% ± 6.7 | - | +0.0% |" in lines[1]
+    assert "| route | (route base alone) | - | 1.4250 |" in lines[2]
