@@ -66,14 +66,16 @@ class LookaheadPolicy:
     """Rollout policy: try each action, finish with each base, keep the best (see module).
 
     ``samples`` = K averages each action's completion over K sampled futures. With
-    ``crn`` (the default when K > 1) they are common random numbers: every candidate
+    ``crn`` they are common random numbers: every candidate
     action of a row is simulated in its own batch of the B rows, all from the same
     generator seed per future (and one per base for the completion), so the actions of a
     row start from the same draws. The simulator draws per primitive step for its whole
     (sub-)batch, so the streams stay aligned only while the actions' batches shrink alike
     (the first option, usually); after that the futures are independent again. Exact
     common numbers need draws keyed by episode row, which the simulator does not offer.
-    K = 1 without ``crn`` is the original single-future lookahead, bit for bit.
+    Measured (docs/results/scaling.md) they narrowed a slot difference's spread by 0-10%
+    for 1.2-4x the time and changed no result beyond its standard error, so ``crn`` is
+    off unless asked for. K = 1 without ``crn`` is the original lookahead, bit for bit.
 
     ``decisions`` and ``simulated`` count decisions made and rows simulated, so a caller
     can report the lookahead's cost.
@@ -85,7 +87,7 @@ class LookaheadPolicy:
         timeout: int | None = None,
         seed: int = 0,
         samples: int = 1,
-        crn: bool | None = None,
+        crn: bool = False,
     ):
         if not bases:
             raise ValueError("a lookahead needs at least one base policy")
@@ -95,7 +97,7 @@ class LookaheadPolicy:
         self.timeout = timeout
         self.seed = seed
         self.samples = samples
-        self.crn = samples > 1 if crn is None else bool(crn)
+        self.crn = bool(crn)
         self.decisions = self.simulated = 0
 
     # K = 1 without crn runs the original single batch seeded by (seed, decision); a
@@ -112,22 +114,17 @@ class LookaheadPolicy:
         return tie_break(problem, sim, m["steps"], m["distance"], self.crn)
 
     # -- scoring ----------------------------------------------------------------------------
-    def _complete(self, problem, first, rngs, timeout) -> np.ndarray:
-        """Best score over the bases of each row of ``first`` (its first action applied);
-        base i runs on ``rngs[i]`` (one generator may serve them all)."""
+    def _simulate(self, problem, first, acts, rng, base_rngs, budget, timeout) -> np.ndarray:
+        """Apply ``acts`` to the copies ``first`` and finish each with every base (base i
+        on ``base_rngs[i]``); the best score per row."""
+        self._hide(problem, first, rng)
+        problem.decide(first, acts, rng, budget=budget)
         best = np.full(len(first), np.inf)
-        for base, rng in zip(self.bases, rngs, strict=True):
+        for base, g in zip(self.bases, base_rngs, strict=True):
             sim = first.copy() if len(self.bases) > 1 else first
-            run_to_end(problem, sim, base, rng, timeout)
+            run_to_end(problem, sim, base, g, timeout)
             best = np.minimum(best, self._score(problem, sim))
         return best
-
-    def _entropy(self, rng: np.random.Generator | None, k: int) -> list[int]:
-        """Seed material of future ``k``: from (seed, decision, k), or from ``rng``'s draws
-        (``scores`` takes them once per call) when a caller passes its own."""
-        if rng is None:
-            return [self.seed, self.decisions, k]
-        return [int(self._drawn[k])]
 
     def scores(
         self, problem: Problem, state: Batch, s: np.ndarray, rng: np.random.Generator | None = None
@@ -142,42 +139,36 @@ class LookaheadPolicy:
         timeout = problem.t_max if self.timeout is None else self.timeout
         budget = np.maximum(timeout - state["t"], 0)
         nb = len(self.bases)
+        rows, acts = np.repeat(np.arange(B), A), np.tile(np.arange(A), B)
+        self.simulated += B * A * self.samples
         if self.samples == 1 and not self.crn and self.one_future_batch:
             # One future for all B x A rows in one batch: the original lookahead.
-            rows = np.repeat(np.arange(B), A)
-            acts = np.tile(np.arange(A), B)
             if rng is None:
                 rng = np.random.default_rng([self.seed, self.decisions])
             first = state.take(rows)
-            self._hide(problem, first, rng)
-            problem.decide(first, acts, rng, budget=budget[rows])
-            total = self._complete(problem, first, [rng] * nb, timeout)
-            self.simulated += B * A
-            out = total.reshape(B, A)
+            out = self._simulate(problem, first, acts, rng, [rng] * nb, budget[rows], timeout)
+            out = out.reshape(B, A)
         else:
-            if rng is not None:
-                self._drawn = rng.integers(0, 2**63 - 1, size=self.samples)
+            if rng is None:
+                seeds = [[self.seed, self.decisions, k] for k in range(self.samples)]
+            else:
+                seeds = [[int(x)] for x in rng.integers(0, 2**63 - 1, size=self.samples)]
             out = np.zeros((B, A))
-            for k in range(self.samples):
-                ent = self._entropy(rng, k)
+            for ent in seeds:
                 if not self.crn:
-                    rows = np.repeat(np.arange(B), A)
-                    acts = np.tile(np.arange(A), B)
                     g = np.random.default_rng(ent)
                     first = state.take(rows)
-                    self._hide(problem, first, g)
-                    problem.decide(first, acts, g, budget=budget[rows])
-                    out += self._complete(problem, first, [g] * nb, timeout).reshape(B, A)
+                    sc = self._simulate(problem, first, acts, g, [g] * nb, budget[rows], timeout)
+                    out += sc.reshape(B, A)
                     continue
                 for a in range(A):
-                    # The same seeds for every action: common random numbers.
+                    # The same seeds for every action of a row: common random numbers.
                     g = np.random.default_rng(ent)
-                    first = state.copy()
-                    self._hide(problem, first, g)
-                    problem.decide(first, np.full(B, a, np.int64), g, budget=budget)
-                    rngs = [np.random.default_rng(ent + [1 + i]) for i in range(nb)]
-                    out[:, a] += self._complete(problem, first, rngs, timeout)
-            self.simulated += B * A * self.samples
+                    base_rngs = [np.random.default_rng(ent + [1 + i]) for i in range(nb)]
+                    one = np.full(B, a, np.int64)
+                    out[:, a] += self._simulate(
+                        problem, state.copy(), one, g, base_rngs, budget, timeout
+                    )
             out /= self.samples
         valid = getattr(problem, "valid_actions", None)
         if valid is not None:
