@@ -13,8 +13,10 @@ current state; the next decision then starts exactly where that continuation wen
 again one of its candidates is the base's continuation from there. The completion time
 the policy commits to therefore never increases along the episode, and the final one is
 at most the base's from the start (a test checks this episode by episode against greedy).
-With stochastic dynamics it is a sampled estimate and the guarantee holds in expectation
-only if the rollouts are averaged; this module simulates each action once.
+With stochastic dynamics a completion is a sampled estimate and the guarantee holds in
+expectation only if the rollouts are averaged: ``samples`` = K averages K futures per
+action, on common random numbers across the actions of a row as far as the simulator
+allows (see ``LookaheadPolicy``); the default K = 1 simulates each action once.
 """
 
 from __future__ import annotations
@@ -49,49 +51,125 @@ def run_to_end(problem: Problem, state: Batch, policy: BasePolicy, rng, timeout:
             state.put(idx, sub)
 
 
+def tie_break(problem, sim, main, tie, rowwise: bool) -> np.ndarray:
+    """``main`` plus less than 1e-6 of ``tie``, inf where the episode did not finish.
+
+    The tie-breaker cannot outweigh a real difference in the main score. Scaled by the
+    batch's largest tie (the original lookahead) it compares rows of one batch only; with
+    common random numbers each action is its own batch, so it is scaled row by row.
+    """
+    scale = 1.0 + (tie if rowwise else tie.max())
+    return np.where(problem.done(sim), main + 1e-6 * tie / scale, np.inf)
+
+
 class LookaheadPolicy:
     """Rollout policy: try each action, finish with each base, keep the best (see module).
+
+    ``samples`` = K averages each action's completion over K sampled futures. With
+    ``crn`` they are common random numbers: every candidate
+    action of a row is simulated in its own batch of the B rows, all from the same
+    generator seed per future (and one per base for the completion), so the actions of a
+    row start from the same draws. The simulator draws per primitive step for its whole
+    (sub-)batch, so the streams stay aligned only while the actions' batches shrink alike
+    (the first option, usually); after that the futures are independent again. Exact
+    common numbers need draws keyed by episode row, which the simulator does not offer.
+    Measured (docs/results/scaling.md) they narrowed a slot difference's spread by 0-10%
+    for 1.2-4x the time and changed no result beyond its standard error, so ``crn`` is
+    off unless asked for. K = 1 without ``crn`` is the original lookahead, bit for bit.
 
     ``decisions`` and ``simulated`` count decisions made and rows simulated, so a caller
     can report the lookahead's cost.
     """
 
-    def __init__(self, bases: Sequence[BasePolicy], timeout: int | None = None, seed: int = 0):
+    def __init__(
+        self,
+        bases: Sequence[BasePolicy],
+        timeout: int | None = None,
+        seed: int = 0,
+        samples: int = 1,
+        crn: bool = False,
+    ):
         if not bases:
             raise ValueError("a lookahead needs at least one base policy")
+        if samples < 1:
+            raise ValueError(f"samples must be >= 1, got {samples}")
         self.bases = list(bases)
         self.timeout = timeout
         self.seed = seed
+        self.samples = samples
+        self.crn = bool(crn)
         self.decisions = self.simulated = 0
+
+    # K = 1 without crn runs the original single batch seeded by (seed, decision); a
+    # subclass that always seeded futures by (seed, decision, k) turns it off.
+    one_future_batch = True
+
+    # -- hooks a subclass may change -------------------------------------------------------
+    def _hide(self, problem: Problem, batch: Batch, rng: np.random.Generator) -> None:
+        """Replace what the policy may not read in a simulated copy (nothing here)."""
+
+    def _score(self, problem: Problem, sim: Batch) -> np.ndarray:
+        """Completion score of finished simulations: steps, then total distance."""
+        m = problem.episode_metrics(sim)
+        return tie_break(problem, sim, m["steps"], m["distance"], self.crn)
+
+    # -- scoring ----------------------------------------------------------------------------
+    def _simulate(self, problem, first, acts, rng, base_rngs, budget, timeout) -> np.ndarray:
+        """Apply ``acts`` to the copies ``first`` and finish each with every base (base i
+        on ``base_rngs[i]``); the best score per row."""
+        self._hide(problem, first, rng)
+        problem.decide(first, acts, rng, budget=budget)
+        best = np.full(len(first), np.inf)
+        for base, g in zip(self.bases, base_rngs, strict=True):
+            sim = first.copy() if len(self.bases) > 1 else first
+            run_to_end(problem, sim, base, g, timeout)
+            best = np.minimum(best, self._score(problem, sim))
+        return best
 
     def scores(
         self, problem: Problem, state: Batch, s: np.ndarray, rng: np.random.Generator | None = None
     ) -> np.ndarray:
-        """(B, A) completion score of each action: steps first, then total distance.
+        """(B, A) completion score of each action, the mean over ``samples`` futures: steps
+        first, then total distance (inf where a future timed out, and for invalid actions).
 
-        ``rng`` drives the simulated futures (default: one seeded by ``seed`` and the
+        ``rng`` drives the simulated futures (default: generators seeded by ``seed`` and the
         decision count); a rollout passes its own so that a seed fixes the whole run.
         """
         B, A = len(state), problem.n_actions
         timeout = problem.t_max if self.timeout is None else self.timeout
-        rows = np.repeat(np.arange(B), A)
-        acts = np.tile(np.arange(A), B)
-        if rng is None:
-            rng = np.random.default_rng([self.seed, self.decisions])
-        first = state.take(rows)
-        problem.decide(first, acts, rng, budget=np.maximum(timeout - first["t"], 0))
-        best = np.full(B * A, np.inf)
-        for base in self.bases:
-            sim = first.copy() if len(self.bases) > 1 else first
-            run_to_end(problem, sim, base, rng, timeout)
-            m = problem.episode_metrics(sim)
-            # Distance only breaks ties of equal makespan: its weight stays below 1e-6 of
-            # a step, so it cannot outweigh a real difference in completion time.
-            score = m["steps"] + 1e-6 * m["distance"] / (1.0 + m["distance"].max())
-            score = np.where(problem.done(sim), score, np.inf)
-            best = np.minimum(best, score)
-        self.simulated += B * A
-        out = best.reshape(B, A)
+        budget = np.maximum(timeout - state["t"], 0)
+        nb = len(self.bases)
+        rows, acts = np.repeat(np.arange(B), A), np.tile(np.arange(A), B)
+        self.simulated += B * A * self.samples
+        if self.samples == 1 and not self.crn and self.one_future_batch:
+            # One future for all B x A rows in one batch: the original lookahead.
+            if rng is None:
+                rng = np.random.default_rng([self.seed, self.decisions])
+            first = state.take(rows)
+            out = self._simulate(problem, first, acts, rng, [rng] * nb, budget[rows], timeout)
+            out = out.reshape(B, A)
+        else:
+            if rng is None:
+                seeds = [[self.seed, self.decisions, k] for k in range(self.samples)]
+            else:
+                seeds = [[int(x)] for x in rng.integers(0, 2**63 - 1, size=self.samples)]
+            out = np.zeros((B, A))
+            for ent in seeds:
+                if not self.crn:
+                    g = np.random.default_rng(ent)
+                    first = state.take(rows)
+                    sc = self._simulate(problem, first, acts, g, [g] * nb, budget[rows], timeout)
+                    out += sc.reshape(B, A)
+                    continue
+                for a in range(A):
+                    # The same seeds for every action of a row: common random numbers.
+                    g = np.random.default_rng(ent)
+                    base_rngs = [np.random.default_rng(ent + [1 + i]) for i in range(nb)]
+                    one = np.full(B, a, np.int64)
+                    out[:, a] += self._simulate(
+                        problem, state.copy(), one, g, base_rngs, budget, timeout
+                    )
+            out /= self.samples
         valid = getattr(problem, "valid_actions", None)
         if valid is not None:
             out = np.where(valid(s), out, np.inf)
