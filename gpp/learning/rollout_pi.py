@@ -152,6 +152,48 @@ class RolloutPIResult:
     iterations: int
 
 
+def _stored_states(table, n_actions: int) -> np.ndarray:
+    """States with any entry written (sparse) or non-zero (dense), sorted."""
+    if hasattr(table, "items"):
+        keys, _ = table.items()
+        return np.unique(keys // n_actions)
+    return np.flatnonzero(np.asarray(table.view()).any(axis=1))
+
+
+def merge_rounds(new, old, n_actions: int) -> int:
+    """Give ``new`` the rows of ``old`` for the states ``new`` never stored; returns how many.
+
+    Round k's table holds advantages over round k-1's policy; where round k never came,
+    that policy's own choice is the best known, so its row stays (policy iteration keeps
+    the old action where no improvement was measured).
+    """
+    keep = np.setdiff1d(_stored_states(old, n_actions), _stored_states(new, n_actions))
+    if keep.size:
+        s = np.repeat(keep, n_actions)
+        a = np.tile(np.arange(n_actions), keep.size)
+        new.assign(s, a, old.rows(keep).reshape(-1))
+    return int(keep.size)
+
+
+class FollowTable:
+    """The policy being learned, read live: the table's argmax, ``base`` where it has no row.
+
+    ``follow="table"`` drives training with it, so the table is trained on the states it
+    reaches itself (as in the policy test), not only on those the lookahead reaches
+    (DAgger, Ross, Gordon and Bagnell 2011).
+    """
+
+    def __init__(self, q, base: BasePolicy):
+        self.learned, self.base = table_policy(q, fallback=False), base
+
+    def __call__(self, problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
+        action = self.learned(problem, state, s)
+        unknown = ~(np.asarray(self.learned.q[s]) != 0).any(axis=1)
+        if unknown.any():
+            action = np.where(unknown, self.base(problem, state, s), action)
+        return action
+
+
 def learn_advantages(
     problem: Problem,
     *,
@@ -163,24 +205,40 @@ def learn_advantages(
     alpha_d: float = 0.05,
     table: str = "sparse",
     base: BasePolicy | None = None,
+    fresh: bool = False,
+    follow: str = "lookahead",
     progress=None,
 ) -> RolloutPIResult:
     """Learn A(s, a) over ``iterations`` rounds of ``episodes`` training episodes each.
 
     Round 1 uses the problem's greedy heuristic as base; each later round uses the
-    policy learned so far (greedy where it has no preference).
+    policy learned so far (greedy where it has no preference). With ``fresh`` every round
+    averages into a new table (its targets are advantages over that round's base only,
+    instead of joining the earlier rounds' averages at a decayed step size) and keeps the
+    previous round's rows where it saw nothing (``merge_rounds``). ``follow`` picks the
+    policy whose states training visits: ``lookahead`` (the improved policy) or ``table``
+    (the table being learned, ``FollowTable``).
     """
-    tab = make_table(table, problem.n_states, problem.n_actions, counts=alpha_d > 0)
-    learner = SMDPQ(
-        problem.n_states, problem.n_actions, alpha=alpha, alpha_d=alpha_d, gamma=1.0, table=tab
-    )
+    if follow not in ("lookahead", "table"):
+        raise ValueError(f"follow must be lookahead or table, not {follow!r}")
+
+    def new_learner():
+        tab = make_table(table, problem.n_states, problem.n_actions, counts=alpha_d > 0)
+        return SMDPQ(
+            problem.n_states, problem.n_actions, alpha=alpha, alpha_d=alpha_d, gamma=1.0, table=tab
+        )
+
+    learner = new_learner()
     t0 = time.perf_counter()
     rng = np.random.default_rng([seed, 7])
     decisions = simulated = 0
     row_id = 0
     current = base or greedy_policy
     for it in range(iterations):
+        if fresh and it > 0:
+            previous, learner = learner, new_learner()
         look = LookaheadPolicy([current], seed=seed + 1000 * it)
+        follower = FollowTable(learner.table.view(), current) if follow == "table" else None
         started = 0
         state = problem.reset(rng, min(batch, episodes))
         started = len(state)
@@ -195,6 +253,9 @@ def learn_advantages(
             s = problem.observe(sub)
             sc = look.scores(problem, sub, s)  # (b, A), inf for invalid actions
             ok, adv, action = advantages(sc)
+            if follower is not None:
+                # Read before this wave's update, as the lookahead's choice is.
+                action = follower(problem, sub, s)
             n = int(ok.sum())
             if n:
                 # Every row its own episode id: one wave, every row reading the table as
@@ -212,13 +273,15 @@ def learn_advantages(
             if ended.any():
                 # Restart finished episodes while the round still has some to start.
                 room = max(episodes - started, 0)
-                fresh = np.flatnonzero(ended)[:room]
-                if fresh.size:
+                fresh_ids = np.flatnonzero(ended)[:room]
+                if fresh_ids.size:
                     mask = np.zeros(len(state), bool)
-                    mask[fresh] = True
+                    mask[fresh_ids] = True
                     problem.reset_where(state, mask, rng)
-                    started += fresh.size
-                alive &= ~(ended & ~np.isin(np.arange(len(state)), fresh))
+                    started += fresh_ids.size
+                alive &= ~(ended & ~np.isin(np.arange(len(state)), fresh_ids))
+        if fresh and it > 0:
+            merge_rounds(learner.table, previous.table, problem.n_actions)
         if progress is not None:
             progress(it, learner)
         current = table_policy(learner.table.view())

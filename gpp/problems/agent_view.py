@@ -55,6 +55,60 @@ ISO_EDGES = np.array([0.5, 1.0])
 
 
 @dataclass(frozen=True)
+class Features:
+    """The levels of one canonical view (``features=`` of vrp-agent).
+
+    ``margin_edges`` None: the second level is the agent's arrival rank (how many agents
+    arrive before it, capped); otherwise it is the margin, the best other agent's arrival
+    over this agent's own, binned at these edges, which also says by how much another
+    agent would be slower to take the task.
+    """
+
+    first_edges: np.ndarray
+    ratio_edges: np.ndarray
+    iso_edges: np.ndarray
+    margin_edges: np.ndarray | None
+    open_cap: int
+    others_cap: int
+
+    @property
+    def cost_levels(self) -> int:
+        return max(len(self.first_edges), len(self.ratio_edges)) + 1
+
+    @property
+    def second_levels(self) -> int:
+        return RANK_LEVELS if self.margin_edges is None else len(self.margin_edges) + 1
+
+    @property
+    def iso_levels(self) -> int:
+        return len(self.iso_edges) + 1
+
+    @property
+    def slot_values(self) -> int:
+        return 2 + self.cost_levels * self.second_levels * self.iso_levels
+
+
+FEATURES = {
+    # The original view: 658,464 states x 3 slots.
+    "coarse": Features(FIRST_EDGES, RATIO_EDGES, ISO_EDGES, None, OPEN_CAP, OTHERS_CAP),
+    # The same levels with the rank replaced by the margin (4 levels): 1,500,000 states.
+    "margin": Features(
+        FIRST_EDGES, RATIO_EDGES, ISO_EDGES, np.array([0.8, 1.0, 1.25]), OPEN_CAP, OTHERS_CAP
+    ),
+    # Finer distances (eighths of the span, ratios to 2.5 in six steps), the margin in six
+    # levels and up to six unclaimed tasks: 37,748,736 states (sparse table only).
+    "fine": Features(
+        np.array([1 / 16, 1 / 8, 3 / 16, 1 / 4, 3 / 8, 1 / 2]),
+        np.array([1.1, 1.25, 1.6, 2.0, 2.5]),
+        ISO_EDGES,
+        np.array([0.5, 0.8, 1.0, 1.25, 2.0]),
+        6,
+        OTHERS_CAP,
+    ),
+}
+
+
+@dataclass(frozen=True)
 class AgentVrpParams(VrpParams):
     """vrp parameters with the agent-centric view; sizes up to 32 agents x 128 tasks.
 
@@ -68,6 +122,9 @@ class AgentVrpParams(VrpParams):
     k: int = param(3, "candidate tasks per decision (action slots)", lo=1, hi=6, integer=True)
     interrupt: bool = param(
         False, "every option end frees every agent (interruptible options)", choices=(True, False)
+    )
+    features: str = param(
+        "coarse", "levels of the canonical view (coarse, margin, fine)", choices=tuple(FEATURES)
     )
     r_nloiter: float = param(
         0.0, "R_nloiter: per step with an avoidable idle agent", lo=-1e6, hi=1e6
@@ -110,9 +167,10 @@ class AgentView(Problem):
         self.K = p.k
         self.n_actions = self.K
         self.t_max = p.t_max
-        self.slot_place = SLOT_VALUES ** np.arange(self.K - 1, -1, -1, dtype=np.int64)
-        self.n_slots = SLOT_VALUES**self.K
-        self.n_states = self.n_slots * OPEN_CAP * OTHERS_CAP
+        self.f = f = FEATURES[p.features]
+        self.slot_place = f.slot_values ** np.arange(self.K - 1, -1, -1, dtype=np.int64)
+        self.n_slots = f.slot_values**self.K
+        self.n_states = self.n_slots * f.open_cap * f.others_cap
         self.span = self.base.cost_reference()
 
     # -- episodes ----------------------------------------------------------------------------
@@ -193,25 +251,32 @@ class AgentView(Problem):
         nxt = np.where(done[:, None, :] | (np.arange(self.n_tasks) == t[..., None]), np.inf, nxt)
         iso_k = nxt.min(axis=2)  # (B, K)
 
+        f = self.f
         mine = cost[b[:, None], ag[:, None], t]  # (B, K)
         c0 = mine[:, :1]
-        first = np.digitize(mine / self.span, FIRST_EDGES)
-        ratio = np.digitize(mine / np.maximum(c0, 1e-9), RATIO_EDGES)
+        first = np.digitize(mine / self.span, f.first_edges)
+        ratio = np.digitize(mine / np.maximum(c0, 1e-9), f.ratio_edges)
         has0 = cand[:, :1] >= 0
         lvl = np.where(has0 & (np.arange(self.K) > 0)[None, :], ratio, first)
         arr = arrive[b[:, None], :, t]  # (B, K, n)
-        ahead = (arr < mine[..., None]).sum(axis=2)
-        rank = np.minimum(ahead, RANK_LEVELS - 1)
+        if f.margin_edges is None:
+            ahead = (arr < mine[..., None]).sum(axis=2)
+            second = np.minimum(ahead, RANK_LEVELS - 1)
+        else:
+            arr[b, :, ag] = np.inf  # the others only
+            with np.errstate(invalid="ignore", divide="ignore"):
+                margin = arr.min(axis=2) / np.maximum(mine, 1e-9)
+            second = np.digitize(np.where(np.isfinite(margin), margin, 1e9), f.margin_edges)
         with np.errstate(invalid="ignore", divide="ignore"):
             rel = iso_k / np.maximum(mine, 1e-9)
-        isl = np.digitize(np.where(np.isfinite(rel), rel, 1e9), ISO_EDGES)
-        code = 2 + (lvl * RANK_LEVELS + rank) * ISO_LEVELS + isl
+        isl = np.digitize(np.where(np.isfinite(rel), rel, 1e9), f.iso_edges)
+        code = 2 + (lvl * f.second_levels + second) * f.iso_levels + isl
         code = np.where(cand == IDLE, 1, np.where(cand == MISSING, 0, code))
-        n_open = np.minimum(self._unclaimed(state).sum(axis=1), OPEN_CAP) - 1
+        n_open = np.minimum(self._unclaimed(state).sum(axis=1), f.open_cap) - 1
         free = (alloc == 0) & ~state["decided"]
-        others = np.minimum(free.sum(axis=1) - 1, OTHERS_CAP - 1)
-        s = (code @ self.slot_place) * (OPEN_CAP * OTHERS_CAP)
-        s = s + np.maximum(n_open, 0) * OTHERS_CAP + np.maximum(others, 0)
+        others = np.minimum(free.sum(axis=1) - 1, f.others_cap - 1)
+        s = (code @ self.slot_place) * (f.open_cap * f.others_cap)
+        s = s + np.maximum(n_open, 0) * f.others_cap + np.maximum(others, 0)
         return s.astype(np.int64), cand
 
     def _times_from(self, state: Batch, points: np.ndarray) -> np.ndarray:
@@ -235,7 +300,8 @@ class AgentView(Problem):
     def valid_actions(self, s):
         """Slots that hold a candidate (idle or a task); slot 0 always does."""
         s = np.asarray(s, dtype=np.int64)
-        code = (s // (OPEN_CAP * OTHERS_CAP))[:, None] // self.slot_place % SLOT_VALUES
+        f = self.f
+        code = (s // (f.open_cap * f.others_cap))[:, None] // self.slot_place % f.slot_values
         ok = code > 0
         ok[:, 0] = True
         return ok
