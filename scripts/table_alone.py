@@ -7,6 +7,10 @@ states and gaps as scripts/scaling.py (its ``compare_rows``). Appends one JSON r
 
     python scripts/table_alone.py --n 2 --m 3 --episodes 20000 --iterations 2 --interrupt \\
         [--fresh] [--follow table] [--alpha-d 0.05] --variant NAME
+    python scripts/table_alone.py --report docs/results/table_alone/results.jsonl
+
+``--report`` prints the rows of a results file as the markdown table of
+docs/results/table_alone.md (rows of scripts/scaling.py --no-lookahead included).
 """
 
 from __future__ import annotations
@@ -29,7 +33,36 @@ from gpp.problems import make  # noqa: E402
 from scripts.scaling import compare_rows, peak_mib  # noqa: E402
 
 
+def _pct(x) -> str:
+    return "-" if x is None else f"{x:+.1%}"
+
+
+def report(path: str) -> None:
+    print(
+        "| size | variant | learned | vs exact upper | vs greedy (± 1 s.e.) | vs greedy_interrupt "
+        "| training s (load) | states stored | no preference | command |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
+    for line in open(path):
+        r = json.loads(line)
+        pol = r["policies"]
+        le, gi = pol["learned"], pol.get("greedy_interrupt")
+        vs_gi = le["length"] / gi["length"] - 1 if gi else None
+        load = r.get("load_1min_start")
+        train = f"{r['train_s']:.1f}" + (f" ({load:.1f})" if load is not None else "")
+        print(
+            f"| {r['size']} | {r.get('variant', 'baseline (scaling.py)')} | {le['length']:.4f} "
+            f"| {_pct(le.get('vs_exact'))} | {_pct(le['vs_greedy'])} ± {le['vs_greedy_se']:.1%} "
+            f"| {_pct(vs_gi)} | {train} "
+            f"| {r['stored_states']:,} | {r['fallback_share']:.0%} "
+            f"| `PYTHONPATH=. {r['command']}` |"
+        )
+
+
 def main() -> int:
+    if len(sys.argv) == 3 and sys.argv[1] == "--report":
+        report(sys.argv[2])
+        return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, required=True)
     ap.add_argument("--m", type=int, required=True)

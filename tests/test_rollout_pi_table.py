@@ -59,7 +59,7 @@ def test_fresh_rounds_and_following_the_table_are_seeded_and_learn():
         learn_advantages(p, episodes=10, follow="planner")
 
 
-@pytest.mark.parametrize("features", ["margin", "fine"])
+@pytest.mark.parametrize("features", ["margin", "fine", "bottleneck"])
 def test_finer_views_are_invariant_under_agent_and_task_permutations(features):
     p = make("vrp-agent", n=3, m=5, features=features)
     state = _mid_episode(p, 5, 2)

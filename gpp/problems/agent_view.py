@@ -70,6 +70,11 @@ class Features:
     margin_edges: np.ndarray | None
     open_cap: int
     others_cap: int
+    # The bottleneck: the latest of the other open tasks if the others take them (each
+    # by its earliest other agent) and this agent takes the candidate. Candidate 0's as a
+    # multiple of its own travel time, the others' estimated makespan max(own, bottleneck)
+    # as a multiple of candidate 0's. None: not in the view.
+    bottleneck_edges: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def cost_levels(self) -> int:
@@ -84,8 +89,13 @@ class Features:
         return len(self.iso_edges) + 1
 
     @property
+    def bottleneck_levels(self) -> int:
+        e = self.bottleneck_edges
+        return 1 if e is None else max(len(e[0]), len(e[1])) + 1
+
+    @property
     def slot_values(self) -> int:
-        return 2 + self.cost_levels * self.second_levels * self.iso_levels
+        return 2 + self.cost_levels * self.second_levels * self.iso_levels * self.bottleneck_levels
 
 
 FEATURES = {
@@ -104,6 +114,16 @@ FEATURES = {
         np.array([0.5, 0.8, 1.0, 1.25, 2.0]),
         6,
         OTHERS_CAP,
+    ),
+    # The margin view plus the bottleneck in four levels: 87,616,608 states (sparse only).
+    "bottleneck": Features(
+        FIRST_EDGES,
+        RATIO_EDGES,
+        ISO_EDGES,
+        np.array([0.8, 1.0, 1.25]),
+        OPEN_CAP,
+        OTHERS_CAP,
+        (np.array([0.5, 1.0, 2.0]), np.array([0.95, 1.0, 1.05])),
     ),
 }
 
@@ -124,7 +144,9 @@ class AgentVrpParams(VrpParams):
         False, "every option end frees every agent (interruptible options)", choices=(True, False)
     )
     features: str = param(
-        "coarse", "levels of the canonical view (coarse, margin, fine)", choices=tuple(FEATURES)
+        "coarse",
+        "levels of the canonical view (coarse, margin, fine, bottleneck)",
+        choices=tuple(FEATURES),
     )
     r_nloiter: float = param(
         0.0, "R_nloiter: per step with an avoidable idle agent", lo=-1e6, hi=1e6
@@ -271,6 +293,10 @@ class AgentView(Problem):
             rel = iso_k / np.maximum(mine, 1e-9)
         isl = np.digitize(np.where(np.isfinite(rel), rel, 1e9), f.iso_edges)
         code = 2 + (lvl * f.second_levels + second) * f.iso_levels + isl
+        if f.bottleneck_edges is not None:
+            code = (
+                (code - 2) * f.bottleneck_levels + 2 + self._bottleneck(state, ag, arrive, t, mine)
+            )
         code = np.where(cand == IDLE, 1, np.where(cand == MISSING, 0, code))
         n_open = np.minimum(self._unclaimed(state).sum(axis=1), f.open_cap) - 1
         free = (alloc == 0) & ~state["decided"]
@@ -278,6 +304,23 @@ class AgentView(Problem):
         s = (code @ self.slot_place) * (f.open_cap * f.others_cap)
         s = s + np.maximum(n_open, 0) * f.others_cap + np.maximum(others, 0)
         return s.astype(np.int64), cand
+
+    def _bottleneck(self, state, ag, arrive, t, mine) -> np.ndarray:
+        """Bottleneck level of every slot (B, K): see ``Features.bottleneck_edges``."""
+        B = len(state)
+        b = np.arange(B)
+        others = arrive.copy()
+        others[b, ag] = np.inf
+        best = others.min(axis=1)  # (B, m): the earliest other agent at each task
+        best = np.where(np.isfinite(best), best, 1e9 * self.span)
+        rest = self._unclaimed(state)[:, None, :] & (np.arange(self.n_tasks) != t[..., None])
+        bott = np.where(rest, best[:, None, :], 0.0).max(axis=2)  # (B, K)
+        est = np.maximum(mine, bott)
+        first_edges, ratio_edges = self.f.bottleneck_edges
+        with np.errstate(invalid="ignore", divide="ignore"):
+            first = np.digitize(bott[:, :1] / np.maximum(mine[:, :1], 1e-9), first_edges)
+            ratio = np.digitize(est / np.maximum(est[:, :1], 1e-9), ratio_edges)
+        return np.where(np.arange(self.K) == 0, first, ratio)
 
     def _times_from(self, state: Batch, points: np.ndarray) -> np.ndarray:
         """Travel time from each of ``points`` (B, P, 2) to every task (B, P, m).

@@ -2,8 +2,9 @@
 
     python docs/results/table_alone/watch_rss.py OUT.json -- python -m cli up ...
 
-Writes per process (pid, its command line's role: learner, actor N, launcher, ...) the
-peak RSS seen, the peak of the sum over the whole tree, the wall time and the exit code.
+Writes per process (its command line's role: learner, actor N, launcher, ...) the
+peak RSS seen, its CPU seconds at the last sample (a process's time in its last 0.5 s is
+missed), the peak of the sum over the whole tree, the wall time and the exit code.
 Sampling can miss a peak shorter than the interval; /usr/bin/time -v gives only the
 largest single descendant, not which one, hence this.
 """
@@ -19,11 +20,12 @@ import psutil
 
 
 def role(cmd: list[str]) -> str:
-    for i, word in enumerate(cmd):
-        if word in ("learner", "actor", "up", "router", "viewer"):
-            tail = [w for w in cmd[i + 1 : i + 4] if w.startswith("--id")]
-            idx = cmd[cmd.index("--id") + 1] if "--id" in cmd else ""
-            return f"{word} {idx}".strip() if tail or idx else word
+    """learner, actor N, record, up, ...: the gpp subcommand (and actor id) of a process."""
+    for word in cmd:
+        if word in ("learner", "actor", "up", "record", "viewer"):
+            if "--id" in cmd:
+                return f"{word} {cmd[cmd.index('--id') + 1]}"
+            return word
     return " ".join(cmd[:3])
 
 
@@ -43,8 +45,10 @@ def main() -> int:
         for p in procs:
             try:
                 rss = p.memory_info().rss
+                cpu = p.cpu_times()
                 if p.pid not in peaks:
                     peaks[p.pid] = {"role": role(p.cmdline()), "peak_rss_mib": 0.0}
+                peaks[p.pid]["cpu_s"] = cpu.user + cpu.system
             except psutil.Error:
                 continue
             total += rss
