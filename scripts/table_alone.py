@@ -73,6 +73,7 @@ def main() -> int:
     ap.add_argument("--fresh", action="store_true", help="a new table every round")
     ap.add_argument("--follow", default="lookahead", choices=("lookahead", "table"))
     ap.add_argument("--features", default="coarse", help="vrp-agent view: coarse, margin, fine")
+    ap.add_argument("--k", type=int, default=3, help="vrp-agent candidate slots")
     ap.add_argument("--alpha", type=float, default=0.5)
     ap.add_argument("--alpha-d", type=float, default=0.05)
     ap.add_argument("--seed", type=int, default=1, help="training seed")
@@ -82,7 +83,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "docs/results/table_alone/results.jsonl"))
     args = ap.parse_args()
 
-    view = {"features": args.features}
+    view = {"features": args.features, "k": args.k}
     problem = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **view)
     plain = make("vrp-agent", n=args.n, m=args.m, **view)
     load = os.getloadavg()[0]
