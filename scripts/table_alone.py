@@ -39,10 +39,10 @@ def _pct(x) -> str:
 
 def report(path: str) -> None:
     print(
-        "| size | variant | learned | vs exact upper | vs greedy (± 1 s.e.) | vs greedy_interrupt "
-        "| training s (load) | states stored | no preference | command |"
+        "| size | variant | training episodes | learned | vs exact upper | vs greedy (± 1 s.e.) "
+        "| vs greedy_interrupt | training s (load) | states stored | no preference | command |"
     )
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for line in open(path):
         r = json.loads(line)
         pol = r["policies"]
@@ -51,7 +51,8 @@ def report(path: str) -> None:
         load = r.get("load_1min_start")
         train = f"{r['train_s']:.1f}" + (f" ({load:.1f})" if load is not None else "")
         print(
-            f"| {r['size']} | {r.get('variant', 'baseline (scaling.py)')} | {le['length']:.4f} "
+            f"| {r['size']} | {r.get('variant', 'baseline (scaling.py)')} "
+            f"| {r['train_episodes']:,} | {le['length']:.4f} "
             f"| {_pct(le.get('vs_exact'))} | {_pct(le['vs_greedy'])} ± {le['vs_greedy_se']:.1%} "
             f"| {_pct(vs_gi)} | {train} "
             f"| {r['stored_states']:,} | {r['fallback_share']:.0%} "
