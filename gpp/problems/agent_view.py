@@ -25,6 +25,12 @@ differ by a permutation of agents or tasks share one entry, and all agents share
 table (they are homogeneous). An action is a candidate slot; ``candidates`` maps it back
 to the real task (the round trip is tested).
 
+``features`` picks the levels (``FEATURES``). ``coarse`` is the view above. ``margin``
+replaces the rank by how much later the best other agent arrives. ``fine`` also has finer
+distances. ``bottleneck`` adds, per slot, the latest arrival at the other open tasks if
+the others take them. The finer views hold 1.5M to 87.6M states: all but ``margin`` need
+the sparse table (docs/results/table_alone.md measures them).
+
 With ``interrupt`` on, every option end frees every agent, so busy agents may switch
 (interruptible options); candidates stay unclaimed, so this never dual-allocates either.
 """
@@ -41,9 +47,9 @@ from gpp.problems.base import Batch, Decision, Problem
 from gpp.problems.vrp import Vrp, VrpParams
 
 IDLE, MISSING = -1, -2
-COST_LEVELS, RANK_LEVELS, ISO_LEVELS = 4, 3, 3
-# Slot codes: 0 missing, 1 idle, then one per (cost, rank, isolation) level triple.
-SLOT_VALUES = 2 + COST_LEVELS * RANK_LEVELS * ISO_LEVELS
+RANK_LEVELS = 3
+# Slot codes: 0 missing, 1 idle, then one per (cost, rank or margin, isolation[, bottleneck])
+# level tuple (``Features.slot_values``).
 OPEN_CAP, OTHERS_CAP = 4, 3
 # Bin edges. Candidate 0's travel time as a share of the world's span; the others' as a
 # multiple of candidate 0's; isolation as the nearest other open task's distance over the
