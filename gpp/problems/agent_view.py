@@ -25,6 +25,12 @@ differ by a permutation of agents or tasks share one entry, and all agents share
 table (they are homogeneous). An action is a candidate slot; ``candidates`` maps it back
 to the real task (the round trip is tested).
 
+``features`` picks the levels (``FEATURES``). ``coarse`` is the view above. ``margin``
+replaces the rank by how much later the best other agent arrives. ``fine`` also has finer
+distances. ``bottleneck`` adds, per slot, the latest arrival at the other open tasks if
+the others take them. The finer views hold 1.5M to 87.6M states: all but ``margin`` need
+the sparse table (docs/results/table_alone.md measures them).
+
 With ``interrupt`` on, every option end frees every agent, so busy agents may switch
 (interruptible options); candidates stay unclaimed, so this never dual-allocates either.
 """
@@ -41,9 +47,9 @@ from gpp.problems.base import Batch, Decision, Problem
 from gpp.problems.vrp import Vrp, VrpParams
 
 IDLE, MISSING = -1, -2
-COST_LEVELS, RANK_LEVELS, ISO_LEVELS = 4, 3, 3
-# Slot codes: 0 missing, 1 idle, then one per (cost, rank, isolation) level triple.
-SLOT_VALUES = 2 + COST_LEVELS * RANK_LEVELS * ISO_LEVELS
+RANK_LEVELS = 3
+# Slot codes: 0 missing, 1 idle, then one per (cost, rank or margin, isolation[, bottleneck])
+# level tuple (``Features.slot_values``).
 OPEN_CAP, OTHERS_CAP = 4, 3
 # Bin edges. Candidate 0's travel time as a share of the world's span; the others' as a
 # multiple of candidate 0's; isolation as the nearest other open task's distance over the
@@ -52,6 +58,80 @@ OPEN_CAP, OTHERS_CAP = 4, 3
 FIRST_EDGES = np.array([1 / 8, 1 / 4, 1 / 2])
 RATIO_EDGES = np.array([1.25, 1.6, 2.5])
 ISO_EDGES = np.array([0.5, 1.0])
+
+
+@dataclass(frozen=True)
+class Features:
+    """The levels of one canonical view (``features=`` of vrp-agent).
+
+    ``margin_edges`` None: the second level is the agent's arrival rank (how many agents
+    arrive before it, capped); otherwise it is the margin, the best other agent's arrival
+    over this agent's own, binned at these edges, which also says by how much another
+    agent would be slower to take the task.
+    """
+
+    first_edges: np.ndarray
+    ratio_edges: np.ndarray
+    iso_edges: np.ndarray
+    margin_edges: np.ndarray | None
+    open_cap: int
+    others_cap: int
+    # The bottleneck: the latest of the other open tasks if the others take them (each
+    # by its earliest other agent) and this agent takes the candidate. Candidate 0's as a
+    # multiple of its own travel time, the others' estimated makespan max(own, bottleneck)
+    # as a multiple of candidate 0's. None: not in the view.
+    bottleneck_edges: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def cost_levels(self) -> int:
+        return max(len(self.first_edges), len(self.ratio_edges)) + 1
+
+    @property
+    def second_levels(self) -> int:
+        return RANK_LEVELS if self.margin_edges is None else len(self.margin_edges) + 1
+
+    @property
+    def iso_levels(self) -> int:
+        return len(self.iso_edges) + 1
+
+    @property
+    def bottleneck_levels(self) -> int:
+        e = self.bottleneck_edges
+        return 1 if e is None else max(len(e[0]), len(e[1])) + 1
+
+    @property
+    def slot_values(self) -> int:
+        return 2 + self.cost_levels * self.second_levels * self.iso_levels * self.bottleneck_levels
+
+
+FEATURES = {
+    # The original view: 658,464 states x 3 slots.
+    "coarse": Features(FIRST_EDGES, RATIO_EDGES, ISO_EDGES, None, OPEN_CAP, OTHERS_CAP),
+    # The same levels with the rank replaced by the margin (4 levels): 1,500,000 states.
+    "margin": Features(
+        FIRST_EDGES, RATIO_EDGES, ISO_EDGES, np.array([0.8, 1.0, 1.25]), OPEN_CAP, OTHERS_CAP
+    ),
+    # Finer distances (eighths of the span, ratios to 2.5 in six steps), the margin in six
+    # levels and up to six unclaimed tasks: 37,748,736 states (sparse table only).
+    "fine": Features(
+        np.array([1 / 16, 1 / 8, 3 / 16, 1 / 4, 3 / 8, 1 / 2]),
+        np.array([1.1, 1.25, 1.6, 2.0, 2.5]),
+        ISO_EDGES,
+        np.array([0.5, 0.8, 1.0, 1.25, 2.0]),
+        6,
+        OTHERS_CAP,
+    ),
+    # The margin view plus the bottleneck in four levels: 87,616,608 states (sparse only).
+    "bottleneck": Features(
+        FIRST_EDGES,
+        RATIO_EDGES,
+        ISO_EDGES,
+        np.array([0.8, 1.0, 1.25]),
+        OPEN_CAP,
+        OTHERS_CAP,
+        (np.array([0.5, 1.0, 2.0]), np.array([0.95, 1.0, 1.05])),
+    ),
+}
 
 
 @dataclass(frozen=True)
@@ -68,6 +148,11 @@ class AgentVrpParams(VrpParams):
     k: int = param(3, "candidate tasks per decision (action slots)", lo=1, hi=6, integer=True)
     interrupt: bool = param(
         False, "every option end frees every agent (interruptible options)", choices=(True, False)
+    )
+    features: str = param(
+        "coarse",
+        "levels of the canonical view (coarse, margin, fine, bottleneck)",
+        choices=tuple(FEATURES),
     )
     r_nloiter: float = param(
         0.0, "R_nloiter: per step with an avoidable idle agent", lo=-1e6, hi=1e6
@@ -110,9 +195,10 @@ class AgentView(Problem):
         self.K = p.k
         self.n_actions = self.K
         self.t_max = p.t_max
-        self.slot_place = SLOT_VALUES ** np.arange(self.K - 1, -1, -1, dtype=np.int64)
-        self.n_slots = SLOT_VALUES**self.K
-        self.n_states = self.n_slots * OPEN_CAP * OTHERS_CAP
+        self.f = f = FEATURES[p.features]
+        self.slot_place = f.slot_values ** np.arange(self.K - 1, -1, -1, dtype=np.int64)
+        self.n_slots = f.slot_values**self.K
+        self.n_states = self.n_slots * f.open_cap * f.others_cap
         self.span = self.base.cost_reference()
 
     # -- episodes ----------------------------------------------------------------------------
@@ -193,26 +279,54 @@ class AgentView(Problem):
         nxt = np.where(done[:, None, :] | (np.arange(self.n_tasks) == t[..., None]), np.inf, nxt)
         iso_k = nxt.min(axis=2)  # (B, K)
 
+        f = self.f
         mine = cost[b[:, None], ag[:, None], t]  # (B, K)
         c0 = mine[:, :1]
-        first = np.digitize(mine / self.span, FIRST_EDGES)
-        ratio = np.digitize(mine / np.maximum(c0, 1e-9), RATIO_EDGES)
+        first = np.digitize(mine / self.span, f.first_edges)
+        ratio = np.digitize(mine / np.maximum(c0, 1e-9), f.ratio_edges)
         has0 = cand[:, :1] >= 0
         lvl = np.where(has0 & (np.arange(self.K) > 0)[None, :], ratio, first)
         arr = arrive[b[:, None], :, t]  # (B, K, n)
-        ahead = (arr < mine[..., None]).sum(axis=2)
-        rank = np.minimum(ahead, RANK_LEVELS - 1)
+        if f.margin_edges is None:
+            ahead = (arr < mine[..., None]).sum(axis=2)
+            second = np.minimum(ahead, RANK_LEVELS - 1)
+        else:
+            arr[b, :, ag] = np.inf  # the others only
+            with np.errstate(invalid="ignore", divide="ignore"):
+                margin = arr.min(axis=2) / np.maximum(mine, 1e-9)
+            second = np.digitize(np.where(np.isfinite(margin), margin, 1e9), f.margin_edges)
         with np.errstate(invalid="ignore", divide="ignore"):
             rel = iso_k / np.maximum(mine, 1e-9)
-        isl = np.digitize(np.where(np.isfinite(rel), rel, 1e9), ISO_EDGES)
-        code = 2 + (lvl * RANK_LEVELS + rank) * ISO_LEVELS + isl
+        isl = np.digitize(np.where(np.isfinite(rel), rel, 1e9), f.iso_edges)
+        code = 2 + (lvl * f.second_levels + second) * f.iso_levels + isl
+        if f.bottleneck_edges is not None:
+            code = (
+                (code - 2) * f.bottleneck_levels + 2 + self._bottleneck(state, ag, arrive, t, mine)
+            )
         code = np.where(cand == IDLE, 1, np.where(cand == MISSING, 0, code))
-        n_open = np.minimum(self._unclaimed(state).sum(axis=1), OPEN_CAP) - 1
+        n_open = np.minimum(self._unclaimed(state).sum(axis=1), f.open_cap) - 1
         free = (alloc == 0) & ~state["decided"]
-        others = np.minimum(free.sum(axis=1) - 1, OTHERS_CAP - 1)
-        s = (code @ self.slot_place) * (OPEN_CAP * OTHERS_CAP)
-        s = s + np.maximum(n_open, 0) * OTHERS_CAP + np.maximum(others, 0)
+        others = np.minimum(free.sum(axis=1) - 1, f.others_cap - 1)
+        s = (code @ self.slot_place) * (f.open_cap * f.others_cap)
+        s = s + np.maximum(n_open, 0) * f.others_cap + np.maximum(others, 0)
         return s.astype(np.int64), cand
+
+    def _bottleneck(self, state, ag, arrive, t, mine) -> np.ndarray:
+        """Bottleneck level of every slot (B, K): see ``Features.bottleneck_edges``."""
+        B = len(state)
+        b = np.arange(B)
+        others = arrive.copy()
+        others[b, ag] = np.inf
+        best = others.min(axis=1)  # (B, m): the earliest other agent at each task
+        best = np.where(np.isfinite(best), best, 1e9 * self.span)
+        rest = self._unclaimed(state)[:, None, :] & (np.arange(self.n_tasks) != t[..., None])
+        bott = np.where(rest, best[:, None, :], 0.0).max(axis=2)  # (B, K)
+        est = np.maximum(mine, bott)
+        first_edges, ratio_edges = self.f.bottleneck_edges
+        with np.errstate(invalid="ignore", divide="ignore"):
+            first = np.digitize(bott[:, :1] / np.maximum(mine[:, :1], 1e-9), first_edges)
+            ratio = np.digitize(est / np.maximum(est[:, :1], 1e-9), ratio_edges)
+        return np.where(np.arange(self.K) == 0, first, ratio)
 
     def _times_from(self, state: Batch, points: np.ndarray) -> np.ndarray:
         """Travel time from each of ``points`` (B, P, 2) to every task (B, P, m).
@@ -235,7 +349,8 @@ class AgentView(Problem):
     def valid_actions(self, s):
         """Slots that hold a candidate (idle or a task); slot 0 always does."""
         s = np.asarray(s, dtype=np.int64)
-        code = (s // (OPEN_CAP * OTHERS_CAP))[:, None] // self.slot_place % SLOT_VALUES
+        f = self.f
+        code = (s // (f.open_cap * f.others_cap))[:, None] // self.slot_place % f.slot_values
         ok = code > 0
         ok[:, 0] = True
         return ok
