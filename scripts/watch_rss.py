@@ -1,6 +1,6 @@
 """Run a command and sample the RSS of it and every descendant (psutil, every 0.5 s).
 
-    python docs/results/table_alone/watch_rss.py OUT.json -- python -m cli up ...
+    python scripts/watch_rss.py OUT.json -- python -m cli up ...
 
 Writes per process (its command line's role: learner, actor N, launcher, ...) the
 peak RSS seen, its CPU seconds at the last sample (a process's time in its last 0.5 s is

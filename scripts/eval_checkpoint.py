@@ -1,6 +1,6 @@
 """The table of a vrp-agent 10x30 checkpoint alone against greedy, with the paired error.
 
-    FEATURES=coarse PYTHONPATH=. python docs/results/table_alone/eval_checkpoint.py CKPT...
+    FEATURES=coarse PYTHONPATH=. python scripts/eval_checkpoint.py CKPT...
 
 For each checkpoint, on the first 100 and on 500 test episodes (seed 12345, the start states
 of the policy test): mean lengths, the gap, one standard error of the paired gap, the
