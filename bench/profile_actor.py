@@ -108,13 +108,18 @@ def build(problem_name: str, batch: int | None, seed: int = 0):
     return cfg, problem, rollout, loop, sink
 
 
+# CPU time of this process, not wall time: on the shared machine other work stretches
+# wall time by 2x and more, and CPU time is what the fleet's 2-core budget is made of.
+CLOCK = time.process_time
+
+
 def timed(totals, name, fn):
     def wrapper(*a, **kw):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         try:
             return fn(*a, **kw)
         finally:
-            totals[name] += time.perf_counter() - t0
+            totals[name] += CLOCK() - t0
 
     return wrapper
 
@@ -135,10 +140,10 @@ def phases(problem_name: str, batch: int | None, steps: int) -> tuple[dict, floa
     for _ in range(20):  # warm-up: first calls allocate
         loop.step()
     totals.clear()
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     for _ in range(steps):
         loop.step()
-    wall = time.perf_counter() - t0
+    wall = CLOCK() - t0
     globals()["encode_transitions"] = enc
     return dict(totals), wall, rollout.B
 
@@ -206,9 +211,11 @@ def against(other: Path, args) -> int:
         f"Command: `python bench/profile_actor.py --against DIR --repeats {args.repeats}` "
         "(DIR: an export of the earlier commit).",
         "",
+        "CPU time of the process (time.process_time), per phase.",
+        "",
         "| | before | after | after / before |",
         "|---|---:|---:|---:|",
-        f"| decisions/s | {med['before']:,.0f} | {med['after']:,.0f} | "
+        f"| decisions per CPU second | {med['before']:,.0f} | {med['after']:,.0f} | "
         f"{med['after'] / med['before']:.2f} |",
     ]
     for ph in phases:
@@ -255,8 +262,11 @@ def main() -> int:
         )
         return 0
     per = 1e6 / args.steps
-    print(f"{args.problem}, B = {B}, {args.steps} steps: {args.steps * B / wall:,.0f} decisions/s")
-    print(f"{'phase':48s} {'us/step':>9s} {'ns/decision':>12s} {'share':>6s}")
+    print(
+        f"{args.problem}, B = {B}, {args.steps} steps: {args.steps * B / wall:,.0f} "
+        "decisions per CPU second"
+    )
+    print(f"{'phase (CPU time)':48s} {'us/step':>9s} {'ns/decision':>12s} {'share':>6s}")
     for k, v in rows:
         print(f"{k:48s} {v * per:9.0f} {v * per * 1e3 / B:12.0f} {v / wall:6.1%}")
     print(f"{'total':48s} {wall * per:9.0f} {wall * per * 1e3 / B:12.0f} {1:6.1%}")

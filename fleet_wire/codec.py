@@ -240,9 +240,14 @@ def decode_transitions(
             raise WireError("value_range", "'episode' and 'step' must be >= 0")
         # A bool buffer byte other than 0 or 1 is no bool: numpy keeps the byte, and masks
         # and sums built from it disagree with each other.
-        for name in ("terminated", "truncated", "greedy"):
-            if int(arrays[name].view(np.uint8).max()) > 1:
-                raise WireError("value_range", f"'{name}' has a byte that is not 0 or 1")
+        flags = ("terminated", "truncated", "greedy")
+        # One pass over the bytes of all three (a byte above 1 survives the OR), then the
+        # field is named only when one is bad.
+        t, tr, g = (arrays[f].view(np.uint8) for f in flags)
+        if int((t | tr | g).max()) > 1:
+            for name in flags:
+                if int(arrays[name].view(np.uint8).max()) > 1:
+                    raise WireError("value_range", f"'{name}' has a byte that is not 0 or 1")
     fin = msg.get("finished")
     if not isinstance(fin, dict) or set(fin) != {"length", "ret"}:
         raise WireError("finished", "'finished' must map 'length' and 'ret' to arrays")

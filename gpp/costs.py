@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gpp.rows import fold
+
 SCALES = ("absolute", "relative", "rank", "order")
 
 
@@ -31,7 +33,12 @@ class CostParts:
 
     def matrix(self) -> np.ndarray:
         """C_ij = J_ij + J_i + J_j (Eq. 4.1), float64 (B, n, m)."""
-        c = self.joint_spatial + self.joint_temporal + self.joint_parameter
+        c = self.joint_spatial
+        # Absent parts are the scalar 0.0: adding it is two passes over the batch that
+        # change no cost (at most the sign of a zero, which no level or argmin sees).
+        for part in (self.joint_temporal, self.joint_parameter):
+            if isinstance(part, np.ndarray) or part != 0.0:
+                c = c + part
         for part in self.agent.values():
             c = c + (part[..., None] if isinstance(part, np.ndarray) else part)
         for part in self.task.values():
@@ -78,7 +85,7 @@ def discretise(
         plain = top > 0 and bool(np.isfinite(cost).all())
         if scale == "relative":
             finite = np.where(open_ if plain else open_ & np.isfinite(cost), cost, 0.0)
-            reference = finite.max(axis=(1, 2), keepdims=True)
+            reference = fold(np.maximum, finite, (1, 2))[:, None, None]
         ref = np.maximum(np.asarray(reference, dtype=np.float64), 1e-12)
         with np.errstate(invalid="ignore", over="ignore"):
             if plain:

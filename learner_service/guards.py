@@ -51,7 +51,7 @@ class GuardedTable:
     """
 
     # Writers that bypass ``add``/``assign``: after one, which entries changed is unknown.
-    _BULK_WRITES = frozenset({"load", "load_items", "add_unique", "clear"})
+    _BULK_WRITES = frozenset({"load", "load_items", "clear"})
 
     def __init__(self, inner, q_bound: float = Q_BOUND, counts: Counter | None = None):
         self.inner, self.q_bound = inner, float(q_bound)
@@ -72,7 +72,11 @@ class GuardedTable:
         if self._touched is None:
             return
         s_, a_ = np.broadcast_arrays(np.asarray(s, np.int64), np.asarray(a, np.int64))
-        key = (s_ * self.inner.n_actions + a_).reshape(-1)
+        self._touch_keys((s_ * self.inner.n_actions + a_).reshape(-1))
+
+    def _touch_keys(self, key: np.ndarray) -> None:
+        if self._touched is None:
+            return
         self._touched.append(key)
         self._touched_n += key.size
         if self._touched_n > self._touched_cap:
@@ -91,7 +95,7 @@ class GuardedTable:
             return None
         return np.concatenate(out) if out else np.zeros(0, np.int64)
 
-    def add(self, s: np.ndarray, a: np.ndarray, delta: np.ndarray) -> None:
+    def _finite(self, delta) -> np.ndarray:
         delta = np.asarray(delta, dtype=np.float64)
         # Fast path first: max/min are single reductions and propagate NaN (so a NaN
         # fails the comparison); the per-entry masks are only built when something is off.
@@ -99,9 +103,26 @@ class GuardedTable:
             bad = ~np.isfinite(delta)
             self.counts["nonfinite_update"] += int(bad.sum())
             delta = np.where(bad, 0.0, delta)
+        return delta
+
+    def add(self, s: np.ndarray, a: np.ndarray, delta: np.ndarray) -> None:
+        delta = self._finite(delta)
         self._touch(s, a)
         self.inner.add(s, a, delta)
-        v = self.inner.get(s, a)
+        self._bound(s, a, self.inner.get(s, a))
+
+    def add_unique(self, key: np.ndarray, delta: np.ndarray) -> None:
+        """``add`` for distinct flat keys ``s * n_actions + a`` (the table's fast path),
+        guarded and tracked the same way."""
+        delta = self._finite(delta)
+        key = np.asarray(key, dtype=np.int64).reshape(-1)
+        self._touch_keys(key)
+        self.inner.add_unique(key, delta)
+        s, a = np.divmod(key, self.inner.n_actions)
+        self._bound(s, a, self.inner.get(s, a))
+
+    def _bound(self, s, a, v) -> None:
+        """Clip the entries (s, a) whose new values ``v`` left [-q_bound, q_bound]."""
         if not v.size or (-self.q_bound <= v.min() and v.max() <= self.q_bound):
             return
         over = ~(np.abs(v) <= self.q_bound)  # NaN compares False: caught here too

@@ -81,3 +81,58 @@ def test_finished_episodes_iterate_as_records():
     both = FinishedEpisodes.concat([fin, fin])
     assert len(both) == 4 and both[3].episode == 9 and both[1:2][0].ret == -1.0
     assert len(FinishedEpisodes.concat([])) == 0 and not FinishedEpisodes.empty()
+
+
+@pytest.mark.parametrize("ufunc", [np.minimum, np.maximum, np.logical_or, np.logical_and])
+@pytest.mark.parametrize("axis", [1, 2, (1, 2)])
+def test_fold_is_the_reduction(ufunc, axis):
+    from gpp.rows import fold
+
+    rng = np.random.default_rng(3)
+    for shape in [(200, 2, 3), (200, 1, 4), (0, 2, 3)]:
+        a = rng.random(shape)
+        a[rng.random(shape) < 0.05] = np.nan  # min/max propagate NaN the same way
+        a[rng.random(shape) < 0.05] = np.inf
+        if ufunc in (np.logical_or, np.logical_and):
+            a = a < 0.5
+        np.testing.assert_array_equal(fold(ufunc, a, axis), ufunc.reduce(a, axis=axis))
+
+
+def test_stable_order_and_distinct_check_match_the_sorts():
+    from gpp.learning.learners import _distinct_small, stable_order
+
+    rng = np.random.default_rng(4)
+    for n, hi in [(1024, 50), (1024, 10**7), (1, 5), (300, 2**40)]:
+        key = rng.integers(0, hi, n)
+        order, ks = stable_order(key, hi)
+        ref = np.argsort(key, kind="stable")
+        np.testing.assert_array_equal(order, ref)
+        np.testing.assert_array_equal(ks, key[ref])
+        assert _distinct_small(key) == (len(np.unique(key)) == n)
+        perm = rng.permutation(n) + hi  # distinct, in a narrow range
+        assert _distinct_small(perm)
+
+
+def test_dense_max_and_guarded_unique_add_match_the_plain_ones():
+    from collections import Counter
+
+    from gpp.learning.tables import DenseTable
+    from learner_service.guards import GuardedTable
+
+    rng = np.random.default_rng(5)
+    t = DenseTable(50, 7)
+    t.q[:] = rng.standard_normal((50, 7))
+    t.q[3, 4] = np.nan
+    s = rng.integers(0, 50, 400)
+    np.testing.assert_array_equal(t.max(s), t.q[s].max(axis=1))
+    a, b = DenseTable(500, 7), DenseTable(500, 7)
+    ga, gb = GuardedTable(a, 10.0, Counter()), GuardedTable(b, 10.0, Counter())
+    key = rng.permutation(3500)[:200]
+    delta = rng.standard_normal(200) * 8
+    delta[0] = np.nan
+    for _ in range(3):
+        ga.add(key // 7, key % 7, delta)
+        gb.add_unique(key, delta)
+    np.testing.assert_array_equal(a.q, b.q)
+    assert ga.counts == gb.counts and ga.counts["q_clipped"] > 0
+    np.testing.assert_array_equal(np.sort(ga.touched()), np.sort(gb.touched()))

@@ -47,7 +47,10 @@ class Choice:
 
 def greedy_actions(q: np.ndarray, s: np.ndarray) -> np.ndarray:
     """argmax_a q[s, a], ties to the lowest index."""
-    return q[s].argmax(axis=1).astype(np.int64)
+    # ``take`` gathers rows at a third of the cost of fancy indexing (a snapshot of a
+    # sparse table is no ndarray: it has only indexing).
+    rows = q.take(s, axis=0) if isinstance(q, np.ndarray) else q[s]
+    return rows.argmax(axis=1).astype(np.int64)
 
 
 def linear_schedule(e: np.ndarray | int, E: int, eps_min: float, eps_max: float) -> np.ndarray:
@@ -162,8 +165,10 @@ class Pi3:
             action = np.asarray(self.problem.greedy(state), dtype=np.int64)
         elif seed.size:
             action[seed] = self.problem.greedy(state.take(seed))
-        kind = np.where(use_q, KIND_Q, np.where(use_h, KIND_HEURISTIC, KIND_RANDOM))
-        return Choice(action, action == best, kind.astype(np.int8))
+        kind = np.full(n, KIND_RANDOM, np.int8)
+        kind[use_h] = KIND_HEURISTIC
+        kind[use_q] = KIND_Q
+        return Choice(action, action == best, kind)
 
 
 def make_policy(

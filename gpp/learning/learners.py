@@ -68,12 +68,42 @@ class PolicySnapshot:
     meta: dict[str, Any] = field(default_factory=dict)
 
 
+def stable_order(key: np.ndarray, bound: int) -> tuple[np.ndarray, np.ndarray]:
+    """(order, key[order]) of ``np.argsort(key, kind="stable")`` for keys in [0, bound).
+
+    Each key is packed with its row index into one int64 and the packed values sorted
+    (they are distinct, so any sort gives the stable order): numpy's plain sort of int64
+    is vectorised and took a third of the time of the stable argsort (148 us for 1024
+    keys), which was the largest single cost of a batch update.
+    """
+    n = len(key)
+    if n == 0 or bound * n >= 1 << 62:
+        order = np.argsort(key, kind="stable")
+        return order, key[order]
+    packed = np.sort(key.astype(np.int64) * n + np.arange(n))
+    ks, order = np.divmod(packed, n)
+    return order, ks
+
+
+def _distinct_small(values: np.ndarray) -> bool:
+    """Whether ``values`` (int64) are all distinct, decided without sorting when they
+    span a range not much wider than their number (a rollout step's episode ids do)."""
+    n = len(values)
+    lo, hi = int(values.min()), int(values.max())
+    if hi - lo >= 64 * n + 1024:
+        return len(np.unique(values)) == n
+    return int(np.bincount(values - lo).max()) <= 1
+
+
 def waves(episode: np.ndarray) -> list[np.ndarray]:
     """Row indices grouped into waves (see the module docstring), each in row order."""
     n = len(episode)
     if n == 0:
         return []
     rows = np.arange(n)
+    # One row per episode (a batch of one rollout step): a single wave.
+    if _distinct_small(episode):
+        return [rows]
     order = np.argsort(episode, kind="stable")
     ek = episode[order]
     new = np.empty(n, dtype=bool)
@@ -93,22 +123,41 @@ def waves(episode: np.ndarray) -> list[np.ndarray]:
 _BELOW_ONE = np.nextafter(1.0, 0.0)
 
 
+def _add_distinct(table: ValueTable, key: np.ndarray, value: np.ndarray) -> None:
+    """Q += value at distinct flat keys: the table's fast path when it has one (the same
+    floats as ``add``, whose ``np.add.at`` costs several times more)."""
+    add = getattr(table, "add_unique", None)
+    if add is not None:
+        add(key, value)
+    else:
+        table.add(key // table.n_actions, key % table.n_actions, value)
+
+
 def combined_add(
-    table: ValueTable, s: np.ndarray, a: np.ndarray, beta: np.ndarray, delta: np.ndarray
-) -> None:
-    """Add ``beta * delta`` to Q(s, a), combining duplicates as in the module docstring."""
+    table: ValueTable,
+    s: np.ndarray,
+    a: np.ndarray,
+    beta: np.ndarray,
+    delta: np.ndarray,
+    key: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Add ``beta * delta`` to Q(s, a), combining duplicates as in the module docstring.
+
+    ``key``: the flat keys ``s * n_actions + a`` if the caller has them. Returns the
+    distinct keys written and how often each occurred (None: every key once).
+    """
     n = len(s)
+    if key is None:
+        key = np.asarray(s, np.int64) * table.n_actions + a
     if n == 0:
-        return
-    key = s * table.n_actions + a
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
+        return key, None
+    order, ks = stable_order(key, table.n_states * table.n_actions)
     new = np.empty(n, dtype=bool)
     new[0] = True
     np.not_equal(ks[1:], ks[:-1], out=new[1:])
     if new.all():
-        table.add(s, a, beta * delta)
-        return
+        _add_distinct(table, key, beta * delta)
+        return key, None
     gid = np.cumsum(new) - 1
     m = int(gid[-1]) + 1
     b, d = beta[order], delta[order]
@@ -119,7 +168,8 @@ def combined_add(
     logs = np.bincount(gid, np.log1p(-np.minimum(b, _BELOW_ONE)), minlength=m)
     combined = -np.expm1(logs) * s1 / s0  # s0 > 0: every live entry has beta > 0
     uniq = ks[new]
-    table.add(uniq // table.n_actions, uniq % table.n_actions, np.where(cnt == 1, s1, combined))
+    _add_distinct(table, uniq, np.where(cnt == 1, s1, combined))
+    return uniq, cnt
 
 
 class Learner:
@@ -301,9 +351,19 @@ class SMDPQ(Learner):
         s, a = b.s[idx], b.a[idx]
         delta = r[idx] + self._bootstrap_max(b.s2[idx], b.k[idx], b.terminated[idx])
         delta -= self.table.get(s, a)
-        alpha = np.broadcast_to(self._alpha(s, a), delta.shape)
-        combined_add(self.table, s, a, alpha, delta)
-        self._count(s, a)
+        if not isinstance(self.counts, np.ndarray):
+            alpha = np.broadcast_to(self._alpha(s, a), delta.shape)
+            combined_add(self.table, s, a, alpha, delta)
+            self._count(s, a)
+            return delta
+        # Dense visit counts (the vrp preset's decaying alpha): the flat keys serve the
+        # step sizes, the write and the counts, and the counts are raised once per
+        # distinct key by its multiplicity (the integers np.add.at would give).
+        counts = self.counts.reshape(-1)
+        key = s * self.n_actions + a
+        alpha = self.alpha / (1.0 + self.alpha_d * counts.take(key))
+        uniq, cnt = combined_add(self.table, s, a, alpha, delta, key)
+        counts[uniq] += 1 if cnt is None else cnt
         return delta
 
 

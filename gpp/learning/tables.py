@@ -94,7 +94,7 @@ class DenseTable:
         return np.asarray(s, dtype=np.int64) * self.n_actions + np.asarray(a, dtype=np.int64)
 
     def get(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
-        return self._flat[self._key(s, a)].astype(np.float64, copy=False)
+        return self._flat.take(self._key(s, a)).astype(np.float64, copy=False)
 
     def rows(self, s: np.ndarray) -> np.ndarray:
         return self.q[np.asarray(s, dtype=np.int64)].astype(np.float64, copy=False)
@@ -122,7 +122,14 @@ class DenseTable:
         return self.q[np.asarray(s, dtype=np.int64)].argmax(axis=1).astype(np.int64)
 
     def max(self, s: np.ndarray) -> np.ndarray:
-        return self.q[np.asarray(s, dtype=np.int64)].max(axis=1).astype(np.float64, copy=False)
+        # ``take`` gathers rows at a third of the cost of fancy indexing, and the entry at
+        # the argmax is the row's max (the first NaN if any, as max gives) at a fifth of
+        # the cost of ``max(axis=1)``, which numpy does not vectorise over short rows
+        # (1024 x 16: 250 us against 53 us, measured on the loaded 2-core machine).
+        rows = self.q.take(np.asarray(s, dtype=np.int64), axis=0)
+        n, a = rows.shape
+        best = rows.reshape(-1).take(rows.argmax(axis=1) + np.arange(n) * a)
+        return best.astype(np.float64, copy=False)
 
     def snapshot(self) -> np.ndarray:
         return self.q.copy()

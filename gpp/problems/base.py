@@ -52,6 +52,9 @@ class Batch:
 
     def take(self, index: np.ndarray) -> Batch:
         """The sub-batch at ``index`` (copied)."""
+        if isinstance(index, np.ndarray) and index.ndim == 1:
+            # Indexing with an index or mask array copies already: no second copy.
+            return Batch({k: v[index] for k, v in self.arrays.items()})
         return Batch({k: v[index].copy() for k, v in self.arrays.items()})
 
     def put(self, index: np.ndarray, other: Batch) -> None:

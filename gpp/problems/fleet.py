@@ -40,6 +40,7 @@ import numpy as np
 from gpp import dynamics
 from gpp.costs import CostParts, discretise
 from gpp.problems.base import Batch, Decision, Problem
+from gpp.rows import fold
 from gpp.state_map import CostStateIndex, JointIndex
 
 TIMES = ("continuous", "stepped")
@@ -164,7 +165,7 @@ class FleetProblem(Problem):
         return state
 
     def done(self, state: Batch) -> np.ndarray:
-        return state["done"].all(axis=1)
+        return fold(np.logical_and, state["done"], 1)
 
     # -- J: full state -> abstract state ---------------------------------------------------------
     def cost_matrix(self, state: Batch) -> np.ndarray:

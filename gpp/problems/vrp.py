@@ -24,6 +24,7 @@ from gpp.params import ParamError, param
 from gpp.problems.base import Batch
 from gpp.problems.fleet import FleetProblem, discounted_duration, segment_entry_fraction
 from gpp.problems.fleet_params import FleetParams
+from gpp.rows import fold
 
 # Where episodes start: tasks uniform over the world (Example 6), tasks drawn around a few
 # random centres, or every agent starting together at one random point (a depot).
@@ -114,8 +115,8 @@ class Vrp(FleetProblem):
         # uses the same generator, so seeds still fix the episodes).
         while True:
             near = dynamics.point_distance(state["pos"], state["task"])
-            state["done"] = (near <= self.done_radius).any(axis=1)
-            again = np.flatnonzero(state["done"].all(axis=1))
+            state["done"] = fold(np.logical_or, near <= self.done_radius, 1)
+            again = np.flatnonzero(fold(np.logical_and, state["done"], 1))
             if again.size == 0:
                 return state
             state.put(again, self._fresh(rng, again.size))
@@ -129,16 +130,16 @@ class Vrp(FleetProblem):
 
     def update_tasks(self, state, p0, p1, live):
         near = dynamics.segment_point_distance(p0, p1, state["task"])
-        hit = (near <= self.done_radius + self._slack).any(axis=1) & live[:, None]
+        hit = fold(np.logical_or, near <= self.done_radius + self._slack, 1) & live[:, None]
         newly = hit & ~state["done"]
         state["done"] = state["done"] | newly
         # Any task finishing changes the abstract state, so every running option ends there.
-        return np.broadcast_to(newly.any(axis=1)[:, None], state["alloc"].shape)
+        return np.broadcast_to(fold(np.logical_or, newly, 1)[:, None], state["alloc"].shape)
 
     def event_fraction(self, state, p0, p1, live):
         # Any agent entering any open task's done radius ends every option (C2, C3).
         f = segment_entry_fraction(p0, p1, state["task"], self.done_radius)
-        return np.where(state["done"][:, None, :], np.inf, f).min(axis=2)
+        return fold(np.minimum, np.where(state["done"][:, None, :], np.inf, f), 2)
 
     def _distance(self, state: Batch) -> np.ndarray:
         # Per coordinate: a reduction over a length-2 axis costs more than the arithmetic
@@ -252,8 +253,8 @@ class Vrp(FleetProblem):
             n_hit = np.where(hits, entry / s, np.inf)
         else:
             n_hit = np.where(hits, np.maximum(np.ceil(entry / s), 1.0), np.inf)
-        first = n_hit.min(axis=(1, 2))
-        idle = ~has.any(axis=1)
+        first = fold(np.minimum, n_hit, (1, 2))
+        idle = ~fold(np.logical_or, has, 1)
         k = np.where(idle, 1.0, np.minimum(first, limit))
         if not self.continuous:
             k = k.astype(np.int64)
@@ -263,7 +264,7 @@ class Vrp(FleetProblem):
         state["pos"] = np.where(
             (travelled >= length)[..., None] & has[..., None], target, state["pos"]
         )
-        state["done"] = done | (n_hit <= k[:, None, None]).any(axis=1)
+        state["done"] = done | fold(np.logical_or, n_hit <= k[:, None, None], 1)
         state["dist"] = state["dist"] + travelled
         state["t"] = state["t"] + k
         state["hour"] = (state["hour"] + k * (p.dt / 3600.0)) % 24.0
