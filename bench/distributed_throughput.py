@@ -60,7 +60,7 @@ PREFILL = {  # rows of the adoption table: (label, problem args, table)
     4_000_000: ("vrp 2x3, 250,000 states x 16 (dense, every entry)", ["vrp"]),
     10_000_000: ("vrp 2x4, 9,765,625 states x 25 (sparse)", ["vrp", "m=4", "--table", "sparse"]),
 }
-LEARN = ["--learner", "smdp_q", "--batch", "1024"]
+LEARN = ["--learner", "smdp_q", "--batch", "1024"]  # --batch B replaces the 1024
 
 
 def free_port() -> int:
@@ -79,7 +79,7 @@ def in_process(problem: str, extra: list[str], episodes: int) -> dict[str, float
         {
             **d,
             "learner": "smdp_q",
-            "batch": 1024,
+            "batch": int(LEARN[LEARN.index("--batch") + 1]),
             "episodes": episodes,
             "overrides": {**d.get("overrides", {}), **overrides(extra)},
         }
@@ -169,7 +169,7 @@ def distributed(
 PROGRESS = re.compile(r"vs greedy ([+-][0-9.]+)%")
 
 
-def parity(timeout_s: float = 120.0) -> dict[str, float | None]:
+def parity(timeout_s: float = 120.0, batch: int = 1024) -> dict[str, float | None]:
     """Seconds from launching `gpp up` (vrp 2x3, 2 actors) to the first progress line
     whose policy test beats greedy; the run is stopped (SIGTERM to its pid) then."""
     port = free_port()
@@ -178,7 +178,8 @@ def parity(timeout_s: float = 120.0) -> dict[str, float | None]:
         t0 = time.monotonic()
         up = subprocess.Popen(
             [sys.executable, "-m", "cli", "up", "vrp", "--insecure", "--no-record"]
-            + ["--port", str(port), "--run", "parity", "--checkpoint-dir", tmp],
+            + ["--port", str(port), "--run", "parity", "--checkpoint-dir", tmp]
+            + (["--batch", str(batch)] if batch != 1024 else []),
             env=env,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -253,6 +254,13 @@ def main() -> int:
     ap.add_argument("--prefill", default="4000000,10000000", help="stored entries ('' none)")
     ap.add_argument("--prefill-episodes", type=int, default=150_000)
     ap.add_argument("--parity", type=int, default=3, help="gpp up runs (0: none)")
+    ap.add_argument(
+        "--batch",
+        type=int,
+        default=1024,
+        help="episodes per actor step (B) of every run, in-process and fleet (default: the "
+        "vrp preset's 1024; the parity probe's `gpp up` too)",
+    )
     ap.add_argument("--out", default=str(ROOT / "docs/benchmarks/distributed.md"))
     ap.add_argument(
         "--from-log",
@@ -263,6 +271,7 @@ def main() -> int:
     ap.add_argument("--loads", default="n/a|n/a")
     ap.add_argument("--started", default="")
     args = ap.parse_args()
+    LEARN[LEARN.index("--batch") + 1] = str(args.batch)
     problems = [p for p in args.problems.split(",") if p]
     counts = [int(x) for x in args.actors.split(",") if x]
     prefills = [int(float(x)) for x in args.prefill.split(",") if x]
@@ -291,7 +300,7 @@ def main() -> int:
             rows.setdefault(("prefill", str(n)), []).append(out)
             print(f"repeat {r + 1}: prefill {n:,}: {json.dumps(out, default=str)}", flush=True)
         if r < args.parity:
-            rows.setdefault(("parity", "up"), []).append(parity())
+            rows.setdefault(("parity", "up"), []).append(parity(batch=args.batch))
             print(f"repeat {r + 1}: parity {rows[('parity', 'up')][-1]}", flush=True)
     if not args.from_log:
         load1, done = loadavg(), args.repeats
@@ -304,6 +313,7 @@ def main() -> int:
         f"python bench/distributed_throughput.py --problems {args.problems} --actors "
         f"{args.actors} --repeats {args.repeats} --scale {args.scale:g} --prefill "
         f"'{args.prefill}' --prefill-episodes {args.prefill_episodes} --parity {args.parity}"
+        + (f" --batch {args.batch}" if args.batch != 1024 else "")
     )
     lines = [
         "# Distributed throughput (bench/distributed_throughput.py)",
@@ -316,8 +326,9 @@ def main() -> int:
         "",
         load_note(load0, load1),
         "",
-        "Every problem runs smdp_q with B = 1024 (the vrp preset's learner and batch) and its "
-        "own behaviour policy (vrp: pi3; taxi, vrp-agent: egreedy).",
+        f"Every problem runs smdp_q with B = {args.batch:,}"
+        + (" (the vrp preset's learner and batch)" if args.batch == 1024 else " episodes per step")
+        + " and its own behaviour policy (vrp: pi3; taxi, vrp-agent: egreedy).",
         "",
         "## Scaling with actors",
         "",

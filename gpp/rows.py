@@ -9,6 +9,8 @@ not for sums, which numpy groups differently).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -22,15 +24,14 @@ def fold(ufunc: np.ufunc, a: np.ndarray, axis: int | tuple[int, ...]) -> np.ndar
         lo, hi = min(axis), max(axis)
         if sorted(axis) != list(range(lo, hi + 1)):
             raise ValueError(f"fold over non-adjacent axes {axis}")
-        size = int(np.prod(a.shape[lo : hi + 1]))  # not -1: a batch may have no rows
+        size = math.prod(a.shape[lo : hi + 1])  # not -1: a batch may have no rows
         a = a.reshape(a.shape[:lo] + (size,) + a.shape[hi + 1 :])
         axis = lo
-    parts = np.moveaxis(a, axis, 0)
-    if len(parts) == 0:
-        return ufunc.reduce(a, axis=axis)
-    if len(parts) == 1:
-        return parts[0].copy()
-    out = ufunc(parts[0], parts[1])
-    for p in parts[2:]:
-        ufunc(out, p, out=out)
+    n = a.shape[axis]
+    if n < 2:
+        return ufunc.reduce(a, axis=axis)  # the empty case raises as the reduction does
+    pre = (slice(None),) * axis  # plain indexing: np.moveaxis costs a call per fold
+    out = ufunc(a[pre + (0,)], a[pre + (1,)])
+    for i in range(2, n):
+        ufunc(out, a[pre + (i,)], out=out)
     return out

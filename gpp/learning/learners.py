@@ -161,14 +161,23 @@ def combined_add(
     gid = np.cumsum(new) - 1
     m = int(gid[-1]) + 1
     b, d = beta[order], delta[order]
-    s1 = np.bincount(gid, b * d, minlength=m)
-    s0 = np.bincount(gid, b, minlength=m)
+    value = np.bincount(gid, b * d, minlength=m)  # sum_i beta_i delta_i per key
     cnt = np.bincount(gid, minlength=m)
-    # beta >= 1 means a full step; capping just below 1 keeps log1p finite (no warnings).
-    logs = np.bincount(gid, np.log1p(-np.minimum(b, _BELOW_ONE)), minlength=m)
-    combined = -np.expm1(logs) * s1 / s0  # s0 > 0: every live entry has beta > 0
+    # Only keys hit more than once need the combined step: the logarithms of the others'
+    # rows (most of them) would be thrown away. Bincounts over the rows of those keys
+    # alone add the same terms in the same order.
+    dup = cnt > 1
+    multi = np.flatnonzero(dup)
+    if multi.size:
+        rows = dup[gid]
+        sub = (np.cumsum(dup) - 1)[gid[rows]]
+        bm = b[rows]
+        s0 = np.bincount(sub, bm, minlength=multi.size)
+        # beta >= 1 means a full step; capping just below 1 keeps log1p finite.
+        logs = np.bincount(sub, np.log1p(-np.minimum(bm, _BELOW_ONE)), minlength=multi.size)
+        value[multi] = -np.expm1(logs) * value[multi] / s0  # s0 > 0: every beta > 0
     uniq = ks[new]
-    _add_distinct(table, uniq, np.where(cnt == 1, s1, combined))
+    _add_distinct(table, uniq, value)
     return uniq, cnt
 
 
