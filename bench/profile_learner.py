@@ -48,8 +48,8 @@ from learner_service.history import EpisodeHistory  # noqa: E402
 from learner_service.ingest import Ingest  # noqa: E402
 
 
-def payloads(problem_name: str, n: int, seed: int = 0):
-    cfg = make_config(run_defaults(problem_name))
+def payloads(problem_name: str, n: int, batch: int | None = None, seed: int = 0):
+    cfg = make_config({**run_defaults(problem_name), **({"batch": batch} if batch else {})})
     problem = make_problem(cfg.problem, cfg.overrides)
     q = np.random.default_rng(1).standard_normal((problem.n_states, problem.n_actions))
     ro = Rollout(
@@ -86,8 +86,8 @@ def timed(totals, name, fn):
     return wrapper
 
 
-def phases(problem_name: str, batches: int) -> tuple[dict, float, float]:
-    cfg, problem, data = payloads(problem_name, batches + 20)
+def phases(problem_name: str, batches: int, batch: int | None) -> tuple[dict, float, float, int]:
+    cfg, problem, data = payloads(problem_name, batches + 20, batch)
     learner = build_learner(cfg, problem, problem.n_states, problem.n_actions)
     keys = Keys("prof")
     ing = Ingest(
@@ -110,13 +110,14 @@ def phases(problem_name: str, batches: int) -> tuple[dict, float, float]:
         ok, _ = ing.apply(key, p)
         assert ok, ing.rejected
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-    return dict(totals), cpu, wall
+    return dict(totals), cpu, wall, batches * cfg.batch
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--problem", default="vrp")
     ap.add_argument("--batches", type=int, default=600)
+    ap.add_argument("--batch", type=int, default=None, help="rows per batch (B; default: preset)")
     ap.add_argument("--root", default=None)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--against", default=None, metavar="DIR")
@@ -125,17 +126,17 @@ def main() -> int:
     args = ap.parse_args()
     if args.against:
         return against(Path(args.against).resolve(), args)
-    totals, cpu, wall = phases(args.problem, args.batches)
+    totals, cpu, wall, n = phases(args.problem, args.batches, args.batch)
     named = sum(v for k, v in totals.items() if not k.startswith("  "))
     rows = sorted(totals.items(), key=lambda kv: -kv[1]) + [("rest of Ingest.apply", cpu - named)]
-    n = args.batches * 1024
     if args.json:
         import json
 
         print(json.dumps({"per_s": n / cpu, "wall_per_s": n / wall, "n": n, "phases": rows}))
         return 0
     print(
-        f"{args.problem}, {args.batches} batches of 1024: {n / cpu:,.0f} transitions per "
+        f"{args.problem}, {args.batches} batches of {n // args.batches}: {n / cpu:,.0f} "
+        "transitions per "
         f"CPU second ({n / wall:,.0f} per wall second)"
     )
     print(f"{'phase':44s} {'ns/transition':>14s} {'share':>6s}")
@@ -154,6 +155,8 @@ def against(other: Path, args) -> int:
     def run(root: Path) -> dict:
         cmd = [sys.executable, __file__, "--root", str(root), "--json"]
         cmd += ["--problem", args.problem, "--batches", str(args.batches)]
+        if args.batch:
+            cmd += ["--batch", str(args.batch)]
         return json.loads(subprocess.run(cmd, check=True, capture_output=True).stdout)
 
     load0 = loadavg()
@@ -176,7 +179,8 @@ def against(other: Path, args) -> int:
         )
 
     lines = [
-        f"{args.problem}, {args.batches} batches of 1024 rows per measurement, medians of "
+        f"{args.problem}, {args.batches} batches of {res['after'][0]['n'] // args.batches} "
+        "rows per measurement, medians of "
         f"{args.repeats} alternating measurements of each checkout in one run; CPU time "
         "(time.process_time) of the learner's ingest. " + load_note(load0, load1),
         "",
