@@ -114,10 +114,12 @@ class Problem(abc.ABC):
         not depend on which episodes ended.
         """
         fresh = self.reset(rng, len(state))
-        idx = np.flatnonzero(mask)
-        if idx.size:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.any():
             for k, v in state.arrays.items():
-                v[idx] = fresh.arrays[k][idx]
+                # One masked pass per array instead of a gather and a scatter.
+                where = mask.reshape(mask.shape + (1,) * (v.ndim - 1))
+                np.copyto(v, fresh.arrays[k], casting="unsafe", where=where)
 
     # -- the maps of Figure 4.5 -------------------------------------------------------------
     @abc.abstractmethod
