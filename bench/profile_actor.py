@@ -242,7 +242,15 @@ def main() -> int:
     ap.add_argument("--against", default=None, metavar="DIR")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=None)
+    ap.add_argument(
+        "--plain", action="store_true", help="only run the loop (for py-spy: no phase wrappers)"
+    )
     args = ap.parse_args()
+    if args.plain:
+        loop = build(args.problem, args.batch)[3]
+        for _ in range(args.steps):
+            loop.step()
+        return 0
     if args.against:
         return against(Path(args.against).resolve(), args)
     totals, wall, B = phases(args.problem, args.batch, args.steps)
