@@ -419,6 +419,8 @@ def test_the_recorder_and_the_launcher_take_anything_decoded(recorder, case, mon
             return
         fields = progress_fields(st_.values)
         if fields is not None:
+            # The one text field is the baseline's name, from a fixed set (not the sender's).
+            assert fields.pop("baseline") in ("greedy", "greedy_interrupt")
             assert all(
                 v is None or (isinstance(v, int | float) and math.isfinite(v))
                 for v in fields.values()

@@ -36,10 +36,14 @@ RUN = {
     "seed": 3,
     "record_every": 1000,
 }
-# sha256 of the learned table (float64, C order) and of the episode lengths of RUN,
-# recorded on commit 30e90a6, before the flag and gpp/learning/intra_option.py existed.
-BEFORE_Q = "fb572d25fc9875b749f41d9397316d4b57b1047fc39f9e8ded197b728e1b1c83"
+# sha256 of the episode lengths of RUN, recorded on commit 30e90a6, before the flag and
+# gpp/learning/intra_option.py existed: the same lengths mean the same decisions, episode
+# for episode. The table's exact bytes depend on the CPU's floating-point paths (on
+# another machine, same numpy, the last bits of a few values differed while every length
+# was equal), so its digest is taken after rounding to 8 decimals (|Q| < 1 here), recorded
+# 2026-12-19 on numpy 2.2.6 and 2.4.6 alike.
 BEFORE_LENGTHS = "681df24eab37a2c7ff73f02c2cd27c6291ca86404b0ede44325e6aff077417ec"
+BEFORE_Q_8 = "929e97b8236d925e12929a5b9ac7a311b4071ae282e9d493ad8f59965b1a2023"
 
 
 def _digest(a) -> str:
@@ -50,8 +54,8 @@ def test_flag_off_learns_bit_for_bit_as_before():
     cfg = make_config(RUN)
     assert cfg.intra_option is False
     res = train(cfg)
-    assert _digest(res.snapshot.q) == BEFORE_Q
     assert _digest(res.lengths) == BEFORE_LENGTHS
+    assert _digest(np.round(np.asarray(res.snapshot.q), 8)) == BEFORE_Q_8
     assert "intra_option_updates" not in res.extra
 
 
