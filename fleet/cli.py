@@ -92,8 +92,45 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         help="no credentials and no access control (anyone who reaches the port can "
         "control the run; by default each run gets fresh passwords and a least-privilege ACL)",
     )
+    p.add_argument(
+        "--max-hours",
+        type=float,
+        default=1.0,
+        help="refuse, before any process starts, a run whose up-front estimate (a probe of "
+        "about a second; policy=lookahead only) exceeds this many hours (default 1)",
+    )
+    p.add_argument(
+        "--no-estimate", action="store_true", help="start without the up-front time estimate"
+    )
     add_train_args(p, default_problem=UP_DEFAULT_PROBLEM)
     add_test_args(p)
+
+
+def _estimate(args: argparse.Namespace, config):
+    """The run's up-front estimate (None: not estimated); refuses one over --max-hours in
+    one line, with what dominates it and what to run instead."""
+    if args.no_estimate or args.resume:  # a resumed run's problem is its checkpoint's
+        return None
+    if not 0 < args.max_hours < 1e6:  # NaN fails too
+        raise ParamError(
+            f"parameter 'max-hours' = {args.max_hours} is out of range: must be in (0, 1e6)"
+        )
+    from gpp.estimate import describe_refusal, probe
+    from gpp.train import make_problem
+
+    def run(cfg):
+        problem = make_problem(cfg.problem, cfg.overrides)
+        return probe(cfg, problem, actors=args.actors, test_episodes=args.test_episodes)
+
+    est = run(config)
+    if est is None or est.seconds <= 3600 * args.max_hours:
+        return est
+    alt = None
+    if (config.overrides or {}).get("interrupt"):
+        import dataclasses
+
+        alt = run(dataclasses.replace(config, overrides={**config.overrides, "interrupt": False}))
+    raise ParamError(describe_refusal(est, alt, args.max_hours, args.actors))
 
 
 def _learning_argv(args: argparse.Namespace) -> list[str]:
@@ -165,7 +202,8 @@ def cmd_up(args: argparse.Namespace) -> int:
             name = flag.replace("_", "-")
             raise ParamError(f"parameter '{name}' = {value} is out of range: must be in [1, 65535]")
     # Reject bad learning flags and problem parameters here, in one line, before any process.
-    check_problem(train_config(args))
+    config = train_config(args)
+    check_problem(config)
     folder, rrd = _run_folder(args)
     check_run(args.run)
     # Everything that could collide with another fleet is checked before anything starts.
@@ -190,6 +228,9 @@ def cmd_up(args: argparse.Namespace) -> int:
         check_port_free(args.web_port, "web viewer port", "--web-port")
     if rrd is not None and args.viewer in ("web", "spawn"):
         check_port_free(args.grpc_port, "viewer gRPC port", "--grpc-port")
+    # Last of the checks (it is the slowest, about a second at most): a run that cannot
+    # finish is refused here, not found out after an hour of "ETA -".
+    est = _estimate(args, config)
     lock.acquire("run folder")
     runs.write_run_json(
         folder,
@@ -249,8 +290,9 @@ def cmd_up(args: argparse.Namespace) -> int:
         if done:  # the new segment's episode timeline continues the earlier ones
             rargv += ["--episode-offset", str(done)]
         recorder = Child("recorder", rargv)
+    guess = "" if est is None else f"; estimated {est.describe()}, probe {est.probe_s:.2f} s"
     print(
-        f"gpp up: run '{args.run}' ({folder}) with {args.actors} actors on {endpoint}",
+        f"gpp up: run '{args.run}' ({folder}) with {args.actors} actors on {endpoint}{guess}",
         flush=True,
     )
     observer = None
@@ -278,7 +320,10 @@ def cmd_up(args: argparse.Namespace) -> int:
         print("gpp up: --insecure: no authentication, anyone on this host can control the run")
     progress = None
     if not args.no_progress:
-        progress = Progress(args.run, endpoint, credentials=observer, stall_s=args.stall_s)
+        progress = Progress(
+            args.run, endpoint, credentials=observer, stall_s=args.stall_s,
+            estimate=est and (est, config.episodes, args.actors, config.batch),
+        )  # fmt: skip
     try:
         code = supervise(
             learner, actors, progress, stop=stop, stop_timeout_s=args.stop_timeout,

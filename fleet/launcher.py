@@ -115,6 +115,7 @@ def progress_fields(s: dict) -> dict | None:
         ("episodes_target", 1),
         ("transitions_per_s", 0.0),
         ("worst_lag", 0),
+        ("transitions", 0),
     ):
         v = s.get(name, default)
         if v is None and default is not None:  # the learner sends None for "not yet"
@@ -182,8 +183,12 @@ class Progress:
         every_s: float = 2.0,
         credentials=None,
         stall_s: float = STALL_S,
+        estimate=None,
     ):
         self.run, self.endpoint, self.every_s = run, endpoint, every_s
+        # (gpp.estimate.Estimate, episodes, actors, batch): the ETA before any episode ends.
+        self.estimate = estimate
+        self.started = time.monotonic()
         self.stall_s = float(stall_s)
         self.actor_sub = None
         self.heard: dict[int, float] = {}  # actor id -> when its last stats came
@@ -298,7 +303,7 @@ class Progress:
         t0, e0 = self.first
         rate = (s["episodes"] - e0) / (now - t0) if now > t0 else 0.0
         left = max(target - s["episodes"], 0)
-        eta = f"ETA {left / rate:,.0f} s" if rate > 0 else "ETA -"
+        eta = f"ETA {left / rate:,.0f} s" if rate > 0 else self._early_eta(s, now)
         up = f"actors {actors_up}/{actors}"
         if stalled:
             up += f" (stalled: {', '.join(a.name for a in stalled)})"
@@ -312,6 +317,21 @@ class Progress:
         )
         if (warning := self.lag.note(s["worst_lag"], actors)) is not None:
             print(warning, flush=True)
+
+    def _early_eta(self, s: dict, now: float) -> str:
+        """The ETA while no episode has finished (a lookahead episode can take minutes):
+        from the training rows so far against the up-front estimate's rows per episode,
+        else the estimate itself; ``ETA -`` without an estimate."""
+        if self.estimate is None:
+            return "ETA -"
+        from gpp.estimate import human, work_done
+
+        est, episodes, actors, batch = self.estimate
+        spent = now - self.started
+        done = work_done(s["transitions"], est, episodes, actors, batch)
+        if done > 0:
+            return f"ETA ~{human(spent * (1 - done) / done)} (from transitions)"
+        return f"ETA ~{human(max(est.train_s - spent, 0.0))} (estimate)"
 
     def close(self) -> None:
         if self.ignored:
