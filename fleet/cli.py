@@ -322,7 +322,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     if not args.no_progress:
         progress = Progress(
             args.run, endpoint, credentials=observer, stall_s=args.stall_s,
-            estimate=est and (est, config.episodes, args.actors, config.batch),
+            estimate=est and (est, config.episodes),
         )  # fmt: skip
     try:
         code = supervise(

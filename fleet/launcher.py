@@ -186,9 +186,10 @@ class Progress:
         estimate=None,
     ):
         self.run, self.endpoint, self.every_s = run, endpoint, every_s
-        # (gpp.estimate.Estimate, episodes, actors, batch): the ETA before any episode ends.
+        # (gpp.estimate.Estimate, episodes): the ETA before any episode has ended.
         self.estimate = estimate
         self.started = time.monotonic()
+        self.first_rows: tuple[float, float] | None = None  # (time, work done) of the first rows
         self.stall_s = float(stall_s)
         self.actor_sub = None
         self.heard: dict[int, float] = {}  # actor id -> when its last stats came
@@ -326,12 +327,17 @@ class Progress:
             return "ETA -"
         from gpp.estimate import human, work_done
 
-        est, episodes, actors, batch = self.estimate
-        spent = now - self.started
-        done = work_done(s["transitions"], est, episodes, actors, batch)
-        if done > 0:
-            return f"ETA ~{human(spent * (1 - done) / done)} (from transitions)"
-        return f"ETA ~{human(max(est.train_s - spent, 0.0))} (estimate)"
+        est, episodes = self.estimate
+        # Timed from the first stats that counted rows: the processes' start is not work.
+        if self.first_rows is None and s["transitions"] > 0:
+            self.first_rows = (now, work_done(s["transitions"], est, episodes))
+        if self.first_rows is not None:
+            t0, w0 = self.first_rows
+            done = work_done(s["transitions"], est, episodes)
+            if now > t0 and done > w0:
+                left = (now - t0) * (1 - done) / (done - w0)
+                return f"ETA ~{human(left)} (from transitions)"
+        return f"ETA ~{human(max(est.train_s - (now - self.started), 0.0))} (estimate)"
 
     def close(self) -> None:
         if self.ignored:

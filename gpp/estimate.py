@@ -18,10 +18,11 @@ The probe measures, on the real problem, what that model needs:
 
 An actor's wave of B episodes then costs sum over bases of g D (D + 1) / 2 (decision d
 finishes every slot with D - d decisions) plus one decision per step that applies the
-slots, ``ceil(E / (A B))`` waves per actor, slowed when the actors, the learner and the
-load already on the machine outnumber the cores, and times ``OVERHEAD`` for what the model
-leaves out. The policy test runs learned_lookahead (two bases) and greedy_rollout (one)
-over all test episodes at once. docs/results/estimate.md measures its accuracy.
+slots, ``ceil(E / (A B))`` waves per actor, slowed when the actors and the learner
+outnumber the cores (the estimate is for an otherwise idle machine), and times
+``OVERHEAD`` for what the model leaves out. The policy test runs learned_lookahead (two
+bases) and greedy_rollout (one) over all test episodes at once. docs/results/estimate.md
+measures its accuracy.
 """
 
 from __future__ import annotations
@@ -37,8 +38,7 @@ from gpp.problems.base import Batch, Problem
 
 PROBE_ROWS = 4  # episodes of the greedy run that measures D
 # What a fleet spends besides the actors' lookahead: processes, router and recorder
-# starting, the other policy-test rows. Measured: vrp-agent 3x3, 4,000 episodes, 25.5 s at
-# load 12 with a lookahead part estimated near 10 s (docs/results/estimate.md).
+# starting and stopping, the other policy-test rows (docs/results/estimate.md).
 FIXED_S = 10.0
 # What the model leaves out of a lookahead decision (copying B x K states per base,
 # scoring, the rollout's own observation): measured 1 / (estimated / measured wave) on six
@@ -57,7 +57,7 @@ class Estimate:
     rows_per_episode: float  # training rows the learner gets per episode (D x valid slots)
     probe_s: float  # what the probe itself took
     lower_bound: bool  # the probe ran out of time: D (and so the estimate) is at least this
-    load: float = 0.0  # the load average the training time was slowed for
+    load: float = 0.0  # the other load the training time was slowed for
 
     def describe(self) -> str:
         """``about 2.1 h (training 1.5 h, policy test 36 min)``; ``at least`` for a bound."""
@@ -109,12 +109,14 @@ def probe(
     actors: int = 1,
     test_episodes: int = 0,
     cores: int | None = None,
-    load: float | None = None,
+    load: float = 0.0,
     budget_s: float = 1.5,
 ) -> Estimate | None:
     """The run's estimated wall time (see the module docstring); None for a policy whose
     cost the lookahead model does not describe (every policy but ``lookahead``). ``load``
-    is what else runs on the ``cores`` (default: the 1-minute load average)."""
+    is what else runs on the ``cores``: none by default, so the estimate is for an otherwise
+    idle machine and a refusal never overstates (the load average was no guide: it counts
+    the commands run just before, and a fleet's own processes)."""
     if config.policy != "lookahead":
         return None
     from gpp.evaluation import table_policy
@@ -157,8 +159,7 @@ def probe(
     wave = lookahead_s(run, ("table", "greedy"))
     cores = cores or os.cpu_count() or 1
     # The actors share the cores with the learner and recorder (about half a core at
-    # most, measured at 10x30) and with whatever already loads the machine.
-    load = os.getloadavg()[0] if load is None else load
+    # most, measured at 10x30) and with ``load``.
     slow = max(1.0, (actors + 0.5 + load) / cores)
     waves = math.ceil(config.episodes / (actors * config.batch))
     train_s = waves * wave * slow * OVERHEAD
@@ -184,15 +185,13 @@ def probe(
     )
 
 
-def work_done(transitions: float, est: Estimate, episodes: int, actors: int, batch: int) -> float:
-    """Share of the training work done after ``transitions`` learner rows, for an ETA
-    before any episode has finished: the actors' waves of B episodes advance together, and
-    within a wave decision d costs in proportion to the D - d decisions left, so the
-    first half of a wave's rows is three quarters of its work."""
-    per_wave = max(est.rows_per_episode * actors * batch, 1.0)
-    waves = max(math.ceil(episodes / (actors * batch)), 1)
-    full, part = divmod(max(transitions, 0.0) / per_wave, 1.0)
-    return min(1.0, (full + 1 - (1 - part) ** 2) / waves)
+def work_done(transitions: float, est: Estimate, episodes: int) -> float:
+    """Share of the training done after ``transitions`` learner rows, for an ETA before any
+    episode has finished: rows against the estimate's rows per episode. Rows arrive at a
+    steady rate while a decision's cost falls along the episode, so from the first rows on
+    (the first, dearest decision done) this runs a little ahead; measured in
+    docs/results/estimate.md."""
+    return min(1.0, max(transitions, 0.0) / max(est.rows_per_episode * episodes, 1.0))
 
 
 def describe_refusal(est: Estimate, alt: Estimate | None, max_hours: float, actors: int) -> str:
