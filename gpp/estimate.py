@@ -202,7 +202,8 @@ def describe_refusal(est: Estimate, alt: Estimate | None, max_hours: float, acto
         f"{part} dominates: {est.decisions:.0f} decisions per episode, each simulating every "
         "slot to the episode's end, so an episode costs about D^2/2 simulated decisions"
     )
-    instead = "interrupt=false" if alt is None else f"interrupt=false ({alt.describe()})"
+    how = "at least" if alt is not None and alt.lower_bound else "about"
+    instead = "interrupt=false" if alt is None else f"interrupt=false ({how} {human(alt.seconds)})"
     if alt is not None:
         why += " (interrupt=true re-decides every agent at every option end)"
     return (
