@@ -109,12 +109,12 @@ def _add_args(p: argparse.ArgumentParser) -> None:
 def _estimate(args: argparse.Namespace, config):
     """The run's up-front estimate (None: not estimated); refuses one over --max-hours in
     one line, with what dominates it and what to run instead."""
-    if args.no_estimate or args.resume:  # a resumed run's problem is its checkpoint's
-        return None
     if not 0 < args.max_hours < 1e6:  # NaN fails too
         raise ParamError(
             f"parameter 'max-hours' = {args.max_hours} is out of range: must be in (0, 1e6)"
         )
+    if args.no_estimate or args.resume:  # a resumed run's problem is its checkpoint's
+        return None
     from gpp.estimate import describe_refusal, probe
     from gpp.train import make_problem
 
