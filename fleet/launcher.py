@@ -115,6 +115,7 @@ def progress_fields(s: dict) -> dict | None:
         ("episodes_target", 1),
         ("transitions_per_s", 0.0),
         ("worst_lag", 0),
+        ("transitions", 0),
     ):
         v = s.get(name, default)
         if v is None and default is not None:  # the learner sends None for "not yet"
@@ -182,8 +183,13 @@ class Progress:
         every_s: float = 2.0,
         credentials=None,
         stall_s: float = STALL_S,
+        estimate=None,
     ):
         self.run, self.endpoint, self.every_s = run, endpoint, every_s
+        # (gpp.estimate.Estimate, episodes): the ETA before any episode has ended.
+        self.estimate = estimate
+        self.started = time.monotonic()
+        self.first_rows: tuple[float, float] | None = None  # (time, work done) of the first rows
         self.stall_s = float(stall_s)
         self.actor_sub = None
         self.heard: dict[int, float] = {}  # actor id -> when its last stats came
@@ -298,7 +304,7 @@ class Progress:
         t0, e0 = self.first
         rate = (s["episodes"] - e0) / (now - t0) if now > t0 else 0.0
         left = max(target - s["episodes"], 0)
-        eta = f"ETA {left / rate:,.0f} s" if rate > 0 else "ETA -"
+        eta = f"ETA {left / rate:,.0f} s" if rate > 0 else self._early_eta(s, now)
         up = f"actors {actors_up}/{actors}"
         if stalled:
             up += f" (stalled: {', '.join(a.name for a in stalled)})"
@@ -312,6 +318,26 @@ class Progress:
         )
         if (warning := self.lag.note(s["worst_lag"], actors)) is not None:
             print(warning, flush=True)
+
+    def _early_eta(self, s: dict, now: float) -> str:
+        """The ETA while no episode has finished (a lookahead episode can take minutes):
+        from the training rows so far against the up-front estimate's rows per episode,
+        else the estimate itself; ``ETA -`` without an estimate."""
+        if self.estimate is None:
+            return "ETA -"
+        from gpp.estimate import human, work_done
+
+        est, episodes = self.estimate
+        # Timed from the first stats that counted rows: the processes' start is not work.
+        if self.first_rows is None and s["transitions"] > 0:
+            self.first_rows = (now, work_done(s["transitions"], est, episodes))
+        if self.first_rows is not None:
+            t0, w0 = self.first_rows
+            done = work_done(s["transitions"], est, episodes)
+            if now > t0 and done > w0:
+                left = (now - t0) * (1 - done) / (done - w0)
+                return f"ETA ~{human(left)} (from transitions)"
+        return f"ETA ~{human(max(est.train_s - (now - self.started), 0.0))} (estimate)"
 
     def close(self) -> None:
         if self.ignored:
