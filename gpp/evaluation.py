@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +21,33 @@ from gpp.params import ParamError
 from gpp.problems.base import Batch, Problem
 
 Policy = Callable[[Problem, Batch, np.ndarray], np.ndarray]
+
+# A service's stop request, seen by every policy test run under ``stop_hook``: a test of
+# 100 lookahead episodes at vrp-agent 10x30 takes minutes, and a stopping learner must
+# not wait for it. A context variable, so that a problem's own test rows (which call
+# run_policy themselves) and the lookahead's rollouts see it without taking an argument.
+_should_stop: ContextVar[Callable[[], bool] | None] = ContextVar("gpp_test_stop", default=None)
+
+
+class CutShort(Exception):
+    """A policy test given up because its stop hook fired: it has no result."""
+
+
+@contextmanager
+def stop_hook(should_stop: Callable[[], bool]) -> Iterator[None]:
+    """Policy tests run inside give up (``CutShort``) as soon as ``should_stop()`` is true."""
+    token = _should_stop.set(should_stop)
+    try:
+        yield
+    finally:
+        _should_stop.reset(token)
+
+
+def check_stop(where: str = "policy test") -> None:
+    """Raise ``CutShort`` if the current stop hook fires (a no-op without one)."""
+    hook = _should_stop.get()
+    if hook is not None and hook():
+        raise CutShort(f"{where} cut short")
 
 
 def greedy_policy(problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
@@ -133,6 +162,7 @@ def run_policy(
         live = ~problem.done(state) & (budget > 0)
         if not live.any():
             break
+        check_stop(f"policy test of {name}")
         s = problem.observe(state)
         t0 = time.perf_counter()
         action = np.asarray(policy(problem, state, s), dtype=np.int64)

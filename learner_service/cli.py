@@ -13,6 +13,11 @@ from pathlib import Path
 from gpp import runs
 from gpp.params import ParamError, check_value
 
+# The final policy test of a stopped learner gets this long: at vrp-agent 10x30 the full
+# test (two lookahead rows of 100 episodes) took 2-3 minutes, and `gpp up` kills a child
+# that has not stopped 10 s after its SIGTERM (docs/faults.md, "Stopping").
+STOP_TEST_S = 2.0
+
 
 def learner_zenoh_config(args: argparse.Namespace):
     """The learner's session config, with Zenoh's shared-memory transport off unless an
@@ -87,6 +92,13 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         default=None,
         help="initial autonomy weight w in [0, 1] (default: the run config's w; with "
         "--resume, the w in effect when the checkpoint was written)",
+    )
+    p.add_argument(
+        "--stop-test-s",
+        type=float,
+        default=STOP_TEST_S,
+        help="after a stop request (SIGTERM, control/stop), give the final policy test at "
+        "most this long, then report it cut short (a normal end runs it in full)",
     )
     p.add_argument("--out", default=None, help="same as --checkpoint-dir")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -186,12 +198,42 @@ def _lock_folder(args: argparse.Namespace, folder: Path | None, problem: str):
     return lock
 
 
+def _final_test(stop, args, problem, learner, ckdir: Path | None):
+    """The end's policy test: in full after a normal end (cut short by a stop request that
+    arrives meanwhile), at most ``--stop-test-s`` after a stopped run; None if cut short."""
+    from gpp.evaluation import CutShort, policy_report, stop_hook
+    from learner_service.checkpoints import checkpoint_path
+
+    t0 = time.monotonic()
+    stopped = bool(stop)
+    if stopped:
+        hook = lambda: time.monotonic() - t0 > args.stop_test_s  # noqa: E731
+    else:
+        hook = lambda: bool(stop)  # noqa: E731
+    try:
+        with stop_hook(hook):
+            _, rows = policy_report(
+                problem, learner.table.view(), args.test_episodes, args.test_seed
+            )
+        return rows
+    except CutShort:
+        why = f"stopped by {stop.reason}" if stop.reason else "stop requested"
+        limit = f"its {args.stop_test_s:g} s after a stop" if stopped else "a stop request"
+        again = f"; gpp test {checkpoint_path(ckdir)} runs it" if ckdir else ""
+        print(
+            f"learner: final policy test cut short after {time.monotonic() - t0:.1f} s "
+            f"({why}; {limit}): no result{again}",
+            flush=True,
+        )
+        return None
+
+
 def cmd_learner(args: argparse.Namespace) -> int:
     from fleet_wire.protocol import check_run
     from fleet_wire.signals import StopFlag
     from fleet_wire.zsession import SessionError, describe, open_session
     from gpp.config import train_config
-    from gpp.evaluation import format_table, policy_report
+    from gpp.evaluation import format_table
     from gpp.train import build_learner, make_problem
     from learner_service import checkpoints
     from learner_service.service import LearnerService, LearnerSettings
@@ -311,10 +353,11 @@ def cmd_learner(args: argparse.Namespace) -> int:
             else f"learner: the last checkpoint to {ckdir} was not written (see above)",
             flush=True,
         )
-    _, rows = policy_report(problem, learner.table.view(), args.test_episodes, args.test_seed)
+    rows = _final_test(stop, args, problem, learner, ckdir)
     summary["policy_test"] = rows
-    print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")
-    print(format_table(rows), flush=True)
+    if rows is not None:
+        print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")
+        print(format_table(rows), flush=True)
     if args.summary:
         Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary).write_text(json.dumps(summary, default=float))

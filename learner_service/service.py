@@ -23,6 +23,12 @@ updates or ``snapshot_ms`` milliseconds (at once after a synchronous actor's bat
 every ``stats_ms``, checkpoints every ``checkpoint_s``; the run ends after
 ``config.episodes`` episodes, on control/stop, or on SIGTERM, with a final snapshot
 (``final``: actors stop) and a final checkpoint.
+
+A stop is prompt at any problem size: policy tests run under the stop flag
+(``gpp.evaluation.stop_hook``) and are cut short the moment it is set (counted in
+``tests_cut_short``, never reported as a result), and a stopped run skips the final policy
+test, so the final snapshot and checkpoint follow the stop request within about a second
+(docs/faults.md, "Stopping").
 """
 
 from __future__ import annotations
@@ -159,9 +165,10 @@ class LearnerService:
         self.finish_reason = ""
         self.log: dict[str, list[float]] = {"episode": [], "version": [], "transitions": []}
         self._start = ev.start_states(problem, settings.test_episodes, settings.test_seed)
-        self._greedy = ev.run_policy(
-            problem, ev.greedy_policy, self._start, name="greedy", seed=settings.test_seed
-        )
+        # The greedy baseline of the tests, run with the first test (under the stop flag:
+        # 2,000 test episodes at vrp-agent 10x30 take seconds).
+        self._greedy: ev.PolicyTest | None = None
+        self.tests_cut_short = 0  # policy tests given up on a stop request
         # On an interruptible view the heuristic is re-applied at every option end, which
         # is a stronger baseline than the project's greedy: every "vs" says which it was.
         interrupt = bool(getattr(getattr(problem, "params", None), "interrupt", False))
@@ -191,6 +198,7 @@ class LearnerService:
         self._operator_news = False
         self._learned_length: float | None = None
         self._test_s = 0.0  # seconds the last policy test took
+        self._test_version = -1  # the version it tested
 
     # What the loop reads of the ingest's counters (tests and the summary read them too).
     episodes = property(lambda self: self.ingest.episodes)
@@ -299,7 +307,14 @@ class LearnerService:
                     self.idle_s += time.monotonic() - t_idle
             self._finished = True
             self._broadcast(final=True)
-            self._policy_test()
+            if self.stop:  # a stop is prompt: the last periodic test stands
+                print(
+                    f"learner: final policy test skipped ({self.finish_reason}); "
+                    f"{self._last_test_line()}",
+                    flush=True,
+                )
+            else:
+                self._policy_test()
             self._poll_misses()
             self._publish_stats(done=True)
             if st.checkpoint_dir is not None:
@@ -412,15 +427,19 @@ class LearnerService:
             self._broadcast()  # human input changed the table: actors and consoles see it
 
     def _operator_test(self) -> dict[str, Any]:
-        """A policy test on request: learned vs greedy on the fixed test episodes."""
-        self._policy_test()
+        """A policy test on request: learned vs greedy on the fixed test episodes (no
+        figures if a stop request cut it short)."""
+        done = self._policy_test()
+        g = self._greedy
         return {
             "version": self.learner.version,
             "episodes": self.settings.test_episodes,
-            "gap_to_greedy": finite_or_none(self.test_gap) if self.test_gap is not None else None,
-            "learned_length": self._learned_length,
-            "greedy_length": float(self._greedy.length[self._greedy.completed].mean())
-            if self._greedy.completed.any()
+            "gap_to_greedy": finite_or_none(self.test_gap)
+            if done and self.test_gap is not None
+            else None,
+            "learned_length": self._learned_length if done else None,
+            "greedy_length": float(g.length[g.completed].mean())
+            if done and g is not None and g.completed.any()
             else None,
             "t": time.time(),
         }
@@ -464,15 +483,29 @@ class LearnerService:
             self.ingest.after_end += 1
 
     # -- stats, tests, checkpoints ------------------------------------------------------------
-    def _policy_test(self) -> None:
+    def _policy_test(self) -> bool:
+        """Learned vs greedy on the test episodes; False (no figures changed) when a stop
+        request cut it short."""
         t0 = time.monotonic()
-        learned = ev.run_policy(
-            self.problem,
-            ev.table_policy(self.learner.table.view()),
-            self._start,
-            name="learned",
-            seed=self.settings.test_seed,
-        )
+        seed = self.settings.test_seed
+        try:
+            with ev.stop_hook(lambda: bool(self.stop)):
+                if self._greedy is None:
+                    self._greedy = ev.run_policy(
+                        self.problem, ev.greedy_policy, self._start, name="greedy", seed=seed
+                    )
+                q = self.learner.table.view()
+                learned = ev.run_policy(
+                    self.problem, ev.table_policy(q), self._start, name="learned", seed=seed
+                )
+        except ev.CutShort:
+            self.tests_cut_short += 1
+            print(
+                f"learner: policy test cut short after {time.monotonic() - t0:.1f} s "
+                f"({self.stop.reason or 'stop requested'}): no result",
+                flush=True,
+            )
+            return False
         both = learned.completed & self._greedy.completed
         self._learned_length = (
             float(learned.length[learned.completed].mean()) if learned.completed.any() else None
@@ -482,6 +515,16 @@ class LearnerService:
                 learned.length[both].mean() / self._greedy.length[both].mean() - 1.0
             )
         self._test_s = time.monotonic() - t0
+        self._test_version = self.learner.version
+        return True
+
+    def _last_test_line(self) -> str:
+        if self.test_gap is None:
+            return "no policy test had finished"
+        return (
+            f"the last periodic test (version {self._test_version:,}): vs "
+            f"{self.test_baseline} {100 * self.test_gap:+.1f}%"
+        )
 
     def rates(self) -> dict[str, float]:
         wall = max(time.monotonic() - self.wall0, 1e-9)
@@ -539,6 +582,7 @@ class LearnerService:
             **self._delivery(),
             "test_gap_to_greedy": finite_or_none(self.test_gap) if self.test_gap else None,
             "test_baseline": self.test_baseline,
+            "tests_cut_short": self.tests_cut_short,
             "operator": self.operator.stats(),
         }
         self._operator_news = False
@@ -620,5 +664,6 @@ class LearnerService:
             **self._delivery(),
             "test_gap_to_greedy": self.test_gap,
             "test_baseline": self.test_baseline,
+            "tests_cut_short": self.tests_cut_short,
             "operator": self.operator.stats(),
         }

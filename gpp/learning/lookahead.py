@@ -32,7 +32,7 @@ BasePolicy = Callable[[Problem, Batch, np.ndarray], np.ndarray]
 
 def run_to_end(problem: Problem, state: Batch, policy: BasePolicy, rng, timeout: int) -> None:
     """Run ``policy`` in place until every episode of ``state`` is done or timed out."""
-    from gpp.evaluation import greedy_policy
+    from gpp.evaluation import check_stop, greedy_policy
 
     # The heuristic reads the full state only, so its abstract state need not be built.
     needs_s = policy is not greedy_policy
@@ -42,6 +42,7 @@ def run_to_end(problem: Problem, state: Batch, policy: BasePolicy, rng, timeout:
         idx = np.flatnonzero(live)
         if idx.size == 0:
             return
+        check_stop("lookahead rollout")  # one decision of a policy test can take seconds
         # Finished episodes drop out, so the cost follows the episodes still running.
         sub = state if idx.size == len(state) else state.take(idx)
         s = problem.observe(sub) if needs_s else np.zeros(len(sub), np.int64)
