@@ -75,6 +75,7 @@ from fleet_wire.zsession import (
     reliable_publisher,
     undeclare_all,
 )
+from gpp.evaluation import CutShort, stop_hook
 from gpp.learning.learners import PolicySnapshot
 from gpp.loop import RolloutLoop
 from gpp.rollout import FinishedEpisodes
@@ -656,7 +657,13 @@ class Actor:
                 time.sleep(0.01)
                 continue
             self._await_learner()
-            loop.step()
+            try:
+                # A lookahead decision (seconds at vrp-agent 10x30 under load) gives up on
+                # SIGTERM; it took no step, so nothing of it needs sending.
+                with stop_hook(lambda: bool(self.stop)):
+                    loop.step()
+            except CutShort:
+                continue  # the loop's top sees the stop
             now = time.monotonic()
             if now >= next_stats:
                 self._publish_stats()

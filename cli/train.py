@@ -46,6 +46,7 @@ class _Progress:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from fleet_wire.signals import StopFlag
     from gpp.train import make_problem, save_checkpoint, train
 
     config = train_config(args)
@@ -65,15 +66,31 @@ def cmd_train(args: argparse.Namespace) -> int:
         f"seed {config.seed}"
     )
     bar = _Progress(config.episodes, not args.quiet)
-    result = train(config, problem=problem, progress=bar)
+    # Ctrl-C or SIGTERM ends training after the current step; what it learned is saved.
+    stop = StopFlag()
+    result = train(config, problem=problem, progress=bar, stop=lambda: bool(stop))
     bar.close()
     path = save_checkpoint(out / "checkpoint.npz", result)
     runs.write_run_json(out, ended=time.time(), episodes=len(result.lengths))
+    if stop:
+        print(
+            f"stopped ({stop.reason}) after {len(result.lengths):,} of {config.episodes:,} "
+            "episodes; every step taken is learned and in the checkpoint"
+        )
     print(
         f"trained in {result.wall_time:.1f} s ({result.updates_per_second:,.0f} updates/s); "
         f"checkpoint {path}"
     )
-    _, rows = ev.policy_report(problem, result.snapshot.q, args.test_episodes, args.test_seed)
+    rows, cut = ev.final_report(
+        problem,
+        result.snapshot.q,
+        args.test_episodes,
+        args.test_seed,
+        lambda: bool(stop),
+        ev.STOP_TEST_S,
+    )
+    if rows is None:
+        print(f"{cut} ({stop.reason}); gpp test {path} runs it")
     metrics = {k: v.tolist() for k, v in result.log.items()}
     (out / "metrics.json").write_text(
         json.dumps(
@@ -86,8 +103,9 @@ def cmd_train(args: argparse.Namespace) -> int:
             }
         )
     )
-    print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")
-    print(ev.format_table(rows))
+    if rows is not None:
+        print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")
+        print(ev.format_table(rows))
     lock.release()
     return 0
 

@@ -381,6 +381,31 @@ def format_table(rows: list[dict[str, object]]) -> str:
     return "\n".join(lines)
 
 
+# The final policy test of a stopped run gets this long: at vrp-agent 10x30 the full test
+# (two lookahead rows of 100 episodes) took 2-3 minutes, and `gpp up` kills a child that
+# has not stopped 10 s after its SIGTERM (docs/faults.md, "Stopping").
+STOP_TEST_S = 2.0
+
+
+def final_report(
+    problem: Problem, q, episodes: int, seed: int, stop: Callable[[], bool], budget_s: float
+) -> tuple[list[dict[str, object]] | None, str]:
+    """``policy_report`` at the end of a run: in full after a normal end (cut short if
+    ``stop()`` turns true meanwhile), at most ``budget_s`` seconds after a stopped one.
+    Returns (rows, "") or (None, the line that says it was cut short)."""
+    t0 = time.monotonic()
+    if stop():
+        hook, limit = (lambda: time.monotonic() - t0 > budget_s), f"{budget_s:g} s after a stop"
+    else:
+        hook, limit = stop, "a stop request"
+    try:
+        with stop_hook(hook):
+            return policy_report(problem, q, episodes, seed)[1], ""
+    except CutShort:
+        took = time.monotonic() - t0
+        return None, f"final policy test cut short after {took:.1f} s ({limit}): no result"
+
+
 def policy_report(problem: Problem, q, episodes: int, seed: int, reject_outliers: bool = True):
     """Learned table vs greedy (vs the exact optimum where it is defined) on one set of
     seeded test episodes: (tests, rows of ``compare``)."""

@@ -9,7 +9,10 @@ reproduces the trainer bit for bit (tests/test_distributed_fleet.py).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from gpp.core import PolicySource, TransitionSink
+from gpp.evaluation import CutShort, stop_hook
 from gpp.rollout import FinishedEpisodes, Rollout
 from gpp.transitions import Transitions
 
@@ -75,10 +78,17 @@ class RolloutLoop:
         if snapshot is not None:
             self.rollout.set_snapshot(snapshot)
 
-    def run(self) -> None:
-        """Step until the budget is reached (a budget is required)."""
+    def run(self, stop: Callable[[], bool] | None = None) -> None:
+        """Step until the budget is reached (a budget is required) or ``stop()`` is true:
+        checked between steps and inside a lookahead decision (one can take seconds at
+        vrp-agent 10x30), which is then abandoned; the steps in hand still go to the sink."""
         if self.budget is None:
             raise ValueError("run() needs an episode budget")
-        while not self.done:
-            self.step()
+        stop = stop or (lambda: False)
+        try:
+            with stop_hook(stop):
+                while not self.done and not stop():
+                    self.step()
+        except CutShort:
+            pass  # the decision under way is dropped: no step of it was taken
         self.flush()

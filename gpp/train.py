@@ -230,8 +230,13 @@ def train(
     config: TrainConfig,
     problem: Problem | None = None,
     progress: Callable[[dict[str, float]], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> TrainResult:
-    """Run ``config.episodes`` learning episodes; ``progress`` gets each metric record."""
+    """Run ``config.episodes`` learning episodes; ``progress`` gets each metric record.
+
+    ``stop`` (a Ctrl-C): once it is true the run ends after the current step, with every
+    step taken learned; the result holds the episodes finished by then and says
+    ``extra["stopped_at"]`` (the budget was not reached)."""
     t0 = time.perf_counter()
     if problem is None:
         problem = make_problem(config.problem, config.overrides)
@@ -260,8 +265,9 @@ def train(
         update_every=config.update_every,
         budget=config.episodes,
     )
-    loop.run()
+    loop.run(stop)
     n = config.episodes
+    stopped = len(sink.lengths) < n
     return TrainResult(
         config=config,
         learner=learner,
@@ -275,6 +281,7 @@ def train(
         extra={
             **(sweeper.stats() if sweeper is not None else {}),
             **({"intra_option_updates": float(sink.intra_updates)} if intra else {}),
+            **({"stopped_at": float(len(sink.lengths))} if stopped else {}),
         },
     )
 

@@ -13,11 +13,6 @@ from pathlib import Path
 from gpp import runs
 from gpp.params import ParamError, check_value
 
-# The final policy test of a stopped learner gets this long: at vrp-agent 10x30 the full
-# test (two lookahead rows of 100 episodes) took 2-3 minutes, and `gpp up` kills a child
-# that has not stopped 10 s after its SIGTERM (docs/faults.md, "Stopping").
-STOP_TEST_S = 2.0
-
 
 def learner_zenoh_config(args: argparse.Namespace):
     """The learner's session config, with Zenoh's shared-memory transport off unless an
@@ -40,6 +35,7 @@ def learner_zenoh_config(args: argparse.Namespace):
 def _add_args(p: argparse.ArgumentParser) -> None:
     from fleet_wire.zsession import add_zenoh_args
     from gpp.config import add_test_args, add_train_args
+    from gpp.evaluation import STOP_TEST_S
 
     p.add_argument(
         "--run",
@@ -199,33 +195,22 @@ def _lock_folder(args: argparse.Namespace, folder: Path | None, problem: str):
 
 
 def _final_test(stop, args, problem, learner, ckdir: Path | None):
-    """The end's policy test: in full after a normal end (cut short by a stop request that
-    arrives meanwhile), at most ``--stop-test-s`` after a stopped run; None if cut short."""
-    from gpp.evaluation import CutShort, policy_report, stop_hook
+    """The end's policy test, bounded after a stop (``gpp.evaluation.final_report``)."""
+    from gpp.evaluation import final_report
     from learner_service.checkpoints import checkpoint_path
 
-    t0 = time.monotonic()
-    stopped = bool(stop)
-    if stopped:
-        hook = lambda: time.monotonic() - t0 > args.stop_test_s  # noqa: E731
-    else:
-        hook = lambda: bool(stop)  # noqa: E731
-    try:
-        with stop_hook(hook):
-            _, rows = policy_report(
-                problem, learner.table.view(), args.test_episodes, args.test_seed
-            )
-        return rows
-    except CutShort:
-        why = f"stopped by {stop.reason}" if stop.reason else "stop requested"
-        limit = f"its {args.stop_test_s:g} s after a stop" if stopped else "a stop request"
+    rows, cut = final_report(
+        problem,
+        learner.table.view(),
+        args.test_episodes,
+        args.test_seed,
+        lambda: bool(stop),
+        args.stop_test_s,
+    )
+    if rows is None:
         again = f"; gpp test {checkpoint_path(ckdir)} runs it" if ckdir else ""
-        print(
-            f"learner: final policy test cut short after {time.monotonic() - t0:.1f} s "
-            f"({why}; {limit}): no result{again}",
-            flush=True,
-        )
-        return None
+        print(f"learner: {cut} ({stop.reason or 'stopped'}){again}", flush=True)
+    return rows
 
 
 def cmd_learner(args: argparse.Namespace) -> int:
