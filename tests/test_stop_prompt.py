@@ -100,3 +100,53 @@ def test_sigterm_at_10x30_with_an_actor_loses_no_applied_batch(procs, tmp_path):
         f"\n10x30, lookahead actor (batch 8): actor stopped {actor_s:.2f} s after SIGTERM, "
         f"learner {learner_s:.2f} s; {held} batches applied, sent and checkpointed"
     )
+
+
+def test_ctrl_c_of_gpp_train_at_10x30_saves_what_it_learned(procs, tmp_path):
+    """The in-process trainer on the same problem: SIGINT (Ctrl-C) mid-run ends it with
+    exit 0 within the bound and a checkpoint of every step it learned (it used to exit
+    130 with nothing saved)."""
+    out = tmp_path / "run"
+    train = procs.start("train", "train", *BIG, "--batch", "32", "--out", str(out), "--quiet")
+    until(lambda: "training rollout_pi" in procs.log("train"), 60, "training to start")
+    time.sleep(4.0)  # a few lookahead steps in
+    t0 = time.monotonic()
+    os.kill(train.pid, signal.SIGINT)
+    rc = procs.wait(train, 30)
+    took = time.monotonic() - t0
+    log = procs.log("train")
+    assert rc == 0 and took <= BOUND_S, (rc, took, log[-3000:])
+    assert "stopped (SIGINT)" in log and "final policy test cut short" in log, log[-3000:]
+    got = load_checkpoint(out / "checkpoint.npz")
+    assert got.snapshot.version > 0 and got.extra["stopped_at"] == len(got.lengths), got.extra
+    assert read_json(out / "metrics.json")["policy_test"] is None
+    version = got.snapshot.version
+    print(f"\ngpp train at 10x30: stopped {took:.2f} s after SIGINT, version {version}")
+
+
+def test_ctrl_c_of_gpp_up_at_10x30_stops_every_process_without_a_kill(procs, tmp_path):
+    """The teammate's command: `gpp up vrp-agent n=10 m=30 interrupt=false --batch 32`
+    stopped with SIGTERM once learning is under way. The launcher used to report that the
+    learner "did not stop in 10 s" and SIGKILL it (in its final policy test)."""
+    port = free_port()
+    up = procs.start(
+        "up",
+        "up", *BIG, "--batch", "32", "--port", str(port), "--run", "big",
+        "--checkpoint-dir", str(tmp_path / "ck"), "--summary", str(tmp_path / "learner.json"),
+        "--no-record", "--no-progress",
+    )  # fmt: skip
+    until(lambda: procs.log("up").count("joined") >= 2, 90, "both actors to join")
+    ck = tmp_path / "ck" / "checkpoint.npz"
+    time.sleep(3.0)  # learning under way (a periodic checkpoint may or may not exist)
+    t0 = time.monotonic()
+    os.kill(up.pid, signal.SIGTERM)
+    procs.wait(up, 40)
+    took = time.monotonic() - t0
+    log = procs.log("up")
+    assert "did not stop" not in log and "killing it" not in log, log[-3000:]
+    summary = read_json(tmp_path / "learner.json")  # the learner's own end, not a kill
+    assert load_checkpoint(ck).extra["service"]["batches"] == summary["batches"], summary
+    assert summary["gaps"] == 0
+    # Actors first (each up to one step and a 2 s ack wait), then the learner.
+    assert took <= 2 * BOUND_S, f"gpp up took {took:.1f} s to stop:\n{log[-3000:]}"
+    print(f"\ngpp up at 10x30: every process stopped {took:.2f} s after SIGTERM")
