@@ -69,6 +69,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     # Ctrl-C or SIGTERM ends training after the current step; what it learned is saved.
     stop = StopFlag()
     result = train(config, problem=problem, progress=bar, stop=lambda: bool(stop))
+    ended = time.monotonic()  # a stopped run's final test ends STOP_TEST_S after this
     bar.close()
     path = save_checkpoint(out / "checkpoint.npz", result)
     runs.write_run_json(out, ended=time.time(), episodes=len(result.lengths))
@@ -87,7 +88,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         args.test_episodes,
         args.test_seed,
         lambda: bool(stop),
-        ev.STOP_TEST_S,
+        ev.STOP_TEST_S - (time.monotonic() - ended),
     )
     if rows is None:
         print(f"{cut} ({stop.reason}); gpp test {path} runs it")

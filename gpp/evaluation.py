@@ -381,10 +381,11 @@ def format_table(rows: list[dict[str, object]]) -> str:
     return "\n".join(lines)
 
 
-# The final policy test of a stopped run gets this long: at vrp-agent 10x30 the full test
-# (two lookahead rows of 100 episodes) took 2-3 minutes, and `gpp up` kills a child that
-# has not stopped 10 s after its SIGTERM (docs/faults.md, "Stopping").
-STOP_TEST_S = 2.0
+# How long a stopped run may spend on its final policy test: at vrp-agent 10x30 the full
+# test (two lookahead rows of 100 episodes) took 2-3 minutes, and `gpp up` kills a child
+# that has not stopped 10 s after its SIGTERM (docs/faults.md, "Stopping"). The learner
+# and gpp train count it from the moment their loop stopped (the checkpoint included).
+STOP_TEST_S = 3.0
 
 
 def final_report(

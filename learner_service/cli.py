@@ -93,8 +93,9 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         "--stop-test-s",
         type=float,
         default=STOP_TEST_S,
-        help="after a stop request (SIGTERM, control/stop), give the final policy test at "
-        "most this long, then report it cut short (a normal end runs it in full)",
+        help="after a stop request (SIGTERM, control/stop), the final policy test ends at "
+        "most this many seconds after the learner saw it (after the final checkpoint), "
+        "reported cut short if unfinished; a normal end runs it in full",
     )
     p.add_argument("--out", default=None, help="same as --checkpoint-dir")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -194,8 +195,10 @@ def _lock_folder(args: argparse.Namespace, folder: Path | None, problem: str):
     return lock
 
 
-def _final_test(stop, args, problem, learner, ckdir: Path | None):
-    """The end's policy test, bounded after a stop (``gpp.evaluation.final_report``)."""
+def _final_test(stop, args, problem, learner, ckdir: Path | None, stopped_at: float | None):
+    """The end's policy test, bounded after a stop (``gpp.evaluation.final_report``): it
+    gets what is left of ``--stop-test-s`` once the final checkpoint is written, so that a
+    slow checkpoint on a loaded machine does not push the exit past the launcher's 10 s."""
     from gpp.evaluation import final_report
     from learner_service.checkpoints import checkpoint_path
 
@@ -205,7 +208,7 @@ def _final_test(stop, args, problem, learner, ckdir: Path | None):
         args.test_episodes,
         args.test_seed,
         lambda: bool(stop),
-        args.stop_test_s,
+        args.stop_test_s - (0.0 if stopped_at is None else time.monotonic() - stopped_at),
     )
     if rows is None:
         again = f"; gpp test {checkpoint_path(ckdir)} runs it" if ckdir else ""
@@ -338,7 +341,7 @@ def cmd_learner(args: argparse.Namespace) -> int:
             else f"learner: the last checkpoint to {ckdir} was not written (see above)",
             flush=True,
         )
-    rows = _final_test(stop, args, problem, learner, ckdir)
+    rows = _final_test(stop, args, problem, learner, ckdir, service.stopped_at)
     summary["policy_test"] = rows
     if rows is not None:
         print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")

@@ -169,6 +169,7 @@ class LearnerService:
         # 2,000 test episodes at vrp-agent 10x30 take seconds).
         self._greedy: ev.PolicyTest | None = None
         self.tests_cut_short = 0  # policy tests given up on a stop request
+        self.stopped_at: float | None = None  # when the loop saw the stop request
         # On an interruptible view the heuristic is re-applied at every option end, which
         # is a stronger baseline than the project's greedy: every "vs" says which it was.
         interrupt = bool(getattr(getattr(problem, "params", None), "interrupt", False))
@@ -267,6 +268,7 @@ class LearnerService:
                     self.finish_reason = f"{self.config.episodes:,} episodes done"
                     break
                 if self.stop:
+                    self.stopped_at = time.monotonic()
                     self.finish_reason = f"stopped ({self.stop.reason})"
                     self._drain_after_stop()
                     break
