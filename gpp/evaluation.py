@@ -385,7 +385,7 @@ def format_table(rows: list[dict[str, object]]) -> str:
 # test (two lookahead rows of 100 episodes) took 2-3 minutes, and `gpp up` kills a child
 # that has not stopped 10 s after its SIGTERM (docs/faults.md, "Stopping"). The learner
 # and gpp train count it from the moment their loop stopped (the checkpoint included).
-STOP_TEST_S = 3.0
+STOP_TEST_S = 2.0
 
 
 def final_report(

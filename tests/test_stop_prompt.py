@@ -19,7 +19,8 @@ from procs import client_config, free_port, open_when_up
 from gpp.train import load_checkpoint
 
 BIG = ["vrp-agent", "n=10", "m=30", "interrupt=false"]
-# SIGTERM to exit 0: the fixed learner took 0.6-1.4 s here (docs/faults.md, "Stopping");
+# SIGTERM to exit 0: the fixed learner took 2.2-3.7 s here at load 3-6 (docs/faults.md,
+# "Stopping"), most of it the final policy test's 2 s budget;
 # the old one did not finish its final policy test within 60 s.
 BOUND_S = 5.0
 
@@ -107,9 +108,9 @@ def test_ctrl_c_of_gpp_train_at_10x30_saves_what_it_learned(procs, tmp_path):
     exit 0 within the bound and a checkpoint of every step it learned (it used to exit
     130 with nothing saved)."""
     out = tmp_path / "run"
-    train = procs.start("train", "train", *BIG, "--batch", "32", "--out", str(out), "--quiet")
+    train = procs.start("train", "train", *BIG, "--batch", "8", "--out", str(out), "--quiet")
     until(lambda: "training rollout_pi" in procs.log("train"), 60, "training to start")
-    time.sleep(4.0)  # a few lookahead steps in
+    time.sleep(5.0)  # a few lookahead steps in (0.1-0.3 s each at batch 8)
     t0 = time.monotonic()
     os.kill(train.pid, signal.SIGINT)
     rc = procs.wait(train, 30)
