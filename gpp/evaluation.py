@@ -396,7 +396,8 @@ def final_report(
     Returns (rows, "") or (None, the line that says it was cut short)."""
     t0 = time.monotonic()
     if stop():
-        hook, limit = (lambda: time.monotonic() - t0 > budget_s), f"{budget_s:g} s after a stop"
+        hook = lambda: time.monotonic() - t0 > budget_s  # noqa: E731
+        limit = f"{max(budget_s, 0):.1f} s were left after the stop"
     else:
         hook, limit = stop, "a stop request"
     try:
