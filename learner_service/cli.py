@@ -35,6 +35,7 @@ def learner_zenoh_config(args: argparse.Namespace):
 def _add_args(p: argparse.ArgumentParser) -> None:
     from fleet_wire.zsession import add_zenoh_args
     from gpp.config import add_test_args, add_train_args
+    from gpp.evaluation import STOP_TEST_S
 
     p.add_argument(
         "--run",
@@ -87,6 +88,14 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         default=None,
         help="initial autonomy weight w in [0, 1] (default: the run config's w; with "
         "--resume, the w in effect when the checkpoint was written)",
+    )
+    p.add_argument(
+        "--stop-test-s",
+        type=float,
+        default=STOP_TEST_S,
+        help="after a stop request (SIGTERM, control/stop), the final policy test ends at "
+        "most this many seconds after the learner saw it (after the final checkpoint), "
+        "reported cut short if unfinished; a normal end runs it in full",
     )
     p.add_argument("--out", default=None, help="same as --checkpoint-dir")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -186,12 +195,33 @@ def _lock_folder(args: argparse.Namespace, folder: Path | None, problem: str):
     return lock
 
 
+def _final_test(stop, args, problem, learner, ckdir: Path | None, stopped_at: float | None):
+    """The end's policy test, bounded after a stop (``gpp.evaluation.final_report``): it
+    gets what is left of ``--stop-test-s`` once the final checkpoint is written, so that a
+    slow checkpoint on a loaded machine does not push the exit past the launcher's 10 s."""
+    from gpp.evaluation import final_report
+    from learner_service.checkpoints import checkpoint_path
+
+    rows, cut = final_report(
+        problem,
+        learner.table.view(),
+        args.test_episodes,
+        args.test_seed,
+        lambda: bool(stop),
+        args.stop_test_s - (0.0 if stopped_at is None else time.monotonic() - stopped_at),
+    )
+    if rows is None:
+        again = f"; gpp test {checkpoint_path(ckdir)} runs it" if ckdir else ""
+        print(f"learner: {cut} ({stop.reason or 'stopped'}){again}", flush=True)
+    return rows
+
+
 def cmd_learner(args: argparse.Namespace) -> int:
     from fleet_wire.protocol import check_run
     from fleet_wire.signals import StopFlag
     from fleet_wire.zsession import SessionError, describe, open_session
     from gpp.config import train_config
-    from gpp.evaluation import format_table, policy_report
+    from gpp.evaluation import format_table
     from gpp.train import build_learner, make_problem
     from learner_service import checkpoints
     from learner_service.service import LearnerService, LearnerSettings
@@ -311,10 +341,11 @@ def cmd_learner(args: argparse.Namespace) -> int:
             else f"learner: the last checkpoint to {ckdir} was not written (see above)",
             flush=True,
         )
-    _, rows = policy_report(problem, learner.table.view(), args.test_episodes, args.test_seed)
+    rows = _final_test(stop, args, problem, learner, ckdir, service.stopped_at)
     summary["policy_test"] = rows
-    print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")
-    print(format_table(rows), flush=True)
+    if rows is not None:
+        print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")
+        print(format_table(rows), flush=True)
     if args.summary:
         Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary).write_text(json.dumps(summary, default=float))
