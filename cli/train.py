@@ -47,9 +47,19 @@ class _Progress:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from fleet_wire.signals import StopFlag
+    from gpp.estimate import check_budget, check_hours
     from gpp.train import make_problem, save_checkpoint, train
 
     config = train_config(args)
+    # Before the run folder exists: a run that cannot finish is refused, not started.
+    if args.no_estimate:
+        check_hours(args.max_hours)
+        est = None
+    else:
+        est = check_budget(
+            config, actors=1, test_episodes=args.test_episodes, max_hours=args.max_hours,
+            what="process",
+        )  # fmt: skip
     problem = make_problem(config.problem, config.overrides)
     from gpp import runs
 
@@ -64,6 +74,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         f"training {config.learner} on {d['problem']} ({d['view']}, {d['states']} states, "
         f"{d['actions']} actions) for {config.episodes:,} episodes, batch {config.batch}, "
         f"seed {config.seed}"
+        + ("" if est is None else f"; estimated {est.describe()}, probe {est.probe_s:.2f} s")
     )
     bar = _Progress(config.episodes, not args.quiet)
     # Ctrl-C or SIGTERM ends training after the current step; what it learned is saved.
@@ -136,6 +147,9 @@ def cmd_test(args: argparse.Namespace) -> int:
 def register(sub) -> None:
     p = sub.add_parser("train", help="learn a policy in one process and test it")
     add_train_args(p)
+    from gpp.estimate import add_estimate_args
+
+    add_estimate_args(p)
     p.add_argument("--out", default=None, help="run directory (default runs/<date>-<time>-<id>)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_test_args(p)

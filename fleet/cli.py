@@ -92,16 +92,9 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         help="no credentials and no access control (anyone who reaches the port can "
         "control the run; by default each run gets fresh passwords and a least-privilege ACL)",
     )
-    p.add_argument(
-        "--max-hours",
-        type=float,
-        default=1.0,
-        help="refuse, before any process starts, a run whose up-front estimate (a probe of "
-        "about a second; policy=lookahead only) exceeds this many hours (default 1)",
-    )
-    p.add_argument(
-        "--no-estimate", action="store_true", help="start without the up-front time estimate"
-    )
+    from gpp.estimate import add_estimate_args
+
+    add_estimate_args(p)
     add_train_args(p, default_problem=UP_DEFAULT_PROBLEM)
     add_test_args(p)
 
@@ -109,28 +102,14 @@ def _add_args(p: argparse.ArgumentParser) -> None:
 def _estimate(args: argparse.Namespace, config):
     """The run's up-front estimate (None: not estimated); refuses one over --max-hours in
     one line, with what dominates it and what to run instead."""
-    if not 0 < args.max_hours < 1e6:  # NaN fails too
-        raise ParamError(
-            f"parameter 'max-hours' = {args.max_hours} is out of range: must be in (0, 1e6)"
-        )
+    from gpp.estimate import check_budget, check_hours
+
     if args.no_estimate or args.resume:  # a resumed run's problem is its checkpoint's
+        check_hours(args.max_hours)
         return None
-    from gpp.estimate import describe_refusal, probe
-    from gpp.train import make_problem
-
-    def run(cfg):
-        problem = make_problem(cfg.problem, cfg.overrides)
-        return probe(cfg, problem, actors=args.actors, test_episodes=args.test_episodes)
-
-    est = run(config)
-    if est is None or est.seconds <= 3600 * args.max_hours:
-        return est
-    alt = None
-    if (config.overrides or {}).get("interrupt"):
-        import dataclasses
-
-        alt = run(dataclasses.replace(config, overrides={**config.overrides, "interrupt": False}))
-    raise ParamError(describe_refusal(est, alt, args.max_hours, args.actors))
+    return check_budget(
+        config, actors=args.actors, test_episodes=args.test_episodes, max_hours=args.max_hours
+    )
 
 
 def _learning_argv(args: argparse.Namespace) -> list[str]:

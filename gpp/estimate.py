@@ -194,7 +194,9 @@ def work_done(transitions: float, est: Estimate, episodes: int) -> float:
     return min(1.0, max(transitions, 0.0) / max(est.rows_per_episode * episodes, 1.0))
 
 
-def describe_refusal(est: Estimate, alt: Estimate | None, max_hours: float, actors: int) -> str:
+def describe_refusal(
+    est: Estimate, alt: Estimate | None, max_hours: float, actors: int, what: str = "actors"
+) -> str:
     """The one line that refuses a run over ``max_hours``: the estimate, what dominates it,
     and what to run instead (``alt``: the same run with interrupt=false, if probed)."""
     part = "training" if est.train_s >= est.test_s else "the policy test's lookahead rows"
@@ -207,8 +209,59 @@ def describe_refusal(est: Estimate, alt: Estimate | None, max_hours: float, acto
     if alt is not None:
         why += " (interrupt=true re-decides every agent at every option end)"
     return (
-        f"run refused: estimated {est.describe()} with {actors} actors, over --max-hours "
+        f"run refused: estimated {est.describe()} with {actors} {what}, over --max-hours "
         f"{max_hours:g}; {why}; use {instead}, fewer --episodes or --test-episodes, "
         "--policy pi3 --learner smdp_q (no lookahead), or more actors on more cores; "
         "--max-hours N or --no-estimate runs it anyway"
     )
+
+
+def add_estimate_args(p) -> None:
+    """`--max-hours` and `--no-estimate`, as `gpp up` and `gpp train` take them."""
+    p.add_argument(
+        "--max-hours",
+        type=float,
+        default=1.0,
+        help="refuse, before anything starts, a run whose up-front estimate (a probe of "
+        "about a second; policy=lookahead only) exceeds this many hours (default 1)",
+    )
+    p.add_argument(
+        "--no-estimate", action="store_true", help="start without the up-front time estimate"
+    )
+
+
+def check_hours(max_hours: float) -> None:
+    """--max-hours must be a positive number of hours (checked even when not probing)."""
+    from gpp.params import ParamError
+
+    if not 0 < max_hours < 1e6:  # NaN fails too
+        raise ParamError(
+            f"parameter 'max-hours' = {max_hours} is out of range: must be in (0, 1e6)"
+        )
+
+
+def check_budget(
+    config, *, actors: int, test_episodes: int, max_hours: float, what: str = "actors"
+) -> Estimate | None:
+    """Probe ``config`` and refuse it (ParamError, one line) when the estimate exceeds
+    ``max_hours``; the estimate otherwise (None: not estimated). With interrupt=true the
+    refusal also probes interrupt=false and quotes its time. Shared by `gpp up` and
+    `gpp train` (``what`` names the workers in the line: actors, or the one process)."""
+    import dataclasses
+
+    from gpp.params import ParamError
+    from gpp.train import make_problem
+
+    check_hours(max_hours)
+
+    def run(cfg):
+        problem = make_problem(cfg.problem, cfg.overrides)
+        return probe(cfg, problem, actors=actors, test_episodes=test_episodes)
+
+    est = run(config)
+    if est is None or est.seconds <= 3600 * max_hours:
+        return est
+    alt = None
+    if (config.overrides or {}).get("interrupt"):
+        alt = run(dataclasses.replace(config, overrides={**config.overrides, "interrupt": False}))
+    raise ParamError(describe_refusal(est, alt, max_hours, actors, what))

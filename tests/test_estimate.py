@@ -78,14 +78,32 @@ def test_progress_eta_before_any_episode_from_the_estimate_then_transitions():
     assert Progress("r", "e")._early_eta({"transitions": 5}, t) == "ETA -"
 
 
-def _up(tmp_path, *args, timeout=120):
+def _up(tmp_path, *args, timeout=120, command="up"):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     t0 = time.monotonic()
     out = subprocess.run(
-        [*GPP, "up", *args], cwd=tmp_path, env=env, capture_output=True, text=True,
+        [*GPP, command, *args], cwd=tmp_path, env=env, capture_output=True, text=True,
         timeout=timeout,
     )  # fmt: skip
     return out, time.monotonic() - t0
+
+
+def test_train_refuses_10x30_with_interruption_before_its_run_folder(tmp_path):
+    """`gpp train` shares the probe: the same run in one process is refused in one line
+    before a run folder exists; a small lookahead run starts with its estimate shown."""
+    out, _ = _up(tmp_path, "vrp-agent", "n=10", "m=30", command="train")
+    assert out.returncode == 2, out.stdout + out.stderr
+    (line,) = out.stderr.strip().splitlines()
+    assert "run refused: estimated" in line and "with 1 process" in line, line
+    assert "interrupt=false (about" in line, line
+    assert not (tmp_path / "runs").exists()
+    out, _ = _up(
+        tmp_path, "vrp-agent", "n=2", "m=2", "--episodes", "64", "--test-episodes", "10",
+        "--quiet", command="train",
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout + out.stderr
+    first = out.stdout.splitlines()[0]
+    assert first.startswith("training rollout_pi") and "; estimated about" in first, first
 
 
 def test_up_refuses_10x30_with_interruption_before_any_process(tmp_path):
