@@ -37,6 +37,7 @@ from gpp.learning.lookahead import LookaheadPolicy  # noqa: E402
 from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
 from gpp.params import ParamError  # noqa: E402
 from gpp.problems import make  # noqa: E402
+from scripts.experiment_args import add_rollout_pi_args  # noqa: E402
 
 CONDITIONS = {
     "uniform": {},
@@ -210,17 +211,9 @@ def report(path: str) -> int:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--report", help="print markdown tables of a results file and exit")
-    ap.add_argument("--n", type=int, default=3)
-    ap.add_argument("--m", type=int, default=5)
-    ap.add_argument("--episodes", type=int, default=10000, help="training episodes per round")
-    ap.add_argument("--iterations", type=int, default=1)
-    ap.add_argument("--batch", type=int, default=256)
-    ap.add_argument("--interrupt", action="store_true")
-    ap.add_argument("--seed", type=int, default=1)
+    add_rollout_pi_args(ap, episodes=10000, iterations=1, n=3, m=5)
     ap.add_argument("--train-condition", default="uniform", choices=tuple(CONDITIONS))
     ap.add_argument("--conditions", default="uniform,clustered,depot,world4x,speed2x")
-    ap.add_argument("--test-episodes", type=int, default=500)
-    ap.add_argument("--test-seed", type=int, default=12345)
     ap.add_argument("--no-lookahead", action="store_true")
     ap.add_argument("--planner-episodes", type=int, default=50)
     ap.add_argument("--planner-time", type=float, default=1.0)

@@ -40,6 +40,7 @@ from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
 from gpp.learning.route_base import RULES, RouteBase  # noqa: E402
 from gpp.params import ParamError  # noqa: E402
 from gpp.problems import make  # noqa: E402
+from scripts.experiment_args import add_rollout_pi_args  # noqa: E402
 
 
 def peak_mib() -> float:
@@ -146,15 +147,7 @@ def _ints(text: str) -> list[int]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, required=True)
-    ap.add_argument("--m", type=int, required=True)
-    ap.add_argument("--episodes", type=int, default=5000, help="training episodes per round")
-    ap.add_argument("--iterations", type=int, default=1, help="rollout policy-iteration rounds")
-    ap.add_argument("--batch", type=int, default=256)
-    ap.add_argument("--interrupt", action="store_true", help="interruptible options")
-    ap.add_argument("--seed", type=int, default=1, help="training seed")
-    ap.add_argument("--test-episodes", type=int, default=500)
-    ap.add_argument("--test-seed", type=int, default=12345)
+    add_rollout_pi_args(ap, episodes=5000, iterations=1)
     ap.add_argument("--no-lookahead", action="store_true", help="skip the lookahead policies")
     ap.add_argument(
         "--samples",

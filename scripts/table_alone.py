@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 from gpp import evaluation as ev  # noqa: E402
 from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
 from gpp.problems import make  # noqa: E402
+from scripts.experiment_args import add_rollout_pi_args  # noqa: E402
 from scripts.scaling import compare_rows, peak_mib  # noqa: E402
 
 
@@ -65,21 +66,13 @@ def main() -> int:
         report(sys.argv[2])
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, required=True)
-    ap.add_argument("--m", type=int, required=True)
-    ap.add_argument("--episodes", type=int, default=10000, help="training episodes per round")
-    ap.add_argument("--iterations", type=int, default=2, help="policy-iteration rounds")
-    ap.add_argument("--batch", type=int, default=256)
-    ap.add_argument("--interrupt", action="store_true", help="interruptible options")
+    add_rollout_pi_args(ap, episodes=10000, iterations=2)
     ap.add_argument("--fresh", action="store_true", help="a new table every round")
     ap.add_argument("--follow", default="lookahead", choices=("lookahead", "table"))
     ap.add_argument("--features", default="coarse", help="vrp-agent view: coarse, margin, fine")
     ap.add_argument("--k", type=int, default=3, help="vrp-agent candidate slots")
     ap.add_argument("--alpha", type=float, default=0.5)
     ap.add_argument("--alpha-d", type=float, default=0.05)
-    ap.add_argument("--seed", type=int, default=1, help="training seed")
-    ap.add_argument("--test-episodes", type=int, default=500)
-    ap.add_argument("--test-seed", type=int, default=12345)
     ap.add_argument("--variant", required=True, help="name of the row")
     ap.add_argument("--out", default=str(ROOT / "docs/results/table_alone/results.jsonl"))
     args = ap.parse_args()
