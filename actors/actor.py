@@ -427,16 +427,8 @@ class Actor:
 
     def _explore(self, greedy_prob: float | None, eta: float | None) -> None:
         """Change the behaviour policy in place (the next decision uses it)."""
-        inner = self.policy.inner
-        if not (hasattr(inner, "schedule") or hasattr(inner, "eps_min")):
-            return  # lookahead never acts at random; the learner refuses it to the console
-        if greedy_prob is not None:
-            if hasattr(inner, "schedule"):  # EpsilonGreedy: the schedule becomes constant
-                inner.schedule, inner.p = "constant", greedy_prob
-            else:  # Pi3: P(Q) of Eq. 4.17 held at greedy_prob
-                inner.eps_min = inner.eps_max = greedy_prob
-        if eta is not None and hasattr(inner, "eta"):
-            inner.eta = eta
+        if not self.policy.inner.steer(greedy_prob, eta):
+            return
         self.explore_source = "console"
 
     def _settings(self) -> dict[str, Any]:

@@ -75,3 +75,25 @@ def test_policies_are_seeded():
         state = maze.reset(rng, 500)
         out.append(Pi3(maze, episodes=10).act(q, maze.observe(state), state, np.arange(500), rng))
     np.testing.assert_array_equal(out[0].action, out[1].action)
+
+
+def test_console_steer_holds_exploration_where_the_operator_puts_it():
+    # What `gpp console explore` does to an actor's behaviour policy, per policy kind.
+    eg = EpsilonGreedy(4, schedule="linear", epsilon_min=0.2, epsilon_max=0.8, episodes=100)
+    assert eg.steer(0.3, 0.9)
+    np.testing.assert_allclose(eg.greedy_prob(np.array([0, 50, 10_000])), [0.3, 0.3, 0.3])
+    assert eg.steer(None, 0.1) and eg.greedy_prob(np.array([5]))[0] == 0.3  # eta is moot
+
+    pi3 = Pi3(Maze(), epsilon_min=0.2, epsilon_max=0.8, eta=0.5, episodes=100)
+    assert pi3.steer(0.6, None)
+    assert pi3.class_probs(0) == pytest.approx((0.6, 0.2, 0.2))
+    assert pi3.steer(None, 1.0)
+    assert pi3.class_probs(10_000) == pytest.approx((0.6, 0.4, 0.0))
+
+
+def test_lookahead_behaviour_has_nothing_to_steer():
+    from gpp.learning.rollout_pi import LookaheadBehaviour
+
+    look = LookaheadBehaviour(Maze())
+    assert not look.steer(0.5, 0.5)
+    assert look.greedy_prob(np.array([0, 7])).tolist() == [1.0, 1.0]

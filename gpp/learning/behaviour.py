@@ -78,6 +78,10 @@ class Policy(Protocol):
 
     def greedy_prob(self, episode: np.ndarray) -> np.ndarray: ...
 
+    def steer(self, greedy_prob: float | None, eta: float | None) -> bool:
+        """Hold exploration where the operator puts it; False if this policy has none."""
+        ...
+
 
 class EpsilonGreedy:
     """greedy_prob-greedy with a schedule: 'constant', 'linear' or 'decay' (see module doc).
@@ -111,6 +115,12 @@ class EpsilonGreedy:
         if self.schedule == "decay":
             return decay_schedule(e, self.p, self.epsilon_d)
         return np.full(e.shape, float(self.p))
+
+    def steer(self, greedy_prob: float | None, eta: float | None) -> bool:
+        # The schedule becomes constant; egreedy has no heuristic share, so eta is moot.
+        if greedy_prob is not None:
+            self.schedule, self.p = "constant", greedy_prob
+        return True
 
     def act(self, q, s, state, episode, rng) -> Choice:
         n = len(s)
@@ -148,6 +158,13 @@ class Pi3:
         """(P(Q), P(G), P(R)) at learning episode ``episode`` (Eq. 4.17-4.19)."""
         pq = float(self.greedy_prob(np.array(episode)))
         return pq, (1 - pq) * self.eta, (1 - pq) * (1 - self.eta)
+
+    def steer(self, greedy_prob: float | None, eta: float | None) -> bool:
+        if greedy_prob is not None:  # P(Q) of Eq. 4.17 held at greedy_prob
+            self.eps_min = self.eps_max = greedy_prob
+        if eta is not None:
+            self.eta = eta
+        return True
 
     def act(self, q, s, state, episode, rng) -> Choice:
         n = len(s)

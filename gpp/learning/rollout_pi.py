@@ -118,6 +118,9 @@ class LookaheadBehaviour:
         # No random actions: every decision is the improved (lookahead) policy's.
         return np.ones(np.shape(episode))
 
+    def steer(self, greedy_prob, eta) -> bool:
+        return False  # nothing to steer: the learner refuses it to the console
+
 
 class AdvantageRollout(Rollout):
     """The ``Rollout`` of ``learner=rollout_pi`` (see the module docstring).

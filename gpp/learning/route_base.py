@@ -38,14 +38,14 @@ def plan_routes(problem: AgentView, state: Batch, rule: str = "cheapest") -> np.
     B, n, m = len(state), problem.n_agents, problem.n_tasks
     b = np.arange(B)
     agent_cost = problem.base.cost_matrix(state)  # (B, n, m)
-    task_cost = problem._times_from(state, state["task"])  # (B, m, m)
+    task_cost = problem.times_from(state, state["task"])  # (B, m, m)
     alloc = state["alloc"]
     route = np.full((B, n, m), -1, np.int64)
     length = (alloc > 0).astype(np.int64)
     head = np.maximum(alloc - 1, 0)
     route[:, :, 0] = np.where(alloc > 0, head, -1)
     span = np.where(alloc > 0, np.take_along_axis(agent_cost, head[..., None], 2)[..., 0], 0.0)
-    todo = problem._unclaimed(state)
+    todo = problem.unclaimed(state)
     pos = np.arange(m + 1)
     for _ in range(m):
         if not todo.any():

@@ -220,13 +220,14 @@ class AgentView(Problem):
         on = alloc[:, :, None] == np.arange(1, self.n_tasks + 1)[None, None, :]
         return on.any(axis=1) & ~state["done"]
 
-    def _unclaimed(self, state: Batch) -> np.ndarray:
+    def unclaimed(self, state: Batch) -> np.ndarray:
+        """Open tasks nobody is allocated to (B, m): what a free agent may still pick."""
         return ~state["done"] & ~self._claimed(state)
 
     def decider(self, state: Batch) -> np.ndarray:
         """The agent that decides next in every episode, -1 when none can (B,)."""
         free = (state["alloc"] == 0) & ~state["decided"]
-        can = free.any(axis=1) & self._unclaimed(state).any(axis=1) & ~self.done(state)
+        can = free.any(axis=1) & self.unclaimed(state).any(axis=1) & ~self.done(state)
         return np.where(can, free.argmax(axis=1), -1)
 
     def candidates(
@@ -243,7 +244,7 @@ class AgentView(Problem):
         if cost is None:
             cost = self.base.cost_matrix(state)
         cost = cost[b, ag]  # (B, m)
-        unclaimed = self._unclaimed(state)
+        unclaimed = self.unclaimed(state)
         other = unclaimed.copy()
         other[b[g >= 0], g[g >= 0]] = False
         key = np.where(other, cost, np.inf)
@@ -270,12 +271,12 @@ class AgentView(Problem):
         alloc = state["alloc"]
         own_task = np.maximum(alloc - 1, 0)
         own = np.take_along_axis(cost, own_task[:, :, None], 2)[..., 0]  # (B, n)
-        onward = self._times_from(state, state["task"][b[:, None], own_task])  # (B, n, m)
+        onward = self.times_from(state, state["task"][b[:, None], own_task])  # (B, n, m)
         via = own[:, :, None] + onward
         arrive = np.where((alloc > 0)[:, :, None], via, cost)
         arrive[b, ag] = cost[b, ag]
         # Isolation: travel time from each candidate to its nearest other open task.
-        nxt = self._times_from(state, state["task"][b[:, None], t])  # (B, K, m)
+        nxt = self.times_from(state, state["task"][b[:, None], t])  # (B, K, m)
         nxt = np.where(done[:, None, :] | (np.arange(self.n_tasks) == t[..., None]), np.inf, nxt)
         iso_k = nxt.min(axis=2)  # (B, K)
 
@@ -304,7 +305,7 @@ class AgentView(Problem):
                 (code - 2) * f.bottleneck_levels + 2 + self._bottleneck(state, ag, arrive, t, mine)
             )
         code = np.where(cand == IDLE, 1, np.where(cand == MISSING, 0, code))
-        n_open = np.minimum(self._unclaimed(state).sum(axis=1), f.open_cap) - 1
+        n_open = np.minimum(self.unclaimed(state).sum(axis=1), f.open_cap) - 1
         free = (alloc == 0) & ~state["decided"]
         others = np.minimum(free.sum(axis=1) - 1, f.others_cap - 1)
         s = (code @ self.slot_place) * (f.open_cap * f.others_cap)
@@ -319,7 +320,7 @@ class AgentView(Problem):
         others[b, ag] = np.inf
         best = others.min(axis=1)  # (B, m): the earliest other agent at each task
         best = np.where(np.isfinite(best), best, 1e9 * self.span)
-        rest = self._unclaimed(state)[:, None, :] & (np.arange(self.n_tasks) != t[..., None])
+        rest = self.unclaimed(state)[:, None, :] & (np.arange(self.n_tasks) != t[..., None])
         bott = np.where(rest, best[:, None, :], 0.0).max(axis=2)  # (B, K)
         est = np.maximum(mine, bott)
         first_edges, ratio_edges = self.f.bottleneck_edges
@@ -328,7 +329,7 @@ class AgentView(Problem):
             ratio = np.digitize(est / np.maximum(est[:, :1], 1e-9), ratio_edges)
         return np.where(np.arange(self.K) == 0, first, ratio)
 
-    def _times_from(self, state: Batch, points: np.ndarray) -> np.ndarray:
+    def times_from(self, state: Batch, points: np.ndarray) -> np.ndarray:
         """Travel time from each of ``points`` (B, P, 2) to every task (B, P, m).
 
         Asked of the vrp's own cost matrix, as if agents stood at the points, so the
