@@ -297,6 +297,11 @@ def cmd_up(args: argparse.Namespace) -> int:
             )
     else:
         print("gpp up: --insecure: no authentication, anyone on this host can control the run")
+    viewer_note = None
+    if rrd is not None and args.viewer == "web":
+        from operator_console import web_url
+
+        viewer_note = web_url(args.web_port, args.grpc_port)
     progress = None
     if not args.no_progress:
         progress = Progress(
@@ -306,7 +311,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     try:
         code = supervise(
             learner, actors, progress, stop=stop, stop_timeout_s=args.stop_timeout,
-            recorder=recorder, learner_restarts=args.learner_restarts,
+            recorder=recorder, learner_restarts=args.learner_restarts, viewer_note=viewer_note,
         )  # fmt: skip
     finally:
         remove(folder)
@@ -319,10 +324,6 @@ def cmd_up(args: argparse.Namespace) -> int:
         segments = sorted(Path(rrd).parent.glob("run*.rrd"))
         # A resumed run's segments share one recording id: opened together they are one run.
         how = f"rerun {rrd}" if len(segments) < 2 else f"rerun {Path(rrd).parent}/run*.rrd"
-        if args.viewer == "web":
-            from operator_console import web_url
-
-            how += f"  (live: {web_url(args.web_port, args.grpc_port)})"
         print(f"gpp up: Rerun recording saved; open it with: {how}", flush=True)
     return code
 

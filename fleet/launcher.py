@@ -359,6 +359,7 @@ def supervise(
     stop_timeout_s: float = 10.0,
     recorder: Child | None = None,
     recorder_grace_s: float = 5.0,
+    viewer_note: str | None = None,
     learner_restarts: int = LEARNER_RESTARTS,
 ) -> int:
     """Run until the learner finishes (exit 0), fails more than ``learner_restarts`` times
@@ -369,6 +370,8 @@ def supervise(
     restarted, its failure does not fail the run, and it is stopped last so that it sees
     the learner's final stats (it exits by itself soon after them, within
     ``recorder_grace_s``; then it is sent SIGTERM, on which it flushes its .rrd file).
+    A recorder that serves the web viewer (``viewer_note``: where) keeps serving after a
+    finished run until ``stop``; it then ends the viewer, so nothing outlives the command.
     """
     env = {**os.environ, PARENT_ENV: str(os.getpid())}
     learner.start(env)
@@ -450,6 +453,14 @@ def supervise(
                     recorder.proc.wait(timeout=recorder_grace_s)
                 except subprocess.TimeoutExpired:
                     pass
+                if viewer_note and recorder.proc.poll() is None and not stop:
+                    print(
+                        f"gpp up: run finished; the web viewer keeps serving at {viewer_note} "
+                        "until Ctrl-C",
+                        flush=True,
+                    )
+                    while recorder.proc.poll() is None and not stop:
+                        time.sleep(0.2)
             stop_children([recorder], stop_timeout_s)
             rc = recorder.proc.returncode
             if rc not in (0, None):

@@ -37,6 +37,8 @@ import dataclasses
 import datetime
 import json
 import math
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -215,6 +217,9 @@ def start_sinks(sink: Sink, world_kind: str | None = "plane") -> subprocess.Pope
             ],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            # Its own process group: the recorder ends it with its native child, and a
+            # terminal's Ctrl-C reaches the recorder, which decides when it ends.
+            start_new_session=True,
         )
         time.sleep(1.0)  # let it bind before the gRPC sink connects
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{sink.grpc_port}/proxy"))
@@ -243,6 +248,22 @@ def _copy_state(state: Any) -> Any:
     if isinstance(arrays, dict):
         return type(state)({k: np.array(v, copy=True) for k, v in arrays.items()})
     return copy.deepcopy(state)
+
+
+def stop_viewer(proc: subprocess.Popen | None, timeout_s: float = 5.0) -> None:
+    """End the web viewer ``start_sinks`` started, and its native child (its own group)."""
+    if proc is None or proc.poll() is not None:
+        return
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=timeout_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def _flush_and_close() -> None:
@@ -379,33 +400,25 @@ class Recorder:
         )
         self.session = open_session(self.conf, "recorder", retry_s=30.0, should_stop=lambda: stop)
         try:
-            self._declare()
-            while not stop and not self._fetch_config():
-                stop.wait(0.2)
-            self._viewer = start_sinks(self.sink, self._caps().world if self.problem else None)
-            self._log_static()
-            self._timers_from(time.monotonic())
-            if not self.quiet:
-                print(f"recorder: recording run {self.run_name}", flush=True)
-            done_at: float | None = None
-            while not stop:
-                busy = self._poll()
-                now = time.monotonic()
-                self.tick(now)
-                if exit_when_done and self.final_seen and done_at is None:
-                    done_at = now
-                    self.finish()
-                if done_at is not None and now - done_at > linger_s:
-                    break
-                if not busy:
-                    stop.wait(0.01)
-            self._poll()  # what arrived while stopping
-            if done_at is None:
-                self.finish()
+            try:
+                self._record(stop, exit_when_done, linger_s)
+            finally:
+                self._undeclare()
+                self.session.close()
+                _flush_and_close()
+            if self._viewer is not None and self.final_seen:
+                # The file is complete; the served viewer holds its own copy for a look
+                # afterwards, until the operator says so (nothing outlives the command).
+                if not self.quiet:  # `gpp up` says it itself
+                    print(
+                        f"recorder: the run is over; the web viewer keeps serving at "
+                        f"{web_url(self.sink.web_port, self.sink.grpc_port)} until Ctrl-C",
+                        flush=True,
+                    )
+                while not stop and self._viewer.poll() is None:
+                    stop.wait(0.5)
         finally:
-            self._undeclare()
-            self.session.close()
-            _flush_and_close()
+            stop_viewer(self._viewer)
         return {
             "dropped_batches": self.dropped,
             "episodes": self.episode - self.start_episode,
@@ -413,6 +426,31 @@ class Recorder:
             "over_budget": self.budget.over,
             **self.counts,
         }
+
+    def _record(self, stop: StopFlag, exit_when_done: bool, linger_s: float) -> None:
+        self._declare()
+        while not stop and not self._fetch_config():
+            stop.wait(0.2)
+        self._viewer = start_sinks(self.sink, self._caps().world if self.problem else None)
+        self._log_static()
+        self._timers_from(time.monotonic())
+        if not self.quiet:
+            print(f"recorder: recording run {self.run_name}", flush=True)
+        done_at: float | None = None
+        while not stop:
+            busy = self._poll()
+            now = time.monotonic()
+            self.tick(now)
+            if exit_when_done and self.final_seen and done_at is None:
+                done_at = now
+                self.finish()
+            if done_at is not None and now - done_at > linger_s:
+                break
+            if not busy:
+                stop.wait(0.01)
+        self._poll()  # what arrived while stopping
+        if done_at is None:
+            self.finish()
 
     def tick(self, now: float) -> None:
         """Everything the loop does besides draining the subscriptions."""
