@@ -110,7 +110,7 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
             f"policy test: {d['problem']} ({d['view']}, {d['states']} states, "
             f"{d['actions']} actions), {args.episodes} episodes, seed {args.seed}"
         )
-        print(ev.format_table(rows))
+        print(ev.format_table(rows, problem.length_unit))
     return 0
 
 

@@ -117,7 +117,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     if rows is not None:
         print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")
-        print(ev.format_table(rows))
+        print(ev.format_table(rows, problem.length_unit))
     lock.release()
     return 0
 
@@ -140,7 +140,7 @@ def cmd_test(args: argparse.Namespace) -> int:
             f"policy test of {args.checkpoint} ({cfg.learner} on {cfg.problem}), "
             f"{args.episodes} episodes, seed {args.seed}:"
         )
-        print(ev.format_table(rows))
+        print(ev.format_table(rows, problem.length_unit))
     return 0
 
 

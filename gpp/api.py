@@ -111,11 +111,11 @@ class Policy:
         """The policy test of `gpp test`: rows for learned, greedy (and optimal)."""
         return policy_test(self, episodes=episodes, seed=seed)
 
-    @staticmethod
-    def table(rows: list[dict]) -> str:
+    def table(self, rows: list[dict]) -> str:
+        """The rows as `gpp test` prints them, with the legend in this problem's units."""
         from gpp.evaluation import format_table
 
-        return format_table(rows)
+        return format_table(rows, self.problem.length_unit)
 
 
 def _config(problem: str, kwargs: Mapping[str, Any], params: Mapping[str, Any] | None):

@@ -315,7 +315,25 @@ def compare(
     return rows
 
 
-def format_table(rows: list[dict[str, object]]) -> str:
+# What each column means, printed under the table for the columns it shows.
+LEGEND = (
+    (("length_mean",), "length, std, median: episode length (mean, standard deviation, "
+     "median){unit}"),
+    (("length_mean_2sigma",), "length(2sd): mean length without the episodes beyond 2 sd of "
+     "the mean (rejected: how many)"),
+    (("distance_mean",), "distance: mean cumulative distance, same unit"),
+    (("timeouts",), "timeouts: episodes not finished within the step limit (not in the means)"),
+    (("fallback_share",), "unlearned: share of the table's decisions in states it never "
+     "stored (it took greedy's choice there)"),
+    (("latency_ms_median",), "ms/decision, p95 ms: wall time per decision, median and 95th "
+     "percentile (a batched call's time / its live episodes)"),
+    (("plan_ms_median",), "ms/plan: median planner time per (re-)plan"),
+    (("gap_to_optimal", "gap_to_exact_upper", "gap_to_greedy"), "vs X: mean length / X's mean "
+     "length - 1, on the episodes both finished (negative: shorter than X)"),
+)  # fmt: skip
+
+
+def format_table(rows: list[dict[str, object]], unit: str | None = None) -> str:
     """A plain-text table of ``compare`` rows."""
     cols = [
         c
@@ -378,6 +396,11 @@ def format_table(rows: list[dict[str, object]]) -> str:
         for row in table
     ]
     lines.insert(1, "  ".join("-" * w for w in widths))
+    lines += [
+        "  " + text.format(unit=f", in {unit}" if unit else "")
+        for keys, text in LEGEND
+        if any(k in cols for k in keys)
+    ]
     return "\n".join(lines)
 
 

@@ -345,7 +345,7 @@ def cmd_learner(args: argparse.Namespace) -> int:
     summary["policy_test"] = rows
     if rows is not None:
         print(f"policy test, {args.test_episodes} episodes, seed {args.test_seed}:")
-        print(format_table(rows), flush=True)
+        print(format_table(rows, problem.length_unit), flush=True)
     if args.summary:
         Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary).write_text(json.dumps(summary, default=float))

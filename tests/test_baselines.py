@@ -107,7 +107,16 @@ def test_policy_test_counts_timeouts_and_rejects_outliers():
     assert robust["n"] == keep.sum() and robust["mean"] == pytest.approx(values[keep].mean())
     rows = ev.compare([g, ev.optimal_test(p, start)], reject_outliers=True)
     assert rows[0]["timeouts"] == g.timeouts and "gap_to_optimal" in rows[0]
-    assert "length(2sd)" in ev.format_table(rows)
+    table = ev.format_table(rows, p.length_unit)
+    assert "length(2sd)" in table
+    # A legend line under the table for each column shown, in the problem's own unit.
+    legend = [line for line in table.splitlines() if line.startswith("  ")]
+    assert any(
+        line.startswith("  length, std, median") and "world widths" in line for line in legend
+    )
+    for head in ("length(2sd):", "timeouts:", "vs X:", "ms/decision"):
+        assert any(line.lstrip().startswith(head) for line in legend), (head, legend)
+    assert not any("unlearned" in line for line in legend)  # no table row, no such column
 
 
 def test_policy_test_is_reproducible():

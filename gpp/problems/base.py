@@ -98,6 +98,8 @@ class Problem(abc.ABC):
     params: object
     n_states: int
     n_actions: int
+    # What ``episode_metrics``' length and distance are measured in (the policy test's legend).
+    length_unit = "primitive steps"
     smdp: bool
     n_agents: int
     n_tasks: int

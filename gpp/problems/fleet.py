@@ -77,6 +77,8 @@ def discounted_duration(tau: np.ndarray, gamma: float) -> np.ndarray:
 class FleetProblem(Problem):
     """n agents, m tasks; SMDP view (options = joint allocations) or MDP view (moves)."""
 
+    length_unit = "world widths (makespan x speed / w; distance: all agents' / w)"
+
     def __init__(self, params):
         self.params = p = params
         self.n_agents, self.n_tasks = p.n, p.m

@@ -117,6 +117,7 @@ class Maze(Problem):
 
     name = "maze"
     smdp = False
+    length_unit = "moves (length: steps to the goal; distance: moves that changed cell)"
     n_agents = 1
     n_tasks = 1
 
