@@ -108,7 +108,11 @@ def test_ctrl_c_of_gpp_train_at_10x30_saves_what_it_learned(procs, tmp_path):
     exit 0 within the bound and a checkpoint of every step it learned (it used to exit
     130 with nothing saved)."""
     out = tmp_path / "run"
-    train = procs.start("train", "train", *BIG, "--batch", "8", "--out", str(out), "--quiet")
+    # --no-estimate: the up-front estimate depends on the load (it refused this run at
+    # about 100 min on a loaded machine); the test is about stopping, not the budget.
+    train = procs.start(
+        "train", "train", *BIG, "--batch", "8", "--out", str(out), "--quiet", "--no-estimate"
+    )
     until(lambda: "training rollout_pi" in procs.log("train"), 60, "training to start")
     time.sleep(5.0)  # a few lookahead steps in (0.1-0.3 s each at batch 8)
     t0 = time.monotonic()
@@ -134,7 +138,7 @@ def test_ctrl_c_of_gpp_up_at_10x30_stops_every_process_without_a_kill(procs, tmp
         "up",
         "up", *BIG, "--batch", "32", "--port", str(port), "--run", "big",
         "--checkpoint-dir", str(tmp_path / "ck"), "--summary", str(tmp_path / "learner.json"),
-        "--no-record", "--no-progress",
+        "--no-record", "--no-progress", "--no-estimate",
     )  # fmt: skip
     until(lambda: procs.log("up").count("joined") >= 2, 90, "both actors to join")
     ck = tmp_path / "ck" / "checkpoint.npz"
