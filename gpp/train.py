@@ -374,28 +374,21 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def save_checkpoint(
-    path: str | os.PathLike,
-    result: TrainResult,
-    *,
-    episodes: int | None = None,
-    overwrite_more_trained: bool = False,
-) -> Path:
-    """Write ``result`` atomically as one compressed .npz (arrays plus a JSON metadata
-    entry with a checksum): a temporary file in the same directory, fsynced, renamed over
-    ``path``, the directory fsynced. ``episodes``: how many episodes the result has trained
-    (default: its curve's length). A checkpoint at ``path`` that has trained more episodes
-    is not overwritten (``CheckpointError``) unless ``overwrite_more_trained``. ``OSError``
-    (disk full, read-only) propagates; no temporary file is left behind."""
-    path = Path(path)
+def refuse_less_trained(path: str | os.PathLike, episodes: int, held: int | None) -> None:
+    """``CheckpointError`` if the checkpoint at ``path``, which has trained ``held``
+    episodes (None: there is none), has trained more than ``episodes``."""
+    if held is not None and held > episodes:
+        raise CheckpointError(
+            f"checkpoint '{path}' holds {held:,} trained episodes, more than this run's "
+            f"{episodes:,}; it is not overwritten (resume it or write elsewhere)"
+        )
+
+
+def checkpoint_arrays(result: TrainResult, episodes: int | None = None) -> dict[str, np.ndarray]:
+    """The members of ``result``'s checkpoint file, metadata and checksum included, for
+    ``np.savez_compressed`` (``save_checkpoint``, or a writer that puts the bytes on disk
+    itself: the learner service's)."""
     episodes = len(result.lengths) if episodes is None else int(episodes)
-    if not overwrite_more_trained:
-        held = checkpoint_episodes(path)
-        if held is not None and held > episodes:
-            raise CheckpointError(
-                f"checkpoint '{path}' holds {held:,} trained episodes, more than this run's "
-                f"{episodes:,}; it is not overwritten (resume it or write elsewhere)"
-            )
     arrays: dict[str, np.ndarray] = {}
     for k, v in result.learner.state_dict().items():
         arrays[f"learner.{k}"] = np.asarray(v)
@@ -422,6 +415,27 @@ def save_checkpoint(
         "sha256": _digest(arrays),
     }
     arrays["meta.json"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    return arrays
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    result: TrainResult,
+    *,
+    episodes: int | None = None,
+    overwrite_more_trained: bool = False,
+) -> Path:
+    """Write ``result`` atomically as one compressed .npz (arrays plus a JSON metadata
+    entry with a checksum): a temporary file in the same directory, fsynced, renamed over
+    ``path``, the directory fsynced. ``episodes``: how many episodes the result has trained
+    (default: its curve's length). A checkpoint at ``path`` that has trained more episodes
+    is not overwritten (``CheckpointError``) unless ``overwrite_more_trained``. ``OSError``
+    (disk full, read-only) propagates; no temporary file is left behind."""
+    path = Path(path)
+    episodes = len(result.lengths) if episodes is None else int(episodes)
+    if not overwrite_more_trained:
+        refuse_less_trained(path, episodes, checkpoint_episodes(path))
+    arrays = checkpoint_arrays(result, episodes)
     path.parent.mkdir(parents=True, exist_ok=True)
     clean_stale_tmp(path.parent)
     tmp = path.with_name(f".{path.name}{TMP_MARK}{os.getpid()}")

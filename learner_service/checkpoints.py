@@ -13,10 +13,13 @@ temporary files that killed writers left behind.
 from __future__ import annotations
 
 import copy
+import io
 import os
 import shutil
+import subprocess
 import sys
 import threading
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -30,9 +33,11 @@ from gpp.train import (
     CheckpointError,
     TrainConfig,
     TrainResult,
+    checkpoint_arrays,
     checkpoint_episodes,
     clean_stale_tmp,
     load_checkpoint,
+    refuse_less_trained,
     save_checkpoint,
 )
 
@@ -161,62 +166,172 @@ def preflight(directory: Path, need_bytes: int, episodes: int) -> list[str]:
     return problems
 
 
+CHILD = Path(__file__).with_name("checkpoint_child.py")
+SLOW_S = 10.0  # a write running longer is reported and counted (--checkpoint-slow-s)
+STOP_S = 5.0  # at a stop, the learner waits at most this long for its checkpoint
+
+
 class CheckpointWriter:
     """The learner's periodic and final checkpoints into one directory.
 
     A failure (disk full, read-only, a more-trained checkpoint in the way) is reported in
     one line and counted, never raised: the run is worth more than one checkpoint, and the
-    next attempt may succeed. The state is frozen by the caller on the loop's thread;
-    ``wait=False`` compresses and writes it on a background thread (one write at a time;
-    a period that finds the previous write still running is skipped, counted as ``busy``).
+    next attempt may succeed. The state is frozen by the caller on the loop's thread; a
+    writer thread compresses it and hands the bytes to a ``checkpoint_child`` process that
+    writes, fsyncs and renames (one write at a time; a period that finds the previous write
+    still running is skipped, counted as ``busy``).
+
+    A slow disk is bounded twice: a write running longer than ``slow_s`` is said once and
+    counted (``slow``) while learning goes on, and ``save``/``wait_idle`` with a deadline
+    give up on a write still running then (``abandoned``): the child is killed before its
+    rename, its temporary file removed, and the previous checkpoint stays as it was.
     """
 
-    def __init__(self, directory: Path):
+    def __init__(self, directory: Path, slow_s: float = SLOW_S):
         self.path = checkpoint_path(directory)
-        self.counts: Counter[str] = Counter()  # written, failed, withheld, busy
+        self.slow_s = slow_s
+        # written, failed, withheld, busy, slow, abandoned
+        self.counts: Counter[str] = Counter()
         self.last: str | None = None  # path of the last write, None if it failed
+        self.outcome: str | None = None  # of the last write that ended: written, failed, ...
+        # Episodes of the checkpoint on disk, known without reading it (see checkpoint_child)
+        self.held: int | None = None
         self._said: set[str] = set()
-        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._done = threading.Event()
+        self._done.set()
+        self._gen = 0  # bumped by an abandon: that write's thread then records nothing
+        self._proc: subprocess.Popen | None = None
+        self._started = 0.0
+        self._slow_said = False
 
     def preflight(self, need_bytes: int, episodes: int) -> None:
         """Say at start-up what will go wrong with checkpoints (the run starts anyway)."""
         for line in preflight(self.path.parent, need_bytes, episodes):
             print(f"learner: {line}", file=sys.stderr, flush=True)
+        self.held = checkpoint_episodes(self.path)
 
-    def busy(self, wait: bool) -> bool:
-        """Whether a background write is still running (``wait``: join it first)."""
-        if self._thread is None or not self._thread.is_alive():
-            return False
-        if wait:
-            self._thread.join()
-            return False
-        self.counts["busy"] += 1
-        return True
+    def running(self) -> bool:
+        return not self._done.is_set()
 
-    def save(self, result: TrainResult, episodes: int, wait: bool = True) -> Path | None:
-        if wait:
-            return self._write(result, episodes)
-        self._thread = threading.Thread(target=self._write, args=(result, episodes), daemon=True)
-        self._thread.start()
-        return None
+    def writing_s(self) -> float | None:
+        """How long the write under way has run (None: none is)."""
+        return time.monotonic() - self._started if self.running() else None
 
-    def _write(self, result: TrainResult, episodes: int) -> Path | None:
+    def poll(self) -> None:
+        """Called from the learning loop: say a write that has run past ``slow_s``."""
+        took = self.writing_s()
+        if took is None or self._slow_said or took <= self.slow_s:
+            return
+        self._slow_said = True
+        self.counts["slow"] += 1
+        print(
+            f"learner: checkpoint write still running after {took:.1f} s (bound "
+            f"--checkpoint-slow-s {self.slow_s:g} s; slow {self.counts['slow']}); learning "
+            f"continues and '{self.path}' stays the previous checkpoint until it ends",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def save(
+        self,
+        result: TrainResult,
+        episodes: int,
+        wait: bool = True,
+        deadline: float | None = None,
+        why: str = "",
+    ) -> Path | None:
+        """Start a write (the caller has made sure none runs); ``wait``: until it ends or
+        until ``deadline`` (``time.monotonic()``; None: no bound), then abandon it."""
+        self._done.clear()
+        self._started, self._slow_said = time.monotonic(), False
+        gen = self._gen
+        threading.Thread(target=self._write, args=(gen, result, episodes), daemon=True).start()
+        if not wait or not self.wait_idle(deadline, why):
+            return None
+        return self.path if self.outcome == "written" else None
+
+    def wait_idle(self, deadline: float | None, why: str = "") -> bool:
+        """Wait for the write under way until ``deadline``; False: it was abandoned."""
+        left = None if deadline is None else max(0.0, deadline - time.monotonic())
+        if self._done.wait(left):
+            return True
+        self._abandon(why)
+        return False
+
+    def _abandon(self, why: str) -> None:
+        with self._lock:
+            if self._done.is_set():  # it ended just now
+                return
+            self._gen += 1
+            proc, self._proc = self._proc, None
+            took = time.monotonic() - self._started
+            self._done.set()
+        if proc is not None:
+            # It acts on it when its blocked call returns, before the rename, and removes
+            # its temporary file; the learner touches nothing on that disk (it may hang).
+            proc.terminate()
+        self.counts["abandoned"] += 1
+        self.outcome, self.last = "abandoned", None
+        kept = (
+            f"'{self.path}' holds the previous checkpoint ({self.held:,} episodes), intact"
+            if self.held is not None
+            else f"there is no earlier checkpoint at '{self.path}'"
+        )
+        print(
+            f"learner: checkpoint write still running after {took:.1f} s{why}: abandoned; {kept}",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def _write(self, gen: int, result: TrainResult, episodes: int) -> None:
         try:
-            write(self.path, result, episodes)
+            refuse_less_trained(self.path, episodes, self.held)  # read at start, not now
+            buf = io.BytesIO()
+            np.savez_compressed(buf, **checkpoint_arrays(result, episodes))
+            with self._lock:
+                if gen != self._gen:
+                    return
+                proc = self._proc = subprocess.Popen(
+                    [sys.executable, "-I", "-S", str(CHILD), str(self.path), str(os.getpid())],
+                    stdin=subprocess.PIPE,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.PIPE,
+                    start_new_session=True,  # a Ctrl-C to the terminal must not cut it
+                )
+            try:
+                proc.stdin.write(buf.getbuffer())
+                proc.stdin.close()
+            except BrokenPipeError:  # killed, or it failed to open its file: see stderr
+                pass
+            err = proc.stderr.read().decode(errors="replace").strip()
+            if proc.wait() != 0:
+                raise OSError(err or f"the writer process exited {proc.returncode}")
         except CheckpointError as exc:
-            self._failed("withheld", str(exc))
-            return None
+            self._end(gen, "withheld", str(exc))
         except OSError as exc:
-            self._failed(
-                "failed", f"checkpoint not written to '{self.path}': {exc.strerror or exc}"
-            )
-            return None
+            why = exc.strerror or exc
+            self._end(gen, "failed", f"checkpoint not written to '{self.path}': {why}")
         except Exception as exc:  # on the writer thread nothing else would report it
-            self._failed("failed", f"checkpoint not written to '{self.path}': {exc!r}")
-            return None
-        self.counts["written"] += 1
-        self.last = str(self.path)
-        return self.path
+            self._end(gen, "failed", f"checkpoint not written to '{self.path}': {exc!r}")
+        else:
+            self._end(gen, "written", episodes=episodes)
+
+    def _end(self, gen: int, key: str, line: str = "", episodes: int = 0) -> None:
+        with self._lock:
+            if gen != self._gen:  # abandoned: counted and said by _abandon
+                return
+            self._proc = None
+            took = time.monotonic() - self._started
+            if key == "written":
+                self.counts["written"] += 1
+                self.last, self.held = str(self.path), episodes
+            else:
+                self._failed(key, line)
+            self.outcome = key
+            self._done.set()
+        if key == "written" and self._slow_said:
+            print(f"learner: slow checkpoint write ended: written after {took:.1f} s", flush=True)
 
     def _failed(self, key: str, line: str) -> None:
         """One line per kind of checkpoint trouble, then every 10th occurrence."""

@@ -36,6 +36,7 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     from fleet_wire.zsession import add_zenoh_args
     from gpp.config import add_test_args, add_train_args
     from gpp.evaluation import STOP_TEST_S
+    from learner_service.checkpoints import SLOW_S, STOP_S
 
     p.add_argument(
         "--run",
@@ -46,6 +47,21 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint-dir", default=None, help="checkpoint directory (runs/<run>)")
     p.add_argument("--no-checkpoint", action="store_true", help="write no checkpoints")
     p.add_argument("--checkpoint-s", type=float, default=30.0, help="seconds between checkpoints")
+    p.add_argument(
+        "--checkpoint-slow-s",
+        type=float,
+        default=SLOW_S,
+        help="a checkpoint write running longer than this is reported and counted (slow); "
+        "learning goes on meanwhile",
+    )
+    p.add_argument(
+        "--checkpoint-stop-s",
+        type=float,
+        default=STOP_S,
+        help="at the end, wait at most this long for the final checkpoint (a periodic "
+        "write under way included); a write still running then is abandoned and the "
+        "previous checkpoint stays intact",
+    )
     p.add_argument(
         "--resume",
         action="store_true",
@@ -231,6 +247,8 @@ def cmd_learner(args: argparse.Namespace) -> int:
     check_run(args.run)
     for name in ("snapshot_every", "snapshot_ms", "stats_ms", "checkpoint_s"):
         _positive(name, getattr(args, name))
+    for name in ("checkpoint_slow_s", "checkpoint_stop_s"):
+        _positive(name, getattr(args, name))
     config = train_config(args)
     if config.sweeping:
         raise ParamError(
@@ -282,6 +300,8 @@ def cmd_learner(args: argparse.Namespace) -> int:
         stats_ms=args.stats_ms,
         checkpoint_dir=ckdir,
         checkpoint_s=args.checkpoint_s,
+        checkpoint_slow_s=args.checkpoint_slow_s,
+        checkpoint_stop_s=args.checkpoint_stop_s,
         test_episodes=args.test_episodes,
         test_seed=args.test_seed,
         quiet=args.quiet,
@@ -306,7 +326,7 @@ def cmd_learner(args: argparse.Namespace) -> int:
         f"zenoh {describe(args)}" + (f"; folder {ckdir}" if ckdir is not None else ""),
         flush=True,
     )
-    summary = None
+    summary, service = None, None
     try:
         service = LearnerService(
             config,
@@ -322,9 +342,14 @@ def cmd_learner(args: argparse.Namespace) -> int:
         summary = service.run()
     finally:
         session.close()
-        if lock is not None:
+        ck = None if service is None else service.checkpoints
+        if ck is not None and ck.outcome == "abandoned":
+            # Its disk did not finish a write in the bound: even a rename there can hang.
+            print(f"learner: {ckdir}/run.json not updated (the disk is stuck)", flush=True)
+        elif lock is not None:
             done = {"episodes": summary["episodes"]} if summary else {}
             runs.write_run_json(ckdir, ended=time.time(), **done)
+        if lock is not None:
             lock.release()
     print(
         f"learner: {summary['reason']}: version {summary['version']:,}, "

@@ -83,6 +83,8 @@ class LearnerSettings:
     stats_ms: float = 500.0
     checkpoint_dir: Path | None = None  # None: no checkpoints
     checkpoint_s: float = 30.0
+    checkpoint_slow_s: float = checkpoints.SLOW_S  # a write running longer is said, counted
+    checkpoint_stop_s: float = checkpoints.STOP_S  # at a stop, wait this long for the write
     test_episodes: int = 100  # policy test in the stats (vs greedy) and at the end
     test_seed: int = 12345
     test_every_s: float = 5.0
@@ -148,7 +150,7 @@ class LearnerService:
         self.checkpoints = (
             None
             if settings.checkpoint_dir is None
-            else checkpoints.CheckpointWriter(settings.checkpoint_dir)
+            else checkpoints.CheckpointWriter(settings.checkpoint_dir, settings.checkpoint_slow_s)
         )
         if service_state:
             self.ingest.load_state(service_state)
@@ -303,6 +305,8 @@ class LearnerService:
                     self.save_checkpoint(wait=False)  # written off the loop
                     next_ckpt = now + st.checkpoint_s
                 self._note_durable()
+                if self.checkpoints is not None:
+                    self.checkpoints.poll()
                 if not applied:
                     t_idle = time.monotonic()
                     time.sleep(0.0005)
@@ -320,7 +324,7 @@ class LearnerService:
             self._poll_misses()
             self._publish_stats(done=True)
             if st.checkpoint_dir is not None:
-                self.save_checkpoint()
+                self._final_checkpoint()
             self._linger()
         finally:
             self._undeclare()
@@ -554,6 +558,7 @@ class LearnerService:
             **self.ingest.delivery(),
             "checkpoints": {} if ck is None else dict(ck.counts),
             "last_checkpoint": None if ck is None else ck.last,
+            "checkpoint_writing_s": None if ck is None else ck.writing_s(),
             "snapshots_full": self.differ.full_sent,
             "snapshots_delta": self.differ.delta_sent,
             **self.snapshot_budget.stats(),
@@ -597,10 +602,17 @@ class LearnerService:
 
     def _progress(self) -> None:
         gap = "-" if self.test_gap is None else f"{100 * self.test_gap:+.1f}%"
+        ck = self.checkpoints
+        writing = None if ck is None else ck.writing_s()
+        slow = (
+            f"  checkpoint writing {writing:.0f} s (slow {ck.counts['slow']})"
+            if writing is not None and writing > ck.slow_s
+            else ""
+        )
         print(
             f"learner: episode {self.episodes:,}/{self.config.episodes:,}  version "
             f"{self.learner.version:,}  {self.rates()['transitions_per_s']:,.0f} transitions/s  "
-            f"actors {len(self.live)}  vs {self.test_baseline} {gap}",
+            f"actors {len(self.live)}  vs {self.test_baseline} {gap}{slow}",
             flush=True,
         )
 
@@ -613,15 +625,37 @@ class LearnerService:
             need = self.learner.nbytes + 16 * self.history.capacity
             self.checkpoints.preflight(need, self.episodes)
 
-    def save_checkpoint(self, wait: bool = True) -> Path | None:
+    def _final_checkpoint(self) -> None:
+        """The end's checkpoint, bounded by ``checkpoint_stop_s`` (a periodic write still
+        under way included): saved, or abandoned with the previous checkpoint intact."""
+        t0 = time.monotonic()
+        bound = self.settings.checkpoint_stop_s
+        why = f" at the end (bound --checkpoint-stop-s {bound:g} s)"
+        path = self.save_checkpoint(deadline=t0 + bound, why=why)
+        if path is not None:
+            print(f"learner: final checkpoint saved in {time.monotonic() - t0:.2f} s", flush=True)
+
+    def save_checkpoint(
+        self, wait: bool = True, deadline: float | None = None, why: str = ""
+    ) -> Path | None:
         """Freeze the state here, on the loop's thread, and write it (``wait=False``: on a
-        background thread); failures are reported and counted by the writer."""
-        if self.checkpoints is None or self.checkpoints.busy(wait):
+        background thread); failures are reported and counted by the writer. ``wait``
+        waits for a write under way first; ``deadline`` bounds both waits (see
+        ``CheckpointWriter``)."""
+        ck = self.checkpoints
+        if ck is None:
             return None
+        if ck.running():
+            if not wait:
+                ck.counts["busy"] += 1
+                return None
+            ok = ck.wait_idle(deadline, why)
+            self._note_durable()
+            if not ok:
+                return None
         lengths, returns = self.lengths()
         r = self.rates()
         acks = self.tracker.acks()  # the watermarks this checkpoint will hold
-        ck = self.checkpoints
         self._pending_durable = (self._ended_writes(), acks)
         result = checkpoints.freeze(
             self.config,
@@ -633,13 +667,13 @@ class LearnerService:
             wall_time=r["wall_time"],
             updates_per_second=r["updates_per_s"],
         )
-        path = ck.save(result, self.episodes, wait)
+        path = ck.save(result, self.episodes, wait, deadline, why)
         self._note_durable()
         return path
 
     def _ended_writes(self) -> int:
         c = self.checkpoints.counts
-        return c["written"] + c["failed"] + c["withheld"]
+        return c["written"] + c["failed"] + c["withheld"] + c["abandoned"]
 
     def _note_durable(self) -> None:
         """Once the pending checkpoint write has ended: if it was written, its watermarks

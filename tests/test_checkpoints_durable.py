@@ -209,9 +209,15 @@ def test_learner_reports_an_unwritable_checkpoint_dir_and_keeps_learning(procs, 
 def test_a_kill_during_a_write_leaves_the_old_checkpoint_and_the_next_start_cleans_up(
     procs, tmp_path
 ):
-    """SIGKILL the learner while it writes a checkpoint of the default vrp table (about
-    a second per write): the file it leaves is the previous complete checkpoint, and the
-    temporary file it was writing is removed when the next learner starts."""
+    """SIGKILL the process writing a checkpoint of the default vrp table, then the learner:
+    the file left is the previous complete checkpoint, the learner reports the failed
+    write and goes on, and the killed writer's temporary file is removed when the next
+    learner starts.
+
+    The file is written by a child process of the learner (learner_service/
+    checkpoint_child.py) in milliseconds after a second or so of compression in memory; a
+    kill as its temporary file appears can come after the rename, so the test kills the
+    writer of each new write until one kill leaves the file behind."""
     port, run = free_port(), "killwrite"
     ck = tmp_path / "ck"
     args = ["--run", run, "--listen", f"tcp/127.0.0.1:{port}", "--quiet"]
@@ -223,12 +229,24 @@ def test_a_kill_during_a_write_leaves_the_old_checkpoint_and_the_next_start_clea
         *["--wait-s", "5"],
     )
     deadline = time.monotonic() + 120
-    tmp = None
-    while tmp is None:  # a write in progress after at least one complete checkpoint
+    tmp, kills = None, 0
+    while tmp is None or not tmp.exists():
         assert time.monotonic() < deadline and learner.poll() is None, procs.log("learner1")
-        if (ck / "checkpoint.npz").exists():
-            tmp = next((p for p in ck.iterdir() if ".tmp-" in p.name), None)
-        time.sleep(0.005)
+        tmp = None
+        while tmp is None:  # a write in progress after at least one complete checkpoint
+            assert time.monotonic() < deadline, procs.log("learner1")
+            if (ck / "checkpoint.npz").exists():
+                tmp = next((p for p in ck.iterdir() if ".checkpoint.npz.tmp-" in p.name), None)
+            time.sleep(0.001)
+        with contextlib.suppress(ProcessLookupError):  # it had finished
+            os.kill(int(tmp.name.rsplit("-", 1)[1]), signal.SIGKILL)
+            kills += 1
+        time.sleep(0.2)
+    print(f"\n{kills} writer kills until one left its file")
+    deadline = time.monotonic() + 10
+    while "writer process exited -9" not in procs.log("learner1"):
+        assert time.monotonic() < deadline and learner.poll() is None, procs.log("learner1")
+        time.sleep(0.05)
     os.kill(learner.pid, signal.SIGKILL)
     learner.wait()
     assert tmp.exists()  # what every kill during a write used to leave for good

@@ -1,0 +1,78 @@
+"""The process that puts one checkpoint on disk: ``python -I -S checkpoint_child.py PATH``.
+
+It reads the finished file's bytes from stdin, writes them to ``.<name>.tmp-<its pid>``
+next to ``PATH``, fsyncs, renames the file over ``PATH`` and fsyncs the directory. It is a
+process of its own, not a thread of the learner, because a thread blocked in fsync on a
+slow disk holds its whole process: measured on a loop device throttled to 256 KB/s, a
+Python process whose thread was in fsync of 2 MB took 8.2 s to exit after ``os._exit(0)``
+at 1 s (the kernel waits for every thread, and fsync's wait for writeback is not
+interruptible). A learner that gives up on this process at its stop bound therefore
+exits on time. It tells this process to stop with SIGTERM, and so does the kernel when the
+learner dies (``PR_SET_PDEATHSIG``): the signal takes effect when the blocked call
+returns, before the rename, and the temporary file is removed; so an orphan can never
+rename a checkpoint over one that a resumed learner wrote since, and leaves nothing behind.
+Every file-system call on the checkpoint's disk is made here, none by the learner: on a
+slow disk even a rename or an unlink can wait minutes for the journal (measured: 604 s
+for a 100-byte write and rename while a 1 MB fsync crawled at 2 KB/s).
+
+Stdlib only and no site-packages (``-I -S``): it starts in tens of milliseconds. Exit 0:
+written; 1: an OSError, its one-line reason on stderr; 2: stopped by SIGTERM, not renamed;
+no temporary file is left behind but by a SIGKILL of this process.
+"""
+
+import os
+import signal
+import sys
+
+
+def _die_with_parent() -> None:
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the learner's own kill still applies
+        pass
+    if os.getppid() != int(sys.argv[2]):  # the parent died before the prctl
+        os._exit(3)
+
+
+def _stop(signum, frame):
+    raise SystemExit(2)
+
+
+def main() -> int:
+    path = sys.argv[1]
+    directory = os.path.dirname(path) or "."
+    tmp = os.path.join(directory, f".{os.path.basename(path)}.tmp-{os.getpid()}")
+    try:
+        os.makedirs(directory, exist_ok=True)  # a removed directory comes back
+        with open(tmp, "wb") as f:
+            while chunk := sys.stdin.buffer.read(1 << 20):
+                f.write(chunk)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except (OSError, SystemExit) as exc:
+        if isinstance(exc, OSError):
+            print(exc.strerror or exc, file=sys.stderr, flush=True)
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        return 1 if isinstance(exc, OSError) else 2
+    try:  # the rename made durable; the file is in place whatever this says
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, _stop)
+    _die_with_parent()
+    sys.exit(main())

@@ -1,0 +1,152 @@
+"""A slow checkpoint disk, for real: an ext4 file system on a loop device whose writes the
+kernel's block throttle (cgroup v1 blkio, ``blkio.throttle.write_bps_device`` of the root
+group, which the flusher's writeback runs in) holds to a few KB/s. No hook in the writer:
+the learner's own write, fsync and rename meet the slow device.
+
+Needs root, losetup, mkfs.ext4 and the v1 blkio controller (skipped otherwise, saying
+which is missing). Device-mapper's dm-delay would be the usual tool; this kernel has no
+device-mapper (/dev/mapper/control: no such device), the block throttle is what it has.
+
+Checked: a write that outlasts ``--checkpoint-slow-s`` is said and counted in the stats
+while the learner goes on applying batches; a SIGTERM while it still runs ends the learner
+within ``--checkpoint-stop-s`` (plus the stop's fixed costs), saying it abandoned the write,
+with the previous checkpoint intact on disk and no temporary file; a final write that the
+bound allows is saved and said so.
+"""
+
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from faults import VRP22, LearnerStats, actor_args, until
+from procs import client_config, free_port, open_when_up
+
+from gpp.train import checkpoint_episodes, load_checkpoint
+
+THROTTLE = Path("/sys/fs/cgroup/blkio/blkio.throttle.write_bps_device")
+
+
+class SlowDisk:
+    def __init__(self, root: Path):
+        missing = [t for t in ("losetup", "mkfs.ext4", "mount", "umount") if not shutil.which(t)]
+        if os.geteuid() != 0 or missing or not THROTTLE.exists():
+            pytest.skip(f"a throttled loop device needs root, {THROTTLE} and {missing or 'tools'}")
+        self.image, self.mount = root / "disk.img", root / "slow"
+        with open(self.image, "wb") as f:
+            f.truncate(64 << 20)
+        run = lambda *a: subprocess.run(a, check=True, capture_output=True, text=True)  # noqa: E731
+        self.dev = run("losetup", "--find", "--show", str(self.image)).stdout.strip()
+        run("mkfs.ext4", "-q", self.dev)
+        self.mount.mkdir()
+        run("mount", self.dev, str(self.mount))
+        self.majmin = Path(f"/sys/block/{Path(self.dev).name}/dev").read_text().strip()
+
+    def throttle(self, bytes_per_s: int) -> None:
+        """Writes to the device at most this fast (0: unthrottled)."""
+        THROTTLE.write_text(f"{self.majmin} {bytes_per_s}\n")
+
+    def close(self) -> None:
+        self.throttle(0)  # first: a killed writer still in fsync then finishes at once
+        deadline = time.monotonic() + 30
+        while subprocess.run(["umount", str(self.mount)], capture_output=True).returncode:
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+        subprocess.run(["losetup", "-d", self.dev], capture_output=True)
+        self.image.unlink(missing_ok=True)
+
+
+@pytest.fixture
+def slow_disk(tmp_path):
+    disk = SlowDisk(tmp_path)
+    try:
+        yield disk
+    finally:
+        disk.close()
+
+
+def start_fleet(procs, tmp_path, folder: Path, *extra: str):
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    run = f"slow{port}"
+    learner = procs.start(
+        "learner",
+        *["learner", "--run", run, "--listen", endpoint, "--checkpoint-dir", str(folder)],
+        *["--checkpoint-s", "1", "--stats-ms", "100", "--episodes", "100000000"],
+        *["--batch", "64", "--quiet", "--test-episodes", "5", *extra, *VRP22],
+    )
+    actor = procs.start("actor", *actor_args(run, 0, endpoint, tmp_path))
+    session = open_when_up(lambda: zenoh.open(client_config(port)), 60, "learner")
+    return learner, actor, session, LearnerStats(session, run)
+
+
+def checkpoints(stats: LearnerStats) -> dict:
+    return stats.poll().get("checkpoints") or {}
+
+
+def test_a_slow_write_is_reported_learning_goes_on_and_the_stop_abandons_it(
+    procs, tmp_path, slow_disk
+):
+    folder = slow_disk.mount / "ck"
+    learner, _, session, stats = start_fleet(
+        procs, tmp_path, folder, "--checkpoint-slow-s", "2", "--checkpoint-stop-s", "3"
+    )
+    log = lambda: procs.log("learner")  # noqa: E731
+    try:
+        until(lambda: checkpoints(stats).get("written", 0) >= 2, 90, "two checkpoints", log=log)
+        slow_disk.throttle(2048)  # a checkpoint of this run is tens of KB: half a minute
+        until(lambda: checkpoints(stats).get("slow", 0) >= 1, 60, "a slow write", log=log)
+        held = checkpoint_episodes(folder / "checkpoint.npz")  # the write before the slow one
+        assert held is not None and held > 0
+        b0, t0 = stats.batches(), time.monotonic()
+        time.sleep(3.0)
+        b1, writing = stats.batches(), stats.poll().get("checkpoint_writing_s")
+        print(f"\nduring the slow write: {b1 - b0} batches applied in 3 s; write at {writing} s")
+        assert b1 > b0, "the learner stopped learning during the slow write"
+        assert writing is not None and writing > 2, stats.poll()
+        assert "checkpoint write still running after" in log()
+        t_term = time.monotonic()
+        os.kill(learner.pid, signal.SIGTERM)
+        assert procs.wait(learner, 30) == 0, log()[-3000:]
+        took = time.monotonic() - t_term
+        print(f"SIGTERM to exit: {took:.2f} s (--checkpoint-stop-s 3), {t_term - t0:.0f} s slow")
+    finally:
+        stats.close()
+        session.close()
+    out = log()
+    assert "abandoned" in out and f"previous checkpoint ({held:,} episodes), intact" in out, out
+    # drain 0.5 s + bound 3 s + the stop's own costs; far less than the write left to do.
+    assert took < 3 + 4, out[-3000:]
+    slow_disk.throttle(0)  # the told writer returns from fsync, removes its file and exits
+    until(lambda: not [p.name for p in folder.iterdir() if ".tmp-" in p.name], 30, "no tmp file")
+    assert checkpoint_episodes(folder / "checkpoint.npz") == held
+    assert load_checkpoint(folder / "checkpoint.npz").extra["service"]["batches"] > 0
+
+
+def test_a_final_write_the_bound_allows_is_saved(procs, tmp_path, slow_disk):
+    folder = slow_disk.mount / "ck"
+    learner, _, session, stats = start_fleet(procs, tmp_path, folder, "--checkpoint-stop-s", "30")
+    log = lambda: procs.log("learner")  # noqa: E731
+    try:
+        until(lambda: checkpoints(stats).get("written", 0) >= 3, 90, "checkpoints", log=log)
+        size = (folder / "checkpoint.npz").stat().st_size  # it grows with the episodes
+        slow_disk.throttle(max(4096, size // 3))  # about 3 s a write, two in all at most
+        t_term = time.monotonic()
+        os.kill(learner.pid, signal.SIGTERM)
+        assert procs.wait(learner, 60) == 0, log()[-3000:]
+        took = time.monotonic() - t_term
+    finally:
+        stats.close()
+        session.close()
+    out = log()
+    print(f"\nSIGTERM to exit: {took:.2f} s")
+    assert "final checkpoint saved in" in out and "abandoned" not in out, out[-3000:]
+    saved = float(out.split("final checkpoint saved in ")[1].split(" s")[0])
+    assert saved > 1.0, "the throttle did not slow the final write"
+    slow_disk.throttle(0)
+    assert checkpoint_episodes(folder / "checkpoint.npz") >= 1
