@@ -1,6 +1,6 @@
 # gpp-fleet across containers: one Zenoh router, one learner, N actors, optional console.
 #
-#   docker compose -f deploy/docker-compose.yml up --build --scale actors=4
+#   docker compose -f deploy/docker-compose.yml up --build
 #   docker compose -f deploy/docker-compose.yml --profile console run --rm console
 #   GPP_RUN=exp2 docker compose -f deploy/docker-compose.yml up      # another run name
 #
@@ -17,6 +17,16 @@ x-gpp-image: &gpp-image
   build:
     context: ..
     dockerfile: deploy/Dockerfile
+
+# What every actor service shares (the generated services below add their id and login).
+x-gpp-actor: &gpp-actor
+  <<: *gpp-image
+  depends_on:
+    - router
+  init: true
+  # Actors flush the transitions they hold on SIGTERM before exiting.
+  stop_grace_period: 20s
+  restart: on-failure
 
 services:
   router:
@@ -62,40 +72,52 @@ services:
     # a crashed one is restarted and resumes from its checkpoint.
     restart: on-failure
 
-  actors:
-    <<: *gpp-image
-    # Replicas need distinct ids (they name the actor's transition key and liveliness
-    # token) but Compose gives them no index, so derive one from the container hostname
-    # (the container id, unique per replica): its CRC-32 as a decimal number. It is also
-    # the seed, or every replica would simulate the same episodes. `docker compose logs`
-    # shows which container printed what. $$ is Compose's escape for a literal $.
-    entrypoint:
-      - /bin/sh
-      - -c
-      - id=$$(hostname | cksum | cut -d' ' -f1); exec gpp actor --id "$$id" --seed "$$id" "$$@"
-      - gpp-actor
+  # One service per actor id, each with only its own login (actor<i>.json): Compose
+  # replicas have no index, so `--scale` could only give them one shared identity. Add
+  # actors with `python -m fleet_wire.access_deploy --actors N` (rewrites the block below,
+  # the secrets block and the router's ACL) and `python -m fleet_wire.access deploy/secrets
+  # --actor-ids 0-<N-1> --add` (their credentials); then restart the router.
+  # BEGIN generated actors (python -m fleet_wire.access_deploy --actors 2; do not edit by hand)
+  actor-0:
+    <<: *gpp-actor
     command:
+      - actor
       - --run
       - ${GPP_RUN:-fleet}
+      - --id
+      - "0"
+      - --seed
+      - "0"
       - --connect
       - tls/router:7447
       - --tls-ca
       - /run/secrets/gpp-tls-ca
       - --credentials
-      - /run/secrets/gpp-actor
+      - /run/secrets/gpp-actor-0
       - --batch
       - "64"
-    secrets: [gpp-actor, gpp-tls-ca]
-    deploy:
-      # The default fleet size; `up --scale actors=N` overrides it. No container_name and
-      # no published ports here, or replicas would collide.
-      replicas: 2
-    depends_on:
-      - router
-    init: true
-    # Actors flush the transitions they hold on SIGTERM before exiting.
-    stop_grace_period: 20s
-    restart: on-failure
+    secrets: [gpp-actor-0, gpp-tls-ca]
+
+  actor-1:
+    <<: *gpp-actor
+    command:
+      - actor
+      - --run
+      - ${GPP_RUN:-fleet}
+      - --id
+      - "1"
+      - --seed
+      - "1"
+      - --connect
+      - tls/router:7447
+      - --tls-ca
+      - /run/secrets/gpp-tls-ca
+      - --credentials
+      - /run/secrets/gpp-actor-1
+      - --batch
+      - "64"
+    secrets: [gpp-actor-1, gpp-tls-ca]
+  # END generated actors
 
   console:
     <<: *gpp-image
@@ -132,8 +154,12 @@ secrets:
     file: ./secrets/access/dictionary.txt
   gpp-learner:
     file: ./secrets/access/learner.json
-  gpp-actor:
-    file: ./secrets/access/actor.json
+  # BEGIN generated actors (python -m fleet_wire.access_deploy --actors 2; do not edit by hand)
+  gpp-actor-0:
+    file: ./secrets/access/actor0.json
+  gpp-actor-1:
+    file: ./secrets/access/actor1.json
+  # END generated actors
   gpp-console:
     file: ./secrets/access/console.json
   gpp-tls-ca:

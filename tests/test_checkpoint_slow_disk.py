@@ -15,9 +15,7 @@ bound allows is saved and said so.
 """
 
 import os
-import shutil
 import signal
-import subprocess
 import time
 from pathlib import Path
 
@@ -25,45 +23,17 @@ import pytest
 import zenoh
 from faults import VRP22, LearnerStats, actor_args, until
 from procs import client_config, free_port, open_when_up
+from slow_disk import SlowDisk, Unavailable
 
 from gpp.train import checkpoint_episodes, load_checkpoint
-
-THROTTLE = Path("/sys/fs/cgroup/blkio/blkio.throttle.write_bps_device")
-
-
-class SlowDisk:
-    def __init__(self, root: Path):
-        missing = [t for t in ("losetup", "mkfs.ext4", "mount", "umount") if not shutil.which(t)]
-        if os.geteuid() != 0 or missing or not THROTTLE.exists():
-            pytest.skip(f"a throttled loop device needs root, {THROTTLE} and {missing or 'tools'}")
-        self.image, self.mount = root / "disk.img", root / "slow"
-        with open(self.image, "wb") as f:
-            f.truncate(64 << 20)
-        run = lambda *a: subprocess.run(a, check=True, capture_output=True, text=True)  # noqa: E731
-        self.dev = run("losetup", "--find", "--show", str(self.image)).stdout.strip()
-        run("mkfs.ext4", "-q", self.dev)
-        self.mount.mkdir()
-        run("mount", self.dev, str(self.mount))
-        self.majmin = Path(f"/sys/block/{Path(self.dev).name}/dev").read_text().strip()
-
-    def throttle(self, bytes_per_s: int) -> None:
-        """Writes to the device at most this fast (0: unthrottled)."""
-        THROTTLE.write_text(f"{self.majmin} {bytes_per_s}\n")
-
-    def close(self) -> None:
-        self.throttle(0)  # first: a killed writer still in fsync then finishes at once
-        deadline = time.monotonic() + 30
-        while subprocess.run(["umount", str(self.mount)], capture_output=True).returncode:
-            if time.monotonic() > deadline:
-                break
-            time.sleep(0.2)
-        subprocess.run(["losetup", "-d", self.dev], capture_output=True)
-        self.image.unlink(missing_ok=True)
 
 
 @pytest.fixture
 def slow_disk(tmp_path):
-    disk = SlowDisk(tmp_path)
+    try:
+        disk = SlowDisk(tmp_path)
+    except Unavailable as exc:
+        pytest.skip(str(exc))
     try:
         yield disk
     finally:

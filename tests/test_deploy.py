@@ -2,8 +2,9 @@
 and agree with the CLI (commands and flags checked with the real ``gpp`` parser), with each
 other (port, run name, router address, checkpoint path) and with Zenoh itself.
 
-Nothing here runs Docker or Kubernetes. The shell entrypoints that derive an actor's id are
-run for real with /bin/sh, with a stand-in ``gpp`` on PATH that prints its arguments.
+Nothing here runs Docker or Kubernetes. The actors are one service (Compose) or one-pod
+Deployment (Kubernetes) per actor id, each with its own login, as
+``python -m fleet_wire.access_deploy`` makes them (tests/test_deploy_identities.py).
 """
 
 from __future__ import annotations
@@ -187,10 +188,13 @@ SECRETS = "/run/secrets/"
 
 
 def test_router_json5_requires_tls_a_login_and_the_fleet_acl():
-    from fleet_wire.access import acl
+    from fleet_wire.access_deploy import router_acl
 
     cfg = load_json5(DEPLOY / "zenoh-router.json5")
-    assert cfg["access_control"] == acl("gpp/*"), "regenerate: python -m fleet_wire.access --acl"
+    n = len(actor_services())
+    assert cfg["access_control"] == router_acl(n), "python -m fleet_wire.access_deploy --actors N"
+    users = [u for s in cfg["access_control"]["subjects"] for u in s["usernames"]]
+    assert "actor" not in users  # no shared actor identity: one per actor id
     assert cfg["access_control"]["default_permission"] == "deny"
     assert cfg["transport"]["auth"]["usrpwd"] == {"dictionary_file": SECRETS + "gpp-dictionary"}
     tls = cfg["transport"]["link"]["tls"]
@@ -208,7 +212,7 @@ def _router_secrets(tmp_path: Path) -> dict[str, Path]:
     from fleet_wire.access import generate
 
     files = _tls_files(tmp_path / "tls")
-    access = generate(tmp_path, RUN)
+    access = generate(tmp_path, RUN, range(len(actor_services())))
     return {**files, "dictionary": access / "dictionary.txt", "access": access}
 
 
@@ -243,7 +247,7 @@ def test_router_config_enforces_logins_and_the_acl_over_tls_on_loopback(tmp_path
     try:
         with pytest.raises(zenoh.ZError):
             opened.append(client(None))
-        learner, console, actor = (client(r) for r in ("learner", "console", "actor"))
+        learner, console, actor = (client(r) for r in ("learner", "console", "actor0"))
         opened += [learner, console, actor]
         sub = learner.declare_subscriber(f"gpp/{RUN}/control/**")
         key = f"gpp/{RUN}/control/pause"
@@ -265,43 +269,6 @@ def test_router_config_enforces_logins_and_the_acl_over_tls_on_loopback(tmp_path
     finally:
         for s in [*opened, router]:
             s.close()
-
-
-# --- shell entrypoints, run for real ----------------------------------------------------------
-
-
-def run_entrypoint(argv: list[str], tmp_path: Path, hostname: str) -> list[str]:
-    """Run a container's command line with /bin/sh, a stand-in `gpp` that prints its
-    arguments as JSON, and a stand-in `hostname`: returns what `gpp` would have received."""
-    bindir = tmp_path / "bin"
-    bindir.mkdir(exist_ok=True)
-    fake_gpp = bindir / "gpp"
-    fake_gpp.write_text(f"#!{sys.executable}\nimport json, sys\nprint(json.dumps(sys.argv[1:]))\n")
-    fake_host = bindir / "hostname"
-    fake_host.write_text(f"#!/bin/sh\necho {shlex.quote(hostname)}\n")
-    for f in (fake_gpp, fake_host):
-        f.chmod(0o755)
-    env = {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ['PATH']}"}
-    assert argv[0] in ("/bin/sh", "sh"), f"expected a /bin/sh entrypoint, got {argv[0]!r}"
-    out = subprocess.run(argv, env=env, capture_output=True, text=True, check=True, timeout=30)
-    return json.loads(out.stdout)
-
-
-def check_actor_ids(argv: list[str], tmp_path: Path) -> list[str]:
-    """The actor entrypoint gives distinct decimal ids for distinct hostnames (the ids name
-    transition keys and liveliness tokens, so they must be unique and key-expression safe)
-    and the same id for the same hostname (a restarted container keeps its id)."""
-    hosts = ["3f2a9c1b7d4e", "3f2a9c1b7d4f", "gpp-actor-7d9f8c6b5-x2xkq"]
-    runs = [run_entrypoint(argv, tmp_path, h) for h in hosts]
-    ids = [option(r, "--id") for r in runs]
-    assert all(i is not None and i.isdigit() and int(i) < 2**32 for i in ids), ids
-    assert len(set(ids)) == len(ids), ids
-    # Distinct seeds too, or the replicas would simulate the same episodes.
-    seeds = [option(r, "--seed") for r in runs]
-    assert None not in seeds and len(set(seeds)) == len(seeds), seeds
-    assert run_entrypoint(argv, tmp_path, hosts[0]) == runs[0]
-    assert all(r[0] == "actor" for r in runs)
-    return runs[0]
 
 
 # --- docker-compose.yml ------------------------------------------------------------------------
@@ -332,10 +299,17 @@ def _argv(service: dict) -> list[str]:
     return [str(a) for a in service["command"]]
 
 
+def actor_services() -> list[str]:
+    """Compose's actor services, actor-0 .. actor-<N-1> (fleet_wire.access_deploy)."""
+    names = [n for n in compose()["services"] if n.startswith("actor-")]
+    assert names == [f"actor-{i}" for i in range(len(names))] and names, names
+    return names
+
+
 def test_compose_services_image_and_build():
     c = compose()
-    assert set(c["services"]) == {"router", "learner", "actors", "console"}
-    for name in ("learner", "actors", "console"):
+    assert set(c["services"]) == {"router", "learner", "console", *actor_services()}
+    for name in ("learner", "console", *actor_services()):
         s = c["services"][name]
         assert s["image"] == "gpp-fleet:latest"
         context = (DEPLOY / s["build"]["context"]).resolve()
@@ -368,13 +342,12 @@ def test_compose_learner_has_a_checkpoint_volume_and_resumes():
     assert "on-failure" in learner["restart"]
 
 
-def test_compose_actors_are_replicated_without_fixed_names_or_ports():
-    actors = compose()["services"]["actors"]
-    assert isinstance(actors["deploy"]["replicas"], int) and actors["deploy"]["replicas"] >= 1
-    # Either would make `--scale actors=N` fail with a name or port conflict.
-    assert "container_name" not in actors
-    assert "ports" not in actors
-    assert "hostname" not in actors  # the hostname is what makes the actor ids distinct
+def test_compose_actors_are_one_service_per_id_without_fixed_names_or_ports():
+    for i, name in enumerate(actor_services()):
+        actor = compose()["services"][name]
+        argv = _argv(actor)
+        assert (option(argv, "--id"), option(argv, "--seed")) == (str(i), str(i)), name
+        assert "container_name" not in actor and "ports" not in actor and "deploy" not in actor
 
 
 def test_compose_console_is_behind_a_profile_with_a_terminal():
@@ -386,8 +359,8 @@ def test_compose_console_is_behind_a_profile_with_a_terminal():
 
 def compose_command_lines(tmp_path: Path) -> dict[str, list[str]]:
     s = compose()["services"]
-    actor = check_actor_ids(s["actors"]["entrypoint"] + _argv(s["actors"]), tmp_path)
-    return {"learner": _argv(s["learner"]), "actors": actor, "console": _argv(s["console"])}
+    actors = {name: _argv(s[name]) for name in actor_services()}
+    return {"learner": _argv(s["learner"]), **actors, "console": _argv(s["console"])}
 
 
 def test_compose_endpoints_and_run_names_agree(tmp_path):
@@ -402,7 +375,7 @@ def test_compose_endpoints_and_run_names_agree(tmp_path):
     "service,command",
     [
         pytest.param(svc, cmd, marks=needs(cmd), id=svc)
-        for svc, cmd in [("learner", "learner"), ("actors", "actor"), ("console", "console")]
+        for svc, cmd in [("learner", "learner"), ("actor-0", "actor"), ("console", "console")]
     ],
 )
 def test_compose_commands_parse_with_the_real_cli(tmp_path, service, command):
@@ -453,8 +426,9 @@ def test_k8s_documents_are_well_formed_and_share_one_namespace():
         if d["kind"] != "Namespace":
             assert d["metadata"]["namespace"] == ns, d["metadata"]["name"]
     kinds = sorted(d["kind"] for d in docs)
+    actors = ["Deployment"] * len(k8s_actors())
     assert kinds == sorted(
-        ["Namespace", "ConfigMap", "Deployment", "Service", "Service", "StatefulSet", "Deployment"]
+        ["Namespace", "ConfigMap", "Deployment", "Service", "Service", "StatefulSet", *actors]
     )
 
 
@@ -509,14 +483,31 @@ def test_k8s_learner_statefulset_keeps_checkpoints_on_a_persistent_volume():
     assert sts["spec"]["template"]["spec"]["securityContext"]["fsGroup"] == 10001
 
 
-def test_k8s_actors_deployment_has_replicas():
-    dep = k8s("Deployment", "gpp-actor")
-    assert isinstance(dep["spec"]["replicas"], int) and dep["spec"]["replicas"] >= 1
+def k8s_actors() -> list[dict]:
+    """The actors' one-pod Deployments, gpp-actor-0 .. gpp-actor-<N-1>, in id order."""
+    deps = [
+        d
+        for d in k8s_docs()
+        if d["kind"] == "Deployment" and d["metadata"]["name"].startswith("gpp-actor-")
+    ]
+    names = [d["metadata"]["name"] for d in deps]
+    assert names == [f"gpp-actor-{i}" for i in range(len(names))] and names, names
+    return deps
+
+
+def test_k8s_actors_are_one_pod_each_with_their_own_id():
+    assert len(k8s_actors()) == len(actor_services())  # the same fleet both ways
+    for i, dep in enumerate(k8s_actors()):
+        assert dep["spec"]["replicas"] == 1
+        # An old and a new pod under one id at once would be two actors with one identity.
+        assert dep["spec"]["strategy"] == {"type": "Recreate"}
+        argv = _k8s_argv(dep)
+        assert (option(argv, "--id"), option(argv, "--seed")) == (str(i), str(i))
 
 
 def k8s_command_lines(tmp_path: Path) -> dict[str, list[str]]:
-    actor = check_actor_ids(_k8s_argv(k8s("Deployment", "gpp-actor")), tmp_path)
-    return {"learner": _k8s_argv(k8s("StatefulSet", "gpp-learner")), "actor": actor}
+    actors = {d["metadata"]["name"]: _k8s_argv(d) for d in k8s_actors()}
+    return {"learner": _k8s_argv(k8s("StatefulSet", "gpp-learner")), **actors}
 
 
 def test_k8s_endpoints_name_the_router_service_and_run_names_agree(tmp_path):
@@ -527,9 +518,15 @@ def test_k8s_endpoints_name_the_router_service_and_run_names_agree(tmp_path):
         assert option(argv, "--connect").startswith("tls/"), role
 
 
-@pytest.mark.parametrize("role", [pytest.param(r, marks=needs(r)) for r in ("learner", "actor")])
-def test_k8s_commands_parse_with_the_real_cli(tmp_path, role):
-    argv = k8s_command_lines(tmp_path)[role]
+@pytest.mark.parametrize(
+    "workload,role",
+    [
+        pytest.param(w, r, marks=needs(r))
+        for w, r in [("learner", "learner"), ("gpp-actor-0", "actor")]
+    ],
+)
+def test_k8s_commands_parse_with_the_real_cli(tmp_path, workload, role):
+    argv = k8s_command_lines(tmp_path)[workload]
     assert argv[0] == role
     parse_gpp(argv)
 
@@ -588,7 +585,8 @@ def test_readme_has_the_sections_and_key_expressions():
         assert f"## {heading}" in README
     for key in KEY_EXPRESSIONS:
         assert f"`{key}`" in README, key
-    assert "docker compose -f deploy/docker-compose.yml up --scale actors=4" in README
+    assert "docker compose -f deploy/docker-compose.yml up" in README
+    assert "python -m fleet_wire.access_deploy --actors" in README
     assert "kubectl apply -f deploy/k8s/" in README
     assert "--listen tls/0.0.0.0:7447" in README
     for heading in ("Secrets", "Security"):
@@ -701,7 +699,13 @@ def test_help_lists_the_multi_host_flags(command, flags):
 
 # --- secrets ----------------------------------------------------------------------------------
 
-ROLE_OF = {"learner": "learner", "actors": "actor", "actor": "actor", "console": "console"}
+
+def own_secret(service: str) -> tuple[str, str]:
+    """(Compose secret, credentials file) of a service: actor-i has actor<i>.json."""
+    if service.startswith("actor-"):
+        i = service.split("-")[1]
+        return f"gpp-actor-{i}", f"actor{i}.json"
+    return f"gpp-{service}", f"{service}.json"
 
 
 def _secret_args(argv: list[str]) -> tuple[str, str]:
@@ -715,13 +719,13 @@ def test_compose_gives_each_service_only_its_own_login_and_the_router_its_keys(t
         assert spec["file"].startswith("./secrets/"), name  # git-ignored, never committed
     assert (DEPLOY / ".gitignore").read_text().split() == ["secrets/"]
     for service, argv in compose_command_lines(tmp_path).items():
-        role = ROLE_OF[service]
+        secret, file = own_secret(service)
         creds, ca = _secret_args(argv)
-        assert creds == SECRETS + f"gpp-{role}", service
+        assert creds == SECRETS + secret, service
         assert ca == SECRETS + "gpp-tls-ca", service
         mounted = c["services"][service]["secrets"]
-        assert sorted(mounted) == sorted([f"gpp-{role}", "gpp-tls-ca"]), service
-        assert declared[f"gpp-{role}"]["file"] == f"./secrets/access/{role}.json"
+        assert sorted(mounted) == sorted([secret, "gpp-tls-ca"]), service
+        assert declared[secret]["file"] == f"./secrets/access/{file}"
     router = c["services"]["router"]["secrets"]
     cfg = load_json5(DEPLOY / "zenoh-router.json5")
     paths = [cfg["transport"]["auth"]["usrpwd"]["dictionary_file"]]
@@ -742,14 +746,13 @@ def _projected(workload: dict, mount_path: str) -> dict[str, tuple[str, str]]:
 
 
 def test_k8s_pods_mount_only_their_own_login_from_secrets(tmp_path):
-    workloads = {
-        "learner": k8s("StatefulSet", "gpp-learner"),
-        "actor": k8s("Deployment", "gpp-actor"),
-    }
+    workloads = {"learner": k8s("StatefulSet", "gpp-learner")}
+    workloads.update((d["metadata"]["name"], d) for d in k8s_actors())
     for role, argv in k8s_command_lines(tmp_path).items():
         files = _projected(workloads[role], SECRETS.rstrip("/"))
         creds, ca = _secret_args(argv)
-        assert files == {creds: ("gpp-access", f"{role}.json"), ca: ("gpp-tls", "ca.pem")}, role
+        own = ("gpp-access", "learner.json") if role == "learner" else (role, "actor.json")
+        assert files == {creds: own, ca: ("gpp-tls", "ca.pem")}, role
         # The pod's user (10001) reads the group-readable files through fsGroup.
         assert workloads[role]["spec"]["template"]["spec"]["securityContext"]["fsGroup"] == 10001
     files = _projected(k8s("Deployment", "gpp-router"), SECRETS.rstrip("/"))
