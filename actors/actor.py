@@ -33,6 +33,11 @@ what it holds and then idle (still adopting snapshots and reporting stats) until
 epsilon; a schedule becomes that constant) and/or pi_3's eta; ``stop`` ends the actor as
 SIGTERM does. The current settings are in the actor's stats (paused, greedy_prob, eta).
 
+With ``spool`` (``--spool DIR``) the kept batches are also files in ``DIR/actor<id>/``
+(actors/spool.py): an actor restarted with the same id takes an epoch above the spooled
+ones and re-sends them under their own tags above the learner's ack, so a SIGKILL of the
+actor no longer loses what only it held.
+
 On SIGTERM the actor finishes its step, publishes what it holds, waits (briefly) for the
 learner to acknowledge it, and exits 0.
 """
@@ -50,6 +55,7 @@ import numpy as np
 import zenoh
 
 from actors import DEFAULT_UNACKED_MB
+from actors.spool import Spool
 from fleet_wire.adapters import fetch_latest
 from fleet_wire.protocol import (
     Explore,
@@ -112,6 +118,7 @@ class ActorSettings:
     cache: int = DEFAULT_CACHE  # batches the advanced publisher keeps for the learner
     heartbeat_s: float = DEFAULT_HEARTBEAT_S  # its miss-detection heartbeat period
     unacked_mb: float = DEFAULT_UNACKED_MB  # batches kept until a checkpoint holds them
+    spool: str | None = None  # a folder for them that outlives the process (actors/spool.py)
 
 
 class ScheduleShift:
@@ -176,6 +183,11 @@ class Actor:
         self._ack_moved = self._adopted_at = 0.0  # when the ack last rose; a snapshot came
         self.refills = 0  # times a hole below the learner's ack was re-sent
         self._refill_wait = REFILL_S  # doubles while refills do not move the ack
+        self.spool: Spool | None = None  # opened by run()
+        # Earlier lives' kept batches (epoch -> [(seq, payload)]): re-sent, then forgotten
+        # once a checkpoint holds them.
+        self.spooled: dict[int, list[tuple[int, bytes]]] = {}
+        self.spool_resent = 0
 
     # -- start-up -----------------------------------------------------------------------------
     def _wait_for_learner(self) -> SnapshotMessage:
@@ -205,7 +217,9 @@ class Actor:
             self.check_config(config)
         self.config = config
         st = self.settings
-        epochs = [e for a, e, _ in reply.acks if a == self.id]
+        # Above the spool's epochs too: a learner resumed from an older checkpoint may not
+        # know the last life, whose batches are re-sent under their own epoch.
+        epochs = [e for a, e, _ in reply.acks if a == self.id] + list(self.spooled)
         self.epoch = max(epochs) + 1 if epochs else 0
         self.problem = make_problem(config.problem, config.overrides)
         if reply.shape != (self.problem.n_states, self.problem.n_actions):
@@ -239,6 +253,8 @@ class Actor:
             if a == self.id and e == self.epoch and s > self.durable:
                 self.durable = s
                 self._trim()
+        if self.spooled:
+            self._forget_spooled(msg.durable)
         self.policy.shift = max(0, msg.episodes - self.rollout.episodes_finished)
         self.final |= msg.final
 
@@ -372,12 +388,39 @@ class Actor:
         for _, payload in todo:
             self.pub.put(payload)
         self.resent += len(todo)
+        self._resend_spooled(msg.acks, msg.durable)
         if todo:
             print(
                 f"actor {self.id}: re-sent {len(todo):,} batches above the learner's ack "
                 f"{ack:,} (seq {todo[0][0]:,}..{todo[-1][0]:,})",
                 flush=True,
             )
+
+    def _forget_spooled(self, durable) -> None:
+        """Earlier lives' batches that the learner's newest checkpoint holds."""
+        for epoch, kept in list(self.spooled.items()):
+            done = max([s for a, e, s in durable if (a, e) == (self.id, epoch)] + [-1])
+            for seq, _ in (x for x in kept if x[0] <= done):
+                self.spool.remove(epoch, seq)
+            self.spooled[epoch] = [x for x in kept if x[0] > done]
+            if not self.spooled[epoch]:
+                del self.spooled[epoch]
+
+    def _resend_spooled(self, acks, durable) -> None:
+        """Re-send earlier lives' batches above this learner's ack of their epoch."""
+        self._forget_spooled(durable)
+        for epoch, kept in self.spooled.items():
+            ack = max([s for a, e, s in acks if (a, e) == (self.id, epoch)] + [-1])
+            todo = [payload for seq, payload in kept if seq > ack]
+            for payload in todo:
+                self.pub.put(payload)
+            self.spool_resent += len(todo)
+            if todo:
+                print(
+                    f"actor {self.id}: re-sent {len(todo):,} spooled batches of epoch {epoch} "
+                    f"above the learner's ack {ack:,}",
+                    flush=True,
+                )
 
     def _await_learner(self) -> None:
         """Do not publish into the void: wait (bounded) for a learner to come back."""
@@ -468,6 +511,8 @@ class Actor:
                 floor=self.floor,
             )
         )
+        if self.spool is not None:  # before the put: what was sent is always on disk
+            self.spool.add(self.epoch, self.seq, payload)
         t_put = time.monotonic()
         self.pub.put(payload)
         self.put_s.append(time.monotonic() - t_put)  # blocked while the learner is full
@@ -521,10 +566,15 @@ class Actor:
         """Forget what a checkpoint holds; beyond the bound, drop the oldest (counted)."""
         q, cap = self.unacked, self.settings.unacked_mb * 1e6
         while q and q[0][0] <= self.durable:
-            self.unacked_bytes -= len(q.popleft()[1])
+            seq, payload, _ = q.popleft()
+            self.unacked_bytes -= len(payload)
+            if self.spool is not None:
+                self.spool.remove(self.epoch, seq)
         while len(q) > 1 and self.unacked_bytes > cap:
             seq, payload, _ = q.popleft()
             self.unacked_bytes -= len(payload)
+            if self.spool is not None:
+                self.spool.remove(self.epoch, seq)
             self.floor = seq + 1
             self.dropped_unacked += 1
             if self.dropped_unacked in (1, 10, 100) or self.dropped_unacked % 1000 == 0:
@@ -591,6 +641,14 @@ class Actor:
     # -- the loop -----------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         k, s = self.keys, self.session
+        if self.settings.spool is not None:
+            try:
+                self.spool = Spool(self.settings.spool, self.id)
+            except OSError as exc:
+                raise ActorError(
+                    f"spool '{self.settings.spool}' cannot be used ({exc.strerror or exc})"
+                ) from None
+            self.spooled = self.spool.load()
         self.token = s.liveliness().declare_token(k.alive("actor", self.id))
         try:
             # Control first: what the learner's reply does not include yet arrives here.
@@ -615,6 +673,7 @@ class Actor:
                 heartbeat_s=self.settings.heartbeat_s,
             )
             self.stats_pub = reliable_publisher(s, k.stats("actor", self.id))
+            self._resend_spooled(reply.acks, reply.durable)
             self._loop()
         finally:
             undeclare_all(
@@ -695,6 +754,13 @@ class Actor:
             "resent": self.resent,
             "rejoins": self.rejoins,
             "refills": self.refills,
+            "spool": None
+            if self.spool is None
+            else {
+                **self.spool.counts,
+                "resent": self.spool_resent,
+                "kept_from_earlier": sum(len(v) for v in self.spooled.values()),
+            },
             "learner_finished": self.final,
             "episodes": ro.episodes_finished if ro else 0,
             "version": ro.snapshot.version if ro else -1,

@@ -48,6 +48,13 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         "counted)",
     )
     p.add_argument(
+        "--spool",
+        default=None,
+        metavar="DIR",
+        help="also keep those batches in DIR/actor<id>/ (bounded by --unacked-mb), so that "
+        "this actor restarted with the same id re-sends what its killed predecessor held",
+    )
+    p.add_argument(
         "--batch", dest="cfg_batch", default=None, help="concurrent episodes (default: the run's)"
     )
     p.add_argument(
@@ -142,6 +149,7 @@ def cmd_actor(args: argparse.Namespace) -> int:
         cache=args.cache,
         heartbeat_s=args.heartbeat_s,
         unacked_mb=args.unacked_mb,
+        spool=args.spool,
     )
     check = config_checker(args)
     try:

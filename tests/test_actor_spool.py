@@ -1,0 +1,96 @@
+"""An actor killed while its learner is away, with and without ``--spool``.
+
+A standalone router in the test process; a learner (checkpoints every 600 s, so none is
+written before its crash) and actor 0. The learner is SIGKILLed: the actor keeps what it
+sent and waits. The actor is SIGKILLed too: its in-memory buffer dies with it. Then a
+learner with ``--resume`` (no checkpoint yet: it starts fresh) and actor 0 again.
+
+With the spool, the restarted actor takes the next epoch, re-sends its predecessor's
+batches (epoch 0) from disk and the learner ends with applied = sent for both epochs, no
+gap, nothing applied twice (applied would exceed sent). Without it, epoch 0 is gone: the
+learner applies the new epoch's batches only (the loss the spool removes).
+"""
+
+import os
+import signal
+import time
+
+import pytest
+from faults import (
+    LearnerStats,
+    actor_args,
+    learner_args,
+    read_json,
+    router,
+    settle,
+    stop_fleet,
+    until,
+)
+from procs import free_port
+
+RUN = "spool"
+
+
+@pytest.mark.parametrize("spool", [True, False], ids=["spool", "no-spool"])
+def test_an_actor_killed_while_the_learner_is_away_resends_from_its_spool(procs, tmp_path, spool):
+    t0 = time.monotonic()
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    folder = tmp_path / "spooldir"
+    extra = ("--spool", str(folder)) if spool else ()
+    rt = router(port)
+    stats = LearnerStats(rt, RUN)
+    summary = ["--summary", str(tmp_path / "learner.json")]
+    rare = ["--checkpoint-s", "600"]
+    try:
+        learner = procs.start("learner1", *learner_args(RUN, tmp_path, connect=endpoint), *rare)
+        actor = procs.start("actor1", *actor_args(RUN, 0, endpoint, tmp_path, *extra))
+        until(lambda: stats.batches() >= 100, 90, "batches", log=lambda: procs.log("learner1"))
+        os.kill(learner.pid, signal.SIGKILL)
+        learner.wait(timeout=10)
+        time.sleep(0.3)
+        applied_before = stats.batches()
+        until(lambda: "learner left" in procs.log("actor1"), 30, "the actor to see the learner go")
+        os.kill(actor.pid, signal.SIGKILL)
+        actor.wait(timeout=10)
+        files = sorted(folder.glob("actor0/0-*.batch")) if spool else []
+        seqs = sorted(int(p.name.split("-")[1].split(".")[0]) for p in files)
+        learner = procs.start(
+            "learner2",
+            *learner_args(RUN, tmp_path, connect=endpoint, extra=["--resume"]),
+            *rare,
+            *summary,
+        )
+        actor = procs.start("actor2", *actor_args(RUN, 0, endpoint, tmp_path, *extra))
+        t_restart = time.monotonic()
+
+        def learning() -> bool:  # stats of the second learner, not the first one's last
+            return stats.batches() > 50 + len(seqs) and stats.t_last > t_restart + 1.0
+
+        until(learning, 90, "the restarted fleet to learn", log=lambda: procs.log("learner2"))
+        settle(stats, log=lambda: procs.log("learner2"))
+        stop_fleet(procs, [actor], learner)
+    finally:
+        procs.stop_all()
+        stats.close()
+        rt.close()
+    got = read_json(tmp_path / "learner.json")
+    a2 = read_json(tmp_path / "actor0.json")  # the restarted actor's summary
+    mine = got["actors"]["0"]
+    print(
+        f"\n{'spool' if spool else 'no spool'}: first learner applied {applied_before} before "
+        f"its SIGKILL; spooled by the killed actor {len(seqs)} (epoch 0); restarted actor "
+        f"(epoch {a2['epoch']}) sent {a2['sent_batches']}, re-sent from the spool "
+        f"{(a2['spool'] or {}).get('resent', 0)}; second learner applied {mine['batches']}, "
+        f"gaps {mine['gaps']}, sender_dropped {mine['sender_dropped']}, duplicates "
+        f"{got['duplicates']}; {time.monotonic() - t0:.0f} s"
+    )
+    assert mine["gaps"] == 0 and mine["sender_dropped"] == 0 and a2["dropped_unacked"] == 0
+    if spool:
+        # Nothing the killed actor sent was durable: all of it is in the spool, 0..last.
+        assert seqs == list(range(len(seqs))) and len(seqs) >= applied_before, seqs[-3:]
+        assert a2["epoch"] == 1 and a2["spool"]["resent"] == len(seqs)
+        assert mine["batches"] == len(seqs) + a2["sent_batches"]  # applied = sent, once each
+    else:
+        assert a2["spool"] is None
+        assert mine["batches"] == a2["sent_batches"]  # epoch 0's batches were lost
