@@ -44,6 +44,7 @@ learner to acknowledge it, and exits 0.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from collections import deque
@@ -69,6 +70,7 @@ from fleet_wire.protocol import (
     WireError,
     decode_control,
     decode_snapshot,
+    decode_transitions,
     encode_stats,
     encode_transitions,
 )
@@ -411,7 +413,8 @@ class Actor:
         self._forget_spooled(durable)
         for epoch, kept in self.spooled.items():
             ack = max([s for a, e, s in acks if (a, e) == (self.id, epoch)] + [-1])
-            todo = [payload for seq, payload in kept if seq > ack]
+            todo = [self._floored(payload, kept[0][0]) for seq, payload in kept if seq > ack]
+            todo = [p for p in todo if p is not None]
             for payload in todo:
                 self.pub.put(payload)
             self.spool_resent += len(todo)
@@ -421,6 +424,19 @@ class Actor:
                     f"above the learner's ack {ack:,}",
                     flush=True,
                 )
+
+    def _floored(self, payload: bytes, floor: int) -> bytes | None:
+        """An earlier life's batch announcing ``floor``: below the oldest one kept, its
+        batches were dropped on purpose or a checkpoint holds them, and no later batch of
+        that life will say so (each says the floor of its own time). None: unreadable."""
+        try:
+            batch = decode_transitions(payload, self.problem.n_states, self.problem.n_actions)
+        except WireError:
+            self.spool.counts["unreadable"] += 1
+            return None
+        if batch.floor >= floor:
+            return payload
+        return encode_transitions(dataclasses.replace(batch, floor=floor))
 
     def _await_learner(self) -> None:
         """Do not publish into the void: wait (bounded) for a learner to come back."""

@@ -31,13 +31,19 @@ from procs import free_port
 RUN = "spool"
 
 
-@pytest.mark.parametrize("spool", [True, False], ids=["spool", "no-spool"])
-def test_an_actor_killed_while_the_learner_is_away_resends_from_its_spool(procs, tmp_path, spool):
+@pytest.mark.parametrize(
+    "spool,cap_mb", [(True, None), (True, 0.05), (False, None)], ids=["spool", "capped", "none"]
+)
+def test_an_actor_killed_while_the_learner_is_away_resends_from_its_spool(
+    procs, tmp_path, spool, cap_mb
+):
     t0 = time.monotonic()
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     folder = tmp_path / "spooldir"
     extra = ("--spool", str(folder)) if spool else ()
+    if cap_mb is not None:  # a dozen batches: the spool drops on purpose, counted
+        extra += ("--unacked-mb", str(cap_mb))
     rt = router(port)
     stats = LearnerStats(rt, RUN)
     summary = ["--summary", str(tmp_path / "learner.json")]
@@ -55,6 +61,7 @@ def test_an_actor_killed_while_the_learner_is_away_resends_from_its_spool(procs,
         actor.wait(timeout=10)
         files = sorted(folder.glob("actor0/0-*.batch")) if spool else []
         seqs = sorted(int(p.name.split("-")[1].split(".")[0]) for p in files)
+        sizes = [p.stat().st_size for p in files]
         learner = procs.start(
             "learner2",
             *learner_args(RUN, tmp_path, connect=endpoint, extra=["--resume"]),
@@ -78,14 +85,25 @@ def test_an_actor_killed_while_the_learner_is_away_resends_from_its_spool(procs,
     a2 = read_json(tmp_path / "actor0.json")  # the restarted actor's summary
     mine = got["actors"]["0"]
     print(
-        f"\n{'spool' if spool else 'no spool'}: first learner applied {applied_before} before "
-        f"its SIGKILL; spooled by the killed actor {len(seqs)} (epoch 0); restarted actor "
+        f"\n{'spool' if spool else 'no spool'} (cap {cap_mb or 128} MB): first learner applied "
+        f"{applied_before} before its SIGKILL; spooled by the killed actor {len(seqs)} "
+        f"(epoch 0, seq {seqs[0] if seqs else '-'}.., {sum(sizes):,} B); restarted actor "
         f"(epoch {a2['epoch']}) sent {a2['sent_batches']}, re-sent from the spool "
-        f"{(a2['spool'] or {}).get('resent', 0)}; second learner applied {mine['batches']}, "
+        f"{(a2['spool'] or {}).get('resent', 0)}, dropped on purpose {a2['dropped_unacked']}; "
+        f"second learner applied {mine['batches']}, "
         f"gaps {mine['gaps']}, sender_dropped {mine['sender_dropped']}, duplicates "
         f"{got['duplicates']}; {time.monotonic() - t0:.0f} s"
     )
-    assert mine["gaps"] == 0 and mine["sender_dropped"] == 0 and a2["dropped_unacked"] == 0
+    assert mine["gaps"] == 0
+    if cap_mb is not None:
+        # Bounded: what it kept fits the cap (plus the batch that pushed it over).
+        assert seqs and sum(sizes) <= cap_mb * 1e6 + max(sizes), sizes
+        sent = seqs[-1] + 1 + a2["sent_batches"]  # all of epoch 0 up to its newest, epoch 1
+        assert mine["batches"] + mine["sender_dropped"] == sent, (mine, seqs[-1])
+        assert 0 < mine["sender_dropped"] <= seqs[0] + a2["dropped_unacked"]
+        assert a2["spool"]["resent"] == len(seqs)
+        return
+    assert mine["sender_dropped"] == 0 and a2["dropped_unacked"] == 0
     if spool:
         # Nothing the killed actor sent was durable: all of it is in the spool, 0..last.
         assert seqs == list(range(len(seqs))) and len(seqs) >= applied_before, seqs[-3:]
