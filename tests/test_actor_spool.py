@@ -112,3 +112,23 @@ def test_an_actor_killed_while_the_learner_is_away_resends_from_its_spool(
     else:
         assert a2["spool"] is None
         assert mine["batches"] == a2["sent_batches"]  # epoch 0's batches were lost
+
+
+def test_a_spool_that_cannot_be_made_is_one_line_and_exit_1(procs, tmp_path):
+    """A file where the spool folder should be: the actor says so in one line and exits 1
+    before it publishes anything (no traceback)."""
+    port = free_port()
+    rt = router(port)
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("x")
+    try:
+        actor = procs.start(
+            "actor",
+            *actor_args(RUN, 0, f"tcp/127.0.0.1:{port}", tmp_path, "--spool", str(blocker)),
+        )
+        assert procs.wait(actor, 60) == 1
+    finally:
+        rt.close()
+    log = procs.log("actor")
+    assert "Traceback" not in log and f"spool '{blocker}' cannot be used" in log, log
+    assert len([ln for ln in log.splitlines() if "error" in ln]) == 1, log

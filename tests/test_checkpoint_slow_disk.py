@@ -120,3 +120,11 @@ def test_a_final_write_the_bound_allows_is_saved(procs, tmp_path, slow_disk):
     assert saved > 1.0, "the throttle did not slow the final write"
     slow_disk.throttle(0)
     assert checkpoint_episodes(folder / "checkpoint.npz") >= 1
+
+
+@pytest.mark.parametrize("flag", ["--checkpoint-slow-s", "--checkpoint-stop-s"])
+def test_a_bound_that_is_not_positive_is_one_line_and_exit_2(procs, flag):
+    p = procs.start("learner", "learner", "--run", "bad", "--no-checkpoint", flag, "0", *VRP22)
+    assert procs.wait(p, 60) == 2
+    log = procs.log("learner")
+    assert "Traceback" not in log and flag.lstrip("-").replace("-", "_") in log, log
