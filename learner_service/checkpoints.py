@@ -1,9 +1,11 @@
 """Learner checkpoints: ``gpp.train.save_checkpoint`` files plus the service's own state.
 
 The file is an ordinary trainer checkpoint (``gpp test`` and ``gpp.train.load_checkpoint``
-read it); the de-duplication state, actor table and counters ride in its metadata under
-``extra["service"]``, so one atomic ``os.replace`` covers the tables and the dedup state
-together (a crash can never pair new tables with old sequence numbers).
+read it; the same members, ``gpp.train.checkpoint_arrays``); the de-duplication state,
+actor table and counters ride in its metadata under ``extra["service"]``, so one atomic
+``os.replace`` covers the tables and the dedup state together (a crash can never pair new
+tables with old sequence numbers). The file is put on disk by a child process
+(``checkpoint_child.py``), so that a slow disk can be given up on (``CheckpointWriter``).
 
 Writing can fail (disk full, read-only, removed directory): the service reports it in one
 line, counts it and keeps learning; ``preflight`` says so at start-up already, and removes
@@ -38,7 +40,6 @@ from gpp.train import (
     clean_stale_tmp,
     load_checkpoint,
     refuse_less_trained,
-    save_checkpoint,
 )
 
 __all__ = [
@@ -48,7 +49,6 @@ __all__ = [
     "freeze",
     "load",
     "preflight",
-    "write",
 ]
 
 FILENAME = "checkpoint.npz"
@@ -101,12 +101,6 @@ def freeze(
         wall_time=wall_time,
         extra={"service": copy.deepcopy(service)},
     )
-
-
-def write(path: Path, result: TrainResult, episodes: int | None = None) -> Path:
-    """Write a ``freeze`` result atomically (via ``save_checkpoint``); a checkpoint there
-    that has trained more ``episodes`` is kept (``CheckpointError``)."""
-    return save_checkpoint(path, result, episodes=episodes)
 
 
 def load(path: Path, problem: Problem) -> tuple[TrainResult, dict[str, Any]]:
