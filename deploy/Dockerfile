@@ -30,10 +30,11 @@ COPY operator_console ./operator_console
 COPY cli ./cli
 RUN pip install . && rm -rf /src/build
 
-# Run as an unprivileged user. /checkpoints exists in the image and belongs to that user,
-# so a fresh named Docker volume mounted there inherits the ownership and is writable
+# Run as an unprivileged user. /checkpoints and /spool (the actors' --spool) exist in the
+# image and belong to that user, so a fresh named Docker volume mounted there inherits the
+# ownership and is writable
 # (Kubernetes gets the same through fsGroup in the learner StatefulSet).
-RUN useradd --create-home --uid 10001 gpp && mkdir -p /checkpoints && chown gpp:gpp /checkpoints
+RUN useradd --create-home --uid 10001 gpp && mkdir -p /checkpoints /spool && chown gpp:gpp /checkpoints /spool
 USER gpp
 WORKDIR /home/gpp
 

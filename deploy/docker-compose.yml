@@ -96,7 +96,11 @@ services:
       - /run/secrets/gpp-actor-0
       - --batch
       - "64"
+      - --spool
+      - /spool
     secrets: [gpp-actor-0, gpp-tls-ca]
+    volumes:
+      - spool:/spool
 
   actor-1:
     <<: *gpp-actor
@@ -116,7 +120,11 @@ services:
       - /run/secrets/gpp-actor-1
       - --batch
       - "64"
+      - --spool
+      - /spool
     secrets: [gpp-actor-1, gpp-tls-ca]
+    volumes:
+      - spool:/spool
   # END generated actors
 
   console:
@@ -144,6 +152,9 @@ volumes:
   # Q-table checkpoints outlive the learner container (and `docker compose down`;
   # only `down -v` deletes them).
   checkpoints:
+  # The actors' spools (`--spool /spool`, a folder per actor id inside): what no checkpoint
+  # holds yet survives an actor's crash and is re-sent when it restarts.
+  spool:
 
 # One file per identity, made by `python -m fleet_wire.access deploy/secrets` (passwords)
 # and openssl (deploy/README.md, "Secrets"); deploy/secrets/ is git-ignored. Each service

@@ -105,7 +105,11 @@ def _compose_services(n: int) -> list[str]:
             f"      - /run/secrets/gpp-actor-{i}",
             "      - --batch",
             '      - "64"',
+            "      - --spool",
+            "      - /spool",
             f"    secrets: [gpp-actor-{i}, gpp-tls-ca]",
+            "    volumes:",
+            "      - spool:/spool",
         ]
         if i < n - 1:
             out.append("")
@@ -187,6 +191,10 @@ spec:
             - /run/secrets/gpp-actor
             - --batch
             - "64"
+            # What no checkpoint holds yet, kept across restarts of the container (not of
+            # the pod: emptyDir), re-sent by the restarted actor.
+            - --spool
+            - /spool
           resources:
             requests:
               # One core per actor: rollouts are CPU-bound numpy work.
@@ -196,7 +204,11 @@ spec:
             - name: secrets
               mountPath: /run/secrets
               readOnly: true
+            - name: spool
+              mountPath: /spool
       volumes:
+        - name: spool
+          emptyDir: {{}}
         # Only this actor's login and the CA; 0440 with the pod's fsGroup so that uid
         # 10001 can read them and nobody else.
         - name: secrets

@@ -58,6 +58,9 @@ def test_four_actors_get_four_services_deployments_secrets_and_acl_subjects(tmp_
         assert argv[argv.index("--id") + 1] == str(i)
         assert argv[argv.index("--credentials") + 1] == f"/run/secrets/gpp-actor-{i}"
         assert svc["secrets"] == [f"gpp-actor-{i}", "gpp-tls-ca"]  # its own, nobody else's
+        # Its spool on a named volume: kept batches outlive a crash of the container.
+        spool = argv[argv.index("--spool") + 1]
+        assert f"spool:{spool}" in svc["volumes"] and "spool" in compose["volumes"]
         files.append(compose["secrets"][f"gpp-actor-{i}"]["file"])
     assert files == [f"./secrets/access/actor{i}.json" for i in range(4)]
     for f in files:  # each names a file the credentials generator made
@@ -69,11 +72,14 @@ def test_four_actors_get_four_services_deployments_secrets_and_acl_subjects(tmp_
     assert [d["metadata"]["name"] for d in docs] == [f"gpp-actor-{i}" for i in range(4)]
     for i, d in enumerate(docs):
         assert d["kind"] == "Deployment" and d["spec"]["replicas"] == 1
-        [vol] = d["spec"]["template"]["spec"]["volumes"]
+        [vol] = [v for v in d["spec"]["template"]["spec"]["volumes"] if "projected" in v]
         secrets = [s["secret"]["name"] for s in vol["projected"]["sources"]]
         assert secrets == [f"gpp-actor-{i}", "gpp-tls"]  # one Secret per actor
-        args = d["spec"]["template"]["spec"]["containers"][0]["args"]
+        container = d["spec"]["template"]["spec"]["containers"][0]
+        args = container["args"]
         assert args[args.index("--id") + 1] == str(i)
+        [mount] = [m for m in container["volumeMounts"] if m["name"] == "spool"]
+        assert mount["mountPath"] == args[args.index("--spool") + 1]
 
     router = load_json5(deploy / "zenoh-router.json5")
     assert router["access_control"] == router_acl(4)

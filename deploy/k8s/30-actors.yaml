@@ -55,6 +55,10 @@ spec:
             - /run/secrets/gpp-actor
             - --batch
             - "64"
+            # What no checkpoint holds yet, kept across restarts of the container (not of
+            # the pod: emptyDir), re-sent by the restarted actor.
+            - --spool
+            - /spool
           resources:
             requests:
               # One core per actor: rollouts are CPU-bound numpy work.
@@ -64,7 +68,11 @@ spec:
             - name: secrets
               mountPath: /run/secrets
               readOnly: true
+            - name: spool
+              mountPath: /spool
       volumes:
+        - name: spool
+          emptyDir: {}
         # Only this actor's login and the CA; 0440 with the pod's fsGroup so that uid
         # 10001 can read them and nobody else.
         - name: secrets
@@ -131,6 +139,10 @@ spec:
             - /run/secrets/gpp-actor
             - --batch
             - "64"
+            # What no checkpoint holds yet, kept across restarts of the container (not of
+            # the pod: emptyDir), re-sent by the restarted actor.
+            - --spool
+            - /spool
           resources:
             requests:
               # One core per actor: rollouts are CPU-bound numpy work.
@@ -140,7 +152,11 @@ spec:
             - name: secrets
               mountPath: /run/secrets
               readOnly: true
+            - name: spool
+              mountPath: /spool
       volumes:
+        - name: spool
+          emptyDir: {}
         # Only this actor's login and the CA; 0440 with the pod's fsGroup so that uid
         # 10001 can read them and nobody else.
         - name: secrets
