@@ -193,6 +193,24 @@ PRESETS: dict[str, Preset] = {
         },
         problem={"n": 3, "m": 3, "interrupt": True},
     ),
+    # Rollout policy iteration on taxi's joint view (docs/results/taxi.md): action 0 is
+    # greedy's own option (greedy_first), so the advantages are taken against greedy and
+    # the table keeps greedy wherever no deviation measured better. The actors' rollouts
+    # plan on draws of every waiting fare's hidden destination, never on the true one.
+    # Without it the fleet ran q_lambda's defaults, 75% longer than greedy.
+    "taxi": Preset(
+        train={
+            "learner": "rollout_pi",
+            "policy": "lookahead",
+            "alpha": 0.5,
+            "alpha_d": 0.05,
+            "episodes": 500,
+            "batch": 64,
+            "table": "dense",
+            "record_every": 50,
+        },
+        problem={"greedy_first": True},
+    ),
 }
 
 # Policy test after training (gpp train, gpp learner, gpp up).

@@ -7,6 +7,10 @@ are open, so there nothing would be learned. This wrapper gives action 0 that me
 it runs whatever the greedy heuristic picks in the full state, every other action is the
 problem's own option of the same index. Nothing is lost: option 0 was only ever valid
 when no task is open, where greedy also leaves everybody idle.
+
+It is what taxi's ``greedy_first=true`` builds (gpp.problems registry), so the learner, the
+actors and every reader of the table agree on what action 0 means; its policy test adds
+the lookahead row the fleet's actors follow.
 """
 
 from __future__ import annotations
@@ -43,3 +47,24 @@ class GreedyFirst:
 
     def reset_where(self, state: Batch, mask: np.ndarray, rng: np.random.Generator) -> None:
         self.base.reset_where(state, mask, rng)
+
+    def policy_test(self, q, start: Batch, seed: int):
+        """The policy test's rows on ``start`` and the reference of their gaps: learned
+        (the table alone, one look-up per decision), learned_lookahead (the rollout over
+        {table, greedy} that the actors follow, planning on ``TEST_SAMPLES`` draws of every
+        hidden destination, never on the true one) and greedy; gaps are to greedy (taxi
+        has no exact optimum once destinations are hidden)."""
+        from gpp import evaluation as ev
+        from gpp.learning.observed_lookahead import ObservedLookahead
+
+        look = ObservedLookahead([ev.table_policy(q), ev.greedy_policy], samples=TEST_SAMPLES)
+        tests = [
+            ev.run_policy(self, ev.table_policy(q), start, name="learned", seed=seed),
+            ev.run_policy(self, look, start, name="learned_lookahead", seed=seed),
+            ev.run_policy(self, ev.greedy_policy, start, name="greedy", seed=seed),
+        ]
+        return tests, "greedy"
+
+
+# Draws of the hidden destinations per action at test time (docs/results/taxi.md: 4).
+TEST_SAMPLES = 4

@@ -60,9 +60,10 @@ class ObservedLookahead(LookaheadPolicy):
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
         self.objective = objective
         self.rng = np.random.default_rng([seed, 11])
+        self._given = False  # a caller's rng drives this decision (see scores)
 
     def _hide(self, problem: Problem, batch: Batch, rng: np.random.Generator) -> None:
-        resample_hidden(problem, batch, rng if self.crn else self.rng)
+        resample_hidden(problem, batch, rng if self.crn or self._given else self.rng)
 
     def _score(self, problem: Problem, sim: Batch) -> np.ndarray:
         m = problem.episode_metrics(sim)
@@ -75,6 +76,20 @@ class ObservedLookahead(LookaheadPolicy):
 
     def scores(self, problem: Problem, state: Batch, s: np.ndarray, rng=None) -> np.ndarray:
         """(B, A) mean completion score over ``samples`` draws of the hidden state (inf
-        where any draw timed out, and for invalid actions). ``rng`` is not used: each draw
-        is seeded by (seed, decision, draw), so a run reproduces on its own."""
-        return super().scores(problem, state, s, None)
+        where any draw timed out, and for invalid actions). Without ``rng`` (a policy
+        test) each draw is seeded by (seed, decision, draw), so a test reproduces on its
+        own; a rollout passes its own ``rng``, which then drives the futures and the
+        hidden draws, so that each actor's seed gives it its own."""
+        self._given = rng is not None
+        try:
+            return super().scores(problem, state, s, rng)
+        finally:
+            self._given = False
+
+
+def hides_state(problem: Problem) -> bool:
+    """The problem has something a policy may not read (its ``resample_hidden`` does
+    something): a lookahead on it must be an ``ObservedLookahead``."""
+    # The bound method's function: a wrapper (GreedyFirst) hands on its problem's.
+    own = getattr(getattr(problem, "resample_hidden", None), "__func__", None)
+    return own is not None and own is not Problem.resample_hidden

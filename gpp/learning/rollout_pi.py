@@ -44,6 +44,7 @@ from gpp.evaluation import greedy_policy, table_policy
 from gpp.learning.behaviour import KIND_HEURISTIC, KIND_Q, Choice
 from gpp.learning.learners import SMDPQ
 from gpp.learning.lookahead import BasePolicy, LookaheadPolicy
+from gpp.learning.observed_lookahead import ObservedLookahead, hides_state
 from gpp.learning.sparse import make_table
 from gpp.problems.base import Batch, Problem
 from gpp.rollout import Rollout
@@ -101,12 +102,24 @@ class LookaheadBehaviour:
     what ``AdvantageRollout`` turns into the table's training rows.
     """
 
-    def __init__(self, problem: Problem, timeout: int | None = None):
+    def __init__(self, problem: Problem, timeout: int | None = None, samples: int | None = None):
         self.problem, self.timeout = problem, timeout
+        # Where the problem hides something (a waiting taxi fare's destination), the
+        # rollouts plan on draws of it, never on the true value: the behaviour is a policy
+        # the cabs could run. One draw per action and decision: the table averages the
+        # advantages over its visits anyway, so more draws buy less per CPU second.
+        self.observed = hides_state(problem)
+        self.samples = samples or 1
+
+    def lookahead(self, learned) -> LookaheadPolicy:
+        bases = [learned, greedy_policy]
+        if self.observed:
+            return ObservedLookahead(bases, samples=self.samples, timeout=self.timeout)
+        return LookaheadPolicy(bases, timeout=self.timeout, samples=self.samples)
 
     def act(self, q, s, state: Batch, episode, rng) -> ScoredChoice:
         learned = table_policy(q)
-        look = LookaheadPolicy([learned, greedy_policy], timeout=self.timeout)
+        look = self.lookahead(learned)
         sc = look.scores(self.problem, state, s, rng=rng)
         _, _, action = advantages(sc)
         own = learned(self.problem, state, s)

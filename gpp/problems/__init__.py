@@ -96,9 +96,15 @@ def _taxi_params():
 
 
 def _taxi():
+    from gpp.learning.greedy_first import GreedyFirst
     from gpp.problems.taxi import Taxi
 
-    return Taxi
+    def build(params):
+        # greedy_first changes what action 0 means, so the table, its policy test and
+        # every reader of it agree on it by building the problem the same way.
+        return GreedyFirst(Taxi(params)) if params.greedy_first else Taxi(params)
+
+    return build
 
 
 def _agent_params():

@@ -155,6 +155,11 @@ class TaxiParams(FleetParams):
     r_ndualalloc: float = param(
         0.0, "per step with two cabs on one waiting fare (optional)", lo=-1e6, hi=1e6
     )
+    greedy_first: bool = param(
+        False,
+        "action 0 is the greedy heuristic's option, not every cab idle (the reference "
+        "action of learner=rollout_pi; gpp/learning/greedy_first.py)",
+    )
 
     def __post_init__(self) -> None:
         # Resolve "auto" and normalise the per-item lists here so that every consumer of
