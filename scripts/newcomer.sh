@@ -105,6 +105,8 @@ check 2 "no run to continue" gpp up --resume # nothing to resume yet
 # -- README: the main job and the trainer, at small budgets -----------------------------------
 check 0 "learned_lookahead" gpp up --episodes 300 --port "$(port)" --no-progress
 check 0 "vs greedy" gpp up vrp --episodes 20000 --port "$(port)" --no-progress
+# taxi's preset (rollout policy iteration on sampled destinations), at a small budget.
+check 0 "learned_lookahead" gpp up taxi --episodes 128 --test-episodes 20 --port "$(port)" --no-progress
 VRP_RUN=$(basename "$(readlink runs/latest)") # a vrp fleet's run, for gpp run below
 check 0 "policy test" gpp train maze --learner q_lambda --episodes 2000 --lambda 0.8 --greedy-prob 0.5
 check 0 "policy test" gpp test runs/latest/checkpoint.npz --episodes 20

@@ -96,7 +96,7 @@ def ran(tmp_path_factory):
     return get
 
 
-@pytest.mark.parametrize("problem", [None, "maze"])
+@pytest.mark.parametrize("problem", [None, "maze", "taxi"])
 def test_train_help_defaults_are_the_ones_that_run(ran, problem):
     config = ran(problem)
     shown = help_defaults("train", problem or "vrp")
@@ -132,17 +132,19 @@ def test_train_help_episode_budget_is_the_one_that_runs(tmp_path):
     assert shown["batch"] == int(m.group(2).replace(",", ""))
 
 
-def test_problems_shows_the_problem_parameters_train_runs_with(ran):
-    config = ran(None)
-    r = gpp("problems", "vrp")
+@pytest.mark.parametrize("problem", ["vrp", "taxi"])
+def test_problems_shows_the_problem_parameters_train_runs_with(ran, problem):
+    config = ran(None if problem == "vrp" else problem)
+    r = gpp("problems", problem)
     assert r.returncode == 0, r.stderr
     shown = {}
     for line in r.stdout.splitlines():
         m = re.match(r"\s+(\w+)\s+default (\S+)(?:.*train, learner, up: (\S+?)\))?", line)
         if m:
             shown[m.group(1)] = literal(m.group(3) or m.group(2))
+    assert config["overrides"], "the preset's problem parameters are what ran"
     wrong = {k: (shown.get(k), v) for k, v in config["overrides"].items() if shown.get(k) != v}
-    assert wrong == {}, "parameter: (shown by gpp problems vrp for train, what ran)"
+    assert wrong == {}, f"parameter: (shown by gpp problems {problem} for train, what ran)"
 
 
 def test_config_file_keeps_the_tuned_defaults_of_its_problem(tmp_path, ran):

@@ -324,7 +324,7 @@ SHOTS = [
     ("rerun-maze.png",
      ["--learner", "q_lambda", "--policy", "egreedy", "--greedy-prob", "0.5", "--alpha", "0.5",
       "--batch", "32", "maze"], 4000),
-    ("rerun-taxi.png", ["taxi"], 2000),  # taxi learns slowly: 8,000 took over 120 s
+    ("rerun-taxi.png", ["taxi"], 1000),  # the taxi preset's own budget (about 80 s)
 ]  # fmt: skip
 
 
