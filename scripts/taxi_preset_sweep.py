@@ -9,6 +9,7 @@ section). No lookahead row: that is what `gpp train taxi` prints.
     PYTHONPATH=. python scripts/taxi_preset_sweep.py --episodes 1000 --seed 1
     PYTHONPATH=. python scripts/taxi_preset_sweep.py cost_scale=relative c=4
     PYTHONPATH=. python scripts/taxi_preset_sweep.py --set alpha_d=0.5
+    PYTHONPATH=. python scripts/taxi_preset_sweep.py --objective sum
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gpp import evaluation as ev  # noqa: E402
 from gpp.config import TEST_SEED, make_config, run_defaults  # noqa: E402
+from gpp.learning.observed_lookahead import OBJECTIVES  # noqa: E402
+from gpp.learning.rollout_pi import LookaheadBehaviour  # noqa: E402
 from gpp.params import parse_assignments  # noqa: E402
 from gpp.train import make_problem, train  # noqa: E402
 
@@ -44,6 +47,12 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--set", action="append", default=[], metavar="field=value", help="a learning field"
     )
+    ap.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default=LookaheadBehaviour.objective,
+        help="what the actors' lookahead scores (experiment only; the preset: length)",
+    )
     args = ap.parse_args(argv)
     base = run_defaults("taxi")
     base["seed"] = args.seed
@@ -51,6 +60,7 @@ def main(argv=None) -> int:
         base["episodes"] = args.episodes
     base["overrides"].update(parse_assignments(args.overrides))
     base.update(parse_assignments(args.set))
+    LookaheadBehaviour.objective = args.objective
     config = make_config(base)
     problem = make_problem(config.problem, config.overrides)
     t0 = time.perf_counter()
@@ -66,6 +76,7 @@ def main(argv=None) -> int:
     row = {
         "overrides": dict(config.overrides),
         "set": parse_assignments(args.set),
+        "objective": args.objective,
         "episodes": config.episodes,
         "seed": args.seed,
         "train_s": round(train_s, 1),

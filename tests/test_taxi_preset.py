@@ -97,3 +97,18 @@ def test_the_fleets_lookahead_never_reads_a_waiting_fares_destination(variant):
         np.testing.assert_array_equal(other.action, picks[0].action)
     # What the test-time lookahead row runs is the observed lookahead too.
     assert isinstance(policy.lookahead(ev.table_policy(q)), ObservedLookahead)
+
+
+def test_the_sum_objective_scores_length_plus_distance():
+    """ObservedLookahead(objective="sum"), what scripts/taxi_preset_sweep.py --objective sum
+    gives the actors: normalised length plus distance of the completion, the makespan
+    breaking ties only."""
+    from gpp.learning.lookahead import run_to_end
+
+    problem = make_problem("taxi", {"greedy_first": True})
+    sim = ev.start_states(problem, 5, 2)
+    run_to_end(problem, sim, ev.greedy_policy, np.random.default_rng(0), problem.t_max)
+    m = problem.episode_metrics(sim)
+    score = ObservedLookahead([ev.greedy_policy], objective="sum")._score(problem, sim)
+    np.testing.assert_allclose(score, m["length"] + m["distance"], rtol=1e-5)
+    assert LookaheadBehaviour.objective == "length"  # what every run scores

@@ -27,6 +27,8 @@ class GreedyFirst:
         self.base = problem
 
     def __getattr__(self, name):
+        if name == "base":  # not set yet (copy, pickle): no recursion through base
+            raise AttributeError(name)
         return getattr(self.base, name)
 
     def joint(self, state: Batch, action: np.ndarray) -> np.ndarray:

@@ -12,8 +12,9 @@ averaged over that many independent draws (and the simulator's own randomness), 
 is what the rollout guarantee needs once the future is uncertain.
 
 ``objective`` says what a completion is scored by: "length" (the makespan, then total
-distance, as ``LookaheadPolicy``) or "distance" (total distance, then the makespan: the
-thesis's metric for taxi loiter, where a parked cab adds none).
+distance, as ``LookaheadPolicy``), "distance" (total distance, then the makespan: the
+thesis's metric for taxi loiter, where a parked cab adds none) or "sum" (normalised
+length plus normalised distance, both in world widths, then the makespan).
 
 Problems without hidden state (vrp) are passed through unchanged.
 """
@@ -31,7 +32,7 @@ def resample_hidden(problem: Problem, state: Batch, rng: np.random.Generator) ->
     problem.resample_hidden(state, rng)
 
 
-OBJECTIVES = ("length", "distance")
+OBJECTIVES = ("length", "distance", "sum")
 
 
 class ObservedLookahead(LookaheadPolicy):
@@ -67,11 +68,11 @@ class ObservedLookahead(LookaheadPolicy):
 
     def _score(self, problem: Problem, sim: Batch) -> np.ndarray:
         m = problem.episode_metrics(sim)
-        main, tie = (
-            (m["steps"], m["distance"])
-            if self.objective == "length"
-            else (m["distance"], m["steps"])
-        )
+        main, tie = {
+            "length": lambda: (m["steps"], m["distance"]),
+            "distance": lambda: (m["distance"], m["steps"]),
+            "sum": lambda: (m["length"] + m["distance"], m["steps"]),
+        }[self.objective]()
         return tie_break(problem, sim, main, tie, self.crn)
 
     def scores(self, problem: Problem, state: Batch, s: np.ndarray, rng=None) -> np.ndarray:

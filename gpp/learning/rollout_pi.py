@@ -102,20 +102,25 @@ class LookaheadBehaviour:
     what ``AdvantageRollout`` turns into the table's training rows.
     """
 
-    def __init__(self, problem: Problem, timeout: int | None = None, samples: int | None = None):
+    # What an observed lookahead scores (ObservedLookahead's objectives); the class
+    # default is what every run uses, an experiment may set another
+    # (scripts/taxi_preset_sweep.py --objective).
+    objective = "length"
+
+    def __init__(self, problem: Problem, timeout: int | None = None):
         self.problem, self.timeout = problem, timeout
         # Where the problem hides something (a waiting taxi fare's destination), the
         # rollouts plan on draws of it, never on the true value: the behaviour is a policy
         # the cabs could run. One draw per action and decision: the table averages the
         # advantages over its visits anyway, so more draws buy less per CPU second.
         self.observed = hides_state(problem)
-        self.samples = samples or 1
 
     def lookahead(self, learned) -> LookaheadPolicy:
+        """The rollout policy over {``learned``, greedy} that this behaviour follows."""
         bases = [learned, greedy_policy]
         if self.observed:
-            return ObservedLookahead(bases, samples=self.samples, timeout=self.timeout)
-        return LookaheadPolicy(bases, timeout=self.timeout, samples=self.samples)
+            return ObservedLookahead(bases, timeout=self.timeout, objective=self.objective)
+        return LookaheadPolicy(bases, timeout=self.timeout)
 
     def act(self, q, s, state: Batch, episode, rng) -> ScoredChoice:
         learned = table_policy(q)
