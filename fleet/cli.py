@@ -53,6 +53,13 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         "default 128 MB covers --checkpoint-s 10 up to about 190 batches/s of B=1024)",
     )
     p.add_argument(
+        "--spool",
+        action="store_true",
+        help="actors also keep their unacknowledged batches on disk (<run folder>/spool, "
+        "bounded by --unacked-mb), so an actor the launcher restarts re-sends what the "
+        "killed one held (off by default: every batch is written once more)",
+    )
+    p.add_argument(
         "--learner-restarts",
         type=int,
         default=5,
@@ -252,7 +259,8 @@ def cmd_up(args: argparse.Namespace) -> int:
             f"actor {i}",
             [*base, "actor", "--run", args.run, "--id", str(i), "--connect", endpoint]
             + cred.get(actor_user(i), [])
-            + ([] if args.unacked_mb is None else ["--unacked-mb", str(args.unacked_mb)]),
+            + ([] if args.unacked_mb is None else ["--unacked-mb", str(args.unacked_mb)])
+            + (["--spool", str(Path(folder) / "spool")] if args.spool else []),
             ident=i,
         )
         for i in range(args.actors)
