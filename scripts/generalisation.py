@@ -32,12 +32,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gpp import evaluation as ev  # noqa: E402
-from gpp.baselines.exact import check_size  # noqa: E402
-from gpp.learning.lookahead import LookaheadPolicy  # noqa: E402
 from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
-from gpp.params import ParamError  # noqa: E402
 from gpp.problems import make  # noqa: E402
-from scripts.experiment_args import add_rollout_pi_args  # noqa: E402
+from scripts.experiment_args import add_policy_test_args, add_rollout_pi_args  # noqa: E402
 
 CONDITIONS = {
     "uniform": {},
@@ -57,7 +54,7 @@ def _scaling():
 
 
 def measure(args) -> int:
-    compare_rows = _scaling().compare_rows
+    scaling = _scaling()
     train_world = CONDITIONS[args.train_condition]
     problem = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **train_world)
     t0 = time.perf_counter()
@@ -78,41 +75,12 @@ def measure(args) -> int:
         prob = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **world)
         plain = make("vrp-agent", n=args.n, m=args.m, **world)
         start = ev.start_states(prob, args.test_episodes, args.test_seed)
-        tests, timing = {}, {}
-
-        def run(key, pr, policy, start=start, tests=tests, timing=timing):
-            t = time.perf_counter()
-            tests[key] = ev.run_policy(pr, policy, start, name=key, seed=args.test_seed)
-            timing[key] = time.perf_counter() - t
-
-        run("greedy", plain, ev.greedy_policy)
-        if args.interrupt:
-            run("greedy_interrupt", prob, ev.greedy_policy)
-        learned = ev.table_policy(table.view())
-        run("learned", prob, learned)
-        if not args.no_lookahead:
-            run("greedy_rollout", prob, LookaheadPolicy([ev.greedy_policy]))
-            run(
-                "learned_lookahead",
-                prob,
-                LookaheadPolicy([ev.table_policy(table.view()), ev.greedy_policy]),
-            )
-        vrp = plain.base
-        try:
-            check_size(args.n, args.m, args.test_episodes)
-            t = time.perf_counter()
-            tests["exact"] = ev.exact_test(vrp, start)
-            timing["exact"] = time.perf_counter() - t
-        except ParamError as e:
-            print(f"exact: {e}", flush=True)
-        if args.planner_episodes > 0:
-            from gpp.baselines.planner import PlannerSpec
-
-            spec = PlannerSpec(time=args.planner_time, episodes=args.planner_episodes)
-            t = time.perf_counter()
-            tests["planner"] = ev.planner_test(vrp, start, spec, seed=args.test_seed)
-            timing["planner"] = time.perf_counter() - t
-        rows = compare_rows(tests)
+        tests, timing, variants, exact_note, learned = scaling.policy_tests(
+            args, prob, plain, table, start
+        )
+        if exact_note:
+            print(f"exact: {exact_note}", flush=True)
+        rows = scaling.compare_rows(tests)
         for key, seconds in timing.items():
             rows[key]["test_s"] = seconds
         out = {
@@ -131,6 +99,7 @@ def measure(args) -> int:
             "test_seed": args.test_seed,
             "planner_episodes": len(tests["planner"].length) if "planner" in tests else 0,
             "fallback_share": learned.fallbacks / max(learned.decisions, 1),
+            "lookahead_variants": variants,
             "load1": os.getloadavg()[0],
             "measured_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
             "policies": rows,
@@ -144,68 +113,159 @@ def measure(args) -> int:
     return 0
 
 
+# Policies whose gain over greedy the report follows, with their column names. The route
+# rollout learns nothing, so its drop is the layout's alone.
+FOLLOWED = (
+    ("learned", "learned"),
+    ("learned_lookahead", "+ lookahead"),
+    ("learned_route_lookahead", "+ route lookahead"),
+    ("route_rollout", "route rollout (no table)"),
+)
+LENGTHS = (
+    ("greedy", "greedy"),
+    ("greedy_interrupt", "greedy_interrupt"),
+    ("learned", "learned"),
+    ("learned_lookahead", "+ lookahead"),
+    ("route", "route"),
+    ("learned_route_lookahead", "+ route lookahead"),
+    ("exact", "exact upper"),
+)
+
+
+def gain(row: dict, key: str) -> float | None:
+    """1 - mean length / greedy's mean length, on the episodes both ran."""
+    v = row["policies"].get(key, {}).get("vs_greedy")
+    return None if v is None else -v
+
+
+def share(row: dict, key: str) -> float | None:
+    """The share of the exact upper bound's gain over greedy that ``key`` reaches: 0 is
+    greedy, 1 the exact bound (both on the same 500 episodes)."""
+    g, room = gain(row, key), gain(row, "exact")
+    return None if g is None or not room else g / room
+
+
+def _points(home: float | None, here: float | None, at_home: bool = False) -> str:
+    if at_home or home is None or here is None:
+        return "-"
+    return f"{100 * (home - here):+.1f}"
+
+
 def _pct(x, se=None) -> str:
     if x is None:
         return "-"
-    s = f"{100 * x:+.1f}%"
+    s = f"{100 * x:.1f}%"
     return s + (f" ± {100 * se:.1f}" if se is not None else "")
 
 
+def _table(header: list[str], lines: list[list[str]]) -> None:
+    print("| " + " | ".join(header) + " |")
+    print("|---|" + "---:|" * (len(header) - 1))
+    for cells in lines:
+        print("| " + " | ".join(cells) + " |")
+
+
 def report(path: str) -> int:
-    """Markdown tables of the rows in ``path``: per training run, every test condition's
-    gains over greedy and their drop from the training condition's, in points."""
+    """Markdown tables of the rows in ``path``, per training run: lengths; every followed
+    policy's gain over greedy and its drop from the training condition's (the issue's
+    metric, in points); and the room each condition leaves (the exact bound's and the
+    planner's own gain over greedy) with the share of it each policy reaches and that
+    share's drop."""
     rows = [json.loads(line) for line in open(path) if line.strip()]
     runs: dict[str, list[dict]] = {}
     for r in rows:
         runs.setdefault(r["command"], []).append(r)
     for cmd, group in runs.items():
         home = next((r for r in group if r["condition"] == r["train_condition"]), None)
+        have = {k for r in group for k in r["policies"]}
+        lengths = [(k, h) for k, h in LENGTHS if k in have]
+        followed = [(k, h) for k, h in FOLLOWED if k in have]
         print(f"\n`PYTHONPATH=. {cmd}`\n")
-        print(
-            "| test condition | greedy | greedy_interrupt | learned | learned + lookahead | "
-            "exact upper | planner (ep.) | learned gain over greedy | drop (points) | "
-            "+ lookahead gain | drop (points) | learned vs planner | + lookahead vs planner "
-            "| load |"
+
+        def length(r, key):
+            v = r["policies"].get(key, {}).get("length")
+            return "-" if v is None else f"{v:.4f}"
+
+        def planner(r):
+            pl = r["policies"].get("planner")
+            return f"{pl['length']:.4f} ({pl['episodes']})" if pl else "-"
+
+        _table(
+            ["test condition"] + [h for _, h in lengths] + ["planner (ep.)", "unseen", "load"],
+            [
+                [r["condition"]]
+                + [length(r, k) for k, _ in lengths]
+                + [planner(r), f"{100 * r['fallback_share']:.1f}%", f"{r['load1']:.1f}"]
+                for r in group
+            ],
         )
-        print("|---|" + "---:|" * 13)
-        for r in group:
-            p = r["policies"]
-
-            def gain(key, r=r):
-                v = r["policies"].get(key, {}).get("vs_greedy")
-                return None if v is None else -v
-
-            def drop(key, r=r, home=home):
-                if home is None or gain(key) is None or gain(key, home) is None:
-                    return "-"
-                return f"{100 * (gain(key, home) - gain(key)):+.1f}"
-
-            def length(key, p=p):
-                v = p.get(key, {}).get("length")
-                return "-" if v is None else f"{v:.4f}"
-
-            la = p.get("learned_lookahead", {})
-            pl = p.get("planner")
-            pl_s = f"{pl['length']:.4f} ({pl['episodes']})" if pl else "-"
+        print("\nGain over greedy (the issue's metric) and its drop from the training condition:\n")
+        header = ["test condition"]
+        for _, h in followed:
+            header += [f"{h} gain", "drop"]
+        vs_planner = "learned_route_lookahead" in have and "planner" in have
+        _table(
+            header + ["+ route lookahead vs planner"] * vs_planner,
+            [
+                [r["condition"]]
+                + [
+                    cell
+                    for k, _ in followed
+                    for cell in (
+                        _pct(gain(r, k), r["policies"][k].get("vs_greedy_se")),
+                        _points(gain(home, k) if home else None, gain(r, k), r is home),
+                    )
+                ]
+                + [
+                    _signed(
+                        r["policies"].get("learned_route_lookahead", {}).get("vs_planner"),
+                        r["policies"].get("learned_route_lookahead", {}).get("vs_planner_se"),
+                    )
+                ]
+                * vs_planner
+                for r in group
+            ],
+        )
+        if "exact" in have:
             print(
-                f"| {r['condition']} | {length('greedy')} | {length('greedy_interrupt')} | "
-                f"{length('learned')} | {length('learned_lookahead')} | {length('exact')} | "
-                f"{pl_s} | {_pct(gain('learned'), p['learned'].get('vs_greedy_se'))} | "
-                f"{drop('learned')} | "
-                f"{_pct(gain('learned_lookahead'), la.get('vs_greedy_se'))}"
-                f" | {drop('learned_lookahead')} | "
-                f"{_pct(p['learned'].get('vs_planner'), p['learned'].get('vs_planner_se'))} | "
-                f"{_pct(la.get('vs_planner'), la.get('vs_planner_se'))}"
-                f" | {r['load1']:.1f} |"
+                "\nRoom (the exact bound's and the planner's own gain over greedy) and the "
+                "share of the exact bound's gain each policy reaches:\n"
+            )
+            header = ["test condition", "exact gain", "planner gain (ep.)"]
+            for _, h in followed:
+                header += [f"{h} share", "drop"]
+            _table(
+                header,
+                [
+                    [r["condition"], _pct(gain(r, "exact")), _planner_gain(r)]
+                    + [
+                        cell
+                        for k, _ in followed
+                        for cell in (
+                            _pct(share(r, k)),
+                            _points(share(home, k) if home else None, share(r, k), r is home),
+                        )
+                    ]
+                    for r in group
+                ],
             )
         t = group[0]
         print(
             f"\nTraining: {t['train_condition']}, {t['train_episodes']} episodes, "
             f"{t['train_decisions']} decisions, {t['train_s']:.0f} s wall, "
-            f"{t['stored_entries']} stored entries; unseen-state share per condition: "
-            + ", ".join(f"{r['condition']} {100 * r['fallback_share']:.1f}%" for r in group)
+            f"{t['stored_entries']} stored entries; measured "
+            f"{group[0].get('measured_utc', '?')} to {group[-1].get('measured_utc', '?')} UTC"
         )
     return 0
+
+
+def _signed(x, se=None) -> str:
+    return "-" if x is None else f"{100 * x:+.1f}%" + (f" ± {100 * se:.1f}" if se else "")
+
+
+def _planner_gain(r: dict) -> str:
+    pl = r["policies"].get("planner")
+    return "-" if not pl else f"{_pct(-pl['vs_greedy'], pl.get('vs_greedy_se'))} ({pl['episodes']})"
 
 
 def main() -> int:
@@ -214,9 +274,7 @@ def main() -> int:
     add_rollout_pi_args(ap, episodes=10000, iterations=1, n=3, m=5)
     ap.add_argument("--train-condition", default="uniform", choices=tuple(CONDITIONS))
     ap.add_argument("--conditions", default="uniform,clustered,depot,world4x,speed2x")
-    ap.add_argument("--no-lookahead", action="store_true")
-    ap.add_argument("--planner-episodes", type=int, default=50)
-    ap.add_argument("--planner-time", type=float, default=1.0)
+    add_policy_test_args(ap)
     ap.add_argument("--out", default=str(ROOT / "docs/results/generalisation/results.jsonl"))
     args = ap.parse_args()
     if args.report:

@@ -37,10 +37,10 @@ from gpp import evaluation as ev  # noqa: E402
 from gpp.baselines.exact import check_size  # noqa: E402
 from gpp.learning.lookahead import LookaheadPolicy  # noqa: E402
 from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
-from gpp.learning.route_base import RULES, RouteBase  # noqa: E402
+from gpp.learning.route_base import RouteBase  # noqa: E402
 from gpp.params import ParamError  # noqa: E402
 from gpp.problems import make  # noqa: E402
-from scripts.experiment_args import add_rollout_pi_args  # noqa: E402
+from scripts.experiment_args import add_policy_test_args, add_rollout_pi_args  # noqa: E402
 
 
 def peak_mib() -> float:
@@ -145,69 +145,12 @@ def _ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()]
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_rollout_pi_args(ap, episodes=5000, iterations=1)
-    ap.add_argument("--no-lookahead", action="store_true", help="skip the lookahead policies")
-    ap.add_argument(
-        "--samples",
-        default="1",
-        help="futures averaged per action by learned + lookahead, comma-separated: one row "
-        "per K (K=1: learned_lookahead, else learned_lookahead_kK; independent futures)",
-    )
-    ap.add_argument(
-        "--route",
-        choices=RULES,
-        default=None,
-        help="also the insertion-route base (gpp/learning/route_base.py): rows route, "
-        "route_rollout and learned_route_lookahead (bases learned, greedy, route)",
-    )
-    ap.add_argument(
-        "--crn-samples",
-        default="",
-        help="the same with common random numbers across actions (rows learned_lookahead_kK_crn)",
-    )
-    ap.add_argument("--task", default=None, help="vrp task model (static, wandering, ...)")
-    ap.add_argument("--env", default=None, help="vrp environment (static, windy, ...)")
-    ap.add_argument("--p-fail", type=float, default=None, help="action failure probability")
-    ap.add_argument("--time", default=None, help="continuous (the default) or stepped")
-    ap.add_argument(
-        "--planner-episodes", type=int, default=50, help="planner test episodes (0: no planner)"
-    )
-    ap.add_argument("--planner-time", type=float, default=1.0, help="OR-Tools seconds per plan")
-    ap.add_argument("--no-exact", action="store_true", help="skip the exact optimum")
-    ap.add_argument("--out", default=str(ROOT / "docs/results/scaling/results.jsonl"))
-    args = ap.parse_args()
-
-    world = {
-        k: v
-        for k, v in (
-            ("task", args.task),
-            ("env", args.env),
-            ("p_fail", args.p_fail),
-            ("time", args.time),
-        )
-        if v is not None
-    }
-    problem = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **world)
-    # the project's greedy: no interruption
-    plain = make("vrp-agent", n=args.n, m=args.m, **world)
-    t0 = time.perf_counter()
-    res = learn_advantages(
-        problem,
-        episodes=args.episodes,
-        batch=args.batch,
-        iterations=args.iterations,
-        seed=args.seed,
-        table="sparse",
-    )
-    train_s = time.perf_counter() - t0
-    train_peak = peak_mib()
-    table = res.learner.table
-    keys, _ = table.items()
-    states = int(np.unique(keys // problem.n_actions).size)
-
-    start = ev.start_states(problem, args.test_episodes, args.test_seed)
+def policy_tests(args, problem, plain, table, start):
+    """Every policy of the test on the same start states: greedy (on ``plain``, the view
+    without interruption), greedy_interrupt, learned (``table``), the lookaheads the flags
+    of experiment_args.add_policy_test_args ask for, the exact optimum and the planner.
+    Returns (tests, wall seconds per test, lookahead variants, why exact was refused or
+    None, the learned policy, which counts its unseen states)."""
     tests, timing, variants = {}, {}, {}
 
     def run(name, prob, policy):
@@ -259,6 +202,50 @@ def main() -> int:
         tests["planner"] = ev.planner_test(vrp, start, spec, seed=args.test_seed)
         timing["planner"] = time.perf_counter() - t
 
+    return tests, timing, variants, exact_note, learned
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_rollout_pi_args(ap, episodes=5000, iterations=1)
+    ap.add_argument("--task", default=None, help="vrp task model (static, wandering, ...)")
+    ap.add_argument("--env", default=None, help="vrp environment (static, windy, ...)")
+    ap.add_argument("--p-fail", type=float, default=None, help="action failure probability")
+    ap.add_argument("--time", default=None, help="continuous (the default) or stepped")
+    add_policy_test_args(ap)
+    ap.add_argument("--out", default=str(ROOT / "docs/results/scaling/results.jsonl"))
+    args = ap.parse_args()
+
+    world = {
+        k: v
+        for k, v in (
+            ("task", args.task),
+            ("env", args.env),
+            ("p_fail", args.p_fail),
+            ("time", args.time),
+        )
+        if v is not None
+    }
+    problem = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **world)
+    # the project's greedy: no interruption
+    plain = make("vrp-agent", n=args.n, m=args.m, **world)
+    t0 = time.perf_counter()
+    res = learn_advantages(
+        problem,
+        episodes=args.episodes,
+        batch=args.batch,
+        iterations=args.iterations,
+        seed=args.seed,
+        table="sparse",
+    )
+    train_s = time.perf_counter() - t0
+    train_peak = peak_mib()
+    table = res.learner.table
+    keys, _ = table.items()
+    states = int(np.unique(keys // problem.n_actions).size)
+
+    start = ev.start_states(problem, args.test_episodes, args.test_seed)
+    tests, timing, variants, exact_note, learned = policy_tests(args, problem, plain, table, start)
     rows = compare_rows(tests)
     for name, seconds in timing.items():
         rows[name]["test_s"] = seconds
