@@ -32,7 +32,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gpp import evaluation as ev  # noqa: E402
-from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
 from gpp.problems import make  # noqa: E402
 from scripts.experiment_args import add_policy_test_args, add_rollout_pi_args  # noqa: E402
 
@@ -57,16 +56,7 @@ def measure(args) -> int:
     scaling = _scaling()
     train_world = CONDITIONS[args.train_condition]
     problem = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **train_world)
-    t0 = time.perf_counter()
-    res = learn_advantages(
-        problem,
-        episodes=args.episodes,
-        batch=args.batch,
-        iterations=args.iterations,
-        seed=args.seed,
-        table="sparse",
-    )
-    train_s = time.perf_counter() - t0
+    res, train_s = scaling.train(args, problem)
     table = res.learner.table
     print(f"trained in {train_s:.0f} s ({res.decisions} decisions)", flush=True)
     cmd = "python scripts/generalisation.py " + " ".join(sys.argv[1:])

@@ -145,6 +145,21 @@ def _ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()]
 
 
+def train(args, problem):
+    """Rollout policy iteration on the sparse table with the flags of
+    experiment_args.add_rollout_pi_args: (result, wall seconds)."""
+    t0 = time.perf_counter()
+    res = learn_advantages(
+        problem,
+        episodes=args.episodes,
+        batch=args.batch,
+        iterations=args.iterations,
+        seed=args.seed,
+        table="sparse",
+    )
+    return res, time.perf_counter() - t0
+
+
 def policy_tests(args, problem, plain, table, start):
     """Every policy of the test on the same start states: greedy (on ``plain``, the view
     without interruption), greedy_interrupt, learned (``table``), the lookaheads the flags
@@ -229,16 +244,7 @@ def main() -> int:
     problem = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **world)
     # the project's greedy: no interruption
     plain = make("vrp-agent", n=args.n, m=args.m, **world)
-    t0 = time.perf_counter()
-    res = learn_advantages(
-        problem,
-        episodes=args.episodes,
-        batch=args.batch,
-        iterations=args.iterations,
-        seed=args.seed,
-        table="sparse",
-    )
-    train_s = time.perf_counter() - t0
+    res, train_s = train(args, problem)
     train_peak = peak_mib()
     table = res.learner.table
     keys, _ = table.items()
