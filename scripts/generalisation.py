@@ -221,13 +221,18 @@ def report(path: str) -> int:
                 "\nRoom (the exact bound's and the planner's own gain over greedy) and the "
                 "share of the exact bound's gain each policy reaches:\n"
             )
-            header = ["test condition", "exact gain", "planner gain (ep.)"]
+            header = ["test condition", "exact gain", "drop", "planner gain (ep.)"]
             for _, h in followed:
                 header += [f"{h} share", "drop"]
             _table(
                 header,
                 [
-                    [r["condition"], _pct(gain(r, "exact")), _planner_gain(r)]
+                    [
+                        r["condition"],
+                        _pct(gain(r, "exact")),
+                        _points(gain(home, "exact") if home else None, gain(r, "exact"), r is home),
+                        _planner_gain(r),
+                    ]
                     + [
                         cell
                         for k, _ in followed

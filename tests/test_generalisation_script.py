@@ -67,8 +67,9 @@ def test_gain_drops_while_the_share_of_the_exact_gain_stays(tmp_path, capsys):
     out = capsys.readouterr().out
     # gain 25.0% -> 10.0%: a 15-point drop; share 50% -> 50%: no drop
     assert "| depot | 10.0% ± 0.0 | +15.0 |" in out
-    assert "| depot | 20.0% | - | 50.0% | +0.0 |" in out
-    assert "| uniform | 50.0% | - | 50.0% | - |" in out
+    # the exact bound's own gain drops by 30 points: the room, not the policy
+    assert "| depot | 20.0% | +30.0 | - | 50.0% | +0.0 |" in out
+    assert "| uniform | 50.0% | - | - | 50.0% | - |" in out
 
 
 def test_a_run_over_two_conditions_with_the_route_base(tmp_path):
