@@ -221,7 +221,7 @@ def report(path: str) -> int:
                 "\nRoom (the exact bound's and the planner's own gain over greedy) and the "
                 "share of the exact bound's gain each policy reaches:\n"
             )
-            header = ["test condition", "exact gain", "drop", "planner gain (ep.)"]
+            header = ["test condition", "exact gain", "drop", "planner gain (episodes; share)"]
             for _, h in followed:
                 header += [f"{h} share", "drop"]
             _table(
@@ -259,8 +259,18 @@ def _signed(x, se=None) -> str:
 
 
 def _planner_gain(r: dict) -> str:
-    pl = r["policies"].get("planner")
-    return "-" if not pl else f"{_pct(-pl['vs_greedy'], pl.get('vs_greedy_se'))} ({pl['episodes']})"
+    """The planner's gain over greedy on its own episodes (the first N), and in brackets
+    the share of the exact bound's gain on those same episodes it reaches."""
+    p = r["policies"]
+    pl = p.get("planner")
+    if not pl:
+        return "-"
+    text = f"{_pct(-pl['vs_greedy'], pl.get('vs_greedy_se'))} ({pl['episodes']} ep."
+    g = p["greedy"].get("length_on_planner_episodes")
+    e = p.get("exact", {}).get("length_on_planner_episodes")
+    if g and e and g > e:
+        text += f"; {_pct(-pl['vs_greedy'] / (1 - e / g))} of exact's"
+    return text + ")"
 
 
 def main() -> int:
