@@ -73,10 +73,12 @@ def test_gain_drops_while_the_share_of_the_exact_gain_stays(tmp_path, capsys):
 
 
 def test_a_run_over_two_conditions_with_the_route_base(tmp_path):
+    pytest.importorskip("ortools")
     out = tmp_path / "rows.jsonl"
     cmd = [sys.executable, "scripts/generalisation.py", "--n", "2", "--m", "3"]
     cmd += ["--episodes", "200", "--interrupt", "--test-episodes", "12", "--route", "regret"]
-    cmd += ["--planner-episodes", "0", "--conditions", "uniform,depot", "--out", str(out)]
+    cmd += ["--planner-episodes", "2", "--planner-time", "0.1"]
+    cmd += ["--conditions", "uniform,depot", "--out", str(out)]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     subprocess.run(cmd, cwd=ROOT, env=env, check=True, capture_output=True, timeout=300)
     rows = [json.loads(line) for line in out.read_text().splitlines()]
@@ -87,6 +89,7 @@ def test_a_run_over_two_conditions_with_the_route_base(tmp_path):
         # on a static world the rollout over the route base never loses to it
         assert p["route_rollout"]["length"] <= p["route"]["length"] + 1e-9
         assert p["exact"]["length"] <= p["greedy"]["length"]
+        assert p["planner"]["episodes"] == 2
     report = subprocess.run(
         [sys.executable, "scripts/generalisation.py", "--report", str(out)],
         cwd=ROOT,
@@ -96,6 +99,7 @@ def test_a_run_over_two_conditions_with_the_route_base(tmp_path):
         text=True,
     ).stdout
     assert "+ route lookahead share" in report and "| depot |" in report
+    assert "(2 ep.; " in report
 
 
 def test_an_unknown_condition_is_refused_in_one_line():
