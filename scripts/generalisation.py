@@ -28,6 +28,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -60,7 +62,11 @@ def measure(args) -> int:
     table = res.learner.table
     print(f"trained in {train_s:.0f} s ({res.decisions} decisions)", flush=True)
     cmd = "python scripts/generalisation.py " + " ".join(sys.argv[1:])
-    for name in args.conditions.split(","):
+    home_terms: dict = {}
+    names = args.conditions.split(",")
+    # the training condition first: the others' drops are paired with its episodes
+    names.sort(key=lambda c: c != args.train_condition)
+    for name in names:
         world = CONDITIONS[name]
         prob = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **world)
         plain = make("vrp-agent", n=args.n, m=args.m, **world)
@@ -73,6 +79,19 @@ def measure(args) -> int:
         rows = scaling.compare_rows(tests)
         for key, seconds in timing.items():
             rows[key]["test_s"] = seconds
+        # Episode i of every condition comes from the same seed stream position, so the
+        # drop from the training condition is a paired difference, episode by episode.
+        terms = {k: episode_terms(tests, k) for k in tests if k != "planner"}
+        for key, t in terms.items():
+            if "share" in t:
+                rows[key]["share_of_exact"] = t["share"][0]
+                rows[key]["share_of_exact_se"] = _se(t["share"][1])
+            for stat, (_, here) in t.items():
+                there = home_terms.get(key, {}).get(stat)
+                if there is not None and name != args.train_condition:
+                    rows[key][f"{stat}_drop_se"] = _se(there[1] - here)
+        if name == args.train_condition:
+            home_terms = terms
         out = {
             "size": f"{args.n}x{args.m}",
             "command": cmd,
@@ -122,23 +141,55 @@ LENGTHS = (
 )
 
 
-def gain(row: dict, key: str) -> float | None:
-    """1 - mean length / greedy's mean length, on the episodes both ran."""
-    v = row["policies"].get(key, {}).get("vs_greedy")
-    return None if v is None else -v
+def gain(row: dict, key: str) -> tuple[float | None, float | None]:
+    """1 - mean length / greedy's mean length, on the episodes both ran, and its paired
+    standard error."""
+    p = row["policies"].get(key, {})
+    v = p.get("vs_greedy")
+    return (None, None) if v is None else (-v, p.get("vs_greedy_se"))
 
 
-def share(row: dict, key: str) -> float | None:
-    """The share of the exact upper bound's gain over greedy that ``key`` reaches: 0 is
-    greedy, 1 the exact bound (both on the same 500 episodes)."""
-    g, room = gain(row, key), gain(row, "exact")
-    return None if g is None or not room else g / room
+def share(row: dict, key: str) -> tuple[float | None, float | None]:
+    """The share of the exact upper bound's gain over greedy that ``key`` reaches (0 is
+    greedy, 1 the exact bound; same 500 episodes) and its standard error (rows measured
+    before it was stored: the ratio of the two gains, no error)."""
+    p = row["policies"].get(key, {})
+    if "share_of_exact" in p:
+        return p["share_of_exact"], p.get("share_of_exact_se")
+    g, room = gain(row, key)[0], gain(row, "exact")[0]
+    return (None, None) if g is None or not room else (g / room, None)
 
 
-def _points(home: float | None, here: float | None, at_home: bool = False) -> str:
-    if at_home or home is None or here is None:
+def _ratio(a: np.ndarray, b: np.ndarray) -> tuple[float, np.ndarray]:
+    """mean(a) / mean(b) and its per-episode influence (a - r b) / mean(b) (delta method):
+    the standard error of the ratio, or of a difference of two ratios measured on paired
+    episodes, is the influence's standard deviation over sqrt(episodes)."""
+    r = float(a.mean() / b.mean())
+    return r, (a - r * b) / b.mean()
+
+
+def episode_terms(tests: dict, key: str) -> dict:
+    """Policy ``key``'s gain over greedy (mean(G - X) / mean(G)) and, with the exact bound
+    E, its share of the exact gain (mean(G - X) / mean(G - E)), each as (value, per-episode
+    influence); empty if an episode timed out (they would not pair)."""
+    g, x, e = tests["greedy"], tests[key], tests.get("exact")
+    if not (g.completed.all() and x.completed.all()):
+        return {}
+    out = {"gain": _ratio(g.length - x.length, g.length)}
+    if e is not None and e.completed.all() and (g.length - e.length).mean() > 0:
+        out["share"] = _ratio(g.length - x.length, g.length - e.length)
+    return out
+
+
+def _se(influence: np.ndarray) -> float:
+    return float(influence.std(ddof=1) / np.sqrt(influence.size))
+
+
+def _drop(home: tuple, here: tuple, at_home: bool = False, se: float | None = None) -> str:
+    """Home minus here, in points, with the paired standard error when the row has it."""
+    if at_home or home[0] is None or here[0] is None:
         return "-"
-    return f"{100 * (home - here):+.1f}"
+    return f"{100 * (home[0] - here[0]):+.1f}" + ("" if se is None else f" ± {100 * se:.1f}")
 
 
 def _pct(x, se=None) -> str:
@@ -202,8 +253,13 @@ def report(path: str) -> int:
                     cell
                     for k, _ in followed
                     for cell in (
-                        _pct(gain(r, k), r["policies"][k].get("vs_greedy_se")),
-                        _points(gain(home, k) if home else None, gain(r, k), r is home),
+                        _pct(*gain(r, k)),
+                        _drop(
+                            gain(home, k) if home else (None,),
+                            gain(r, k),
+                            r is home,
+                            r["policies"][k].get("gain_drop_se"),
+                        ),
                     )
                 ]
                 + [
@@ -229,16 +285,26 @@ def report(path: str) -> int:
                 [
                     [
                         r["condition"],
-                        _pct(gain(r, "exact")),
-                        _points(gain(home, "exact") if home else None, gain(r, "exact"), r is home),
+                        _pct(*gain(r, "exact")),
+                        _drop(
+                            gain(home, "exact") if home else (None,),
+                            gain(r, "exact"),
+                            r is home,
+                            r["policies"]["exact"].get("gain_drop_se"),
+                        ),
                         _planner_gain(r),
                     ]
                     + [
                         cell
                         for k, _ in followed
                         for cell in (
-                            _pct(share(r, k)),
-                            _points(share(home, k) if home else None, share(r, k), r is home),
+                            _pct(*share(r, k)),
+                            _drop(
+                                share(home, k) if home else (None,),
+                                share(r, k),
+                                r is home,
+                                r["policies"][k].get("share_drop_se"),
+                            ),
                         )
                     ]
                     for r in group
