@@ -57,10 +57,10 @@ def test_gain_drops_while_the_share_of_the_exact_gain_stays(tmp_path, capsys):
     home = _row("uniform", [1.0, 1.0], [0.5, 0.5], [0.75, 0.75])
     # depot: less room (exact gains 20%, not 50%), the same half of it reached
     depot = _row("depot", [2.0, 2.0], [1.6, 1.6], [1.8, 1.8])
-    assert gen.gain(home, "learned") == pytest.approx(0.25)
-    assert gen.gain(depot, "learned") == pytest.approx(0.10)
-    assert gen.share(home, "learned") == pytest.approx(0.5)
-    assert gen.share(depot, "learned") == pytest.approx(0.5)
+    assert gen.gain(home, "learned")[0] == pytest.approx(0.25)
+    assert gen.gain(depot, "learned")[0] == pytest.approx(0.10)
+    assert gen.share(home, "learned")[0] == pytest.approx(0.5)
+    assert gen.share(depot, "learned")[0] == pytest.approx(0.5)
     path = tmp_path / "rows.jsonl"
     path.write_text(json.dumps(home) + "\n" + json.dumps(depot) + "\n")
     assert gen.report(str(path)) == 0
@@ -68,8 +68,29 @@ def test_gain_drops_while_the_share_of_the_exact_gain_stays(tmp_path, capsys):
     # gain 25.0% -> 10.0%: a 15-point drop; share 50% -> 50%: no drop
     assert "| depot | 10.0% ± 0.0 | +15.0 |" in out
     # the exact bound's own gain drops by 30 points: the room, not the policy
-    assert "| depot | 20.0% | +30.0 | - | 50.0% | +0.0 |" in out
-    assert "| uniform | 50.0% | - | - | 50.0% | - |" in out
+    assert "| depot | 20.0% ± 0.0 | +30.0 | - | 50.0% | +0.0 |" in out
+    assert "| uniform | 50.0% ± 0.0 | - | - | 50.0% | - |" in out
+
+
+def test_share_and_paired_drop_errors_from_the_episodes():
+    gen = _load("generalisation")
+    home = {
+        "greedy": _test("greedy", [1.0, 2.0, 3.0]),
+        "learned": _test("learned", [0.8, 1.8, 2.2]),
+        "exact": _test("exact", [0.5, 1.5, 2.0]),
+    }
+    share, infl = gen.episode_terms(home, "learned")["share"]
+    assert share == pytest.approx((0.2 + 0.2 + 0.8) / (0.5 + 0.5 + 1.0))
+    # delta method: residuals a - r b over mean(b)
+    a, b = np.array([0.2, 0.2, 0.8]), np.array([0.5, 0.5, 1.0])
+    assert gen._se(infl) == pytest.approx(np.std(a - share * b, ddof=1) / np.sqrt(3) / b.mean())
+    # the same episodes scaled (a larger world in the same units): no drop, and no noise in it
+    scaled = {k: _test(k, 2 * t.length) for k, t in home.items()}
+    for stat in ("gain", "share"):
+        here = gen.episode_terms(scaled, "learned")[stat]
+        there = gen.episode_terms(home, "learned")[stat]
+        assert here[0] == pytest.approx(there[0])
+        assert gen._se(there[1] - here[1]) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_a_run_over_two_conditions_with_the_route_base(tmp_path):
@@ -90,6 +111,8 @@ def test_a_run_over_two_conditions_with_the_route_base(tmp_path):
         assert p["route_rollout"]["length"] <= p["route"]["length"] + 1e-9
         assert p["exact"]["length"] <= p["greedy"]["length"]
         assert p["planner"]["episodes"] == 2
+        # the exact upper bound is the better of two plans, which a lookahead can beat a little
+        assert 0 < p["learned_route_lookahead"]["share_of_exact"] < 1.01
     report = subprocess.run(
         [sys.executable, "scripts/generalisation.py", "--report", str(out)],
         cwd=ROOT,
@@ -100,6 +123,7 @@ def test_a_run_over_two_conditions_with_the_route_base(tmp_path):
     ).stdout
     assert "+ route lookahead share" in report and "| depot |" in report
     assert "(2 ep.; " in report
+    assert "gain_drop_se" in rows[1]["policies"]["learned"]
 
 
 def test_an_unknown_condition_is_refused_in_one_line():
