@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import time
@@ -285,6 +286,8 @@ def main() -> int:
         "exact_refused": exact_note,
         "test_seed": args.test_seed,
         "fallback_share": learned.fallbacks / max(learned.decisions, 1),
+        "load1": os.getloadavg()[0],
+        "measured_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
         "policies": rows,
         "lookahead_variants": variants,
     }
