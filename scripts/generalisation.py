@@ -192,6 +192,15 @@ def _drop(home: tuple, here: tuple, at_home: bool = False, se: float | None = No
     return f"{100 * (home[0] - here[0]):+.1f}" + ("" if se is None else f" ± {100 * se:.1f}")
 
 
+def _cells(row: dict, home: dict | None, key: str, stat: str) -> tuple[str, str]:
+    """Policy ``key``'s ``stat`` ("gain" or "share") in ``row`` and its drop from the
+    training condition's row ``home``, as two table cells."""
+    of = gain if stat == "gain" else share
+    there = of(home, key) if home else (None,)
+    se = row["policies"].get(key, {}).get(f"{stat}_drop_se")
+    return _pct(*of(row, key)), _drop(there, of(row, key), row is home, se)
+
+
 def _pct(x, se=None) -> str:
     if x is None:
         return "-"
@@ -249,19 +258,7 @@ def report(path: str) -> int:
             header + ["+ route lookahead vs planner"] * vs_planner,
             [
                 [r["condition"]]
-                + [
-                    cell
-                    for k, _ in followed
-                    for cell in (
-                        _pct(*gain(r, k)),
-                        _drop(
-                            gain(home, k) if home else (None,),
-                            gain(r, k),
-                            r is home,
-                            r["policies"][k].get("gain_drop_se"),
-                        ),
-                    )
-                ]
+                + [cell for k, _ in followed for cell in _cells(r, home, k, "gain")]
                 + [
                     _signed(
                         r["policies"].get("learned_route_lookahead", {}).get("vs_planner"),
@@ -285,28 +282,10 @@ def report(path: str) -> int:
                 [
                     [
                         r["condition"],
-                        _pct(*gain(r, "exact")),
-                        _drop(
-                            gain(home, "exact") if home else (None,),
-                            gain(r, "exact"),
-                            r is home,
-                            r["policies"]["exact"].get("gain_drop_se"),
-                        ),
+                        *_cells(r, home, "exact", "gain"),
                         _planner_gain(r),
                     ]
-                    + [
-                        cell
-                        for k, _ in followed
-                        for cell in (
-                            _pct(*share(r, k)),
-                            _drop(
-                                share(home, k) if home else (None,),
-                                share(r, k),
-                                r is home,
-                                r["policies"][k].get("share_drop_se"),
-                            ),
-                        )
-                    ]
+                    + [cell for k, _ in followed for cell in _cells(r, home, k, "share")]
                     for r in group
                 ],
             )
