@@ -136,3 +136,109 @@ def test_dense_max_and_guarded_unique_add_match_the_plain_ones():
     np.testing.assert_array_equal(a.q, b.q)
     assert ga.counts == gb.counts and ga.counts["q_clipped"] > 0
     np.testing.assert_array_equal(np.sort(ga.touched()), np.sort(gb.touched()))
+
+
+# Seeded runs, bit for bit: the digest of 60 rollout steps (every transition field and the
+# final state) and of a short training run (episode lengths; the table rounded to 8
+# decimals, whose last bits depend on the CPU's summation paths, as in
+# test_intra_option.py). Recorded on commit 770d6d9 (numpy 2.4.6, before the compiled
+# closed-form option): a faster path must not change them. Floats of the rollout are
+# hashed exactly: they come from elementwise IEEE operations (+ - * / sqrt, libm pow).
+VRP = {"n": 2, "m": 3, "c": 5, "cost_scale": "relative", "r_nloiter": 0.0, "r_ndualalloc": 0.0}
+SEEDED = {
+    "vrp preset": ("vrp", VRP, "pi3"),
+    "vrp stepped": ("vrp", {**VRP, "time": "stepped"}, "pi3"),
+    "vrp stepped options": ("vrp", {**VRP, "jump": False}, "pi3"),
+    "vrp stepped options, stepped time": ("vrp", {**VRP, "jump": False, "time": "stepped"}, "pi3"),
+    "vrp mdp view": ("vrp", {**VRP, "view": "mdp"}, "pi3"),
+    "vrp rank": ("vrp", {**VRP, "cost_scale": "rank"}, "pi3"),
+    "vrp absolute": ("vrp", {**VRP, "cost_scale": "absolute"}, "pi3"),
+    "vrp task costs": ("vrp", {**VRP, "task_costs": True, "c": 3}, "pi3"),
+    "vrp depot penalties": (
+        "vrp",
+        {**VRP, "layout": "depot", "r_nloiter": -1.0, "r_ndualalloc": -1.0},
+        "pi3",
+    ),
+    "vrp m=1": ("vrp", {**VRP, "m": 1}, "pi3"),
+    "vrp 3 agents": ("vrp", {**VRP, "n": 3, "m": 2, "c": 3}, "pi3"),
+    "vrp grid": ("vrp", {**VRP, "agent": "grid"}, "pi3"),
+    "taxi pi3": ("taxi", {}, "pi3"),
+    "taxi egreedy": ("taxi", {}, "egreedy"),
+    "maze": ("maze", {}, "egreedy"),
+    "chain": ("chain", {}, "egreedy"),
+}
+
+
+def seeded_digests(problem: str, overrides: dict, policy: str) -> tuple[str, str]:
+    """(rollout digest, training digest) of one seeded configuration."""
+    import hashlib
+
+    from gpp.config import make_config
+    from gpp.learning.learners import PolicySnapshot
+    from gpp.rollout import Rollout
+    from gpp.train import build_policy, make_problem, train
+
+    learner = "smdp_q" if problem in ("vrp", "taxi") else "q_lambda"
+    cfg = make_config(
+        {
+            "problem": problem,
+            "overrides": overrides,
+            "policy": policy,
+            "learner": learner,
+            "episodes": 300,
+            "batch": 32,
+            "seed": 7,
+            "record_every": 100,
+            "eta": 0.5,
+            "epsilon_min": 0.2,
+            "epsilon_max": 0.9,
+        }
+    )
+    p = make_problem(problem, overrides)
+    q = np.random.default_rng(1).standard_normal((p.n_states, p.n_actions))
+    ro = Rollout(
+        p,
+        build_policy(cfg, p),
+        batch=64,
+        seed=3,
+        t_max=cfg.t_max,
+        gamma=0.99,
+        snapshot=PolicySnapshot(0, q, {}),
+    )
+    h = hashlib.sha256()
+    for _ in range(60):
+        tr = ro.step()
+        for name in ("episode", "step", "s", "a", "r", "k", "s2", "terminated", "truncated"):
+            h.update(np.ascontiguousarray(getattr(tr, name)).tobytes())
+        h.update(np.ascontiguousarray(tr.greedy).tobytes())
+    for name in sorted(ro.state.arrays):
+        h.update(np.ascontiguousarray(ro.state[name]).tobytes())
+    res = train(cfg)
+    t = hashlib.sha256(np.ascontiguousarray(res.lengths, np.float64).tobytes())
+    t.update(np.ascontiguousarray(np.round(np.asarray(res.snapshot.q), 8), np.float64).tobytes())
+    return h.hexdigest()[:16], t.hexdigest()[:16]
+
+
+RECORDED = {
+    "vrp preset": ("fa91c6a34eaa5d60", "299997700f8097fc"),
+    "vrp stepped": ("54122ea3ffc23240", "6d2c218be4fdea4f"),
+    "vrp stepped options": ("61c6b404f936d605", "1332d601e4764311"),
+    "vrp stepped options, stepped time": ("b34e368721083ab4", "2725883a503dfaf1"),
+    "vrp mdp view": ("9e2985828355caf4", "7eac6d7385f6313b"),
+    "vrp rank": ("ea57493d4fc46766", "67a96502e6436a7a"),
+    "vrp absolute": ("56ef370c53708c47", "624cca0aaec8ce19"),
+    "vrp task costs": ("1d66531eef749d41", "06f08289def31e63"),
+    "vrp depot penalties": ("4edca3edc2d203cb", "5b2968652e3ad774"),
+    "vrp m=1": ("2a6e20f20d23368b", "0657c80320f6ffc5"),
+    "vrp 3 agents": ("3e5ae9d7a2841e5e", "6311a92ea0ff349d"),
+    "vrp grid": ("ac12113eba89da50", "c602de6ac8faeb20"),
+    "taxi pi3": ("3344150d0ff3adea", "321a9c883d27ed04"),
+    "taxi egreedy": ("35633739e85aa1d8", "59a2db3377cd14a0"),
+    "maze": ("91aa7ae4757efe9a", "c8112947dd16bdc1"),
+    "chain": ("9dff36406bd953a0", "cb9add9c1107c309"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SEEDED))
+def test_seeded_runs_are_bit_for_bit_as_recorded(name):
+    assert seeded_digests(*SEEDED[name]) == RECORDED[name]
