@@ -40,6 +40,7 @@ import numpy as np
 from gpp import dynamics
 from gpp.costs import CostParts, discretise
 from gpp.problems.base import Batch, Decision, Problem
+from gpp.problems.kernels import greedy_match
 from gpp.rows import fold
 from gpp.state_map import CostStateIndex, JointIndex
 
@@ -457,24 +458,9 @@ class FleetProblem(Problem):
 
         Busy agents keep their task; free agents are matched greedily, cheapest pair first.
         """
-        cost = self.cost_matrix(state)
-        alloc = state["alloc"].copy()
-        free_tasks = self.free_task_mask(state)
-        busy = alloc > 0
-        b = np.arange(len(state))
-        for i in range(self.n_agents):
-            taken = busy[:, i]
-            free_tasks[b[taken], alloc[taken, i] - 1] = False
-        free_agent = ~busy
-        for _ in range(min(self.n_agents, self.n_tasks)):
-            masked = np.where(free_agent[:, :, None] & free_tasks[:, None, :], cost, np.inf)
-            flat = masked.reshape(len(state), -1).argmin(axis=1)
-            i, j = np.divmod(flat, self.n_tasks)
-            ok = np.isfinite(masked[b, i, j])
-            alloc[b[ok], i[ok]] = j[ok] + 1
-            free_agent[b[ok], i[ok]] = False
-            free_tasks[b[ok], j[ok]] = False
-        return alloc
+        cost = np.ascontiguousarray(self.cost_matrix(state), dtype=np.float64)
+        alloc = np.ascontiguousarray(state["alloc"], dtype=np.int64)
+        return greedy_match(cost, alloc, np.ascontiguousarray(self.free_task_mask(state)))
 
     def greedy(self, state: Batch) -> np.ndarray:
         alloc = self.greedy_allocation(state)

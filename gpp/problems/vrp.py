@@ -22,8 +22,9 @@ from gpp import dynamics
 from gpp.costs import CostParts
 from gpp.params import ParamError, param
 from gpp.problems.base import Batch
-from gpp.problems.fleet import FleetProblem, discounted_duration, segment_entry_fraction
+from gpp.problems.fleet import FleetProblem, segment_entry_fraction
 from gpp.problems.fleet_params import FleetParams
+from gpp.problems.kernels import jump
 from gpp.rows import fold
 
 # Where episodes start: tasks uniform over the world (Example 6), tasks drawn around a few
@@ -225,54 +226,29 @@ class Vrp(FleetProblem):
         stepping (tests check), at a cost independent of k.
         """
         p = self.params
-        s = self.step_length
-        pos, task, done = state["pos"], state["task"], state["done"]
-        target, has = self.targets(state)
-        delta = target - pos
-        length = np.sqrt(delta[..., 0] ** 2 + delta[..., 1] ** 2)  # (B, n)
-        inv = 1.0 / np.maximum(length, 1e-300)
-        ux, uy = delta[..., 0] * inv, delta[..., 1] * inv
-        rx = task[:, None, :, 0] - pos[..., 0:1]  # (B, n, m)
-        ry = task[:, None, :, 1] - pos[..., 1:2]
-        along = rx * ux[..., None] + ry * uy[..., None]
-        perp2 = rx * rx + ry * ry - along * along
-        r2 = self.done_radius * self.done_radius
-        with np.errstate(invalid="ignore"):
-            half = np.sqrt(r2 - perp2)  # half the chord through the done disk
-        entry = np.maximum(along - half, 0.0)
-        # The chord must overlap the path [0, length], not lie behind the agent.
-        hits = (perp2 <= r2) & (along + half >= 0.0) & (entry <= length[..., None])
-        if self.continuous:
-            # An agent's own target is entered at length - r exactly; perp2 of a point on
-            # the line carries rounding far above r**2 when r is tiny.
-            own = (state["alloc"][..., None] == self._task_ids) & has[..., None]
-            entry = np.where(own, np.maximum(length[..., None] - self.done_radius, 0.0), entry)
-            hits |= own
-        hits &= has[..., None] & ~done[:, None, :]
-        if self.continuous:
-            n_hit = np.where(hits, entry / s, np.inf)
-        else:
-            n_hit = np.where(hits, np.maximum(np.ceil(entry / s), 1.0), np.inf)
-        first = fold(np.minimum, n_hit, (1, 2))
-        idle = ~fold(np.logical_or, has, 1)
-        k = np.where(idle, 1.0, np.minimum(first, limit))
-        if not self.continuous:
-            k = k.astype(np.int64)
-        travelled = np.minimum(k[:, None] * s, length) * has
-        penalty = self.constraint_reward(state)
-        state["pos"] = pos + np.stack([ux, uy], -1) * travelled[..., None]
-        state["pos"] = np.where(
-            (travelled >= length)[..., None] & has[..., None], target, state["pos"]
+        penalty = np.asarray(self.constraint_reward(state), dtype=np.float64)
+        pos, done, dist, t, hour, reward, k, goal = jump(
+            state["pos"],
+            state["task"],
+            state["done"],
+            state["alloc"],
+            state["dist"],
+            state["t"],
+            state["hour"],
+            np.asarray(limit, dtype=np.float64),
+            penalty,
+            float(self.step_length),
+            float(self.done_radius),
+            float(gamma),
+            p.dt / 3600.0,
+            float(p.r_goal),
+            bool(self.continuous),
         )
-        state["done"] = done | fold(np.logical_or, n_hit <= k[:, None, None], 1)
-        state["dist"] = state["dist"] + travelled
-        state["t"] = state["t"] + k
-        state["hour"] = (state["hour"] + k * (p.dt / 3600.0)) % 24.0
-        goal = self.done(state)
-        total = discounted_duration(k, gamma)
-        if self.continuous:
-            reward = penalty * total + np.where(goal, np.power(gamma, k) * p.r_goal, 0.0)
-            return reward, k, goal
-        last = gamma ** (k - 1.0)
-        reward = penalty * total + np.where(goal, last * (p.r_goal - penalty), 0.0)
-        return reward, k.astype(np.float64), goal
+        state["pos"], state["done"], state["dist"], state["t"], state["hour"] = (
+            pos,
+            done,
+            dist,
+            t,
+            hour,
+        )
+        return reward, k, goal

@@ -1,0 +1,172 @@
+"""Compiled kernels of the fleet problems' hot paths, one pass over the batch each.
+
+``jump``: the closed-form vrp option (``Vrp.jump_option``); ``greedy_match``: the greedy
+allocation heuristic (``FleetProblem.greedy_allocation``). In numpy each was tens of
+array operations on (B, n, m) arrays of a few entries, numpy's per-call cost times the
+row loop inside; here every row is done in registers. The arithmetic is the numpy
+formulation's, operation for operation and in the same order (+ - * / sqrt and libm's
+pow, no fast-math, so no reassociation or fused multiply-add), and ties and NaN go the
+way numpy's went, so seeded runs are bit for bit those of the numpy code these replaced
+(tests/test_fast_paths.py). ``cache=True``: a second start loads the machine code from
+__pycache__ instead of compiling it (docs/benchmarks/numba.md has the start-up cost).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def _max0(x):
+    # np.maximum(x, 0.0) exactly: NaN propagates, and -0.0 gives +0.0 (numpy's loop
+    # returns its second operand on a tie).
+    return x if x > 0.0 or x != x else 0.0
+
+
+@njit(cache=True, nogil=True)
+def jump(
+    pos,
+    task,
+    done,
+    alloc,
+    dist,
+    t,
+    hour,
+    limit,
+    penalty,
+    step,
+    radius,
+    gamma,
+    hours_per_k,
+    r_goal,
+    continuous,
+):
+    """Run every row's option to its end; returns the new (pos, done, dist, t, hour) and
+    (reward, k, goal). Inputs are not written."""
+    B, n, _ = pos.shape
+    m = task.shape[1]
+    new_pos = np.empty_like(pos)
+    new_done = np.empty_like(done)
+    new_dist = np.empty_like(dist)
+    new_t = np.empty_like(t)
+    new_hour = np.empty_like(hour)
+    reward = np.empty(B)
+    k_out = np.empty(B)
+    goal = np.empty(B, np.bool_)
+    r2 = radius * radius
+    n_hit = np.empty((n, m))
+    length = np.empty(n)
+    ux = np.empty(n)
+    uy = np.empty(n)
+    tx = np.empty(n)
+    ty = np.empty(n)
+    for b in range(B):
+        first = np.inf
+        idle = True
+        for i in range(n):
+            a = alloc[b, i]
+            has = a > 0
+            idle = idle and not has
+            px, py = pos[b, i, 0], pos[b, i, 1]
+            if has:
+                tx[i], ty[i] = task[b, a - 1, 0], task[b, a - 1, 1]
+            else:
+                tx[i], ty[i] = px, py
+            dx, dy = tx[i] - px, ty[i] - py
+            length[i] = math.sqrt(dx * dx + dy * dy)
+            inv = 1.0 / max(length[i], 1e-300)
+            ux[i], uy[i] = dx * inv, dy * inv
+            for j in range(m):
+                rx = task[b, j, 0] - px
+                ry = task[b, j, 1] - py
+                along = rx * ux[i] + ry * uy[i]
+                perp2 = rx * rx + ry * ry - along * along
+                half = np.sqrt(r2 - perp2)  # NaN off the chord, as in numpy
+                entry = _max0(along - half)
+                hits = (perp2 <= r2) and (along + half >= 0.0) and (entry <= length[i])
+                if continuous and has and a == j + 1:
+                    # An agent's own target is entered at length - r exactly.
+                    entry = _max0(length[i] - radius)
+                    hits = True
+                hits = hits and has and not done[b, j]
+                if not hits:
+                    nh = np.inf
+                elif continuous:
+                    nh = entry / step
+                else:
+                    nh = max(np.ceil(entry / step), 1.0)
+                n_hit[i, j] = nh
+                if nh < first:
+                    first = nh
+        k = 1.0 if idle else min(first, limit[b])
+        if not continuous:
+            k = float(np.int64(k))
+        all_done = True
+        for i in range(n):
+            has = alloc[b, i] > 0
+            trav = min(k * step, length[i]) * (1.0 if has else 0.0)
+            if has and trav >= length[i]:
+                new_pos[b, i, 0], new_pos[b, i, 1] = tx[i], ty[i]
+            else:
+                new_pos[b, i, 0] = pos[b, i, 0] + ux[i] * trav
+                new_pos[b, i, 1] = pos[b, i, 1] + uy[i] * trav
+            new_dist[b, i] = dist[b, i] + trav
+        for j in range(m):
+            d = done[b, j]
+            for i in range(n):
+                d = d or n_hit[i, j] <= k
+            new_done[b, j] = d
+            all_done = all_done and d
+        new_t[b] = t[b] + k
+        new_hour[b] = (hour[b] + k * hours_per_k) % 24.0
+        goal[b] = all_done
+        total = k if gamma == 1.0 else (1.0 - gamma**k) / (1.0 - gamma)
+        if continuous:
+            lump = gamma**k * r_goal if all_done else 0.0
+        else:
+            lump = gamma ** (k - 1.0) * (r_goal - penalty[b]) if all_done else 0.0
+        reward[b] = penalty[b] * total + lump
+        k_out[b] = k
+    return new_pos, new_done, new_dist, new_t, new_hour, reward, k_out, goal
+
+
+@njit(cache=True, nogil=True)
+def greedy_match(cost, alloc, free_tasks):
+    """Each free agent to the cheapest available task, cheapest pair first (B, n).
+
+    Busy agents (alloc > 0) keep their task, which no other agent may take; a pair is
+    taken only at a finite cost. Ties go to the lowest flat (agent, task) index and a NaN
+    cost stops the row, as ``argmin`` over the masked row did.
+    """
+    B, n, m = cost.shape
+    out = alloc.copy()
+    free_agent = np.empty(n, np.bool_)
+    free_task = np.empty(m, np.bool_)
+    for b in range(B):
+        for j in range(m):
+            free_task[j] = free_tasks[b, j]
+        for i in range(n):
+            free_agent[i] = alloc[b, i] <= 0
+            if not free_agent[i]:
+                free_task[alloc[b, i] - 1] = False
+        for _ in range(min(n, m)):
+            best = -1
+            best_v = np.inf
+            for f in range(n * m):
+                i, j = f // m, f % m
+                v = cost[b, i, j] if free_agent[i] and free_task[j] else np.inf
+                if v != v:  # argmin stops at the first NaN
+                    best, best_v = f, v
+                    break
+                if best < 0 or v < best_v:
+                    best, best_v = f, v
+            if not np.isfinite(best_v):
+                break  # nothing left to match in this row (or a NaN: argmin's answer)
+            i, j = best // m, best % m
+            out[b, i] = j + 1
+            free_agent[i] = False
+            free_task[j] = False
+    return out
