@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gpp.rows import fold
+from gpp.kernels import cost_levels
 
 SCALES = ("absolute", "relative", "rank", "order")
 
@@ -79,21 +79,9 @@ def discretise(
         rank = (masked[:, :, None, :] > masked[:, None, :, :]).sum(axis=2)
         lv = 1 + np.minimum(rank, top - 1)
     else:
-        # Without infeasible pairs (the common case) the masks for non-finite costs are
-        # skipped: with finite costs and top > 0, b has no NaN and clip maps +-inf
-        # (overflow) as nan_to_num did, so the levels are the same.
-        plain = top > 0 and bool(np.isfinite(cost).all())
-        if scale == "relative":
-            finite = np.where(open_ if plain else open_ & np.isfinite(cost), cost, 0.0)
-            reference = fold(np.maximum, finite, (1, 2))[:, None, None]
-        ref = np.maximum(np.asarray(reference, dtype=np.float64), 1e-12)
-        with np.errstate(invalid="ignore", over="ignore"):
-            if plain:
-                b = np.floor(cost / ref * top)
-            else:
-                b = np.floor(np.where(np.isfinite(cost), cost, np.inf) / ref * top)
-                b = np.nan_to_num(b, nan=top - 1, posinf=top - 1)
-        lv = 1 + np.clip(b, 0, top - 1)
+        ref = 0.0 if scale == "relative" else np.asarray(reference, dtype=np.float64)
+        ref = np.broadcast_to(np.maximum(ref, 1e-12), cost.shape)
+        return cost_levels(cost, done, ref, float(top), scale == "relative")
     return np.where(open_, lv, 0).astype(np.int64)
 
 

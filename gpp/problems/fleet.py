@@ -39,8 +39,8 @@ import numpy as np
 
 from gpp import dynamics
 from gpp.costs import CostParts, discretise
+from gpp.kernels import greedy_match
 from gpp.problems.base import Batch, Decision, Problem
-from gpp.problems.kernels import greedy_match
 from gpp.rows import fold
 from gpp.state_map import CostStateIndex, JointIndex
 

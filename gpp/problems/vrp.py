@@ -20,11 +20,11 @@ import numpy as np
 
 from gpp import dynamics
 from gpp.costs import CostParts
+from gpp.kernels import jump
 from gpp.params import ParamError, param
 from gpp.problems.base import Batch
 from gpp.problems.fleet import FleetProblem, segment_entry_fraction
 from gpp.problems.fleet_params import FleetParams
-from gpp.problems.kernels import jump
 from gpp.rows import fold
 
 # Where episodes start: tasks uniform over the world (Example 6), tasks drawn around a few

@@ -1,7 +1,8 @@
-"""Compiled kernels of the fleet problems' hot paths, one pass over the batch each.
+"""Compiled kernels of the actor's hot paths, one pass over the batch each.
 
 ``jump``: the closed-form vrp option (``Vrp.jump_option``); ``greedy_match``: the greedy
-allocation heuristic (``FleetProblem.greedy_allocation``). In numpy each was tens of
+allocation heuristic (``FleetProblem.greedy_allocation``); ``cost_levels``: the absolute
+and relative cost levels of J (``gpp.costs.discretise``). In numpy each was tens of
 array operations on (B, n, m) arrays of a few entries, numpy's per-call cost times the
 row loop inside; here every row is done in registers. The arithmetic is the numpy
 formulation's, operation for operation and in the same order (+ - * / sqrt and libm's
@@ -169,4 +170,38 @@ def greedy_match(cost, alloc, free_tasks):
             out[b, i] = j + 1
             free_agent[i] = False
             free_task[j] = False
+    return out
+
+
+@njit(cache=True, nogil=True)
+def cost_levels(cost, done, ref, top, relative):
+    """The absolute/relative cost levels of ``gpp.costs.discretise`` (B, n, m) int64.
+
+    ``ref`` (broadcast to cost's shape) is the absolute scale's reference, already raised
+    to 1e-12; ``relative`` takes each row's largest open finite cost instead. Non-finite
+    costs (and overflowing quotients) get the top level, -inf quotients level 1.
+    """
+    B, n, m = cost.shape
+    out = np.empty((B, n, m), np.int64)
+    for b in range(B):
+        if relative:
+            r = 0.0
+            for f in range(n * m):
+                i, j = f // m, f % m
+                c = cost[b, i, j]
+                v = c if not done[b, j] and np.isfinite(c) else 0.0
+                r = v if f == 0 or not r > v else r  # np.maximum's tie: its 2nd operand
+            r = r if r > 1e-12 else 1e-12
+        for i in range(n):
+            for j in range(m):
+                if done[b, j]:
+                    out[b, i, j] = 0
+                    continue
+                c = cost[b, i, j]
+                x = np.floor(
+                    (c if np.isfinite(c) else np.inf) / (r if relative else ref[b, i, j]) * top
+                )
+                if x != x or x == np.inf:
+                    x = top - 1.0
+                out[b, i, j] = np.int64(1.0 + min(max(x, 0.0), top - 1.0))
     return out
