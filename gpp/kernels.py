@@ -205,3 +205,57 @@ def cost_levels(cost, done, ref, top, relative):
                     x = top - 1.0
                 out[b, i, j] = np.int64(1.0 + min(max(x, 0.0), top - 1.0))
     return out
+
+
+@njit(cache=True, nogil=True)
+def allocate(joint, k, free, keep, alloc, active):
+    """The allocation (B, n) a joint option id sets: agent i gets digit i of ``joint`` in
+    base ``k`` (0 none, j + 1 task j) where task j is free, else none; agents in ``keep``
+    and rows not ``active`` keep ``alloc``."""
+    B, n = alloc.shape
+    out = np.empty_like(alloc)
+    for b in range(B):
+        for i in range(n):
+            place = 1
+            for _ in range(n - 1 - i):
+                place *= k
+            a = (joint[b] // place) % k
+            if not active[b] or keep[b, i]:
+                out[b, i] = alloc[b, i]
+            else:
+                out[b, i] = a if a > 0 and free[b, a - 1] else 0
+    return out
+
+
+@njit(cache=True, nogil=True)
+def release(alloc, done):
+    """``alloc`` with agents whose task is done set free (0)."""
+    B, n = alloc.shape
+    out = np.empty_like(alloc)
+    for b in range(B):
+        for i in range(n):
+            a = alloc[b, i]
+            out[b, i] = a if a > 0 and not done[b, a - 1] else 0
+    return out
+
+
+@njit(cache=True, nogil=True)
+def start_done(pos, task, radius):
+    """Tasks done at the start (B, m): within ``radius`` of an agent, the distances of
+    ``gpp.dynamics.point_distance``; and the rows where every task is (B,)."""
+    B, n, _ = pos.shape
+    m = task.shape[1]
+    done = np.empty((B, m), np.bool_)
+    goal = np.empty(B, np.bool_)
+    for b in range(B):
+        all_done = True
+        for j in range(m):
+            d = False
+            for i in range(n):
+                rx = task[b, j, 0] - pos[b, i, 0]
+                ry = task[b, j, 1] - pos[b, i, 1]
+                d = d or np.sqrt(rx * rx + ry * ry) <= radius
+            done[b, j] = d
+            all_done = all_done and d
+        goal[b] = all_done
+    return done, goal

@@ -39,7 +39,7 @@ import numpy as np
 
 from gpp import dynamics
 from gpp.costs import CostParts, discretise
-from gpp.kernels import greedy_match
+from gpp.kernels import allocate, greedy_match, release
 from gpp.problems.base import Batch, Decision, Problem
 from gpp.rows import fold
 from gpp.state_map import CostStateIndex, JointIndex
@@ -362,14 +362,15 @@ class FleetProblem(Problem):
         steps, or when the episode's step budget runs out; in continuous time exactly
         then, else at the end of that step.
         """
-        alloc = self.options.decode(action)
         # Allocations to tasks that are not available mean "unallocated" (Section 4.5).
-        free = self.free_task_mask(state)
-        pad = np.concatenate([np.zeros((len(state), 1), bool), free], axis=1)
-        ok = pad[np.arange(len(alloc))[:, None], alloc]
-        keep = self._locked(state)
-        alloc = np.where(keep, state["alloc"], np.where(ok, alloc, 0))
-        state["alloc"] = np.where(active[:, None], alloc, state["alloc"])
+        state["alloc"] = allocate(
+            action,
+            self.options.k,
+            np.ascontiguousarray(self.free_task_mask(state)),
+            np.ascontiguousarray(self._locked(state)),
+            np.ascontiguousarray(state["alloc"], dtype=np.int64),
+            np.ascontiguousarray(active),
+        )
         reward = np.zeros(len(state))
         k = np.zeros(len(state), np.float64)
         goal = np.zeros(len(state), bool)
@@ -447,10 +448,7 @@ class FleetProblem(Problem):
 
     def _release(self, state: Batch) -> None:
         """Agents whose task is done become free (allocation 0)."""
-        alloc = state["alloc"]
-        done_pad = np.concatenate([np.ones((len(state), 1), bool), state["done"]], axis=1)
-        finished = done_pad[np.arange(len(alloc))[:, None], alloc]
-        state["alloc"] = np.where(finished, 0, alloc)
+        state["alloc"] = release(state["alloc"], state["done"])
 
     # -- greedy heuristic --------------------------------------------------------------------------
     def greedy_allocation(self, state: Batch) -> np.ndarray:

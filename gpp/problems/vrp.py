@@ -20,7 +20,7 @@ import numpy as np
 
 from gpp import dynamics
 from gpp.costs import CostParts
-from gpp.kernels import jump
+from gpp.kernels import jump, start_done
 from gpp.params import ParamError, param
 from gpp.problems.base import Batch
 from gpp.problems.fleet import FleetProblem, segment_entry_fraction
@@ -115,9 +115,8 @@ class Vrp(FleetProblem):
         # would start at the goal has nothing to decide: draw it again (rare; each redraw
         # uses the same generator, so seeds still fix the episodes).
         while True:
-            near = dynamics.point_distance(state["pos"], state["task"])
-            state["done"] = fold(np.logical_or, near <= self.done_radius, 1)
-            again = np.flatnonzero(fold(np.logical_and, state["done"], 1))
+            state["done"], goal = start_done(state["pos"], state["task"], self.done_radius)
+            again = np.flatnonzero(goal)
             if again.size == 0:
                 return state
             state.put(again, self._fresh(rng, again.size))
