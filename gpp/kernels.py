@@ -259,3 +259,19 @@ def start_done(pos, task, radius):
             all_done = all_done and d
         goal[b] = all_done
     return done, goal
+
+
+@njit(cache=True, nogil=True)
+def pair_distance(pos, task, manhattan):
+    """Distance (B, n, m) from each agent (B, n, 2) to each task (B, m, 2): Euclidean, or
+    Manhattan for street-grid agents."""
+    B, n, _ = pos.shape
+    m = task.shape[1]
+    out = np.empty((B, n, m))
+    for b in range(B):
+        for i in range(n):
+            for j in range(m):
+                dx = task[b, j, 0] - pos[b, i, 0]
+                dy = task[b, j, 1] - pos[b, i, 1]
+                out[b, i, j] = abs(dx) + abs(dy) if manhattan else np.sqrt(dx * dx + dy * dy)
+    return out

@@ -20,7 +20,7 @@ import numpy as np
 
 from gpp import dynamics
 from gpp.costs import CostParts
-from gpp.kernels import jump, start_done
+from gpp.kernels import jump, pair_distance, start_done
 from gpp.params import ParamError, param
 from gpp.problems.base import Batch
 from gpp.problems.fleet import FleetProblem, segment_entry_fraction
@@ -142,14 +142,8 @@ class Vrp(FleetProblem):
         return fold(np.minimum, np.where(state["done"][:, None, :], np.inf, f), 2)
 
     def _distance(self, state: Batch) -> np.ndarray:
-        # Per coordinate: a reduction over a length-2 axis costs more than the arithmetic
-        # (and adds the same two terms in the same order).
-        task, pos = state["task"], state["pos"]
-        dx = task[:, None, :, 0] - pos[:, :, None, 0]
-        dy = task[:, None, :, 1] - pos[:, :, None, 1]
-        if self.params.agent in ("grid", "taxi"):
-            return np.abs(dx) + np.abs(dy)
-        return np.sqrt(dx * dx + dy * dy)
+        manhattan = self.params.agent in ("grid", "taxi")
+        return pair_distance(state["pos"], state["task"], manhattan)
 
     def cost_parts(self, state):
         # Spatial joint cost as travel time; speed varies with traffic for taxi agents.
