@@ -275,30 +275,3 @@ def pair_distance(pos, task, manhattan):
                 dy = task[b, j, 1] - pos[b, i, 1]
                 out[b, i, j] = abs(dx) + abs(dy) if manhattan else np.sqrt(dx * dx + dy * dy)
     return out
-
-
-@njit(cache=True, nogil=True)
-def row_argmax(q, s):
-    """(argmax_a q[s_i, a], that entry) for every i: ties to the lowest index and the
-    first NaN wins, as ``argmax`` gives; state ids wrap and are bounds-checked as ``take``
-    does."""
-    n_states, n_actions = q.shape
-    best = np.empty(s.size, np.int64)
-    value = np.empty(s.size, q.dtype)
-    for b in range(s.size):
-        row = s[b]
-        if row < 0:
-            row += n_states
-        if row < 0 or row >= n_states:
-            raise IndexError("state id out of range")
-        k, v = 0, q[row, 0]
-        if v == v:
-            for a in range(1, n_actions):
-                x = q[row, a]
-                if x != x:
-                    k, v = a, x
-                    break
-                if x > v:
-                    k, v = a, x
-        best[b], value[b] = k, v
-    return best, value

@@ -31,7 +31,6 @@ from typing import Protocol
 
 import numpy as np
 
-from gpp.kernels import row_argmax
 from gpp.problems.base import Batch, Problem
 
 KIND_Q, KIND_HEURISTIC, KIND_RANDOM = 0, 1, 2
@@ -48,10 +47,10 @@ class Choice:
 
 def greedy_actions(q: np.ndarray, s: np.ndarray) -> np.ndarray:
     """argmax_a q[s, a], ties to the lowest index."""
-    if isinstance(q, np.ndarray):
-        return row_argmax(q, np.asarray(s, dtype=np.int64))[0]
-    # A snapshot of a sparse table is no ndarray: it has only indexing.
-    return q[s].argmax(axis=1).astype(np.int64)
+    # ``take`` gathers rows at a third of the cost of fancy indexing (a snapshot of a
+    # sparse table is no ndarray: it has only indexing).
+    rows = q.take(s, axis=0) if isinstance(q, np.ndarray) else q[s]
+    return rows.argmax(axis=1).astype(np.int64)
 
 
 def linear_schedule(e: np.ndarray | int, E: int, eps_min: float, eps_max: float) -> np.ndarray:

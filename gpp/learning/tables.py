@@ -20,8 +20,6 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from gpp.kernels import row_argmax
-
 
 @runtime_checkable
 class ValueTable(Protocol):
@@ -121,12 +119,16 @@ class DenseTable:
         self.version += 1
 
     def argmax(self, s: np.ndarray) -> np.ndarray:
-        return row_argmax(self.q, np.asarray(s, dtype=np.int64).reshape(-1))[0]
+        return self.q[np.asarray(s, dtype=np.int64)].argmax(axis=1).astype(np.int64)
 
     def max(self, s: np.ndarray) -> np.ndarray:
-        # The entry at the argmax is the row's max (the first NaN if any, as max gives);
-        # numpy's max(axis=1) is not vectorised over short rows (1024 x 16: 250 us).
-        best = row_argmax(self.q, np.asarray(s, dtype=np.int64).reshape(-1))[1]
+        # ``take`` gathers rows at a third of the cost of fancy indexing, and the entry at
+        # the argmax is the row's max (the first NaN if any, as max gives) at a fifth of
+        # the cost of ``max(axis=1)``, which numpy does not vectorise over short rows
+        # (1024 x 16: 250 us against 53 us, measured on the loaded 2-core machine).
+        rows = self.q.take(np.asarray(s, dtype=np.int64), axis=0)
+        n, a = rows.shape
+        best = rows.reshape(-1).take(rows.argmax(axis=1) + np.arange(n) * a)
         return best.astype(np.float64, copy=False)
 
     def snapshot(self) -> np.ndarray:
