@@ -196,6 +196,8 @@ def against(other: Path, args) -> int:
     load1 = loadavg()
     B = res["after"][0]["batch"]
     med = {k: statistics.median(x["decisions_per_s"] for x in v) for k, v in res.items()}
+    # The best repeat is the least disturbed one on a shared machine (as timeit's min).
+    top = {k: max(x["decisions_per_s"] for x in v) for k, v in res.items()}
     phases = [k for k, _ in res["after"][0]["phases"]]
     phases += [k for k, _ in res["before"][0]["phases"] if k not in phases]
 
@@ -217,6 +219,8 @@ def against(other: Path, args) -> int:
         "|---|---:|---:|---:|",
         f"| decisions per CPU second | {med['before']:,.0f} | {med['after']:,.0f} | "
         f"{med['after'] / med['before']:.2f} |",
+        f"| decisions per CPU second, best repeat | {top['before']:,.0f} | {top['after']:,.0f} | "
+        f"{top['after'] / top['before']:.2f} |",
     ]
     for ph in phases:
         b, a = ns("before", ph), ns("after", ph)

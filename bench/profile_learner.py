@@ -170,6 +170,8 @@ def against(other: Path, args) -> int:
         )
     load1 = loadavg()
     med = {k: statistics.median(x["per_s"] for x in v) for k, v in res.items()}
+    # The best repeat is the least disturbed one on a shared machine (as timeit's min).
+    top = {k: max(x["per_s"] for x in v) for k, v in res.items()}
     names = [k for k, _ in res["before"][0]["phases"]]
     names += [k for k, _ in res["after"][0]["phases"] if k not in names]
 
@@ -190,6 +192,8 @@ def against(other: Path, args) -> int:
         "|---|---:|---:|---:|",
         f"| transitions per CPU second | {med['before']:,.0f} | {med['after']:,.0f} | "
         f"{med['after'] / med['before']:.2f} |",
+        f"| transitions per CPU second, best repeat | {top['before']:,.0f} | {top['after']:,.0f} | "
+        f"{top['after'] / top['before']:.2f} |",
     ]
     for ph in names:
         b, a = ns("before", ph), ns("after", ph)
