@@ -1,6 +1,7 @@
 """CPU time of each hot method that gpp/kernels.py compiled, on the vrp preset's batch.
 
     python bench/kernel_costs.py [--batch 1024] [--root DIR]
+    python bench/kernel_costs.py --startup 3 [--cold] [--root DIR]
 
 Times the public method (not the kernel alone), so the same command run against an
 export of an earlier commit (``--root DIR``: ``git archive REV | tar -x -C DIR``) gives the
@@ -8,6 +9,11 @@ numpy code it replaced, side by side. Mid-episode states (every agent allocated 
 random open task); the best and the median of 5 rounds of CPU time
 (``time.process_time``) per call, in microseconds: on the shared machine the best is
 the least disturbed figure, the median the typical one.
+
+``--startup N`` runs N fresh processes that build the vrp preset's rollout and take one
+step, and prints each one's CPU time (all of it, from interpreter start) and wall time:
+the start-up cost of the kernels, with numba's cache, or with ``--cold`` after deleting
+the cache files under ROOT/gpp first (a first start on a machine).
 """
 
 from __future__ import annotations
@@ -39,12 +45,47 @@ def per_call(fn, calls: int) -> tuple[float, float]:
     return min(rounds), sorted(rounds)[2]
 
 
+def first_step() -> None:
+    """Build the vrp preset's rollout, take one step, print this process's CPU time."""
+    from gpp.config import make_config
+    from gpp.rollout import Rollout
+    from gpp.train import build_policy, make_problem
+
+    cfg = make_config(run_defaults("vrp"))
+    problem = make_problem(cfg.problem, cfg.overrides)
+    Rollout(problem, build_policy(cfg, problem), batch=cfg.batch, t_max=cfg.t_max).step()
+    print(time.process_time())
+
+
+def startup(runs: int, cold: bool) -> None:
+    import subprocess
+
+    for _ in range(runs):
+        if cold:
+            for f in [*ROOT.glob("gpp/**/*.nbi"), *ROOT.glob("gpp/**/*.nbc")]:
+                f.unlink()
+        cmd = [sys.executable, __file__, "--first-step", "--root", str(ROOT)]
+        t0 = time.perf_counter()
+        cpu = float(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+        wall = time.perf_counter() - t0
+        print(f"{ROOT.name}{' (no cache)' if cold else ''}: CPU {cpu:.2f} s, wall {wall:.2f} s")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--startup", type=int, default=0, metavar="N")
+    ap.add_argument("--cold", action="store_true", help="with --startup: no numba cache")
+    ap.add_argument("--first-step", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--calls", type=int, default=300)
     ap.add_argument("--root", default=None, help="time the code of this checkout")
     args = ap.parse_args()
+    if args.first_step:
+        first_step()
+        return 0
+    if args.startup:
+        startup(args.startup, args.cold)
+        return 0
     p = make("vrp", **run_defaults("vrp")["overrides"])
     rng = np.random.default_rng(0)
     B = args.batch
