@@ -53,7 +53,14 @@ class Batch:
     def take(self, index: np.ndarray) -> Batch:
         """The sub-batch at ``index`` (copied)."""
         if isinstance(index, np.ndarray) and index.ndim == 1:
-            # Indexing with an index or mask array copies already: no second copy.
+            # ``take`` and ``compress`` gather the same rows as indexing with an index or
+            # mask array at a third of the cost for (B, n, 2) arrays (vrp, B = 1024, 30%
+            # of the rows: 10 arrays in 12-16 us against 48-50; masks 28 against 97-163);
+            # both copy. A mask of the wrong length goes to indexing, which raises.
+            if index.dtype.kind in "iu":
+                return Batch({k: v.take(index, axis=0) for k, v in self.arrays.items()})
+            if index.dtype == bool and len(index) == len(self):
+                return Batch({k: v.compress(index, axis=0) for k, v in self.arrays.items()})
             return Batch({k: v[index] for k, v in self.arrays.items()})
         return Batch({k: v[index].copy() for k, v in self.arrays.items()})
 
@@ -119,7 +126,7 @@ class Problem(abc.ABC):
             # A gather and a scatter: np.copyto(..., where=mask) was slower (12 us against
             # 11 for 1024 x 2 x 2, 2.7 against 1.3 for 1024 rows).
             for k, v in state.arrays.items():
-                v[idx] = fresh.arrays[k][idx]
+                v[idx] = fresh.arrays[k].take(idx, axis=0)
 
     # -- the maps of Figure 4.5 -------------------------------------------------------------
     @abc.abstractmethod
