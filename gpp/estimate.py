@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gpp import kernels
 from gpp.problems.base import Batch, Problem
 
 PROBE_ROWS = 4  # episodes of the greedy run that measures D
@@ -122,14 +123,17 @@ def probe(
     from gpp.evaluation import table_policy
     from gpp.train import build_learner
 
-    start = time.perf_counter()
-    until = start + budget_s
     rng = np.random.default_rng([config.seed, 0xE5])
     timeout = config.t_max
-    # One-off costs of a process's first calls (imports, caches) are not the run's.
+    # One-off costs of a process's first calls (imports, caches, loading or compiling the
+    # kernels of gpp/kernels.py) are not the run's, and the run pays them anyway: they
+    # come before the probe's clock and budget.
+    kernels.warm()  # the agent view's first option may run only after several decisions
     warm = problem.reset(rng, 1)
     problem.observe(warm)
     problem.decide(warm, problem.greedy(warm), rng, budget=np.full(1, timeout))
+    start = time.perf_counter()
+    until = start + budget_s
     # Greedy to the end on a few episodes: D, the decisions per episode.
     small = problem.reset(rng, PROBE_ROWS)
     g_times, d_rows, finished = _steps(problem, small, None, rng, timeout, None, until)

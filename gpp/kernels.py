@@ -275,3 +275,24 @@ def pair_distance(pos, task, manhattan):
                 dy = task[b, j, 1] - pos[b, i, 1]
                 out[b, i, j] = abs(dx) + abs(dy) if manhattan else np.sqrt(dx * dx + dy * dy)
     return out
+
+
+def warm() -> None:
+    """Load (or, the first time on a machine, compile) every kernel for the array types the
+    problems pass, on one-row inputs: a process that must not pay that inside a timed
+    section (the estimate's probe, a test suite) calls this first. About 0.6 s with
+    numba's cache, 6-8 s without (docs/benchmarks/numba.md)."""
+    pos, task = np.zeros((1, 1, 2)), np.ones((1, 1, 2))
+    done, alloc = np.zeros((1, 1), np.bool_), np.ones((1, 1), np.int64)
+    one, flag = np.ones(1), np.ones(1, np.bool_)
+    dist = np.zeros((1, 1))
+    jump(pos, task, done, alloc, dist, one, one, one, one, 1.0, 0.1, 0.9, 0.1, 1.0, True)
+    greedy_match(np.ones((1, 1, 1)), alloc, ~done)
+    # The reference as discretise passes it: a read-only broadcast of a numpy scalar
+    # (over two rows: a one-element broadcast counts as contiguous, another type).
+    ref = np.broadcast_to(np.maximum(np.asarray(1.0), 1e-12), (2, 1, 1))
+    cost_levels(np.ones((2, 1, 1)), np.zeros((2, 1), np.bool_), ref, 2.0, True)
+    allocate(np.zeros(1, np.int64), 2, ~done, done, alloc, flag)
+    release(alloc, done)
+    start_done(pos, task, 0.1)
+    pair_distance(pos, task, False)
