@@ -18,7 +18,9 @@ and vrp 2x4 (9,765,625 states x 25 actions, sparse).
 
 Time to greedy parity (``--parity R``): `gpp up` on vrp 2x3 with 2 actors, R times; wall
 seconds from launching `gpp up` to the first progress line whose policy test (the
-learner's, every 5 s on 100 fixed episodes) shows the learned policy better than greedy.
+learner's, every 5 s on 100 fixed episodes) shows the learned policy better than greedy,
+or, for a run that reaches its episode budget before such a line, to the final policy
+test's `learned` row if that beats greedy.
 
 Writes docs/benchmarks/distributed.md. Not a test: numbers depend on the machine (this one
 has os.cpu_count() cores, shared by all processes and by other work: see the load line).
@@ -167,6 +169,8 @@ def distributed(
 
 
 PROGRESS = re.compile(r"vs greedy ([+-][0-9.]+)%")
+# The final policy test's row for the learned policy: its last column is "vs greedy".
+FINAL_ROW = re.compile(r"^learned\s.*\s([+-][0-9.]+)%$")
 
 
 def parity(timeout_s: float = 120.0, batch: int = 1024) -> dict[str, float | None]:
@@ -188,7 +192,9 @@ def parity(timeout_s: float = 120.0, batch: int = 1024) -> dict[str, float | Non
         found, first_gap = None, None
         try:
             for line in up.stdout:
-                m = PROGRESS.search(line)
+                # Since the compiled kernels the main job's 1M episodes can end before the
+                # learner's first periodic test: then the final test is the first verdict.
+                m = PROGRESS.search(line) or FINAL_ROW.search(line.rstrip())
                 if m and first_gap is None:
                     first_gap = float(m.group(1))
                 if m and float(m.group(1)) < 0:

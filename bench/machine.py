@@ -20,12 +20,17 @@ def loadavg() -> str:
 def load_note(start: str, end: str) -> str:
     """One sentence for a results page: the load around the run, and what it means."""
     cpus = os.cpu_count() or 1
-    ones = [float(x.split()[0]) for x in (start, end) if x != "n/a"]
+    # Judged on the start only: by the end the load includes the benchmark's own processes
+    # (a fleet bench alone takes the 1-minute load past 2 on two cores).
+    first = float(start.split()[0]) if start != "n/a" else 0.0
     shared = (
-        f" The machine was loaded (1-minute load above its {cpus} cores): other work shared "
-        "the cores, so absolute figures are low; ratios measured side by side in this run "
-        "are the comparable part."
-        if ones and max(ones) > cpus
+        f" The machine was loaded before the run (1-minute load above its {cpus} cores): "
+        "other work shared the cores, so absolute figures are low; ratios measured side by "
+        "side in this run are the comparable part."
+        if first > cpus
         else ""
     )
-    return f"Load average (1/5/15 min) at start: {start}; at end: {end}.{shared}"
+    return (
+        f"Load average (1/5/15 min) at start: {start}; at end: {end} (the end includes this "
+        f"run's own processes).{shared}"
+    )
