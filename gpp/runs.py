@@ -157,8 +157,11 @@ class RunLock:
                 "another --run, or stop that one first"
             ) from None
         try:  # the pid only tells others who holds it; the flock is what excludes
-            os.ftruncate(fd, 0)
-            os.write(fd, f"{os.getpid()}\n".encode())
+            # Written in place at a fixed width, never truncated: ext4 flushes a file that
+            # was truncated and rewritten when it is closed (auto_da_alloc), and on a disk
+            # whose journal waits for a slow checkpoint that close, at the learner's exit,
+            # blocked until the disk caught up (tests/test_checkpoint_slow_disk.py).
+            os.pwrite(fd, f"{os.getpid():<20}\n".encode(), 0)
         except OSError:
             pass  # a full disk: the run still holds its folder
         self.fd = fd  # held until release() or the process ends; children do not inherit it
