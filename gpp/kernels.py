@@ -10,6 +10,10 @@ pow, no fast-math, so no reassociation or fused multiply-add), and ties and NaN 
 way numpy's went, so seeded runs are bit for bit those of the numpy code these replaced
 (tests/test_fast_paths.py). ``cache=True``: a second start loads the machine code from
 __pycache__ instead of compiling it (docs/benchmarks/numba.md has the start-up cost).
+
+numba itself is imported at the first call of any kernel, not at import: importing it and
+setting up its CPU target costs 0.6-0.8 s of CPU per process, which a command that never
+simulates (``gpp --help``, a refused parameter, the console, the recorder) need not pay.
 """
 
 from __future__ import annotations
@@ -17,7 +21,41 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+_RAW: dict[str, object] = {}  # name -> the Python function, compiled at the first call
+
+
+class _Kernel:
+    """A kernel's name in this module until the first call compiles (or loads) them all."""
+
+    __slots__ = ("name", "fn")
+
+    def __init__(self, fn):
+        self.name, self.fn = fn.__name__, None
+        _RAW[self.name] = fn
+
+    def __call__(self, *args):
+        if self.fn is None:
+            _compile_all()
+        return self.fn(*args)
+
+
+def _compile_all() -> None:
+    from numba import njit
+
+    # Every module global is rebound to its dispatcher before any is compiled, so a kernel
+    # that calls another (jump calls _max0) resolves it as compiled code, not as the proxy.
+    compiled = {name: njit(cache=True, nogil=True)(fn) for name, fn in _RAW.items()}
+    for name, dispatcher in compiled.items():
+        proxy = globals()[name]
+        globals()[name] = dispatcher
+        if isinstance(proxy, _Kernel):
+            proxy.fn = dispatcher  # for callers that imported the proxy by name
+
+
+def njit(**_options):
+    """Marks a kernel (all are compiled with cache=True, nogil=True; see _compile_all)."""
+    return _Kernel
 
 
 @njit(cache=True, nogil=True)
