@@ -11,10 +11,12 @@ import sys
 
 import pytest
 from procs import GPP, ROOT, free_port
+from test_rerun_recording import read_rrd
 
-# Budgets long enough for the recorder to connect and watch at least one episode.
+# Budgets long enough for the recorder to connect and watch at least one episode (chain:
+# 6,000 episodes took 11 s and recorded its watched episode; checked below).
 CASES = {
-    "chain": ["chain", "--episodes", "30000"],
+    "chain": ["chain", "--episodes", "6000"],
     "vrp-agent": ["vrp-agent", "--episodes", "4000"],
 }
 
@@ -39,3 +41,4 @@ def test_up_records_problem_without_crashing_the_recorder(tmp_path, name):
         timeout=120,
     )
     assert v.returncode == 0, v.stdout + v.stderr
+    assert "/watch/length" in read_rrd(rrd), "the recorder watched no episode"  # drew one
