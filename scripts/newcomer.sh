@@ -119,7 +119,9 @@ check 0 "greedy" gpp policy-test vrp m=2 --episodes 20
 check 0 "no exact optimum" gpp policy-test maze --episodes 20
 check 0 "no exact optimum" gpp policy-test taxi --episodes 20
 check 0 "" gpp experiment --list
-check 0 "wrote runs/" gpp experiment sweeping --scale 0.01 --no-plots
+# About 25 s: the fast subset leaves it to tests/test_newcomer.py, which runs the same
+# command and checks the files it writes.
+[ "$FAST" -eq 1 ] || check 0 "wrote runs/" gpp experiment sweeping --scale 0.01 --no-plots
 # The README's Python block, as written but with a smaller budget.
 sed -n '/^```python$/,/^```$/p' "$SRC/README.md" | sed '1d;$d' | sed 's/20_000/2_000/' >"$RUN/api.py"
 check 0 "learned" "$PY" "$RUN/api.py"

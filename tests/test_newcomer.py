@@ -80,9 +80,24 @@ def test_experiment_without_matplotlib_says_so_before_training(tmp_path):
 
 
 def test_experiment_writes_under_runs_not_docs_results(tmp_path):
+    # The bundled sweeping experiment as a user's file (the same code path picks the
+    # folder), without its OR-Tools column: that is 30 plans of 1 s whatever --scale says.
+    bundled = (ROOT / "gpp" / "experiments" / "sweeping.toml").read_text()
+    (tmp_path / "sweeping.toml").write_text(
+        bundled.replace("[test]\n", "[test]\nplanner = false\n")
+    )
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     r = subprocess.run(
-        [sys.executable, "-m", "cli", "experiment", "sweeping", "--scale", "0.01", "--no-plots"],
+        [
+            sys.executable,
+            "-m",
+            "cli",
+            "experiment",
+            "sweeping.toml",
+            "--scale",
+            "0.01",
+            "--no-plots",
+        ],
         cwd=tmp_path,
         env=env,
         capture_output=True,
