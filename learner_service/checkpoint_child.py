@@ -1,7 +1,12 @@
 """The process that puts one checkpoint on disk: ``python -I -S checkpoint_child.py PATH``.
 
-It reads the finished file's bytes from stdin, writes them to ``.<name>.tmp-<its pid>``
-next to ``PATH``, fsyncs, renames the file over ``PATH`` and fsyncs the directory. It is a
+It reads the finished file from stdin (its length as 8 bytes, little-endian, then its
+bytes), writes them to ``.<name>.tmp-<its pid>`` next to ``PATH``, fsyncs, renames the
+file over ``PATH`` and fsyncs the directory. The length is what tells a whole file from
+the part a dying learner got into the pipe: the kernel closes a dead learner's end of the
+pipe before it sends this process the parent-death signal, so the end of input comes
+first, and without the length that part was renamed over the checkpoint (on CI: one pipe
+buffer, 65,536 bytes). It is a
 process of its own, not a thread of the learner, because a thread blocked in fsync on a
 slow disk holds its whole process: measured on a loop device throttled to 256 KB/s, a
 Python process whose thread was in fsync of 2 MB took 8.2 s to exit after ``os._exit(0)``
@@ -16,12 +21,14 @@ slow disk even a rename or an unlink can wait minutes for the journal (measured:
 for a 100-byte write and rename while a 1 MB fsync crawled at 2 KB/s).
 
 Stdlib only and no site-packages (``-I -S``): it starts in tens of milliseconds. Exit 0:
-written; 1: an OSError, its one-line reason on stderr; 2: stopped by SIGTERM, not renamed;
+written; 1: an OSError, its one-line reason on stderr; 2: stopped by SIGTERM or the input
+ended early (said on stderr), not renamed;
 no temporary file is left behind but by a SIGKILL of this process.
 """
 
 import os
 import signal
+import struct
 import sys
 
 
@@ -48,8 +55,15 @@ def main() -> int:
     try:
         os.makedirs(directory, exist_ok=True)  # a removed directory comes back
         with open(tmp, "wb") as f:
+            head = sys.stdin.buffer.read(8)
+            want = struct.unpack("<Q", head)[0] if len(head) == 8 else -1
+            got = 0
             while chunk := sys.stdin.buffer.read(1 << 20):
                 f.write(chunk)
+                got += len(chunk)
+            if got != want:
+                print(f"incomplete input: {got:,} of {want:,} bytes", file=sys.stderr)
+                raise SystemExit(2)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

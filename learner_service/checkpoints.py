@@ -18,6 +18,7 @@ import copy
 import io
 import os
 import shutil
+import struct
 import subprocess
 import sys
 import threading
@@ -161,6 +162,15 @@ def preflight(directory: Path, need_bytes: int, episodes: int) -> list[str]:
 
 
 CHILD = Path(__file__).with_name("checkpoint_child.py")
+
+
+def child_header(size: int) -> bytes:
+    """What the writer process reads before the file: its length, so that it can tell a
+    whole file from the part a learner that died mid-send got into the pipe
+    (checkpoint_child.py)."""
+    return struct.pack("<Q", size)
+
+
 SLOW_S = 10.0  # a write running longer is reported and counted (--checkpoint-slow-s)
 STOP_S = 5.0  # at a stop, the learner waits at most this long for its checkpoint
 
@@ -294,6 +304,7 @@ class CheckpointWriter:
                     start_new_session=True,  # a Ctrl-C to the terminal must not cut it
                 )
             try:
+                proc.stdin.write(child_header(buf.getbuffer().nbytes))
                 proc.stdin.write(buf.getbuffer())
                 proc.stdin.close()
             except BrokenPipeError:  # killed, or it failed to open its file: see stderr

@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 import zipfile
 from pathlib import Path
@@ -259,3 +260,36 @@ def test_a_kill_during_a_write_leaves_the_old_checkpoint_and_the_next_start_clea
         assert time.monotonic() < deadline and again.poll() is None, procs.log("learner2")
         time.sleep(0.05)
     assert not tmp.exists() and f"removed '{tmp.name}'" in procs.log("learner2")
+
+
+def test_a_writer_whose_learner_dies_mid_send_renames_nothing(tmp_path):
+    """The learner pipes the checkpoint to its writer process (checkpoint_child.py). A
+    learner SIGKILLed mid-send closes the pipe before the kernel sends the writer its
+    parent-death SIGTERM, so the writer sees an early end of input first: it must not
+    rename that part over the checkpoint (seen on CI: a resumed learner found a
+    checkpoint of exactly 65,536 bytes, one pipe buffer, "the archive is incomplete")."""
+    from learner_service.checkpoints import CHILD, child_header
+
+    path = tmp_path / "checkpoint.npz"
+    path.write_bytes(b"the previous checkpoint")
+    data = os.urandom(200_000)
+    proc = subprocess.Popen(
+        [sys.executable, "-I", "-S", str(CHILD), str(path), str(os.getpid())],
+        stdin=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    proc.stdin.write((child_header(len(data)) + data)[:65_536])  # the learner died here
+    proc.stdin.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(10) == 2, err
+    assert path.read_bytes() == b"the previous checkpoint"
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.npz"]  # no temporary file
+    assert err.count("\n") == 1 and "incomplete" in err, err
+
+    proc = subprocess.Popen(
+        [sys.executable, "-I", "-S", str(CHILD), str(path), str(os.getpid())],
+        stdin=subprocess.PIPE,
+    )
+    proc.stdin.write(child_header(len(data)) + data)  # a whole one is written
+    proc.stdin.close()
+    assert proc.wait(10) == 0 and path.read_bytes() == data
