@@ -124,3 +124,10 @@ def test_policy_test_is_reproducible():
     a = ev.run_policy(p, ev.greedy_policy, ev.start_states(p, 30, 5), seed=5)
     b = ev.run_policy(p, ev.greedy_policy, ev.start_states(p, 30, 5), seed=5)
     assert np.array_equal(a.steps, b.steps) and np.array_equal(a.distance, b.distance)
+
+
+@pytest.mark.parametrize("name", ["vrp", "vrp-agent", "taxi"])
+def test_the_legend_unit_is_the_unit_of_the_reported_lengths(name):
+    """vrp-agent reports its base vrp's lengths (world widths); its legend said "primitive
+    steps", the unit of the abstract Problem, under the main job's table."""
+    assert make(name).length_unit.startswith("world widths")

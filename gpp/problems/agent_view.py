@@ -187,6 +187,7 @@ class AgentView(Problem):
 
     name = "vrp-agent"
     smdp = True
+    length_unit = Vrp.length_unit  # its lengths and distances are the base vrp's
 
     def __init__(self, params: AgentVrpParams):
         self.params = p = params
