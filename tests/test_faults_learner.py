@@ -45,8 +45,14 @@ def test_ten_learner_sigkills_with_resume_apply_every_batch_exactly_once(procs, 
     lost_with_crash = []  # batches applied by each killed learner after its last checkpoint
     try:
         learner = procs.start("learner0", *learner_args(RUN, tmp_path, connect=endpoint))
+        # 256 episodes a step, not the run's 64: since the compiled kernels the actors
+        # out-send a learner at 64 (thousands of batches re-sent after each crash, 64 s in
+        # all against 34 s before them); the larger messages keep each catch-up short.
         actors = [
-            procs.start(f"actor{i}", *actor_args(RUN, i, endpoint, tmp_path, "--cache", "16"))
+            procs.start(
+                f"actor{i}",
+                *actor_args(RUN, i, endpoint, tmp_path, "--cache", "16", "--batch", "256"),
+            )
             for i in range(2)
         ]
         for k in range(KILLS):
