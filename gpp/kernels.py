@@ -53,19 +53,14 @@ def _compile_all() -> None:
             proxy.fn = dispatcher  # for callers that imported the proxy by name
 
 
-def njit(**_options):
-    """Marks a kernel (all are compiled with cache=True, nogil=True; see _compile_all)."""
-    return _Kernel
-
-
-@njit(cache=True, nogil=True)
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def _max0(x):
     # np.maximum(x, 0.0) exactly: NaN propagates, and -0.0 gives +0.0 (numpy's loop
     # returns its second operand on a tie).
     return x if x > 0.0 or x != x else 0.0
 
 
-@njit(cache=True, nogil=True)
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def jump(
     pos,
     task,
@@ -172,7 +167,7 @@ def jump(
     return new_pos, new_done, new_dist, new_t, new_hour, reward, k_out, goal
 
 
-@njit(cache=True, nogil=True)
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def greedy_match(cost, alloc, free_tasks):
     """Each free agent to the cheapest available task, cheapest pair first (B, n).
 
@@ -211,7 +206,7 @@ def greedy_match(cost, alloc, free_tasks):
     return out
 
 
-@njit(cache=True, nogil=True)
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def cost_levels(cost, done, ref, top, relative):
     """The absolute/relative cost levels of ``gpp.costs.discretise`` (B, n, m) int64.
 
@@ -245,7 +240,7 @@ def cost_levels(cost, done, ref, top, relative):
     return out
 
 
-@njit(cache=True, nogil=True)
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def allocate(joint, k, free, keep, alloc, active):
     """The allocation (B, n) a joint option id sets: agent i gets digit i of ``joint`` in
     base ``k`` (0 none, j + 1 task j) where task j is free, else none; agents in ``keep``
@@ -265,7 +260,7 @@ def allocate(joint, k, free, keep, alloc, active):
     return out
 
 
-@njit(cache=True, nogil=True)
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def release(alloc, done):
     """``alloc`` with agents whose task is done set free (0)."""
     B, n = alloc.shape
@@ -277,7 +272,7 @@ def release(alloc, done):
     return out
 
 
-@njit(cache=True, nogil=True)
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def start_done(pos, task, radius):
     """Tasks done at the start (B, m): within ``radius`` of an agent, the distances of
     ``gpp.dynamics.point_distance``; and the rows where every task is (B,)."""
@@ -299,7 +294,7 @@ def start_done(pos, task, radius):
     return done, goal
 
 
-@njit(cache=True, nogil=True)
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def pair_distance(pos, task, manhattan):
     """Distance (B, n, m) from each agent (B, n, 2) to each task (B, m, 2): Euclidean, or
     Manhattan for street-grid agents."""
