@@ -64,7 +64,9 @@ def cmd_console(args: argparse.Namespace) -> int:
         return run_tui(_client(args), watch=args.watch)
     client = _client(args)
     try:
-        _learner_stats(client, 1.0)
+        # status is the learner's figures: worth the ack timeout (a loaded learner's first
+        # stats wait for its first policy test); other actions need them only for acks.
+        _learner_stats(client, args.timeout if action == "status" else 1.0)
         wait = not args.no_wait
         rc = 0
         if action == "reward":

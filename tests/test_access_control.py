@@ -24,6 +24,7 @@ import pytest
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from faults import until  # noqa: E402
 from procs import GPP, ROOT, free_port  # noqa: E402
 
 from fleet_wire.protocol import (  # noqa: E402
@@ -393,7 +394,9 @@ def test_console_finds_the_runs_credentials_and_gpp_up_removes_them_at_the_end(t
     )
     access = tmp_path / "runs" / RUN / "access"
     try:
-        Watch(port, access / "observer.json").close()
+        watch = Watch(port, access / "observer.json")
+        until(lambda: "learner/0" in watch.latest, 60, "the learner's first stats")
+        watch.close()
         assert sorted(p.name for p in access.iterdir()) == sorted(
             ["dictionary.txt", "learner.json", "console.json", "observer.json"]
             + ["actor0.json", "actor1.json", "actor2.json"]  # one local, two remote actors

@@ -224,6 +224,7 @@ def test_a_real_learner_s_chain_with_dropped_links_ends_on_its_final_table(procs
                 continue
             seen += 1
             if seen == 20:  # a corrupt link (unsorted index) and a forged one, mid-run
+                links_before = asm.links
                 bad = msgpack.unpackb(sample.payload.to_bytes())
                 bad["index"] = ["<i4", np.array([5, 1], "<i4").tobytes()]
                 bad["values"] = ["<f8", np.zeros(2).tobytes()]
@@ -250,6 +251,8 @@ def test_a_real_learner_s_chain_with_dropped_links_ends_on_its_final_table(procs
         assert a["bad_snapshots"] >= 1, json.dumps(a)  # the corrupt link, counted
         assert a["reason"] == "learner finished"
         assert dropped >= 5 and resyncs >= dropped and asm.missed_links >= dropped
-        assert corrupt == 1 and asm.links > 50
+        # The chain went on after the corrupt link (not only resync keyframes): how many
+        # links follow depends on the learner's speed, so no total is asserted.
+        assert corrupt == 1 and asm.links - links_before >= 10, (links_before, asm.links)
     finally:
         session.close()

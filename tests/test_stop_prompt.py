@@ -53,10 +53,12 @@ def test_sigterm_during_a_long_policy_test_cuts_it_short_and_stops_in_time(procs
     port = free_port()
     learner = _learner(procs, tmp_path, port, "--test-episodes", "2000")
     until(lambda: "learner: run 'stop'" in procs.log("learner"), 60, "the learner to start")
-    time.sleep(1.0)  # into the first policy test (a ~7 s greedy baseline here, idle)
+    # Into the first policy test (a ~7 s greedy baseline here, idle; twice that with the
+    # other core busy), past the learner's set-up before its loop (1 s was not, loaded).
+    time.sleep(3.0)
     took = _stop_within(procs, learner, BOUND_S)
     log = procs.log("learner")
-    assert "policy test cut short" in log, log[-3000:]
+    assert "learner: policy test cut short" in log, log[-3000:]  # the periodic one
     assert "final policy test skipped" in log, log[-3000:]
     summary = read_json(tmp_path / "learner.json")
     assert summary["tests_cut_short"] >= 1 and summary["test_gap_to_greedy"] is None, summary
