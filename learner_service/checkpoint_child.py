@@ -24,6 +24,14 @@ Stdlib only and no site-packages (``-I -S``): it starts in tens of milliseconds.
 written; 1: an OSError, its one-line reason on stderr; 2: stopped by SIGTERM or the input
 ended early (said on stderr), not renamed;
 no temporary file is left behind but by a SIGKILL of this process.
+
+``checkpoint_child.py --probe DIR PPID`` is the learner's start-up check of the same disk,
+for the same reason: it creates DIR, removes the temporary files of writers that no
+longer run, and writes, fsyncs and removes a 1-byte file. It prints one line per finding
+(``removed NAME``, ``error REASON``) and exits 0. On a disk that is slow before the
+learner starts, that fsync waits behind everything already queued for the disk (measured:
+more than 60 s behind another writer's 200 KB at 1 KB/s); in the learner it held the
+learning loop and SIGTERM for all of it.
 """
 
 import os
@@ -32,7 +40,7 @@ import struct
 import sys
 
 
-def _die_with_parent() -> None:
+def _die_with_parent(parent: int) -> None:
     try:
         import ctypes
 
@@ -40,7 +48,7 @@ def _die_with_parent() -> None:
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):  # not Linux: the learner's own kill still applies
         pass
-    if os.getppid() != int(sys.argv[2]):  # the parent died before the prctl
+    if os.getppid() != parent:  # the parent died before the prctl
         os._exit(3)
 
 
@@ -86,7 +94,60 @@ def main() -> int:
     return 0
 
 
+TMP_MARK = ".tmp-"  # gpp.train.TMP_MARK: this process imports nothing of the project
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def probe(directory: str) -> int:
+    """The start-up check of ``directory`` (see the module docstring)."""
+    try:
+        os.makedirs(directory, exist_ok=True)
+    except OSError as exc:
+        print(f"error cannot be created ({exc.strerror or exc})", flush=True)
+        return 0
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        names = []
+    for name in names:  # as gpp.train.clean_stale_tmp: ".<name>.tmp-<pid>" of a dead pid
+        pid = name.rsplit(TMP_MARK, 1)[-1] if name.startswith(".") else ""
+        if TMP_MARK in name and pid.isdigit() and not _alive(int(pid)):
+            try:
+                os.unlink(os.path.join(directory, name))
+                print(f"removed {name}", flush=True)
+            except OSError:
+                pass
+    path = os.path.join(directory, f".checkpoint.npz.probe{TMP_MARK}{os.getpid()}")
+    try:
+        with open(path, "wb") as f:
+            f.write(b"\0")
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as exc:
+        print(f"error is not writable ({exc.strerror or exc})", flush=True)
+    except SystemExit:  # SIGTERM in the write: the file is removed below all the same
+        pass
+    finally:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+    return 0
+
+
 if __name__ == "__main__":
     signal.signal(signal.SIGTERM, _stop)
-    _die_with_parent()
+    if sys.argv[1] == "--probe":
+        _die_with_parent(int(sys.argv[3]))
+        sys.exit(probe(sys.argv[2]))
+    _die_with_parent(int(sys.argv[2]))
     sys.exit(main())

@@ -32,13 +32,11 @@ import numpy as np
 from gpp.learning.learners import Learner, PolicySnapshot
 from gpp.problems.base import Problem
 from gpp.train import (
-    TMP_MARK,
     CheckpointError,
     TrainConfig,
     TrainResult,
     checkpoint_arrays,
     checkpoint_episodes,
-    clean_stale_tmp,
     load_checkpoint,
     refuse_less_trained,
 )
@@ -112,36 +110,14 @@ def load(path: Path, problem: Problem) -> tuple[TrainResult, dict[str, Any]]:
 
 
 def preflight(directory: Path, need_bytes: int, episodes: int) -> list[str]:
-    """Problems with writing checkpoints to ``directory``, one line each (empty: none).
-
-    Removes stale temporary files first; then checks that the directory can be created and
-    written, that it has ``need_bytes`` free (the uncompressed state: an upper bound of one
-    checkpoint, which exists next to the old one while it is written), and whether the
-    checkpoint already there has trained more than ``episodes`` (then it is kept).
-    """
+    """What the learner checks in its own process at start-up, one line per problem: the
+    free space (``need_bytes``, the uncompressed state: an upper bound of one checkpoint,
+    which exists next to the old one while it is written) and whether the checkpoint
+    already there has trained more than ``episodes`` (then it is kept). Both only read.
+    Creating the directory, removing stale temporary files and the probe write are the
+    probe process's (``CheckpointWriter.preflight``)."""
     directory = Path(directory)
     problems = []
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        return [f"checkpoint directory '{directory}' cannot be created ({exc.strerror or exc})"]
-    for p in clean_stale_tmp(directory):
-        problems.append(f"removed '{p.name}', a temporary file a killed writer left behind")
-    probe = directory / f".{FILENAME}.probe{TMP_MARK}{os.getpid()}"
-    try:
-        with open(probe, "wb") as f:
-            f.write(b"\0")
-            f.flush()
-            os.fsync(f.fileno())
-    except OSError as exc:
-        problems.append(
-            f"checkpoint directory '{directory}' is not writable ({exc.strerror or exc})"
-        )
-    finally:
-        try:
-            probe.unlink()
-        except OSError:
-            pass
     try:
         free = shutil.disk_usage(directory).free
     except OSError:
@@ -172,6 +148,7 @@ def child_header(size: int) -> bytes:
 
 
 SLOW_S = 10.0  # a write running longer is reported and counted (--checkpoint-slow-s)
+PROBE_WAIT_S = 1.0  # the start waits this long for the probe, then goes on without it
 STOP_S = 5.0  # at a stop, the learner waits at most this long for its checkpoint
 
 
@@ -208,12 +185,67 @@ class CheckpointWriter:
         self._proc: subprocess.Popen | None = None
         self._started = 0.0
         self._slow_said = False
+        self._probe: subprocess.Popen | None = None  # the start-up probe, until it ends
+        self._probe_started = 0.0
+        self._probe_slow_said = False
 
-    def preflight(self, need_bytes: int, episodes: int) -> None:
-        """Say at start-up what will go wrong with checkpoints (the run starts anyway)."""
-        for line in preflight(self.path.parent, need_bytes, episodes):
+    def preflight(self, need_bytes: int, episodes: int, wait_s: float = PROBE_WAIT_S) -> None:
+        """Say at start-up what will go wrong with checkpoints (the run starts anyway).
+
+        The file-system calls that write (create the directory, remove stale temporary
+        files, a 1-byte write and fsync) run in a probe process, waited for at most
+        ``wait_s``: on a healthy disk it ends in tens of milliseconds and its findings
+        are said here; on a slow one the learner starts without it, ``poll`` says so
+        after ``slow_s`` and reports its findings whenever it ends, and ``close`` leaves
+        it behind (told to stop) instead of waiting."""
+        directory = self.path.parent
+        self._probe = subprocess.Popen(
+            [sys.executable, "-I", "-S", str(CHILD), "--probe", str(directory), str(os.getpid())],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+        self._probe_started = time.monotonic()
+        try:
+            self._probe.wait(wait_s)
+        except subprocess.TimeoutExpired:
+            pass
+        self._poll_probe()
+        for line in preflight(directory, need_bytes, episodes):
             print(f"learner: {line}", file=sys.stderr, flush=True)
         self.held = checkpoint_episodes(self.path)
+
+    def _poll_probe(self) -> None:
+        probe = self._probe
+        if probe is None or probe.poll() is None:
+            return
+        self._probe = None
+        directory = self.path.parent
+        for line in probe.stdout.read().decode(errors="replace").splitlines():
+            what, _, rest = line.partition(" ")
+            if what == "removed":
+                said = f"removed '{rest}', a temporary file a killed writer left behind"
+            else:
+                said = f"checkpoint directory '{directory}' {rest}"
+            print(f"learner: {said}", file=sys.stderr, flush=True)
+        probe.stdout.close()
+        if self._probe_slow_said:
+            took = time.monotonic() - self._probe_started
+            print(f"learner: checkpoint directory '{directory}' took its probe write after "
+                  f"{took:.1f} s", file=sys.stderr, flush=True)  # fmt: skip
+
+    @property
+    def stuck(self) -> bool:
+        """Whether this disk failed to finish a write in its bound (the start's probe or a
+        checkpoint): then even a rename or a close there may block."""
+        return self.outcome == "abandoned" or self._probe is not None
+
+    def close(self) -> None:
+        """At the learner's end: a probe still blocked is told to stop, not waited for
+        (the kernel also tells it when the learner exits)."""
+        if self._probe is not None and self._probe.poll() is None:
+            self._probe.terminate()
 
     def running(self) -> bool:
         return not self._done.is_set()
@@ -223,7 +255,23 @@ class CheckpointWriter:
         return time.monotonic() - self._started if self.running() else None
 
     def poll(self) -> None:
-        """Called from the learning loop: say a write that has run past ``slow_s``."""
+        """Called from the learning loop: say a write (or the start's probe) that has run
+        past ``slow_s``."""
+        if self._probe is not None:
+            self._poll_probe()
+        if self._probe is not None and not self._probe_slow_said:
+            took = time.monotonic() - self._probe_started
+            if took > self.slow_s:
+                self._probe_slow_said = True
+                self.counts["slow"] += 1
+                print(
+                    f"learner: checkpoint directory '{self.path.parent}' has not taken a "
+                    f"1-byte write and fsync in {took:.1f} s (a slow or stuck disk; bound "
+                    f"--checkpoint-slow-s {self.slow_s:g} s): learning goes on, and each "
+                    "checkpoint write is bounded as ever",
+                    file=sys.stderr,
+                    flush=True,
+                )
         took = self.writing_s()
         if took is None or self._slow_said or took <= self.slow_s:
             return

@@ -343,7 +343,9 @@ def cmd_learner(args: argparse.Namespace) -> int:
     finally:
         session.close()
         ck = None if service is None else service.checkpoints
-        if ck is not None and ck.outcome == "abandoned":
+        if ck is not None:
+            ck.close()
+        if ck is not None and ck.stuck:
             # Its disk did not finish a write in the bound: even a rename there can hang.
             print(f"learner: {ckdir}/run.json not updated (the disk is stuck)", flush=True)
         elif lock is not None:
