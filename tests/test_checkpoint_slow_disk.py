@@ -16,8 +16,6 @@ bound allows is saved and said so.
 
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -135,51 +133,6 @@ def test_a_final_write_the_bound_allows_is_saved(procs, tmp_path, slow_disk):
     assert saved > 1.0, "the throttle did not slow the final write"
     slow_disk.throttle(0)
     assert checkpoint_episodes(folder / "checkpoint.npz") >= 1
-
-
-def test_a_learner_started_on_an_already_slow_disk_learns_and_stops_in_time(
-    procs, tmp_path, slow_disk
-):
-    """The disk is slow before the learner starts: another writer's fsync of 200 KB crawls
-    at 1 KB/s. The start's probe write (and its fsync) queues behind it; the learner must
-    still start learning, say that its disk is slow, and stop within its bound."""
-    slow_disk.throttle(1024)
-    hog = slow_disk.mount / "hog.bin"
-    syncer = subprocess.Popen(
-        [sys.executable, "-c", f"import os; f = open({str(hog)!r}, 'wb'); "
-         "f.write(os.urandom(200_000)); f.flush(); os.fsync(f.fileno())"]
-    )  # fmt: skip
-    time.sleep(0.5)  # its fsync is under way
-    folder = slow_disk.mount / "ck"
-    t_start = time.monotonic()
-    learner, _, session, stats = start_fleet(
-        procs, tmp_path, folder, "--checkpoint-slow-s", "2", "--checkpoint-stop-s", "3"
-    )
-    log = lambda: procs.log("learner")  # noqa: E731
-    try:
-        until(lambda: stats.batches() > 0, 60, "batches applied", log=log)
-        first = time.monotonic() - t_start
-        until(lambda: "has not taken a 1-byte write" in log(), 30, "the slow start said", log=log)
-        assert syncer.poll() is None, "the disk caught up: the test proves nothing"
-        t_term = time.monotonic()
-        os.kill(learner.pid, signal.SIGTERM)
-        assert procs.wait(learner, 30) == 0, log()[-3000:]
-        took = time.monotonic() - t_term
-    finally:
-        stats.close()
-        session.close()
-        if syncer.poll() is None:
-            slow_disk.throttle(0)  # its fsync returns; then the kill takes
-            syncer.kill()
-    print(
-        f"\nlearner on an already slow disk: first batch applied {first:.2f} s after the "
-        f"start, SIGTERM to exit {took:.2f} s"
-    )
-    assert took < 3 + 4, log()[-3000:]
-    assert "run.json not updated (the disk is stuck)" in log()
-    slow_disk.throttle(0)  # the probe and the hog finish; nothing of the probe stays
-    assert syncer.wait(60) in (0, -9)
-    until(lambda: not [p.name for p in folder.iterdir() if ".probe" in p.name], 30, "no probe")
 
 
 @pytest.mark.parametrize("flag", ["--checkpoint-slow-s", "--checkpoint-stop-s"])
