@@ -35,6 +35,13 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         help="keep recording after the learner has finished (until SIGTERM)",
     )
     p.add_argument(
+        "--learner-gone-s",
+        type=float,
+        default=None,
+        help="end this long after the learner left without its final stats reaching the "
+        "recorder (default 30; a learner gpp up restarts is back sooner)",
+    )
+    p.add_argument(
         "--episode-offset",
         type=int,
         default=0,
@@ -60,7 +67,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from fleet_wire.protocol import check_run
     from fleet_wire.signals import StopFlag
     from fleet_wire.zsession import SessionError, zenoh_config
-    from operator_console.recorder import MAX_MB, Recorder, Sink, web_url
+    from operator_console.recorder import LEARNER_GONE_S, MAX_MB, Recorder, Sink, web_url
 
     stop = StopFlag()
     runs.resolve_client(args)
@@ -99,6 +106,12 @@ def cmd_record(args: argparse.Namespace) -> int:
         raise ParamError(
             f"parameter 'max-mb' = {args.max_mb} is out of range: must be in (0, 1e7) MB"
         )
+    gone = LEARNER_GONE_S if args.learner_gone_s is None else args.learner_gone_s
+    if not (gone > 0 and gone < 1e6):  # also rejects NaN
+        raise ParamError(
+            f"parameter 'learner-gone-s' = {args.learner_gone_s} is out of range: must be in "
+            "(0, 1e6) s"
+        )
     rec = Recorder(
         args.run,
         zenoh_config(args, role="recorder"),
@@ -108,7 +121,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         max_bytes=int(max_mb * 2**20),
     )
     try:
-        summary = rec.run(stop, exit_when_done=not args.keep_going)
+        summary = rec.run(stop, exit_when_done=not args.keep_going, learner_gone_s=gone)
     except SessionError as exc:
         if stop:  # stopped before the fleet's router answered (a run shorter than start-up)
             return 0

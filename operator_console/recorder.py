@@ -86,6 +86,9 @@ FLUSH_EVERY = (2.0, 20.0, 60.0)
 OVER_BUDGET_EVERY_S = 60.0  # learner figures once the budget is reached
 RAW_EPISODES = 2048  # every episode of these is kept, then buckets (series.Buckets)
 MAX_MB = 64.0
+# A learner gone this long without its final stats reaching the recorder has ended (a
+# learner `gpp up` restarts after a crash is back within a few seconds of back-off).
+LEARNER_GONE_S = 30.0
 WATCH_MAX_DECISIONS = 300  # long (MDP-view) episodes are cut short in the view
 WATCH_SEED = 4242
 # What the recorder holds while it is behind is its memory: batches (a ring, oldest dropped
@@ -320,6 +323,7 @@ class Recorder:
         self.last_stats: Stats | None = None
         self.rejected: dict[str, int] = {}  # messages that did not decode, by reason
         self.final_seen = False
+        self.learner_left_at: float | None = None  # its liveliness token went, not back yet
         self.counts = {"stats": 0, "snapshots": 0, "batches": 0, "human": 0, "control": 0}
         self.lag_warned_at = 0
         self.lag_actors: set[str] = set()  # actors whose lag has been logged at least once
@@ -385,8 +389,17 @@ class Recorder:
         self.problem = make_problem(config["problem"], config.get("overrides"))
 
     # -- the loop -----------------------------------------------------------------------------
-    def run(self, stop: StopFlag, *, exit_when_done: bool = True, linger_s: float = 1.0) -> dict:
-        """Record until ``stop`` (or, with ``exit_when_done``, the learner's final stats)."""
+    def run(
+        self,
+        stop: StopFlag,
+        *,
+        exit_when_done: bool = True,
+        linger_s: float = 1.0,
+        learner_gone_s: float = LEARNER_GONE_S,
+    ) -> dict:
+        """Record until ``stop`` or, with ``exit_when_done``, the learner's final stats, or
+        ``learner_gone_s`` after the learner left without them reaching this recorder (its
+        final stats go out with DROP; a killed learner sends none)."""
         from fleet_wire.zsession import open_session
 
         # The recorder's own batching (FLUSH_EVERY): Rerun's timer only as a backstop.
@@ -401,7 +414,7 @@ class Recorder:
         self.session = open_session(self.conf, "recorder", retry_s=30.0, should_stop=lambda: stop)
         try:
             try:
-                self._record(stop, exit_when_done, linger_s)
+                self._record(stop, exit_when_done, linger_s, learner_gone_s)
             finally:
                 self._undeclare()
                 self.session.close()
@@ -427,7 +440,9 @@ class Recorder:
             **self.counts,
         }
 
-    def _record(self, stop: StopFlag, exit_when_done: bool, linger_s: float) -> None:
+    def _record(
+        self, stop: StopFlag, exit_when_done: bool, linger_s: float, learner_gone_s: float
+    ) -> None:
         self._declare()
         while not stop and not self._fetch_config():
             stop.wait(0.2)
@@ -441,6 +456,17 @@ class Recorder:
             busy = self._poll()
             now = time.monotonic()
             self.tick(now)
+            gone = self.learner_left_at
+            if exit_when_done and done_at is None and gone is not None and not self.final_seen:
+                if now - gone > learner_gone_s:
+                    print(
+                        f"recorder: the learner left {now - gone:.0f} s ago and did not come "
+                        "back, and its final stats never reached this recorder: the "
+                        "recording ends here",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                    self.final_seen = True
             if exit_when_done and self.final_seen and done_at is None:
                 done_at = now
                 self.finish()
@@ -595,6 +621,8 @@ class Recorder:
         if joined == (who in self.members):
             return
         (self.members.add if joined else self.members.discard)(who)
+        if who == "learner/0":
+            self.learner_left_at = None if joined else time.monotonic()
         self._time(episode=self.episode, learner_step=self.version)
         rr.log(
             "events/fleet",

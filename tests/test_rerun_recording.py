@@ -302,3 +302,50 @@ def test_lag_warning_line_and_text(tmp_path):
     assert [v[0] for _, v in line] == [128.0] * len(lags)
     actor0 = rows(ents["/fleet/lag/actor0"], "Scalars:scalars", "episode")
     assert [v[0] for _, v in actor0] == [float(x) for x in lags]
+
+
+def test_a_recorder_whose_learner_was_killed_ends_and_keeps_its_file(tmp_path):
+    """A learner SIGKILLed (no final stats sent): the recorder used to record forever; it
+    ends ``--learner-gone-s`` after the learner's liveliness token went, saying why, exit
+    0, with a file Rerun reads."""
+    import os
+    import signal
+
+    port, run = free_port(), "gone"
+    ep = f"tcp/127.0.0.1:{port}"
+    procs = Procs(tmp_path)
+    try:
+        learner = procs.start(
+            "learner", "learner", "--run", run, "--listen", ep, "--no-checkpoint",
+            "--quiet", "--episodes", "100000000", *PROBLEM,
+        )  # fmt: skip
+        rec = procs.start(
+            "recorder", "record", "--run", run, "--connect", ep,
+            "--rrd", str(tmp_path / "run.rrd"), "--learner-gone-s", "2",
+        )  # fmt: skip
+        deadline = time.monotonic() + 40
+        while "recorder: recording run" not in procs.log("recorder"):
+            assert time.monotonic() < deadline and rec.poll() is None, procs.log("recorder")
+            time.sleep(0.1)
+        time.sleep(1.0)
+        os.kill(learner.pid, signal.SIGKILL)
+        t0 = time.monotonic()
+        assert procs.wait(rec, 30) == 0, procs.log("recorder")
+        took = time.monotonic() - t0
+    finally:
+        procs.stop_all()
+    log = procs.log("recorder")
+    assert "the learner left" in log and "the recording ends here" in log, log
+    assert 2.0 <= took < 20.0, (took, log)
+    assert read_rrd(tmp_path / "run.rrd"), "the file has no recording in it"
+
+
+def test_learner_gone_s_out_of_range_is_one_line_and_exit_2(tmp_path):
+    procs = Procs(tmp_path)
+    try:
+        p = procs.start("recorder", "record", "--run", "x", "--learner-gone-s", "0")
+        assert procs.wait(p, 30) == 2
+    finally:
+        procs.stop_all()
+    log = procs.log("recorder")
+    assert "learner-gone-s" in log and "Traceback" not in log and log.count("\n") == 1, log
