@@ -45,6 +45,7 @@ from fleet_wire.adapters import fetch_latest  # noqa: E402
 from fleet_wire.keys import Keys  # noqa: E402
 from fleet_wire.snapshots import SnapshotAssembler  # noqa: E402
 from gpp.transitions import SCHEMA, Transitions  # noqa: E402
+from learner_service.rate_limit import BURST, RATE  # noqa: E402
 
 BLOCK = zenoh.CongestionControl.BLOCK
 RUN = "fuzzlive"
@@ -242,13 +243,18 @@ def check_fleet(procs, tmp_path, up, port, session) -> None:
             thrower.throw(kind, payload, key)
 
     round1()
+    # Round 1's random sender ids fill the learner's tracked senders (rate_limit.py,
+    # MAX_SENDERS); a new id gets a slot only once the oldest one's bucket has refilled,
+    # else all of its messages are refused untracked, with no ack: after this pause every
+    # bucket is full again.
+    time.sleep(BURST / RATE + 0.5)
     flood = 300
     for seq in range(flood):
         fb = m.Feedback(0, 1.0, 1, None, 1.0, seq, "fuzz-flood")
         thrower.put(KEYS.human("feedback"), codec.encode_feedback(fb))
     op = lambda: stats.learner.get("operator") or {}  # noqa: E731
     flooded = lambda: op().get("acks", {}).get("fuzz-flood", -1) == flood - 1  # noqa: E731
-    stats.wait(flooded, 60, "the flood's last ack", procs)
+    stats.wait(flooded, 60, lambda: f"the flood's last ack (acks {op().get('acks')})", procs)
     during = stats.max_gap(t0)
     # The real actors were applied while the fuzzer ran.
     stats.wait(
@@ -344,5 +350,9 @@ def check_fleet(procs, tmp_path, up, port, session) -> None:
     assert summary["duplicates"] == 0 and summary["gaps"] == 0
     for i in (0, 1):
         got = summary["actors"][str(i)]
-        assert got["duplicates"] == 0 and got["batches"] == stats.actors[i]["sent_batches"], i
+        # At least what its newest stats the test saw said it had sent: an actor sends on
+        # after those until the learner stops, and its last stats may not reach the test
+        # (5,774 applied against 5,732 in those, here, loaded). With 0 gaps and 0
+        # duplicates every applied seq below the newest was applied once.
+        assert got["duplicates"] == 0 and got["batches"] >= stats.actors[i]["sent_batches"], i
     assert total >= 500
