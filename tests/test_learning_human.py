@@ -54,6 +54,24 @@ def test_feedback_changes_exactly_the_credited_pairs():
     assert L.version > v0
 
 
+def test_a_fast_actor_does_not_push_a_slow_ones_decisions_out():
+    """Each actor keeps its own newest decisions: a shared ring of 4,096 lost actor 1's
+    to a few of actor 0's batches, and feedback for actor 1 was refused (no_history);
+    that made the console test's two rewards to actor 1 fail on a loaded CI run."""
+    h = HumanChannel(S, A, history=8, max_actors=2)
+    h.record(1, np.array([4, 5]), np.array([1, 2]))
+    for _ in range(5):  # 40 of actor 0's decisions after actor 1's last
+        h.record(0, np.zeros(8, np.int64), np.zeros(8, np.int64))
+    assert h.feedback(1.0, actor=1, window=3) == 2  # both of actor 1's, nothing of actor 0's
+    s, a, delta = h.drain()[0][0]
+    assert list(zip(s, a, strict=True)) == [(5, 2), (4, 1)] and list(delta) == [1.0, 1.0]
+    h.record(2, np.array([3]), np.array([0]))  # a third actor: the least recent one goes
+    assert h.feedback(1.0, actor=0) == 1
+    with pytest.raises(HumanInputError, match="no recent decisions"):
+        h.feedback(1.0, actor=1)
+    assert h.nbytes == 2 * 8 * 32
+
+
 def test_duplicate_pairs_in_the_window_get_both_increments():
     L = QLambda(S, A, human=HumanChannel(S, A, alpha_h=1.0))
     L.update(batch([0, 0], [1, 1], terminated=False))

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Mapping
 
 import numpy as np
@@ -57,11 +58,49 @@ REASONS = (
 )
 
 
+class _Ring:
+    """One actor's newest decisions (s, a, arrival time), oldest overwritten first."""
+
+    def __init__(self, cap: int):
+        self.s = np.zeros(cap, dtype=np.int64)
+        self.a = np.zeros(cap, dtype=np.int64)
+        self.t = np.zeros(cap, dtype=np.float64)
+        self.seq = np.full(cap, -1, dtype=np.int64)  # arrival order, -1 = empty
+        self.next = 0  # decisions recorded
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.s.nbytes + self.a.nbytes + self.t.nbytes + self.seq.nbytes)
+
+    def record(self, s: np.ndarray, a: np.ndarray, now: float) -> None:
+        cap, n = len(self.seq), len(s)
+        if n > cap:  # only the newest ``cap`` can survive anyway
+            s, a = s[-cap:], a[-cap:]
+            self.next += n - cap
+            n = cap
+        seq = np.arange(self.next, self.next + n)
+        idx = seq % cap
+        self.s[idx], self.a[idx], self.t[idx], self.seq[idx] = s, a, now, seq
+        self.next += n
+
+    def newest(self, window: int, since: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """The newest ``window`` decisions (arrived at or after ``since``), newest first."""
+        mine = self.seq >= 0
+        if since is not None:
+            mine &= self.t >= since
+        idx = np.flatnonzero(mine)
+        idx = idx[np.argsort(-self.seq[idx], kind="stable")][:window]
+        return self.s[idx].copy(), self.a[idx].copy()
+
+
 class HumanChannel:
     """Validates, queues and credits human input for one learner.
 
-    ``history`` bounds the recent-decision ring (actor, s, a, arrival time); memory is
-    ``24 * history`` bytes. ``alpha_h`` is the step size of transition feedback,
+    ``history`` bounds each actor's recent-decision ring (s, a, arrival time), kept for
+    the ``max_actors`` actors that recorded most recently; memory is ``32 * history``
+    bytes per actor. One ring shared by all actors lost a slow actor's decisions to a
+    fast one's next batches (4,096 decisions: a few batches), so feedback for it was
+    refused as ``no_history``. ``alpha_h`` is the step size of transition feedback,
     ``value_bound`` the largest accepted |value| and ``potential_bound`` the largest |Phi|.
     """
 
@@ -74,6 +113,7 @@ class HumanChannel:
         value_bound: float = 10.0,
         potential_bound: float = 1e6,
         history: int = 4096,
+        max_actors: int = 64,
         clock: Callable[[], float] = time.monotonic,
     ):
         self.n_states = int(n_states)
@@ -83,12 +123,8 @@ class HumanChannel:
         self.potential_bound = float(potential_bound)
         self.clock = clock
         self._lock = threading.Lock()
-        self._actor = np.full(history, -1, dtype=np.int64)
-        self._s = np.zeros(history, dtype=np.int64)
-        self._a = np.zeros(history, dtype=np.int64)
-        self._t = np.zeros(history, dtype=np.float64)
-        self._seq = np.full(history, -1, dtype=np.int64)  # arrival order, -1 = empty
-        self._next = 0  # total decisions recorded
+        self.history, self.max_actors = int(history), max(1, int(max_actors))
+        self._rings: OrderedDict[int, _Ring] = OrderedDict()  # least recently recorded first
         self._feedback: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._advice: tuple[np.ndarray | None, float] | None = None
         self.rejections: dict[str, int] = {r: 0 for r in REASONS}
@@ -100,20 +136,15 @@ class HumanChannel:
         n = len(s)
         if n == 0:
             return
-        cap = len(self._seq)
-        if n > cap:  # only the newest ``cap`` can survive anyway
-            s, a = s[-cap:], a[-cap:]
-            self._next += n - cap
-            n = cap
         with self._lock:
-            seq = np.arange(self._next, self._next + n)
-            idx = seq % cap
-            self._actor[idx] = actor
-            self._s[idx] = s
-            self._a[idx] = a
-            self._t[idx] = self.clock()
-            self._seq[idx] = seq
-            self._next += n
+            ring = self._rings.get(actor)
+            if ring is None:
+                if len(self._rings) >= self.max_actors:
+                    self._rings.popitem(last=False)
+                ring = self._rings[actor] = _Ring(self.history)
+            else:
+                self._rings.move_to_end(actor)
+            ring.record(s, a, self.clock())
 
     def drain(self) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], tuple | None]:
         """Take the queued feedback increments and the latest advice (None if no news)."""
@@ -173,19 +204,19 @@ class HumanChannel:
         if not (math.isfinite(decay) and 0.0 < decay <= 1.0):
             raise self._reject("bad_window", f"credit decay {decay!r} must be in (0, 1]")
         with self._lock:
-            mine = (self._actor == actor) & (self._seq >= 0)
-            if seconds is not None:
-                mine &= self._t >= self.clock() - seconds
-            idx = np.flatnonzero(mine)
-            idx = idx[np.argsort(-self._seq[idx], kind="stable")][:window]  # newest first
-            s, a = self._s[idx].copy(), self._a[idx].copy()
-        if len(idx) == 0:
+            ring = self._rings.get(actor)
+            s, a = (
+                ring.newest(window, None if seconds is None else self.clock() - seconds)
+                if ring is not None
+                else (np.zeros(0, np.int64), np.zeros(0, np.int64))
+            )
+        if len(s) == 0:
             raise self._reject("no_history", f"actor {actor} has no recent decisions to credit")
-        delta = self.alpha_h * w * value * decay ** np.arange(len(idx), dtype=np.float64)
+        delta = self.alpha_h * w * value * decay ** np.arange(len(s), dtype=np.float64)
         with self._lock:
             self._feedback.append((s, a, delta))
             self.accepted += 1
-        return len(idx)
+        return len(s)
 
     def credit(self, s: int, a: int, value: float, *, w: float = 1.0) -> None:
         """Credit ``value`` to one explicit pair: Q(s, a) += alpha_h * w * value (queued
@@ -253,6 +284,5 @@ class HumanChannel:
 
     @property
     def nbytes(self) -> int:
-        return int(
-            self._actor.nbytes + self._s.nbytes + self._a.nbytes + self._t.nbytes + self._seq.nbytes
-        )
+        with self._lock:
+            return sum(r.nbytes for r in self._rings.values())
