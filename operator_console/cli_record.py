@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 
 from gpp import runs
-from gpp.params import ParamError
+from gpp.params import ParamError, check_value
 
 
 def _add_args(p: argparse.ArgumentParser) -> None:
@@ -97,21 +97,12 @@ def cmd_record(args: argparse.Namespace) -> int:
         web_port=args.web_port,
         grpc_port=args.grpc_port,
     )
-    if args.episode_offset < 0:
-        raise ParamError(
-            f"parameter 'episode-offset' = {args.episode_offset} is out of range: must be >= 0"
-        )
+    # The shared range check (gpp.params): one wording for every bad number, NaN included.
+    check_value("episode-offset", args.episode_offset, {"lo": 0, "integer": True})
     max_mb = MAX_MB if args.max_mb is None else args.max_mb
-    if not (max_mb > 0 and max_mb < 1e7):  # also rejects NaN
-        raise ParamError(
-            f"parameter 'max-mb' = {args.max_mb} is out of range: must be in (0, 1e7) MB"
-        )
+    check_value("max-mb", max_mb, {"lo": 0, "lo_open": True, "hi": 1e7, "hi_open": True})
     gone = LEARNER_GONE_S if args.learner_gone_s is None else args.learner_gone_s
-    if not (gone > 0 and gone < 1e6):  # also rejects NaN
-        raise ParamError(
-            f"parameter 'learner-gone-s' = {args.learner_gone_s} is out of range: must be in "
-            "(0, 1e6) s"
-        )
+    check_value("learner-gone-s", gone, {"lo": 0, "lo_open": True, "hi": 1e6, "hi_open": True})
     rec = Recorder(
         args.run,
         zenoh_config(args, role="recorder"),

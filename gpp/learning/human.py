@@ -203,13 +203,10 @@ class HumanChannel:
             raise self._reject("bad_window", f"credit seconds {seconds!r} must be positive")
         if not (math.isfinite(decay) and 0.0 < decay <= 1.0):
             raise self._reject("bad_window", f"credit decay {decay!r} must be in (0, 1]")
+        since = None if seconds is None else self.clock() - seconds
         with self._lock:
             ring = self._rings.get(actor)
-            s, a = (
-                ring.newest(window, None if seconds is None else self.clock() - seconds)
-                if ring is not None
-                else (np.zeros(0, np.int64), np.zeros(0, np.int64))
-            )
+            s, a = ring.newest(window, since) if ring is not None else ((), ())
         if len(s) == 0:
             raise self._reject("no_history", f"actor {actor} has no recent decisions to credit")
         delta = self.alpha_h * w * value * decay ** np.arange(len(s), dtype=np.float64)
