@@ -326,16 +326,26 @@ def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     )
 
 
+# The priority of every latest-wins message (snapshots, stats, query replies). Zenoh keeps
+# one queue per priority on each link, and a message sent with BLOCK holds its queue while
+# it waits for room (up to wait_before_close, 5 s): a put with DROP on the same queue then
+# waits for that queue, not for room. So a console's BLOCK messages to a stopped actor, or
+# anyone's to a client that stopped reading, held the learner's DROP snapshot put to that
+# link for 5 s (tests/test_loop_turns.py). Nothing sends with BLOCK on this priority.
+LATEST_PRIORITY = zenoh.Priority.DATA_HIGH
+
+
 def latest_wins_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     """For messages each of which supersedes the last (snapshots, stats): congestion control
     DROP, so a subscriber that reads slowly or not at all (a stopped actor, a stuck viewer)
     loses messages it would have skipped anyway instead of blocking the publisher. With
     BLOCK a SIGSTOPped actor stalled the learner's put, and with it all learning, for
-    seconds (issue 10)."""
+    seconds (issue 10). On ``LATEST_PRIORITY``, apart from every BLOCK sender."""
     return session.declare_publisher(
         key,
         congestion_control=zenoh.CongestionControl.DROP,
         reliability=zenoh.Reliability.RELIABLE,
+        priority=LATEST_PRIORITY,
     )
 
 

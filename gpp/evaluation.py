@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass, field
@@ -151,6 +151,26 @@ def run_policy(
     timeout: int | None = None,
 ) -> PolicyTest:
     """Run ``policy`` from every start state until the goal or ``timeout`` primitive steps."""
+    steps = policy_steps(problem, policy, start, name=name, seed=seed, timeout=timeout)
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
+def policy_steps(
+    problem: Problem,
+    policy: Policy,
+    start: Batch,
+    *,
+    name: str = "policy",
+    seed: int = 0,
+    timeout: int | None = None,
+) -> Generator[None, None, PolicyTest]:
+    """``run_policy`` one batched decision at a time: yields after each, returns the
+    PolicyTest (``StopIteration.value``). A service runs its tests in slices between its
+    other work this way, and the result is the same as ``run_policy``'s, bit for bit."""
     timeout = problem.t_max if timeout is None else int(timeout)
     state = start.copy()
     rng = np.random.default_rng([seed, 1])
@@ -169,6 +189,7 @@ def run_policy(
         call_seconds.append(time.perf_counter() - t0)
         call_decisions.append(int(live.sum()))
         problem.decide(state, action, rng, budget=budget)
+        yield
     metrics = problem.episode_metrics(state)
     extra: dict[str, object] = {}
     if isinstance(policy, table_policy):

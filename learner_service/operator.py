@@ -24,7 +24,8 @@ Semantics (docs/protocol.md, "Operator messages"):
   ``problem.decode_costs``); later updates add ``F = gamma**k Phi(s') - Phi(s)`` weighted
   by w (Eq. 5.3). Policy-invariant (Ng, Harada and Russell) for w < 1.
 * control: autonomy (w), pause/resume (the learner records it; actors obey), explore
-  (recorded; actors apply it), policy_test (run now, result in the stats), stop.
+  (recorded; actors apply it), policy_test (run next, in slices between the learner's
+  other work; its result in the stats when done), stop.
 
 Every decoded message spends a token of its sender's bucket and of one shared by all
 (``rate_limit.RateLimit``: 10/s with bursts of 20 per sender by default); beyond that it is
@@ -103,7 +104,7 @@ class OperatorInput:
         value_bound: float,
         potential_bound: float,
         alpha_h: float,
-        policy_test: Callable[[], dict[str, Any]],
+        policy_test: Callable[[str, int], None],
         stop: Callable[[str], None],
         rate: float = RATE,
         burst: float = BURST,
@@ -319,7 +320,8 @@ class OperatorInput:
             self.state.eta = msg.eta
 
     def _policy_test(self, msg: m.PolicyTest) -> None:
-        self.last_test = {**self.run_policy_test(), "sender": msg.sender, "seq": msg.seq}
+        # Run in slices by the learner's loop: the result replaces last_test when done.
+        self.run_policy_test(msg.sender, msg.seq)
 
     def _stop(self, msg: m.Stop) -> None:
         self.request_stop("control/stop")

@@ -55,6 +55,7 @@ from fleet_wire.protocol import (
 from fleet_wire.signals import StopFlag
 from fleet_wire.snapshots import SnapshotBudget, SnapshotDiffer
 from fleet_wire.zsession import (
+    LATEST_PRIORITY,
     advanced_subscriber,
     latest_wins_publisher,
     undeclare_all,
@@ -67,7 +68,10 @@ from gpp.train import TrainConfig
 from learner_service import checkpoints
 from learner_service.history import EpisodeHistory, decimate
 from learner_service.ingest import Ingest
+from learner_service.loop_watch import LoopWatch
 from learner_service.operator import OperatorInput
+from learner_service.policy_tests import Outcome as PolicyOutcome
+from learner_service.policy_tests import PolicyTests
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
 MISS_DEPTH = 1024  # miss notifications buffered (dropped beyond: they are only counted)
@@ -167,9 +171,16 @@ class LearnerService:
         self.finish_reason = ""
         self.log: dict[str, list[float]] = {"episode": [], "version": [], "transitions": []}
         self._start = ev.start_states(problem, settings.test_episodes, settings.test_seed)
-        # The greedy baseline of the tests, run with the first test (under the stop flag:
-        # 2,000 test episodes at vrp-agent 10x30 take seconds).
-        self._greedy: ev.PolicyTest | None = None
+        # In slices between the loop's other work (greedy's baseline with the first test,
+        # under the stop flag: 2,000 test episodes at vrp-agent 10x30 take seconds).
+        self.tests = PolicyTests(problem, self._start, settings.test_seed, lambda: bool(self.stop))
+        self._next_test = 0.0  # monotonic time of the next periodic test
+        self._operator_ask: tuple[str, int] | None = None  # the newest request not started
+        self._asked: tuple[str, int] | None = None  # the request the running test answers
+        # The longest time between two turns of the loop: since the last stats, and run-wide.
+        self.loop_gap_s = 0.0
+        self.loop_gap_max_s = 0.0
+        self._watch: LoopWatch | None = None  # reports a turn held over HELD_S, and where
         self.tests_cut_short = 0  # policy tests given up on a stop request
         self.stopped_at: float | None = None  # when the loop saw the stop request
         # On an interruptible view the heuristic is re-applied at every option end, which
@@ -190,7 +201,7 @@ class LearnerService:
             value_bound=settings.human_bound,
             potential_bound=settings.potential_bound,
             alpha_h=settings.alpha_h,
-            policy_test=self._operator_test,
+            policy_test=self._ask_test,
             stop=self.stop.set,
             rate=settings.operator_rate,
             burst=settings.operator_burst,
@@ -258,14 +269,20 @@ class LearnerService:
         now = time.monotonic()
         next_stats = now
         next_ckpt = now + st.checkpoint_s
-        next_test = now
+        self._next_test = now
         next_progress = now + 10.0
         updates_since = 0
         changed_at: float | None = None
         try:
             self._broadcast()  # version 0 (or the resumed one) for actors already waiting
             self._serve_queries()  # actors rejoining a restarted learner ask first
+            turn = time.monotonic()
+            self._watch = LoopWatch()
             while True:
+                t = time.monotonic()
+                self.loop_gap_s = max(self.loop_gap_s, t - turn)
+                turn = t
+                self._watch.turn(t)
                 if self.episodes >= self.config.episodes:
                     self.finish_reason = f"{self.config.episodes:,} episodes done"
                     break
@@ -290,11 +307,7 @@ class LearnerService:
                 ):
                     self._broadcast()
                     updates_since, changed_at = 0, None
-                if now >= next_test:
-                    self._policy_test()
-                    # The test runs in this loop and blocks ingest: at most a tenth of the
-                    # learner's time (the MDP view's took 87% of it at a 5 s period).
-                    next_test = time.monotonic() + max(st.test_every_s, 9 * self._test_s)
+                self._tests(now)
                 if now >= next_stats or self._operator_news:
                     self._publish_stats()
                     next_stats = now + st.stats_ms / 1000
@@ -311,6 +324,10 @@ class LearnerService:
                     t_idle = time.monotonic()
                     time.sleep(0.0005)
                     self.idle_s += time.monotonic() - t_idle
+            self._watch.close()  # what follows is the end, not a turn
+            # A stop cuts the test under way short; a finished run's final test supersedes it.
+            if (out := self.tests.abandon(stopped=bool(self.stop))) is not None:
+                self._finish_test(out)
             self._finished = True
             self._broadcast(final=True)
             if self.stop:  # a stop is prompt: the last periodic test stands
@@ -327,6 +344,8 @@ class LearnerService:
                 self._final_checkpoint()
             self._linger()
         finally:
+            if self._watch is not None:
+                self._watch.close()
             self._undeclare()
         return self.summary()
 
@@ -413,6 +432,7 @@ class LearnerService:
                     self.keys.policy_latest,
                     self._reply[1],
                     congestion_control=zenoh.CongestionControl.DROP,  # a stopped querier
+                    priority=LATEST_PRIORITY,  # apart from BLOCK senders (zsession.py)
                 )
             except zenoh.ZError as exc:
                 print(f"learner: query reply failed: {exc}", file=sys.stderr)
@@ -432,23 +452,48 @@ class LearnerService:
         if self.learner.version != version:
             self._broadcast()  # human input changed the table: actors and consoles see it
 
-    def _operator_test(self) -> dict[str, Any]:
-        """A policy test on request: learned vs greedy on the fixed test episodes (no
-        figures if a stop request cut it short)."""
-        done = self._policy_test()
-        g = self._greedy
-        return {
-            "version": self.learner.version,
-            "episodes": self.settings.test_episodes,
-            "gap_to_greedy": finite_or_none(self.test_gap)
-            if done and self.test_gap is not None
-            else None,
-            "learned_length": self._learned_length if done else None,
-            "greedy_length": float(g.length[g.completed].mean())
-            if done and g is not None and g.completed.any()
-            else None,
-            "t": time.time(),
-        }
+    def _ask_test(self, sender: str, seq: int) -> None:
+        """An operator's request: tested next, in slices; the result is in the stats
+        (operator.policy_test, with the request's sender and seq) when it is done."""
+        self._operator_ask = (sender, seq)
+
+    def _tests(self, now: float) -> None:
+        """One slice of the test under way; else start the operator's, or the periodic one
+        when due."""
+        if not self.tests.busy:
+            if self._operator_ask is not None:
+                self._asked, self._operator_ask = self._operator_ask, None
+                tag = "operator"
+            elif now >= self._next_test:
+                tag = None
+            else:
+                return
+            self.tests.start(self.learner.table.snapshot(), self.learner.version, tag)
+        out = self.tests.advance()
+        if out is not None:
+            self._finish_test(out)
+
+    def _finish_test(self, out: PolicyOutcome) -> None:
+        self._take_test(out)
+        if out.tag is None:
+            # In slices the test still takes the loop's time from ingest: at most a tenth
+            # of it (the MDP view's took 87% at a 5 s period when it ran whole).
+            self._next_test = time.monotonic() + max(self.settings.test_every_s, 9 * out.seconds)
+        elif self._asked is not None:
+            sender, seq = self._asked
+            self._asked = None
+            done = out.learned is not None
+            self.operator.last_test = {
+                "version": out.version,
+                "episodes": self.settings.test_episodes,
+                "gap_to_greedy": finite_or_none(out.gap) if done else None,
+                "learned_length": out.learned_length if done else None,
+                "greedy_length": out.greedy_length if done else None,
+                "t": time.time(),
+                "sender": sender,
+                "seq": seq,
+            }
+            self._operator_news = True
 
     def _poll_liveliness(self) -> None:
         while (sample := self.alive_sub.try_recv()) is not None:
@@ -490,38 +535,26 @@ class LearnerService:
 
     # -- stats, tests, checkpoints ------------------------------------------------------------
     def _policy_test(self) -> bool:
-        """Learned vs greedy on the test episodes; False (no figures changed) when a stop
-        request cut it short."""
-        t0 = time.monotonic()
-        seed = self.settings.test_seed
-        try:
-            with ev.stop_hook(lambda: bool(self.stop)):
-                if self._greedy is None:
-                    self._greedy = ev.run_policy(
-                        self.problem, ev.greedy_policy, self._start, name="greedy", seed=seed
-                    )
-                q = self.learner.table.view()
-                learned = ev.run_policy(
-                    self.problem, ev.table_policy(q), self._start, name="learned", seed=seed
+        """The final test, whole; False (no figures changed) when a stop request
+        cut it short."""
+        out = self.tests.run(self.learner.table.snapshot(), self.learner.version)
+        return self._take_test(out)
+
+    def _take_test(self, out: PolicyOutcome) -> bool:
+        if out.learned is None:
+            if out.stopped:
+                self.tests_cut_short += 1
+                print(
+                    f"learner: policy test cut short after {out.seconds:.1f} s "
+                    f"({self.stop.reason or 'stop requested'}): no result",
+                    flush=True,
                 )
-        except ev.CutShort:
-            self.tests_cut_short += 1
-            print(
-                f"learner: policy test cut short after {time.monotonic() - t0:.1f} s "
-                f"({self.stop.reason or 'stop requested'}): no result",
-                flush=True,
-            )
             return False
-        both = learned.completed & self._greedy.completed
-        self._learned_length = (
-            float(learned.length[learned.completed].mean()) if learned.completed.any() else None
-        )
-        if both.any():
-            self.test_gap = float(
-                learned.length[both].mean() / self._greedy.length[both].mean() - 1.0
-            )
-        self._test_s = time.monotonic() - t0
-        self._test_version = self.learner.version
+        self._learned_length = out.learned_length
+        if out.gap is not None:
+            self.test_gap = out.gap
+        self._test_s = out.seconds
+        self._test_version = out.version
         return True
 
     def _last_test_line(self) -> str:
@@ -590,8 +623,12 @@ class LearnerService:
             "test_gap_to_greedy": finite_or_none(self.test_gap) if self.test_gap else None,
             "test_baseline": self.test_baseline,
             "tests_cut_short": self.tests_cut_short,
+            # The loop's longest turn since the last stats (policy tests run beside it).
+            "loop_gap_s": self.loop_gap_s,
             "operator": self.operator.stats(),
         }
+        self.loop_gap_max_s = max(self.loop_gap_max_s, self.loop_gap_s)
+        self.loop_gap_s = 0.0
         self._operator_news = False
         self.stats_pub.put(encode_stats(Stats("learner", 0, self.stats_seq, values)))
         self.stats_seq += 1
@@ -701,5 +738,6 @@ class LearnerService:
             "test_gap_to_greedy": self.test_gap,
             "test_baseline": self.test_baseline,
             "tests_cut_short": self.tests_cut_short,
+            "loop_gap_max_s": max(self.loop_gap_max_s, self.loop_gap_s),
             "operator": self.operator.stats(),
         }

@@ -98,9 +98,16 @@ def cmd_console(args: argparse.Namespace) -> int:
         elif action == "explore":
             rc = _report(client.explore(args.greedy_prob, args.eta, wait=wait))
         elif action == "test":
+            from operator_console.client import TEST_WAIT_S
+
             rec = client.policy_test(wait=True)
             rc = _report(rec)
-            print(json.dumps(client.status()["policy_test"]))
+            if rc == 0 and rec["acked"] and rec.get("result") is None:
+                print(f"console: no policy test result within {TEST_WAIT_S:g} s of the "
+                      "acknowledgement", file=sys.stderr)  # fmt: skip
+                rc = 1
+            elif rc == 0 and rec["acked"]:
+                print(json.dumps(rec["result"]))
         elif action == "status":
             print(json.dumps(client.status(), indent=None if args.json else 2, default=str))
         elif action == "script":

@@ -41,6 +41,10 @@ from fleet_wire.zsession import reliable_publisher, undeclare_all
 from operator_console import commands as c
 from operator_console.commands import ConsoleError
 
+# How long `policy_test(wait=True)` waits for a result after the acknowledgement: a test
+# of 2,000 episodes at vrp-agent 10x30 takes seconds, run in slices between ingest.
+TEST_WAIT_S = 60.0
+
 
 class ConsoleClient:
     """One console's connection to run ``run``."""
@@ -310,6 +314,23 @@ class ConsoleClient:
         }
         return self._control(Explore, wait, **args)
 
-    def policy_test(self, wait: bool = True) -> dict[str, Any]:
-        """Ask the learner for a policy test now; the result is in ``status()``."""
-        return self._control(PolicyTest, wait)
+    def policy_test(self, wait: bool = True, timeout: float = TEST_WAIT_S) -> dict[str, Any]:
+        """Ask the learner for a policy test. It runs in slices between the learner's other
+        work, after the acknowledgement; with ``wait``, this waits up to ``timeout`` s more
+        for its result (``result``: also ``status()["policy_test"]``; None if it did not
+        come)."""
+        rec = self._control(PolicyTest, wait)
+        if wait and rec["acked"] and not rec.get("refused"):
+            rec["result"] = self.wait_test(rec["seq"], timeout)
+        return rec
+
+    def wait_test(self, seq: int, timeout: float = TEST_WAIT_S) -> dict[str, Any] | None:
+        """The learner's answer to this console's test request ``seq`` (or a later one)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            test = (self.learner.get("operator") or {}).get("policy_test") or {}
+            if test.get("sender") == self.sender and int(test.get("seq", -1)) >= seq:
+                return test
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.02)

@@ -289,9 +289,17 @@ def test_explore_and_policy_test_reach_actors_and_stats(fleet, client):
         return all(g.get("greedy_prob") == 0.7 and g.get("eta") == 0.25 for g in got)
 
     wait_for(reported, 5, "actors to report greedy_prob 0.7, eta 0.25")
-    assert client.policy_test()["acked"]
+    rec = client.policy_test()
+    assert rec["acked"] and rec["result"] is not None, rec
     test = client.status()["policy_test"]
     assert test["sender"] == client.sender and test["gap_to_greedy"] is not None
+    assert test == rec["result"]
+    # The command: acknowledged at once, the result (run in slices by the learner's loop)
+    # printed when it comes.
+    out = fleet.console("test", *fleet.connect, timeout=90)
+    assert out.returncode == 0, out.stderr
+    printed = json.loads(out.stdout.strip().splitlines()[-1])
+    assert printed["gap_to_greedy"] is not None and printed["episodes"] > 0, printed
 
 
 # -- (b) the interactive console in a real pseudo-terminal ---------------------------------------

@@ -85,8 +85,13 @@ def command_of(payload: bytes) -> str:
 class Thrower:
     """Publishes hostile messages and predicts what the learner will count."""
 
-    def __init__(self, session: zenoh.Session, shape):
-        self.session, self.shape = session, shape
+    def __init__(self, session: zenoh.Session, forger: zenoh.Session, shape):
+        # Transitions go out on a session of their own, as a forging actor's would: a
+        # learner that is behind holds every batch on the link it came by (backpressure),
+        # and operator messages behind them on the same link waited too (a flood whose
+        # messages never arrived within 60 s, 1 run in 10 at load 7-9). A console's link
+        # carries no transitions.
+        self.session, self.forger, self.shape = session, forger, shape
         self.pubs: dict[str, zenoh.Publisher] = {}
         self.rejected: Counter[str] = Counter()  # transitions, by reason
         self.op_rejected: Counter[str] = Counter()  # operator messages, by reason
@@ -94,7 +99,8 @@ class Thrower:
 
     def put(self, key: str, payload: bytes) -> None:
         if key not in self.pubs:
-            self.pubs[key] = self.session.declare_publisher(key, congestion_control=BLOCK)
+            on = self.forger if KEYS.actor_of(key) is not None else self.session
+            self.pubs[key] = on.declare_publisher(key, congestion_control=BLOCK)
         self.pubs[key].put(payload)
 
     def throw(self, kind: str, payload: bytes, key: str) -> None:
@@ -152,6 +158,7 @@ class Stats:
         self.lock = threading.Lock()
         self.learner: dict = {}
         self.arrivals: list[float] = []
+        self.loop_gaps: list[tuple[float, float]] = []  # (arrival, the loop's longest turn)
         self.actors: dict[int, dict] = {}
         self.sub = session.declare_subscriber(KEYS.stats_all, self._on)
 
@@ -166,6 +173,7 @@ class Stats:
             if key == KEYS.stats("learner", 0) and st_.get("run") == RUN:
                 self.learner = st_.values
                 self.arrivals.append(time.monotonic())
+                self.loop_gaps.append((time.monotonic(), float(st_.get("loop_gap_s", 0.0))))
             elif key in (KEYS.stats("actor", 0), KEYS.stats("actor", 1)) and st_.role == "actor":
                 self.actors[int(key.rsplit("/", 1)[-1])] = st_.values
 
@@ -175,7 +183,12 @@ class Stats:
         while not what():
             if time.monotonic() > deadline:
                 why = why() if callable(why) else why
-                raise AssertionError(f"timed out waiting for {why}\n" + procs.log("up")[-3000:])
+                with self.lock:
+                    seen = len(self.arrivals), time.monotonic() - max(self.arrivals, default=0)
+                raise AssertionError(
+                    f"timed out waiting for {why} ({seen[0]} learner stats seen, the last "
+                    f"{seen[1]:.1f} s ago)\n" + procs.log("up")[-3000:]
+                )
             time.sleep(0.1)
         print(f"fuzz: {time.monotonic() - t0:5.1f} s waiting for {str(why)[:30]}", flush=True)
 
@@ -183,6 +196,11 @@ class Stats:
         with self.lock:
             t = [x for x in self.arrivals if x >= since]
         return max(np.diff(t), default=float("inf")) if len(t) > 1 else float("inf")
+
+    def max_loop_gap(self, since: float, until: float) -> float:
+        """The learner's longest loop turn it reported in stats that arrived in between."""
+        with self.lock:
+            return max((g for t, g in self.loop_gaps if since <= t <= until), default=0.0)
 
 
 def applied(stats: Stats, actor: int) -> int:
@@ -197,14 +215,15 @@ def test_a_live_fleet_survives_the_fuzzer_and_counts_every_reject(procs, tmp_pat
         *["--checkpoint-dir", str(tmp_path / "ck"), "--summary", str(tmp_path / "learner.json")],
         *["--no-record", *VRP22],
     )
-    session = client(port)
+    session, forger = client(port), client(port)
     try:
-        check_fleet(procs, tmp_path, up, port, session)
+        check_fleet(procs, tmp_path, up, port, session, forger)
     finally:
         session.close()  # an open session keeps the interpreter from exiting
+        forger.close()
 
 
-def check_fleet(procs, tmp_path, up, port, session) -> None:
+def check_fleet(procs, tmp_path, up, port, session, forger) -> None:
     stats = Stats(session)
     stats.wait(lambda: applied(stats, 0) >= 5 and applied(stats, 1) >= 5, 120, "the fleet", procs)
     rec = procs.start(
@@ -214,7 +233,7 @@ def check_fleet(procs, tmp_path, up, port, session) -> None:
     )
     reply = fetch_latest(session, KEYS, timeout=5.0)
     shape = reply.shape
-    thrower = Thrower(session, shape)
+    thrower = Thrower(session, forger, shape)
     # The baseline of stats gaps under this machine's load, without the fuzzer: 10 s, so
     # that it includes the learner's periodic policy tests (every 5 s, on its loop).
     time.sleep(10.0)
@@ -254,8 +273,9 @@ def check_fleet(procs, tmp_path, up, port, session) -> None:
         thrower.put(KEYS.human("feedback"), codec.encode_feedback(fb))
     op = lambda: stats.learner.get("operator") or {}  # noqa: E731
     flooded = lambda: op().get("acks", {}).get("fuzz-flood", -1) == flood - 1  # noqa: E731
-    stats.wait(flooded, 60, lambda: f"the flood's last ack (acks {op().get('acks')})", procs)
+    stats.wait(flooded, 60, lambda: f"the flood's last ack (operator {op()})", procs)
     during = stats.max_gap(t0)
+    loop_during = stats.max_loop_gap(t0, time.monotonic())
     # The real actors were applied while the fuzzer ran.
     stats.wait(
         lambda: applied(stats, 0) > before[0] + 5 and applied(stats, 1) > before[1] + 5,
@@ -312,6 +332,7 @@ def check_fleet(procs, tmp_path, up, port, session) -> None:
     assert np.isfinite(q0).all() and np.array_equal(q0, q1), "rejected input changed Q"
     assert stats.learner["version"] == v0
     paused_gap = stats.max_gap(t1)
+    loop_paused = stats.max_loop_gap(t1, time.monotonic())
 
     thrower.put(KEYS.control("resume"), codec.encode_control(m.Resume(1, "fuzz-console")))
     moved = (applied(stats, 0), applied(stats, 1))
@@ -328,12 +349,17 @@ def check_fleet(procs, tmp_path, up, port, session) -> None:
     print(
         f"fuzz: {total:,} hostile messages to the live fleet ({dict(thrower.sent)}); learner "
         f"stats gap: baseline {baseline:.2f} s, fuzzing {during:.2f} s, paused "
-        f"{paused_gap:.2f} s; flood: {accepted} accepted, {limited} rate_limited"
+        f"{paused_gap:.2f} s; the loop's longest turn: fuzzing {loop_during:.3f} s, paused "
+        f"{loop_paused:.3f} s; flood: {accepted} accepted, {limited} rate_limited"
     )
-    # The loop kept going: stats gaps are printed above. On this shared 2-core machine
-    # (load 12-24) the gap without the fuzzer was 0.5-2.2 s, so 1 s cannot be asserted
-    # here; a stall like issue 10's (20,000 forged ids, a blocked put) lasted many seconds.
-    assert during <= max(5.0, 3 * baseline) and paused_gap <= max(5.0, 3 * baseline)
+    # No stall over 1 s: the longest turn of the learner's loop, which it measures itself
+    # (stats' loop_gap_s); policy tests run in slices between its turns. Stats arrival gaps
+    # also include delivery to this process and its own scheduling (0.5-2.2 s without the
+    # fuzzer at load 12-24 here): they are bounded by the gaps measured before the fuzzer.
+    held = [x for x in procs.log("up").splitlines() if "loop held" in x]  # loop_watch.py
+    assert loop_during <= 1.0 and loop_paused <= 1.0, (loop_during, loop_paused, held)
+    bound = max(5.0, 3 * baseline)
+    assert during <= bound and paused_gap <= bound, (during, paused_gap, bound)
 
     os.kill(up.pid, signal.SIGTERM)
     assert procs.wait(up, 90) == 130, procs.log("up")[-3000:]

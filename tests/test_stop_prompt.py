@@ -63,6 +63,9 @@ def test_sigterm_during_a_long_policy_test_cuts_it_short_and_stops_in_time(procs
     summary = read_json(tmp_path / "learner.json")
     assert summary["tests_cut_short"] >= 1 and summary["test_gap_to_greedy"] is None, summary
     assert summary["policy_test"] is None, summary["policy_test"]  # cut short, not a result
+    # The test ran for seconds in slices, and the loop went on turning (it held the loop
+    # for all of them when it ran whole).
+    assert summary["loop_gap_max_s"] < 1.0, summary["loop_gap_max_s"]
     assert "policy test, 2000 episodes" not in log
     assert load_checkpoint(tmp_path / "ck" / "checkpoint.npz").snapshot.version == 0
     print(f"\nlearner in a 2,000-episode policy test at 10x30: stopped {took:.2f} s after SIGTERM")
