@@ -124,6 +124,8 @@ class OperatorInput:
         # sender -> its last refused message (seq, reason, text): an ack alone would tell
         # the console "done" for a command that did nothing.
         self.refused: dict[str, dict[str, Any]] = {}
+        # Refused at the cap on tracked senders: how many, and the last one (see handle).
+        self.untracked: dict[str, Any] = {"count": 0, "last": None}
         self.explores = explores  # False: the behaviour policy never acts at random
         # Per-sender and overall token buckets (rate_limit.py); the shared bucket is four
         # senders' worth. Acks are kept for the senders the limit tracks, so forged ids
@@ -156,9 +158,20 @@ class OperatorInput:
                 )
             allowed = self.limit.allow(msg.sender)
             # Acknowledged once decoded, whatever follows (the sender waits for it), if
-            # its sender is tracked: a sender refused at the id cap leaves no trace.
+            # its sender is tracked: a sender refused at the id cap leaves no trace of its
+            # own, only the one last refusal in ``untracked`` (a console finds itself
+            # there instead of waiting for an ack; forged ids cannot grow it).
             if msg.sender in self.limit:
                 self._ack(msg.sender, msg.seq)
+            elif not allowed:
+                self.untracked["count"] += 1
+                self.untracked["last"] = {"sender": msg.sender, "seq": msg.seq, "t": time.time()}
+                raise WireError(
+                    "rate_limited",
+                    f"sender {msg.sender!r} is new while the learner tracks "
+                    f"{self.limit.max_senders} senders and the oldest has sent within the "
+                    f"last {self.limit.burst / self.limit.rate:g} s; try again shortly",
+                )
             if not allowed:
                 raise WireError(
                     "rate_limited",
@@ -358,6 +371,7 @@ class OperatorInput:
             "rejected": dict(self.rejected),
             "acks": dict(self.acks),
             "refused": dict(self.refused),
+            "untracked": {**self.untracked, "max_senders": self.limit.max_senders},
             "credited": self.credited,
             "reward_sum": self.reward_sum,
             "last": self.last,

@@ -200,17 +200,35 @@ class ConsoleClient:
             refused = ((self.learner.get("operator") or {}).get("refused") or {}).get(self.sender)
             if record["acked"] and isinstance(refused, dict) and refused.get("seq") == seq:
                 record["refused"] = str(refused.get("text", refused.get("reason", "")))
+            elif not record["acked"] and (why := self._untracked(seq)) is not None:
+                record["refused"] = why
         return record
 
     def wait_ack(self, seq: int, timeout: float | None = None) -> bool:
-        """True once the learner's stats show it handled this console's message ``seq``."""
+        """True once the learner's stats show it handled this console's message ``seq``;
+        False after the timeout, or at once if it was refused untracked (``_untracked``)."""
         deadline = time.monotonic() + (self.ack_timeout if timeout is None else timeout)
         while time.monotonic() < deadline:
             acks = (self.learner.get("operator") or {}).get("acks", {})
             if acks.get(self.sender, -1) >= seq:
                 return True
+            if self._untracked(seq) is not None:
+                return False
             time.sleep(0.02)
         return False
+
+    def _untracked(self, seq: int) -> str | None:
+        """Why the learner refused this console's message ``seq`` without tracking it (its
+        sender table was full), if its stats' one last such refusal is this message."""
+        untracked = (self.learner.get("operator") or {}).get("untracked") or {}
+        last = untracked.get("last") or {}
+        if last.get("sender") != self.sender or int(last.get("seq", -1)) < seq:
+            return None
+        return (
+            f"the learner tracks {untracked.get('max_senders', '?')} senders, all heard from "
+            "within the last 2 s, and takes a new one once the oldest is quiet (a flood of "
+            "sender ids, or that many consoles); try again shortly"
+        )
 
     def reward(
         self,

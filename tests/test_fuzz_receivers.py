@@ -290,6 +290,30 @@ def test_a_flood_of_4000_rewards_from_one_console_is_cut_to_the_burst():
     assert gain <= 10.0 * accepted + 1e-6 and gain < 1e4
 
 
+def test_a_console_refused_at_the_sender_cap_is_told_why():
+    """64 senders that all sent within the last 2 s fill the learner's tracked ids; a new
+    console's message is then refused untracked (no ack, no trace per sender). The stats
+    say so in bounded form (a count and the last one refused), and the console reads it
+    instead of waiting for an ack that cannot come."""
+    svc = make_service()
+    op = svc.operator
+    for i in range(op.limit.max_senders):
+        op.handle(KEYS.control("pause"), codec.encode_control(m.Pause(0, f"busy{i}")), "control")
+    assert len(op.limit) == op.limit.max_senders
+    fb = codec.encode_feedback(m.Feedback(0, 1.0, 1, None, 1.0, 7, "late-console"))
+    assert not op.handle(KEYS.human("feedback"), fb, "feedback")
+    stats = op.stats()
+    assert "late-console" not in stats["acks"] and "late-console" not in stats["refused"]
+    untracked = stats["untracked"]
+    assert untracked["count"] == 1 and untracked["max_senders"] == op.limit.max_senders
+    assert untracked["last"]["sender"] == "late-console" and untracked["last"]["seq"] == 7
+    for i in range(100):  # forged ids: the record stays one entry
+        fb = codec.encode_feedback(m.Feedback(0, 1.0, 1, None, 1.0, i, f"forged{i}"))
+        op.handle(KEYS.human("feedback"), fb, "feedback")
+    assert op.stats()["untracked"]["count"] == 101
+    assert op.stats()["untracked"]["last"]["sender"] == "forged99"
+
+
 # -- the actor's snapshot assembler ----------------------------------------------------------
 LEARNER_ID = 12345
 
