@@ -2,8 +2,9 @@
 
     python bench/sim_throughput.py [--seconds 0.5] [--repeats 5]
 
-For vrp 2x3 (SMDP options, closed form and stepped; MDP moves) and taxi at B = 1, 64 and
-1024 episodes per call, with uniformly random decisions and automatic resets. Every
+For vrp 2x3 (SMDP options in closed form, in both time models, and step by step: the
+reference and the stochastic variants; MDP moves) and taxi at B = 1, 64 and 1024 episodes
+per call, with uniformly random decisions and automatic resets. Every
 figure is the median of ``repeats`` timed windows measured in this one run, so the
 configurations are compared side by side on the same (shared, noisy) machine. Writes
 docs/benchmarks/sim_throughput.{json,md}.
@@ -17,24 +18,36 @@ import os
 import pathlib
 import platform
 import statistics
+import sys
 import time
 
 import numpy as np
 
-from gpp.problems import make
+# The checkout's gpp, not an installed copy (a script's own folder is first on sys.path).
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+from gpp.problems import make  # noqa: E402
 
 try:
     from bench.machine import load_note, loadavg
 except ImportError:  # run as a script from bench/
     from machine import load_note, loadavg
 
+VRP23 = {"n": 2, "m": 3}
+# The closed form (``jump``) covers line agents in a static world with p_fail = 0, in both
+# time models; everything else runs its options primitive step by primitive step, and so
+# does ``jump=false`` (the reference the closed form is tested against).
 CONFIGS = [
-    ("vrp 2x3 smdp (closed-form options)", "vrp", {"n": 2, "m": 3}),
-    ("vrp 2x3 smdp (stepped options)", "vrp", {"n": 2, "m": 3, "jump": False}),
-    ("vrp 2x3 mdp (compass moves)", "vrp", {"n": 2, "m": 3, "view": "mdp"}),
+    ("vrp 2x3 smdp (closed-form options)", "vrp", VRP23),
+    ("vrp 2x3 smdp time=stepped (closed form)", "vrp", {**VRP23, "time": "stepped"}),
+    ("vrp 2x3 smdp jump=false (step by step)", "vrp", {**VRP23, "jump": False}),
+    ("vrp 2x3 smdp env=windy (step by step)", "vrp", {**VRP23, "env": "windy"}),
+    ("vrp 2x3 smdp p_fail=0.1 (step by step)", "vrp", {**VRP23, "p_fail": 0.1}),
+    ("vrp 2x3 smdp task=wandering (step by step)", "vrp", {**VRP23, "task": "wandering"}),
+    ("vrp 2x3 mdp (compass moves)", "vrp", {**VRP23, "view": "mdp"}),
     ("taxi 2x3 smdp (loiter)", "taxi", {}),
     ("taxi 2x3 smdp (noloiter)", "taxi", {"variant": "noloiter"}),
 ]
+BOUND = 3.0  # issue 12: every problem within 3x of the closed form per decision
 
 
 def window(problem, batch: int, seconds: float, seed: int) -> tuple[float, float]:
@@ -113,7 +126,32 @@ def main() -> None:
         f"| {r['config']} | {r['batch']} | {r['steps_per_s']:,.0f} | {r['decisions_per_s']:,.0f} |"
         for r in rows
     ]
+    lines += ["", *ratio_lines(rows)]
     (out / "sim_throughput.md").write_text("\n".join(lines) + "\n")
+
+
+def ratio_lines(rows: list[dict]) -> list[str]:
+    """Per decision at the largest batch, each configuration against the closed form, as
+    measured in this run (the issue's bound is BOUND times)."""
+    big = max(r["batch"] for r in rows)
+    at = {r["config"]: r["decisions_per_s"] for r in rows if r["batch"] == big}
+    base_label = CONFIGS[0][0]
+    base = at.get(base_label)
+    if not base:
+        return []
+    out = [
+        f"Decisions per second at B = {big:,} against {base_label} ({base:,.0f}/s), in this "
+        f"run; issue 12's bound is {BOUND:g}x:",
+        "",
+        "| configuration | slower by | within the bound |",
+        "|---|---:|---|",
+    ]
+    for label, dps in at.items():
+        if label == base_label or not dps:
+            continue
+        ratio = base / dps
+        out.append(f"| {label} | {ratio:.1f}x | {'yes' if ratio <= BOUND else 'no'} |")
+    return out
 
 
 if __name__ == "__main__":
