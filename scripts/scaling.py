@@ -113,6 +113,9 @@ def compare_rows(tests: dict) -> dict:
         if "exact" in tests:
             e = tests["exact"]
             row["vs_exact"] = _gap(tr, e)
+            # Paired, so far smaller than the greedy gap's s.e.: says whether a gap near
+            # the 3% target is told apart from it.
+            row["vs_exact_se"] = _gap_se(tr, e)
             lower = ev.PolicyTest(
                 "exact_lower",
                 e.steps,

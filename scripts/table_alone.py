@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -51,10 +52,13 @@ def report(path: str) -> None:
         vs_gi = le["length"] / gi["length"] - 1 if gi else None
         load = r.get("load_1min_start")
         train = f"{r['train_s']:.1f}" + (f" ({load:.1f})" if load is not None else "")
+        # Rows from before the paired s.e. to exact was recorded have none.
+        se_exact = f" ± {le['vs_exact_se']:.1%}" if le.get("vs_exact_se") is not None else ""
         print(
             f"| {r['size']} | {r.get('variant', 'baseline (scaling.py)')} "
             f"| {r['train_episodes']:,} | {le['length']:.4f} "
-            f"| {_pct(le.get('vs_exact'))} | {_pct(le['vs_greedy'])} ± {le['vs_greedy_se']:.1%} "
+            f"| {_pct(le.get('vs_exact'))}{se_exact} "
+            f"| {_pct(le['vs_greedy'])} ± {le['vs_greedy_se']:.1%} "
             f"| {_pct(vs_gi)} | {train} "
             f"| {r['stored_states']:,} | {r['fallback_share']:.0%} "
             f"| `PYTHONPATH=. {r['command']}` |"
@@ -69,7 +73,9 @@ def main() -> int:
     add_rollout_pi_args(ap, episodes=10000, iterations=2)
     ap.add_argument("--fresh", action="store_true", help="a new table every round")
     ap.add_argument("--follow", default="lookahead", choices=("lookahead", "table"))
-    ap.add_argument("--features", default="coarse", help="vrp-agent view: coarse, margin, fine")
+    ap.add_argument(
+        "--features", default="coarse", help="vrp-agent view: features= of agent_view.FEATURES"
+    )
     ap.add_argument("--k", type=int, default=3, help="vrp-agent candidate slots")
     ap.add_argument("--alpha", type=float, default=0.5)
     ap.add_argument("--alpha-d", type=float, default=0.05)
@@ -110,7 +116,7 @@ def main() -> int:
     out = {
         "size": f"{args.n}x{args.m}",
         "variant": args.variant,
-        "command": "python scripts/table_alone.py " + " ".join(sys.argv[1:]),
+        "command": "python scripts/table_alone.py " + shlex.join(sys.argv[1:]),
         "train_episodes": res.episodes,
         "train_decisions": res.decisions,
         "train_s": train_s,

@@ -59,7 +59,7 @@ def test_fresh_rounds_and_following_the_table_are_seeded_and_learn():
         learn_advantages(p, episodes=10, follow="planner")
 
 
-@pytest.mark.parametrize("features", ["margin", "fine", "bottleneck"])
+@pytest.mark.parametrize("features", ["margin", "fine", "bottleneck", "order"])
 def test_finer_views_are_invariant_under_agent_and_task_permutations(features):
     p = make("vrp-agent", n=3, m=5, features=features)
     state = _mid_episode(p, 5, 2)
@@ -90,3 +90,85 @@ def test_finer_views_split_the_coarse_states_and_keep_greedy():
     g2 = ev.run_policy(fine, ev.greedy_policy, start)
     assert np.array_equal(g1.steps, g2.steps)
     assert IDLE not in coarse.candidates(state, coarse.decider(state))[:, 1:]
+
+
+def test_order_view_action_round_trips_to_the_real_task():
+    p = make("vrp-agent", n=2, m=4, features="order", interrupt=True)
+    state = p.reset(np.random.default_rng(2), 128)
+    for a in range(p.n_actions):
+        st = state.copy()
+        agent = p.decider(st)
+        cand = p.candidates(st, agent)
+        s = p.observe(st)
+        assert np.array_equal(p.valid_actions(s), (cand != MISSING) | (np.arange(3) == 0))
+        p.decide(st, np.full(len(st), a), np.random.default_rng(0))
+        got = st["alloc"][np.arange(len(st)), agent] - 1
+        want = np.where(cand[:, a] == MISSING, cand[:, 0], cand[:, a])
+        assert np.array_equal(got, np.where(want == IDLE, -1, want))
+        assert (st["t"] == 0).all()  # the other agent is still to decide: no time passed
+
+
+def test_schedule_makespan_of_one_agent_is_its_nearest_neighbour_tour():
+    p = make("vrp-agent", n=1, m=4, features="order")
+    state = p.reset(np.random.default_rng(5), 32)
+    agent = p.decider(state)
+    cand = p.candidates(state, agent)
+    cost = p.cost_matrix(state)[:, 0]  # (B, m)
+    hop = p.times_from(state, state["task"])  # (B, m, m)
+    b = np.arange(len(state))
+    t = np.maximum(cand, 0)
+    got = p.schedule_makespan(state, np.maximum(agent, 0), cand, cost[b[:, None], t])
+    for i in range(len(state)):
+        for k in range(p.K):
+            if cand[i, k] < 0:
+                continue
+            at, total, left = cand[i, k], cost[i, cand[i, k]], set(range(4)) - {cand[i, k]}
+            while left:
+                nxt = min(left, key=lambda j: hop[i, at, j])
+                total, at = total + hop[i, at, nxt], nxt
+                left.remove(nxt)
+            assert np.isclose(got[i, k], total)
+
+
+def test_schedule_makespan_counts_busy_agents_and_never_beats_the_own_leg():
+    p = make("vrp-agent", n=3, m=5, features="order")
+    state = _mid_episode(p, 6, 2)
+    agent = p.decider(state)
+    live = agent >= 0
+    assert live.sum() > 10 and (state["alloc"][live] > 0).any()
+    ag = np.maximum(agent, 0)
+    b = np.arange(len(state))
+    cand = p.candidates(state, agent)
+    t = np.maximum(cand, 0)
+    cost = p.cost_matrix(state)
+    mine = cost[b[:, None], ag[:, None], t]
+    est = p.schedule_makespan(state, ag, cand, mine)
+    own = np.where(
+        state["alloc"] > 0,
+        np.take_along_axis(cost, np.maximum(state["alloc"] - 1, 0)[:, :, None], 2)[..., 0],
+        0.0,
+    )
+    ok = live[:, None] & (cand >= 0)
+    assert (est[ok] >= mine[ok] - 1e-9).all()
+    assert (est >= own.max(axis=1)[:, None] - 1e-9)[ok].all()
+
+
+def test_order_view_is_invariant_where_greedy_leaves_the_agent_idle():
+    # Slot 0 idle with a real task in slot 1 (3 agents, 3 tasks: about a fifth of greedy's
+    # decisions): the other slots' makespans must be compared with idling, not with
+    # whichever task has index 0.
+    p = make("vrp-agent", n=3, m=3, features="order", interrupt=True)
+    state = _mid_episode(p, 11, 0)
+    rng = np.random.default_rng(4)
+    seen = 0
+    for _ in range(6):
+        agent = p.decider(state)
+        cand = p.candidates(state, agent)
+        idle = (agent >= 0) & (cand[:, 0] == IDLE) & (cand[:, 1] >= 0)
+        seen += idle.sum()
+        s = p.agent_view(state, agent)[0]
+        for _ in range(3):
+            moved, _ = _permute_tasks(state, rng.permutation(3))
+            assert np.array_equal(p.agent_view(moved, agent)[0][idle], s[idle])
+        p.decide(state, p.greedy(state), rng)
+    assert seen > 20

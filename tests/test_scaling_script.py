@@ -47,6 +47,9 @@ def test_gaps_are_paired_on_the_planners_episodes_and_completed_ones():
     # exact: the upper bound, and the lower bound from extra
     assert learned["vs_exact"] == pytest.approx(5.5 / 3.5 - 1)
     assert learned["vs_exact_lower"] == pytest.approx(5.5 / 3.25 - 1)
+    # its paired s.e. on the three completed episodes: differences (0, 2, 0) over 3.5 / 3
+    se = np.std([0.0, 2.0, 0.0], ddof=1) / np.sqrt(3) / (3.5 / 3)
+    assert learned["vs_exact_se"] == pytest.approx(se)
     assert rows["exact"]["vs_exact"] == 0.0
     # standard error of the paired gap: differences (0, 2) against the planner's mean 0.75
     assert learned["vs_planner_se"] == pytest.approx(np.std([0.0, 2.0], ddof=1) / np.sqrt(2) / 0.75)

@@ -28,8 +28,10 @@ to the real task (the round trip is tested).
 ``features`` picks the levels (``FEATURES``). ``coarse`` is the view above. ``margin``
 replaces the rank by how much later the best other agent arrives. ``fine`` also has finer
 distances. ``bottleneck`` adds, per slot, the latest arrival at the other open tasks if
-the others take them. The finer views hold 1.5M to 87.6M states: all but ``margin`` need
-the sparse table (docs/results/table_alone.md measures them).
+the others take them. ``order`` bins instead the makespan of a greedy list schedule that
+starts with the candidate, so it sees the tasks an agent serves after it. The finer views
+hold 1.5M to 87.6M states: all but ``margin`` need the sparse table
+(docs/results/table_alone.md measures them).
 
 With ``interrupt`` on, every option end frees every agent, so busy agents may switch
 (interruptible options); candidates stay unclaimed, so this never dual-allocates either.
@@ -81,6 +83,12 @@ class Features:
     # multiple of its own travel time, the others' estimated makespan max(own, bottleneck)
     # as a multiple of candidate 0's. None: not in the view.
     bottleneck_edges: tuple[np.ndarray, np.ndarray] | None = None
+    # Order-aware makespan instead of the bottleneck: with ``order`` the same two edge
+    # arrays bin the makespan of a greedy list schedule that starts with this agent at
+    # the candidate (``AgentView._schedule``). The bottleneck lets one other agent serve
+    # every other task at once; when agents serve tasks in a row (2x4) that is blind to
+    # which candidate leaves the better tour behind it.
+    order: bool = False
 
     @property
     def cost_levels(self) -> int:
@@ -131,6 +139,21 @@ FEATURES = {
         OTHERS_CAP,
         (np.array([0.5, 1.0, 2.0]), np.array([0.95, 1.0, 1.05])),
     ),
+    # The margin view plus the list-schedule makespan in four levels: 87,616,608 states
+    # (sparse only). Slot 0's makespan is at least its own travel time (exactly it in a
+    # third of the states at 2x4 and 3x3, when the others finish first), so its edges
+    # start just above 1; the others' ratios spread from 0.85 to 1.8 (10-90%) at 2x4
+    # under random choices, and 1.0 splits "shorter than greedy's" from the rest.
+    "order": Features(
+        FIRST_EDGES,
+        RATIO_EDGES,
+        ISO_EDGES,
+        np.array([0.8, 1.0, 1.25]),
+        OPEN_CAP,
+        OTHERS_CAP,
+        (np.array([1.01, 2.0, 4.0]), np.array([0.92, 1.0, 1.2])),
+        order=True,
+    ),
 }
 
 
@@ -151,7 +174,7 @@ class AgentVrpParams(VrpParams):
     )
     features: str = param(
         "coarse",
-        "levels of the canonical view (coarse, margin, fine, bottleneck)",
+        "levels of the canonical view (coarse, margin, fine, bottleneck, order)",
         choices=tuple(FEATURES),
     )
     r_nloiter: float = param(
@@ -302,9 +325,12 @@ class AgentView(Problem):
         isl = np.digitize(np.where(np.isfinite(rel), rel, 1e9), f.iso_edges)
         code = 2 + (lvl * f.second_levels + second) * f.iso_levels + isl
         if f.bottleneck_edges is not None:
-            code = (
-                (code - 2) * f.bottleneck_levels + 2 + self._bottleneck(state, ag, arrive, t, mine)
+            span = (
+                self._schedule(state, ag, cand, mine)
+                if f.order
+                else self._bottleneck(state, ag, arrive, t, mine)
             )
+            code = (code - 2) * f.bottleneck_levels + 2 + span
         code = np.where(cand == IDLE, 1, np.where(cand == MISSING, 0, code))
         n_open = np.minimum(self.unclaimed(state).sum(axis=1), f.open_cap) - 1
         free = (alloc == 0) & ~state["decided"]
@@ -323,12 +349,68 @@ class AgentView(Problem):
         best = np.where(np.isfinite(best), best, 1e9 * self.span)
         rest = self.unclaimed(state)[:, None, :] & (np.arange(self.n_tasks) != t[..., None])
         bott = np.where(rest, best[:, None, :], 0.0).max(axis=2)  # (B, K)
-        est = np.maximum(mine, bott)
+        return self._binned(bott[:, :1], np.maximum(mine, bott), mine)
+
+    def _schedule(self, state, ag, cand, mine) -> np.ndarray:
+        """Order-aware makespan level of every slot (B, K): ``schedule_makespan`` binned
+        as the bottleneck is, slot 0 over its own travel time, the others over slot 0's
+        (over idling's where slot 0 idles)."""
+        est = self.schedule_makespan(state, ag, cand, mine)
+        return self._binned(est[:, :1], est, mine)
+
+    def _binned(self, first, est, mine) -> np.ndarray:
+        """Slot 0: ``first`` over its own travel time; the other slots: ``est`` over slot
+        0's (the two edge arrays of ``Features.bottleneck_edges``)."""
         first_edges, ratio_edges = self.f.bottleneck_edges
         with np.errstate(invalid="ignore", divide="ignore"):
-            first = np.digitize(bott[:, :1] / np.maximum(mine[:, :1], 1e-9), first_edges)
+            lvl0 = np.digitize(first / np.maximum(mine[:, :1], 1e-9), first_edges)
             ratio = np.digitize(est / np.maximum(est[:, :1], 1e-9), ratio_edges)
-        return np.where(np.arange(self.K) == 0, first, ratio)
+        return np.where(np.arange(self.K) == 0, lvl0, ratio)
+
+    def schedule_makespan(self, state, ag, cand, mine) -> np.ndarray:
+        """Makespan (B, K) of a greedy list schedule that starts with ``ag`` at ``cand``.
+
+        The agent takes the candidate; then the open tasks left go out one at a time to
+        the agent that would finish one first (earliest completion, the greedy rule in
+        time), each agent carrying on from the task it last reached. So the estimate
+        sees the second and third tasks an agent serves in a row, which the bottleneck
+        cue does not. It is a fixed function of the cost matrix (at most m - 1 rounds of
+        an argmin), not a simulation, so it stays one look-up per decision. ``mine`` is
+        the agent's travel time to each candidate.
+        """
+        B, n, m, K = len(state), self.n_agents, self.n_tasks, self.K
+        b = np.arange(B)
+        t = np.maximum(cand, 0)
+        cost = self.base.cost_matrix(state)  # (B, n, m)
+        hop = self.times_from(state, state["task"])  # (B, m, m): task -> task
+        alloc = state["alloc"]
+        busy = alloc > 0
+        own_task = np.maximum(alloc - 1, 0)
+        # A busy agent is ready at its own task when it gets there; a free one now.
+        own = np.take_along_axis(cost, own_task[:, :, None], 2)[..., 0]
+        ready = np.where(busy, own, 0.0)
+        reach = np.where(busy[..., None], hop[b[:, None], own_task], cost)  # (B, n, m)
+        ready = np.repeat(ready[:, None, :], K, axis=1)  # (B, K, n)
+        reach = np.repeat(reach[:, None], K, axis=1)  # (B, K, n, m)
+        # An idle (or empty) slot schedules the agent from where it stands, free now and
+        # taking nothing first; reading ``t`` there would make it depend on task order.
+        take = cand >= 0
+        ready[b, :, ag] = np.where(take, mine, 0.0)
+        reach[b, :, ag] = np.where(take[..., None], hop[b[:, None], t], cost[b, ag][:, None])
+        left = self.unclaimed(state)[:, None, :] & ~(
+            (np.arange(m) == t[..., None]) & take[..., None]
+        )  # (B, K, m)
+        while left.any():
+            finish = np.where(left[:, :, None, :], ready[..., None] + reach, np.inf)
+            flat = finish.reshape(B, K, n * m).argmin(axis=2)
+            who, task = flat // m, flat % m
+            go = left.any(axis=2)
+            bb, kk = np.nonzero(go)
+            w, j = who[bb, kk], task[bb, kk]
+            ready[bb, kk, w] = finish[bb, kk, w, j]
+            reach[bb, kk, w] = hop[bb, j]
+            left[bb, kk, j] = False
+        return ready.max(axis=2)
 
     def times_from(self, state: Batch, points: np.ndarray) -> np.ndarray:
         """Travel time from each of ``points`` (B, P, 2) to every task (B, P, m).
