@@ -153,11 +153,12 @@ def test_schedule_makespan_counts_busy_agents_and_never_beats_the_own_leg():
     assert (est >= own.max(axis=1)[:, None] - 1e-9)[ok].all()
 
 
-def test_order_view_is_invariant_where_greedy_leaves_the_agent_idle():
+@pytest.mark.parametrize("features", ["order", "bottleneck"])
+def test_makespan_views_are_invariant_where_greedy_leaves_the_agent_idle(features):
     # Slot 0 idle with a real task in slot 1 (3 agents, 3 tasks: about a fifth of greedy's
     # decisions): the other slots' makespans must be compared with idling, not with
-    # whichever task has index 0.
-    p = make("vrp-agent", n=3, m=3, features="order", interrupt=True)
+    # whichever task has index 0 (the bottleneck view did until 2026-12-22).
+    p = make("vrp-agent", n=3, m=3, features=features, interrupt=True)
     state = _mid_episode(p, 11, 0)
     rng = np.random.default_rng(4)
     seen = 0

@@ -328,7 +328,7 @@ class AgentView(Problem):
             span = (
                 self._schedule(state, ag, cand, mine)
                 if f.order
-                else self._bottleneck(state, ag, arrive, t, mine)
+                else self._bottleneck(state, ag, arrive, cand, mine)
             )
             code = (code - 2) * f.bottleneck_levels + 2 + span
         code = np.where(cand == IDLE, 1, np.where(cand == MISSING, 0, code))
@@ -339,15 +339,21 @@ class AgentView(Problem):
         s = s + np.maximum(n_open, 0) * f.others_cap + np.maximum(others, 0)
         return s.astype(np.int64), cand
 
-    def _bottleneck(self, state, ag, arrive, t, mine) -> np.ndarray:
-        """Bottleneck level of every slot (B, K): see ``Features.bottleneck_edges``."""
+    def _bottleneck(self, state, ag, arrive, cand, mine) -> np.ndarray:
+        """Bottleneck level of every slot (B, K): see ``Features.bottleneck_edges``. An
+        idle (or empty) slot takes nothing first: the others take every open task, and its
+        own leg is 0 (until 2026-12-22 it read task 0 there, so where slot 0 idled the
+        other slots' levels depended on how the tasks were numbered)."""
         B = len(state)
         b = np.arange(B)
         others = arrive.copy()
         others[b, ag] = np.inf
         best = others.min(axis=1)  # (B, m): the earliest other agent at each task
         best = np.where(np.isfinite(best), best, 1e9 * self.span)
-        rest = self.unclaimed(state)[:, None, :] & (np.arange(self.n_tasks) != t[..., None])
+        take = cand >= 0
+        mine = np.where(take, mine, 0.0)
+        taken = (np.arange(self.n_tasks) == cand[..., None]) & take[..., None]
+        rest = self.unclaimed(state)[:, None, :] & ~taken
         bott = np.where(rest, best[:, None, :], 0.0).max(axis=2)  # (B, K)
         return self._binned(bott[:, :1], np.maximum(mine, bott), mine)
 
