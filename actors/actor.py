@@ -121,6 +121,7 @@ class ActorSettings:
     heartbeat_s: float = DEFAULT_HEARTBEAT_S  # its miss-detection heartbeat period
     unacked_mb: float = DEFAULT_UNACKED_MB  # batches kept until a checkpoint holds them
     spool: str | None = None  # a folder for them that outlives the process (actors/spool.py)
+    spool_sync: bool = False  # fsync every spooled batch before it is sent (survives the host)
 
 
 class ScheduleShift:
@@ -651,7 +652,7 @@ class Actor:
         k, s = self.keys, self.session
         if self.settings.spool is not None:
             try:
-                self.spool = Spool(self.settings.spool, self.id)
+                self.spool = Spool(self.settings.spool, self.id, self.settings.spool_sync)
             except OSError as exc:
                 raise ActorError(
                     f"spool '{self.settings.spool}' cannot be used ({exc.strerror or exc})"

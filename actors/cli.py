@@ -55,6 +55,12 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         "this actor restarted with the same id re-sends what its killed predecessor held",
     )
     p.add_argument(
+        "--spool-sync",
+        action="store_true",
+        help="fsync each spooled batch (and its folder) before sending it, so it survives a "
+        "host crash too (1-5 ms more per batch here; docs/benchmarks/spool.md)",
+    )
+    p.add_argument(
         "--batch", dest="cfg_batch", default=None, help="concurrent episodes (default: the run's)"
     )
     p.add_argument(
@@ -137,6 +143,8 @@ def cmd_actor(args: argparse.Namespace) -> int:
         raise ParamError(
             f"parameter 'unacked_mb' = {args.unacked_mb} is out of range: must be >= 0"
         )
+    if args.spool_sync and args.spool is None:
+        raise ParamError("--spool-sync needs --spool DIR (there is nothing to fsync without it)")
     settings = ActorSettings(
         run=args.run,
         actor_id=args.id,
@@ -150,6 +158,7 @@ def cmd_actor(args: argparse.Namespace) -> int:
         heartbeat_s=args.heartbeat_s,
         unacked_mb=args.unacked_mb,
         spool=args.spool,
+        spool_sync=args.spool_sync,
     )
     check = config_checker(args)
     try:

@@ -12,8 +12,11 @@ the actor counts and announces as before). It is bounded by that same bound.
 A restarted actor with the same id and spool finds its previous lives' batches, takes an
 epoch above theirs, and re-sends them with their own (actor, epoch, seq) tags above the
 learner's ack of that epoch, so the learner applies what it never had and recognises the
-rest as duplicates. Files survive the process, not the machine: no fsync (a power cut
-can lose what the page cache held; the learner's checkpoint is the durable copy).
+rest as duplicates. By default files survive the process, not the machine: no fsync (a
+power cut can lose what the page cache held; the learner's checkpoint is the durable
+copy), as message logs such as Kafka do by default. With ``sync`` (``--spool-sync``) each
+file and then the folder are fsynced before the batch is published, so a batch that was
+sent survives a host crash too; docs/benchmarks/spool.md has its cost per batch.
 A spool that cannot be written (full, read-only) is said once and counted (``failed``);
 the batch is still kept in memory and sent.
 """
@@ -29,7 +32,8 @@ SUFFIX = ".batch"
 
 
 class Spool:
-    def __init__(self, root: str | os.PathLike, actor: int):
+    def __init__(self, root: str | os.PathLike, actor: int, sync: bool = False):
+        self.sync = sync
         self.dir = Path(root) / f"actor{int(actor)}"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.counts: Counter[str] = Counter()  # written, removed, failed, unreadable
@@ -57,7 +61,16 @@ class Spool:
         try:
             with open(tmp, "wb") as f:
                 f.write(payload)
+                if self.sync:
+                    f.flush()
+                    os.fsync(f.fileno())
             os.replace(tmp, path)
+            if self.sync:  # the rename itself is durable only once the folder is
+                fd = os.open(self.dir, os.O_RDONLY)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
         except OSError as exc:
             self.counts["failed"] += 1
             tmp.unlink(missing_ok=True)

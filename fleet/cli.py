@@ -60,6 +60,12 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         "killed one held (off by default: every batch is written once more)",
     )
     p.add_argument(
+        "--spool-sync",
+        action="store_true",
+        help="with --spool: fsync each spooled batch before it is sent, so it survives a "
+        "host crash too (gpp actor --spool-sync)",
+    )
+    p.add_argument(
         "--learner-restarts",
         type=int,
         default=5,
@@ -174,6 +180,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         )
     if not args.checkpoint_s > 0 or not args.stall_s > 0:
         raise ParamError("parameters 'checkpoint-s' and 'stall-s' must be > 0")
+    if args.spool_sync and not args.spool:
+        raise ParamError("--spool-sync needs --spool (there is nothing to fsync without it)")
     if args.learner_restarts < 0:
         raise ParamError(
             f"parameter 'learner-restarts' = {args.learner_restarts} is out of range: must be >= 0"
@@ -260,7 +268,8 @@ def cmd_up(args: argparse.Namespace) -> int:
             [*base, "actor", "--run", args.run, "--id", str(i), "--connect", endpoint]
             + cred.get(actor_user(i), [])
             + ([] if args.unacked_mb is None else ["--unacked-mb", str(args.unacked_mb)])
-            + (["--spool", str(Path(folder) / "spool")] if args.spool else []),
+            + (["--spool", str(Path(folder) / "spool")] if args.spool else [])
+            + (["--spool-sync"] if args.spool and args.spool_sync else []),
             ident=i,
         )
         for i in range(args.actors)

@@ -32,7 +32,9 @@ RUN = "spool"
 
 
 @pytest.mark.parametrize(
-    "spool,cap_mb", [(True, None), (True, 0.05), (False, None)], ids=["spool", "capped", "none"]
+    "spool,cap_mb",
+    [(True, None), ("sync", None), (True, 0.05), (False, None)],
+    ids=["spool", "synced", "capped", "none"],
 )
 def test_an_actor_killed_while_the_learner_is_away_resends_from_its_spool(
     procs, tmp_path, spool, cap_mb
@@ -42,6 +44,8 @@ def test_an_actor_killed_while_the_learner_is_away_resends_from_its_spool(
     endpoint = f"tcp/127.0.0.1:{port}"
     folder = tmp_path / "spooldir"
     extra = ("--spool", str(folder)) if spool else ()
+    if spool == "sync":  # every batch fsynced before it is sent: the same outcome
+        extra += ("--spool-sync",)
     if cap_mb is not None:  # a dozen batches: the spool drops on purpose, counted
         extra += ("--unacked-mb", str(cap_mb))
     rt = router(port)
@@ -132,3 +136,39 @@ def test_a_spool_that_cannot_be_made_is_one_line_and_exit_1(procs, tmp_path):
     log = procs.log("actor")
     assert "Traceback" not in log and f"spool '{blocker}' cannot be used" in log, log
     assert len([ln for ln in log.splitlines() if "error" in ln]) == 1, log
+
+
+def test_spool_sync_fsyncs_each_batch_and_its_folder(tmp_path, monkeypatch):
+    """What --spool-sync adds (a host crash is not reproducible here): the file and then
+    the folder are fsynced before ``add`` returns, i.e. before the batch is published."""
+    from actors.spool import Spool
+
+    synced = []
+    real = os.fsync
+    monkeypatch.setattr(
+        os, "fsync", lambda fd: (synced.append(os.readlink(f"/proc/self/fd/{fd}")), real(fd))
+    )
+    plain, durable = Spool(tmp_path / "a", 0), Spool(tmp_path / "b", 0, sync=True)
+    plain.add(0, 1, b"one")
+    assert synced == []
+    durable.add(0, 1, b"one")
+    assert len(synced) == 2 and synced[1] == str(durable.dir), synced
+    assert synced[0].endswith(".0-1.batch.tmp"), synced  # the data, before the rename
+    assert durable.load() == {0: [(1, b"one")]} == plain.load()
+
+
+@pytest.mark.parametrize("cmd", [["actor", "--run", RUN, "--id", "0"], ["up"]])
+def test_spool_sync_without_a_spool_is_one_line_and_exit_2(cmd):
+    import subprocess
+
+    from procs import GPP, ROOT
+
+    got = subprocess.run(
+        [*GPP, *cmd, "--spool-sync"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert got.returncode == 2 and "--spool-sync needs --spool" in got.stderr, got
+    assert len(got.stderr.strip().splitlines()) == 1 and "Traceback" not in got.stderr

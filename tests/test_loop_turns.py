@@ -63,7 +63,8 @@ def test_a_long_policy_test_leaves_the_loop_turning(procs, tmp_path):
         "learner",
         "learner", "--run", "turns", "--listen", f"tcp/127.0.0.1:{port}",
         "--stats-ms", str(STATS_MS), "--quiet", "--test-episodes", "2000",
-        "--summary", str(tmp_path / "learner.json"), *BIG,
+        "--summary", str(tmp_path / "learner.json"), "--checkpoint-dir", str(tmp_path / "ck"),
+        *BIG,
     )  # fmt: skip
     session = open_when_up(lambda: zenoh.open(client_config(port)), 60)
     try:
@@ -120,7 +121,8 @@ def test_a_blocked_link_does_not_hold_the_learners_snapshots(procs, tmp_path):
     learner = procs.start(
         "learner",
         "learner", "--run", run, "--listen", f"tcp/127.0.0.1:{port}", "--stats-ms", "100",
-        "--quiet", "--summary", str(tmp_path / "learner.json"), "vrp", "m=2",
+        "--quiet", "--summary", str(tmp_path / "learner.json"),
+        "--checkpoint-dir", str(tmp_path / "ck"), "vrp", "m=2",
     )  # fmt: skip
     procs.start("actor", "actor", "--run", run, "--id", "0", "--connect", f"tcp/127.0.0.1:{port}")
     keys = Keys(run)
