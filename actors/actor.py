@@ -13,8 +13,10 @@ while this actor runs receives them as history; the learner de-duplicates by the
 
 Exactly-once through a learner crash: a batch is safe only once a checkpoint holds it, so
 the actor keeps every batch above the ``durable`` watermark that snapshots carry (the
-acks of the learner's newest checkpoint written), at most ``unacked_mb`` of them; beyond
-that the oldest is dropped on purpose, counted (``dropped_unacked``) and announced in every
+acks of the learner's newest checkpoint written), at most ``unacked_mb`` of them. Each
+batch says how full that buffer is (``pressure``), and the learner checkpoints early when
+one is half full, so a checkpoint period longer than the buffer lasts does not drop; beyond
+the bound the oldest is dropped on purpose, counted (``dropped_unacked``) and announced in every
 later batch's ``floor``, so the learner writes it off as dropped rather than a gap. When
 the learner comes back (its liveliness token returns, or a snapshot from another learner
 process appears) the actor asks its queryable where it stands and re-sends every kept
@@ -518,6 +520,7 @@ class Actor:
                 returns=finished.ret,
                 sync=self.settings.sync,
                 floor=self.floor,
+                pressure=self._pressure(),
             )
         )
         if self.spool is not None:  # before the put: what was sent is always on disk
@@ -570,6 +573,12 @@ class Actor:
                 f"{len(todo)} batches (seq {todo[0][0]:,}..{todo[-1][0]:,})",
                 flush=True,
             )
+
+    def _pressure(self) -> float:
+        """How full the re-send buffer is, for the learner (0 without one: an actor that
+        keeps nothing gains nothing from an early checkpoint)."""
+        cap = self.settings.unacked_mb * 1e6
+        return min(1.0, self.unacked_bytes / cap) if cap > 0 else 0.0
 
     def _trim(self) -> None:
         """Forget what a checkpoint holds; beyond the bound, drop the oldest (counted)."""

@@ -50,7 +50,7 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         help="per actor: sent batches kept until a checkpoint holds them (gpp actor's "
-        "default 128 MB covers --checkpoint-s 10 up to about 190 batches/s of B=1024)",
+        "default 128 MB; the learner checkpoints early when one is half full)",
     )
     p.add_argument(
         "--spool",

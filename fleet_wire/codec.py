@@ -185,6 +185,7 @@ def encode_transitions(msg: TransitionBatch) -> bytes:
             "sync": bool(msg.sync),
             "sent": float(msg.sent or time.time()),
             "floor": int(msg.floor),
+            "pressure": float(msg.pressure),
             "fields": {name: _wire(getattr(b, name), dt) for name, dt in SCHEMA.items()},
             "finished": {
                 "length": _wire(msg.lengths, LENGTH_DTYPE),
@@ -210,6 +211,11 @@ def decode_transitions(
     if not isinstance(sync, bool) or not isinstance(sent, float | int):
         raise WireError("header", "'sync' must be a bool and 'sent' a number")
     floor = _int(msg, "floor", 0, seq + 1) if "floor" in msg else 0
+    pressure = msg.get("pressure", 0.0)  # absent before the learner checkpointed on it
+    if isinstance(pressure, bool) or not isinstance(pressure, float | int):
+        raise WireError("header", "'pressure' must be a number")
+    if not 0.0 <= pressure <= 1.0:  # NaN fails too
+        raise WireError("header", f"'pressure' {pressure!r} is outside [0, 1]")
     fields_ = msg.get("fields")
     if not isinstance(fields_, dict):
         raise WireError("fields", "'fields' must be a map of arrays")
@@ -275,6 +281,7 @@ def decode_transitions(
         sync=sync,
         sent=float(sent),
         floor=floor,
+        pressure=float(pressure),
     )
 
 
@@ -324,9 +331,12 @@ def encode_snapshot(msg: SnapshotMessage) -> bytes:
 def _keys(name: str, keys: np.ndarray, size: int) -> None:
     """Flat keys must be strictly increasing and inside the table (a sparse table inserts
     them as given, and one bad key would index outside a dense one)."""
-    if len(keys) and (int(keys[0]) < 0 or int(keys[-1]) >= size):
+    # Bounds of every key, not of the first and last, and differences in int64: int32
+    # keys [709824227, -1634055527] have an int32 difference that wraps to +1951087542,
+    # so the pair passed as increasing and inside the table (found by the fuzzer).
+    if len(keys) and (int(keys.min()) < 0 or int(keys.max()) >= size):
         raise WireError("value_range", f"{name} outside the table")
-    if len(keys) > 1 and not (np.diff(keys) > 0).all():
+    if len(keys) > 1 and not (np.diff(keys.astype(np.int64)) > 0).all():
         raise WireError("value_range", f"{name} not strictly increasing")
 
 

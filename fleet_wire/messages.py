@@ -59,6 +59,9 @@ class TransitionBatch:
     # Oldest seq the actor can still re-send: seqs below it that the learner lacks were
     # dropped on purpose (its unacknowledged buffer overflowed) and will never come.
     floor: int = 0
+    # How full that buffer was (0..1 of its bound): the learner checkpoints early when one
+    # is half full, since only a checkpoint lets the actor forget what it keeps.
+    pressure: float = 0.0
 
     kind: ClassVar[str] = "transitions"
 

@@ -55,6 +55,10 @@ class Ingest:
         self.reward_bound = reward_bound
         self.tracker = SequenceTracker(max_actors=max_actors)
         self.rejected: Counter[str] = Counter()
+        # The fullest re-send buffer a batch reported (TransitionBatch.pressure) since
+        # ``watch_pressure``; batches applied before ``_pressure_from`` are not counted.
+        self.pressure = 0.0
+        self._pressure_from = 0.0
         # Every write into the table is checked (NaN or overflow would poison every
         # snapshot); what the guard had to fix is counted in the stats as "guarded".
         self.guarded: Counter[str] = Counter()
@@ -159,6 +163,8 @@ class Ingest:
         if self.first_apply is None:  # rates start at the first batch, not at start-up
             self.first_apply = time.monotonic() - (time.perf_counter() - t0)
         self.last_apply = time.monotonic()
+        if msg.pressure > self.pressure and self.last_apply >= self._pressure_from:
+            self.pressure = msg.pressure
         n = len(msg.batch)
         self.batches += 1
         self.transitions += n
@@ -171,6 +177,12 @@ class Ingest:
         info.update(epoch=msg.epoch, seq=msg.seq, version=msg.version, lag=lag)
         info["newest"] = msg.newest
         return True, msg.sync
+
+    def watch_pressure(self, start: float) -> None:
+        """Forget the pressure reported so far and count it again from ``start``
+        (``time.monotonic()``; inf: not at all): batches sent before a sender learned of
+        the newest checkpoint still report the buffer it has since emptied."""
+        self.pressure, self._pressure_from = 0.0, start
 
     def reject(self, exc: WireError, key: str, reason: str | None = None) -> None:
         # ``reason`` names refusals of learner_service (dedup, guards) that are not in

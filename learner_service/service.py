@@ -20,7 +20,8 @@ Per batch: decode and validate (rejections are counted by reason, the table is u
 de-duplicate by (actor, epoch, seq) (history and recovery can repeat a batch), apply
 ``Learner.update``, count episodes. Snapshots are broadcast every ``snapshot_every``
 updates or ``snapshot_ms`` milliseconds (at once after a synchronous actor's batch), stats
-every ``stats_ms``, checkpoints every ``checkpoint_s``; the run ends after
+every ``stats_ms``, checkpoints every ``checkpoint_s`` or sooner, when a batch says its
+actor's re-send buffer is half full (``pressure``); the run ends after
 ``config.episodes`` episodes, on control/stop, or on SIGTERM, with a final snapshot
 (``final``: actors stop) and a final checkpoint.
 
@@ -34,6 +35,7 @@ test, so the final snapshot and checkpoint follow the stop request within about 
 from __future__ import annotations
 
 import dataclasses
+import math
 import secrets
 import sys
 import time
@@ -75,6 +77,8 @@ from learner_service.policy_tests import PolicyTests
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
 MISS_DEPTH = 1024  # miss notifications buffered (dropped beyond: they are only counted)
+PRESSURE_AT = 0.5  # an actor's re-send buffer this full brings the next checkpoint forward
+PRESSURE_GRACE_S = 0.5  # after a checkpoint, pressure counts again this late (or later)
 
 
 @dataclass
@@ -160,7 +164,7 @@ class LearnerService:
             self.ingest.load_state(service_state)
         # Watermarks a checkpoint holds (resumed: the loaded ones are); see _meta.
         self.durable: list[tuple[int, int, int]] = self.tracker.acks()
-        self._pending_durable: tuple[int, list[tuple[int, int, int]]] | None = None
+        self._pending_durable: tuple[int, list[tuple[int, int, int]], float] | None = None
         self._transitions0 = self.transitions  # rates count this process's work only
         self.wall0 = time.monotonic()
         self.idle_s = 0.0  # seconds the loop slept with nothing to apply
@@ -314,7 +318,9 @@ class LearnerService:
                 if now >= next_progress and not st.quiet:
                     self._progress()
                     next_progress = now + 10.0
-                if st.checkpoint_dir is not None and now >= next_ckpt:
+                if st.checkpoint_dir is not None and (now >= next_ckpt or self._pressed()):
+                    if now < next_ckpt:
+                        self.checkpoints.counts["pressure"] += 1
                     self.save_checkpoint(wait=False)  # written off the loop
                     next_ckpt = now + st.checkpoint_s
                 self._note_durable()
@@ -690,10 +696,13 @@ class LearnerService:
             self._note_durable()
             if not ok:
                 return None
+        # A write that ended since the loop last looked is noted before the next one
+        # replaces it as pending: else its watermarks never reach the actors.
+        self._note_durable()
         lengths, returns = self.lengths()
         r = self.rates()
         acks = self.tracker.acks()  # the watermarks this checkpoint will hold
-        self._pending_durable = (self._ended_writes(), acks)
+        self._pending_durable = (self._ended_writes(), acks, time.monotonic())
         result = checkpoints.freeze(
             self.config,
             self.learner,
@@ -708,6 +717,12 @@ class LearnerService:
         self._note_durable()
         return path
 
+    def _pressed(self) -> bool:
+        """An actor's re-send buffer is half full: checkpoint now rather than let it drop
+        batches a crash would then lose (the period can outlast the buffer, measured:
+        128 MB at 258 batches/s of B=1024 lasts about 8 s)."""
+        return self.ingest.pressure >= PRESSURE_AT and not self.checkpoints.running()
+
     def _ended_writes(self) -> int:
         c = self.checkpoints.counts
         return c["written"] + c["failed"] + c["withheld"] + c["abandoned"]
@@ -717,12 +732,18 @@ class LearnerService:
         are what actors may forget (a failed write leaves the older ones in force)."""
         if self._pending_durable is None:
             return
-        ended_before, acks = self._pending_durable
+        ended_before, acks, started = self._pending_durable
         if self._ended_writes() == ended_before:
             return  # still being written
         self._pending_durable = None
+        now = time.monotonic()
         if self.checkpoints.last is not None:  # this write succeeded
             self.durable = acks
+            # Snapshots take the new durable acks to the actors within a few hundred ms;
+            # waiting at least as long as the write took also keeps the disk half idle.
+            self.ingest.watch_pressure(now + max(PRESSURE_GRACE_S, now - started))
+        else:  # a failing disk is retried by the period alone, not on every batch
+            self.ingest.watch_pressure(math.inf)
 
     def summary(self) -> dict[str, Any]:
         return {

@@ -310,6 +310,7 @@ def check_transitions(msg: m.TransitionBatch) -> None:
     b = msg.batch
     assert 0 <= msg.actor < ACTOR_ID_LIMIT and msg.epoch >= 0 and msg.seq >= 0
     assert msg.version >= -1 and msg.newest >= -1 and isinstance(msg.sync, bool)
+    assert isinstance(msg.pressure, float) and 0.0 <= msg.pressure <= 1.0
     for name, dt in SCHEMA.items():
         arr = getattr(b, name)
         assert arr.dtype == dt and len(arr) == len(b)
@@ -485,8 +486,26 @@ def _string_sent_snapshot() -> bytes:
     return msgpack.packb({**unpack(valid_snapshot(np.random.default_rng(0))), "sent": ""})
 
 
+def _wrapping_delta_index() -> bytes:
+    # int32 keys whose int32 difference wraps around to a positive number
+    msg = unpack(valid_snapshot(np.random.default_rng(0)))
+    keys = np.array([709824227, -1634055527], "<i4")
+    msg.update(index=["<i4", keys.tobytes()], values=["<f8", np.zeros(2).tobytes()])
+    return msgpack.packb(msg)
+
+
 def _huge_version_stats() -> bytes:
     return codec.encode_stats(m.Stats("learner", 0, 0, {**LEARNER_STATS, "version": 2**64 - 1}))
+
+
+@pytest.mark.parametrize("pressure", [NAN, -0.1, 1.5, float("inf"), True, "full", None])
+def test_a_re_send_buffer_pressure_outside_0_1_is_a_header_rejection(pressure):
+    # A forged pressure of 1 is accepted (it can only bring a checkpoint forward, at most
+    # one per write's duration and never while one runs); these are not numbers in [0, 1].
+    msg = unpack(_nan_length())
+    msg["finished"] = {"length": ["<f8", b""], "ret": ["<f8", b""]}
+    assert codec.decode_transitions(msgpack.packb({**msg, "pressure": 0.25}), S, A).pressure == 0.25
+    assert verdict("transitions", msgpack.packb({**msg, "pressure": pressure})) == "header"
 
 
 @pytest.mark.parametrize("kind", sorted(VALID))
@@ -500,7 +519,8 @@ def test_unmutated_messages_are_accepted(kind):
 # k = -0.5 passed the k >= 0 check (int(-0.5) == 0); bool bytes of 2 were accepted; a NaN
 # episode length passed `lengths.min() < 0`; a stats version of 2**64 - 1 overflowed Rerun;
 # a control command that is a list raised TypeError (unhashable) in every receiver; a
-# snapshot's 'sent' of "" raised ValueError in the actor (float("")).
+# snapshot's 'sent' of "" raised ValueError in the actor (float("")); a delta index
+# [709824227, -1634055527] passed as increasing (its int32 difference wrapped).
 @example(case=("transitions", (_nan_k(), 1)))
 @example(case=("transitions", (_neg_k(), 1)))
 @example(case=("transitions", (_bool_byte(), 1)))
@@ -508,6 +528,7 @@ def test_unmutated_messages_are_accepted(kind):
 @example(case=("stats", (_huge_version_stats(), 1)))
 @example(case=("control", (_list_command(), 1)))
 @example(case=("snapshot", (_string_sent_snapshot(), 1)))
+@example(case=("snapshot", (_wrapping_delta_index(), 1)))
 @fuzz(4000)
 @given(case=st.sampled_from(sorted(VALID)).flatmap(lambda k: st.tuples(st.just(k), mutated(k))))
 def test_mutated_messages_are_accepted_within_bounds_or_rejected_with_a_reason(case):
