@@ -8,8 +8,9 @@ numbers and episode ids cannot collide with its previous life).
 Loop: adopt the newest snapshot from a latest-wins channel (RingChannel), make one
 vectorised decision in B episodes, and every ``update_every`` steps publish the batch,
 tagged (actor, epoch, seq), reliably with BLOCK congestion control, through Zenoh's
-advanced publisher: it keeps the last ``cache`` batches, so a learner that (re)joins
-while this actor runs receives them as history; the learner de-duplicates by the tag.
+advanced publisher: it keeps the last ``cache`` batches (16 by default), so a learner that
+(re)joins while this actor runs receives them as history; the learner de-duplicates by the
+tag. What matters more is the actor's own re-send buffer below.
 
 Exactly-once through a learner crash: a batch is safe only once a checkpoint holds it, so
 the actor keeps every batch above the ``durable`` watermark that snapshots carry (the

@@ -349,7 +349,12 @@ def latest_wins_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     )
 
 
-DEFAULT_CACHE = 1024  # batches an actor's advanced publisher keeps for recovery and history
+# Batches an actor's advanced publisher keeps as history for a (re)joining learner. Small:
+# the actor re-sends every batch above the learner's ack from its own buffer anyway, so a
+# large cache only delivers the same batches twice. With 1,024 a resumed learner (vrp m=2,
+# 2 actors) peaked at 343 MB against 220 MB with 16, and refused 2,027 repeats against 30
+# (bench/learner_restart_memory.py, docs/benchmarks/learner_restart_memory.md).
+DEFAULT_CACHE = 16
 DEFAULT_HEARTBEAT_S = 0.5  # period of its miss-detection heartbeat
 
 
