@@ -170,6 +170,9 @@ class Actor:
         self.resyncs = 0
         self.exit_reason = ""
         self.latencies: list[float] = []  # snapshot publish -> adoption, seconds
+        # Whether each of those was a link (a delta), not a keyframe: a keyframe of a large
+        # table costs its decode once, at a join or a resync; links are the steady state.
+        self.link_adopted: list[bool] = []
         self.poll_gaps: list[float] = []  # with each: seconds since the channel was polled
         self.put_s: list[float] = []  # seconds each batch's put took
         self.paused = False
@@ -302,6 +305,7 @@ class Actor:
                 if msg.sent:
                     self.latencies.append(max(0.0, time.time() - msg.sent))
                     self.poll_gaps.append(gap)
+                    self.link_adopted.append(msg.is_delta)
             self._note(msg)
         if self.assembler.needs_resync:
             self._resync()
@@ -755,6 +759,15 @@ class Actor:
                 self._wait_ack(self.seq - 1, st.flush_s)
         self._publish_stats()
 
+    def _adoption_by_kind(self, lat: np.ndarray) -> dict[str, float | None]:
+        link = np.asarray(self.link_adopted[: len(lat)], dtype=bool)
+        links, keys = lat[link], lat[~link]
+        return {
+            "link_adoption_ms_p50": float(np.percentile(links, 50) * 1e3) if links.size else None,
+            "link_adoption_ms_p99": float(np.percentile(links, 99) * 1e3) if links.size else None,
+            "keyframe_adoption_ms_max": float(keys.max() * 1e3) if keys.size else None,
+        }
+
     def summary(self) -> dict[str, Any]:
         lat = np.asarray(self.latencies) if self.latencies else np.zeros(0)
         ro = getattr(self, "rollout", None)
@@ -791,6 +804,7 @@ class Actor:
             "missed_links": self.assembler.missed_links,
             "adoption_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else None,
             "adoption_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
+            **self._adoption_by_kind(lat),
             # Of the slowest 1% of adoptions, how long the actor had not looked at its
             # channel (its own loop: a step, or a put blocked on a busy learner).
             "put_ms_p99": float(np.percentile(self.put_s, 99) * 1e3) if self.put_s else None,

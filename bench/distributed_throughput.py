@@ -33,6 +33,7 @@ import json
 import os
 import platform
 import re
+import shlex
 import signal
 import socket
 import statistics
@@ -157,6 +158,10 @@ def distributed(
         "idle_share": s.get("idle_share"),
         "adopt_p50_ms": statistics.median(x["adoption_ms_p50"] or 0 for x in a),
         "adopt_p99_ms": max(x["adoption_ms_p99"] or 0 for x in a),
+        # Links (the steady state) apart from keyframes (a join's or a resync's decode).
+        "link_p50_ms": _agg(statistics.median, a, "link_adoption_ms_p50"),
+        "link_p99_ms": _agg(max, a, "link_adoption_ms_p99"),
+        "keyframe_max_ms": _agg(max, a, "keyframe_adoption_ms_max"),
         "keyframes": s.get("snapshots_full"),
         "links": s.get("snapshots_delta"),
         "missed_links": sum(x.get("missed_links", 0) for x in a),
@@ -166,6 +171,11 @@ def distributed(
         "poll_gap_ms_slowest": max((x.get("poll_gap_ms_slowest") or 0) for x in a),
         "put_ms_p99": max((x.get("put_ms_p99") or 0) for x in a),
     }
+
+
+def _agg(f, actors: list[dict], key: str) -> float | None:
+    vals = [x[key] for x in actors if x.get(key) is not None]
+    return f(vals) if vals else None
 
 
 PROGRESS = re.compile(r"vs greedy ([+-][0-9.]+)%")
@@ -316,7 +326,7 @@ def main() -> int:
     minutes = "" if args.from_log else f", {(time.time() - t_start) / 60:.0f} minutes"
     args.repeats = done
     cmd = (
-        f"python bench/distributed_throughput.py --problems {args.problems} --actors "
+        f"python bench/distributed_throughput.py --problems {shlex.quote(args.problems)} --actors "
         f"{args.actors} --repeats {args.repeats} --scale {args.scale:g} --prefill "
         f"'{args.prefill}' --prefill-episodes {args.prefill_episodes} --parity {args.parity}"
         + (f" --batch {args.batch}" if args.batch != 1024 else "")
@@ -374,9 +384,10 @@ def main() -> int:
             f"(bench/prefilled_learner.py), then {int(args.prefill_episodes * args.scale):,} "
             "episodes are learned.",
             "",
-            "| table | stored entries | transitions/s | adoption p50 / p99 ms | largest snapshot "
-            "MiB | keyframes / links | missed links | learner warning |",
-            "|---|---:|---:|---:|---:|---:|---:|---|",
+            "| table | stored entries | transitions/s | adoption p50 / p99 ms | links only: "
+            "p50 / p99 ms | keyframe adoption ms (slowest) | largest snapshot MiB | keyframes / "
+            "links | missed links | learner warning |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
         ]
         for n in prefills:
             rs = rows[("prefill", str(n))]
@@ -384,6 +395,8 @@ def main() -> int:
             lines.append(
                 f"| {PREFILL[n][0]} | {n:,} | {med(rs, 'transitions_per_s'):,.0f} | "
                 f"{med(rs, 'adopt_p50_ms'):.1f} / {med(rs, 'adopt_p99_ms'):.1f} | "
+                f"{fmt(med(rs, 'link_p50_ms'), '.1f')} / {fmt(med(rs, 'link_p99_ms'), '.1f')} | "
+                f"{fmt(med(rs, 'keyframe_max_ms'), ',.0f')} | "
                 f"{med(rs, 'largest_snapshot_mib'):.1f} | {med(rs, 'keyframes'):.0f} / "
                 f"{med(rs, 'links'):,.0f} | {med(rs, 'missed_links'):.0f} | "
                 f"{warn.replace('|', '/')[:160]} |"

@@ -355,7 +355,9 @@ class SnapshotBudget:
             "broadcast more often (lower --snapshot-every / --snapshot-ms) so each link "
             "carries fewer writes"
             if msg.is_delta
-            else "use table=sparse or a coarser state (fewer states x actions), or raise "
+            # A sparse keyframe is already only the stored entries: sparse is no remedy.
+            else ("" if msg.q is None else "use table=sparse or ")
+            + "a coarser state (fewer states x actions), or raise "
             "--snapshot-budget-mib if the actors' links can carry it"
         )
         self.warning = (

@@ -180,6 +180,11 @@ def test_snapshot_budget_reports_once_per_doubling_with_the_fix():
     assert "link" in w and "--snapshot-every" in w
     st = budget.stats()
     assert st["snapshot_over_budget"] == 3 and st["snapshot_largest_bytes"] == 3500
+    # A sparse keyframe is told a coarser state or a larger budget, not table=sparse
+    # (the 10M-entry sparse table's learner was told to use table=sparse).
+    sparse = SnapshotMessage(3, 3, (10, 10), None, q_keys=np.arange(5), q_values=np.zeros(5))
+    w = budget.note(8000, sparse)
+    assert "keyframe" in w and "table=sparse" not in w and "coarser state" in w
 
 
 def test_a_real_learner_s_chain_with_dropped_links_ends_on_its_final_table(procs, tmp_path):
