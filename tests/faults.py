@@ -40,10 +40,11 @@ def until(cond, timeout: float, what: str, poll=None, log=lambda: ""):
 
 
 class LearnerStats:
-    """The newest learner stats seen on a session (a router or a client of one)."""
+    """The newest learner stats seen on a session (a router or a client of one); with
+    ``role`` and ``ident``, another process's (``"actor", 0``)."""
 
-    def __init__(self, session: zenoh.Session, run: str):
-        self.run = run
+    def __init__(self, session: zenoh.Session, run: str, role: str = "learner", ident: int = 0):
+        self.run, self.role, self.ident = run, role, ident
         self.sub = None
         self.attach(session)
         self.last: dict = {}
@@ -67,7 +68,7 @@ class LearnerStats:
         """Read from ``session`` from now on (a router reopened by the test)."""
         self.close()
         self.sub = session.declare_subscriber(
-            Keys(self.run).stats("learner", 0), zenoh.handlers.FifoChannel(4096)
+            Keys(self.run).stats(self.role, self.ident), zenoh.handlers.FifoChannel(4096)
         )
 
     def close(self) -> None:

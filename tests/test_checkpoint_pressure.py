@@ -13,33 +13,12 @@ import sys
 import time
 from pathlib import Path
 
-import zenoh
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from faults import LearnerStats, actor_args, learner_args, router, until  # noqa: E402
 from procs import free_port  # noqa: E402
 
-from fleet_wire.keys import Keys  # noqa: E402
-from fleet_wire.protocol import WireError, decode_stats  # noqa: E402
-
 RUN = "pressure"
 CAP_MB = 12.0
-
-
-class ActorStats:
-    def __init__(self, session: zenoh.Session, run: str, ident: int):
-        self.sub = session.declare_subscriber(
-            Keys(run).stats("actor", ident), zenoh.handlers.FifoChannel(4096)
-        )
-        self.last: dict = {}
-
-    def poll(self) -> dict:
-        while (s := self.sub.try_recv()) is not None:
-            try:
-                self.last = decode_stats(s.payload.to_bytes()).values
-            except WireError:
-                pass
-        return self.last
 
 
 def test_a_half_full_resend_buffer_brings_the_checkpoint_forward(procs, tmp_path):
@@ -47,7 +26,7 @@ def test_a_half_full_resend_buffer_brings_the_checkpoint_forward(procs, tmp_path
     endpoint = f"tcp/127.0.0.1:{port}"
     rt = router(port)
     stats = LearnerStats(rt, RUN)
-    actor = ActorStats(rt, RUN, 0)
+    actor = LearnerStats(rt, RUN, "actor", 0)
     try:
         # No periodic checkpoint within the test: only pressure can bring one.
         args = learner_args(RUN, tmp_path, connect=endpoint)
@@ -68,7 +47,7 @@ def test_a_half_full_resend_buffer_brings_the_checkpoint_forward(procs, tmp_path
         a, s = actor.poll(), stats.poll()
     finally:
         procs.stop_all()
-        actor.sub.undeclare()
+        actor.close()
         stats.close()
         rt.close()
     ck = s.get("checkpoints", {})
