@@ -310,6 +310,30 @@ def pair_distance(pos, task, manhattan):
     return out
 
 
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def hash_find(table, keys, bits):
+    """Slot of each key in the linear-probing table ``table`` (int64, -1 = empty, size
+    2**bits, Fibonacci hash: the top ``bits`` bits of key * 0x9E3779B97F4A7C15), -1
+    where a key is absent (gpp.learning.sparse.PackedHash)."""
+    out = np.empty(keys.size, np.int64)
+    mask = table.size - 1
+    golden = np.uint64(0x9E3779B97F4A7C15)
+    shift = np.uint64(64 - bits)
+    for i in range(keys.size):
+        k = keys[i]
+        slot = np.int64((np.uint64(k) * golden) >> shift)
+        while True:
+            here = table[slot]
+            if here == k:
+                out[i] = slot
+                break
+            if here == -1:
+                out[i] = -1
+                break
+            slot = (slot + 1) & mask
+    return out
+
+
 def warm() -> None:
     """Load (or, the first time on a machine, compile) every kernel for the array types the
     problems pass, on one-row inputs: a process that must not pay that inside a timed
@@ -328,4 +352,5 @@ def warm() -> None:
     allocate(np.zeros(1, np.int64), 2, ~done, done, alloc, flag)
     release(alloc, done)
     start_done(pos, task, 0.1)
+    hash_find(np.full(16, -1, np.int64), np.zeros(1, np.int64), 4)
     pair_distance(pos, task, False)

@@ -41,6 +41,30 @@ def test_packed_hash_matches_a_dict_through_rehashes():
     assert (h.find(np.array([(1 << 41) + 5])) < 0).all()
 
 
+def test_compiled_find_probes_as_the_table_was_filled():
+    # Keys up to 2**62 (the hash's product wraps mod 2**64) in a small, crowded table,
+    # looked up present and absent, against a probe written out in Python.
+    from gpp.learning.sparse import _hash
+
+    rng = np.random.default_rng(11)
+    h = PackedHash(capacity=64)
+    keys = np.unique(rng.integers(0, 1 << 62, 60))
+    h.insert(keys)
+    queries = np.concatenate([keys, rng.integers(0, 1 << 62, 200)])
+
+    def probe(k: int) -> int:
+        slot = int(_hash(np.array([k]), h.bits)[0])
+        while True:
+            if h.keys[slot] == k:
+                return slot
+            if h.keys[slot] == -1:
+                return -1
+            slot = (slot + 1) & (h.capacity - 1)
+
+    assert h.find(queries).tolist() == [probe(int(k)) for k in queries]
+    assert (h.find(keys) >= 0).all() and h.find(np.zeros(0, np.int64)).size == 0
+
+
 def test_sparse_table_operations_equal_dense():
     rng = np.random.default_rng(0)
     S, A = 3000, 5

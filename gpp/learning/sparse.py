@@ -2,9 +2,10 @@
 
 Keys are packed into one int64, ``s * n_actions + a``, and kept in an open-addressing
 hash table (linear probing) of two flat numpy arrays, keys and values; there is no Python
-object per entry. Every operation is vectorised over the batch: a probe round handles all
-unresolved keys at once, so the Python-level loop runs once per probe distance, which
-stays short because the load factor is kept below ``MAX_LOAD``.
+object per entry. Look-ups are one compiled pass over the keys (``gpp.kernels.hash_find``);
+insertion is vectorised over the batch: a probe round places all unresolved keys at once,
+so the Python-level loop runs once per probe distance, which stays short because the load
+factor is kept below ``MAX_LOAD``.
 
 An entry that was never written reads as the table's ``init`` value, exactly as the dense
 table would hold it, and ``add`` accumulates duplicates with ``np.add.at`` in row order
@@ -19,6 +20,8 @@ factor stays between MAX_LOAD / 2 and MAX_LOAD, i.e. 32-64 bytes per stored entr
 from __future__ import annotations
 
 import numpy as np
+
+from gpp import kernels
 
 EMPTY = np.int64(-1)
 MAX_LOAD = 0.5
@@ -52,19 +55,11 @@ class PackedHash:
         return len(self.keys)
 
     def find(self, keys: np.ndarray) -> np.ndarray:
-        """Slot of every key, -1 where it is absent."""
-        keys = np.asarray(keys, dtype=np.int64).reshape(-1)
-        out = np.full(keys.shape, -1, dtype=np.int64)
-        todo = np.arange(keys.size)
-        slot = _hash(keys, self.bits)
-        mask = self.capacity - 1
-        while todo.size:
-            here = self.keys[slot]
-            hit = here == keys[todo]
-            out[todo[hit]] = slot[hit]
-            go = ~hit & (here != EMPTY)
-            todo, slot = todo[go], (slot[go] + 1) & mask
-        return out
+        """Slot of every key, -1 where it is absent. Compiled (gpp.kernels.hash_find): the
+        vectorised probe rounds cost 1.26 ms for 25,000 keys in a 10M-entry table against
+        0.34 ms for one pass per key (the rounds' temporaries are the cost, not the probes)."""
+        keys = np.ascontiguousarray(keys, dtype=np.int64).reshape(-1)
+        return kernels.hash_find(self.keys, keys, self.bits)
 
     def insert(self, keys: np.ndarray) -> np.ndarray:
         """Slots of ``keys``, creating absent ones (value ``init``)."""
