@@ -65,6 +65,21 @@ def test_compiled_find_probes_as_the_table_was_filled():
     assert (h.find(keys) >= 0).all() and h.find(np.zeros(0, np.int64)).size == 0
 
 
+@pytest.mark.parametrize("top", [1 << 20, 1 << 62])
+def test_items_are_sorted_by_key_with_their_values(top):
+    # Small keys take the packed sort, keys near 2**62 the argsort: the same answer.
+    rng = np.random.default_rng(5)
+    h = PackedHash(capacity=64)
+    keys = rng.integers(0, top, 300)
+    slots = h.insert(keys)
+    h.vals[slots] = keys.astype(np.float64) * 0.5
+    got_k, got_v = h.items()
+    want = np.unique(keys)
+    assert np.array_equal(got_k, want) and np.array_equal(got_v, want.astype(np.float64) * 0.5)
+    empty = PackedHash()
+    assert empty.items()[0].size == 0 and empty.items()[1].size == 0
+
+
 def test_sparse_table_operations_equal_dense():
     rng = np.random.default_rng(0)
     S, A = 3000, 5
