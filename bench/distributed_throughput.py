@@ -95,6 +95,12 @@ def in_process(problem: str, extra: list[str], episodes: int) -> dict[str, float
     return {"transitions_per_s": n / wall, "updates_per_s": result.updates_per_second}
 
 
+def _agg(f, rows: list[dict], key: str) -> float | None:
+    """``f`` of the rows' ``key`` where it is not None (None when none has it)."""
+    vals = [x[key] for x in rows if x.get(key) is not None]
+    return f(vals) if vals else None
+
+
 def distributed(
     problem_args: list[str], episodes: int, actors: int, prefill: int = 0
 ) -> dict[str, float]:
@@ -173,11 +179,6 @@ def distributed(
     }
 
 
-def _agg(f, actors: list[dict], key: str) -> float | None:
-    vals = [x[key] for x in actors if x.get(key) is not None]
-    return f(vals) if vals else None
-
-
 PROGRESS = re.compile(r"vs greedy ([+-][0-9.]+)%")
 # The final policy test's row for the learned policy: its last column is "vs greedy".
 FINAL_ROW = re.compile(r"^learned\s.*\s([+-][0-9.]+)%$")
@@ -253,8 +254,7 @@ def from_log(text: str) -> tuple[dict, int]:
 
 
 def med(rows: list[dict], key: str) -> float | None:
-    vals = [x[key] for x in rows if x.get(key) is not None]
-    return statistics.median(vals) if vals else None
+    return _agg(statistics.median, rows, key)
 
 
 def fmt(v, spec: str, unit: str = "") -> str:

@@ -112,13 +112,16 @@ class Features:
         return 2 + self.cost_levels * self.second_levels * self.iso_levels * self.bottleneck_levels
 
 
+# The coarse view's levels with the rank replaced by the margin (4 levels): 1,500,000
+# states. The bottleneck and order views below add one level to it.
+MARGIN = Features(
+    FIRST_EDGES, RATIO_EDGES, ISO_EDGES, np.array([0.8, 1.0, 1.25]), OPEN_CAP, OTHERS_CAP
+)
+
 FEATURES = {
     # The original view: 658,464 states x 3 slots.
     "coarse": Features(FIRST_EDGES, RATIO_EDGES, ISO_EDGES, None, OPEN_CAP, OTHERS_CAP),
-    # The same levels with the rank replaced by the margin (4 levels): 1,500,000 states.
-    "margin": Features(
-        FIRST_EDGES, RATIO_EDGES, ISO_EDGES, np.array([0.8, 1.0, 1.25]), OPEN_CAP, OTHERS_CAP
-    ),
+    "margin": MARGIN,
     # Finer distances (eighths of the span, ratios to 2.5 in six steps), the margin in six
     # levels and up to six unclaimed tasks: 37,748,736 states (sparse table only).
     "fine": Features(
@@ -130,28 +133,17 @@ FEATURES = {
         OTHERS_CAP,
     ),
     # The margin view plus the bottleneck in four levels: 87,616,608 states (sparse only).
-    "bottleneck": Features(
-        FIRST_EDGES,
-        RATIO_EDGES,
-        ISO_EDGES,
-        np.array([0.8, 1.0, 1.25]),
-        OPEN_CAP,
-        OTHERS_CAP,
-        (np.array([0.5, 1.0, 2.0]), np.array([0.95, 1.0, 1.05])),
+    "bottleneck": dataclasses.replace(
+        MARGIN, bottleneck_edges=(np.array([0.5, 1.0, 2.0]), np.array([0.95, 1.0, 1.05]))
     ),
     # The margin view plus the list-schedule makespan in four levels: 87,616,608 states
     # (sparse only). Slot 0's makespan is at least its own travel time (exactly it in a
     # third of the states at 2x4 and 3x3, when the others finish first), so its edges
     # start just above 1; the others' ratios spread from 0.85 to 1.8 (10-90%) at 2x4
     # under random choices, and 1.0 splits "shorter than greedy's" from the rest.
-    "order": Features(
-        FIRST_EDGES,
-        RATIO_EDGES,
-        ISO_EDGES,
-        np.array([0.8, 1.0, 1.25]),
-        OPEN_CAP,
-        OTHERS_CAP,
-        (np.array([1.01, 2.0, 4.0]), np.array([0.92, 1.0, 1.2])),
+    "order": dataclasses.replace(
+        MARGIN,
+        bottleneck_edges=(np.array([1.01, 2.0, 4.0]), np.array([0.92, 1.0, 1.2])),
         order=True,
     ),
 }
