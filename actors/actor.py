@@ -59,6 +59,7 @@ import numpy as np
 import zenoh
 
 from actors import DEFAULT_UNACKED_MB
+from actors.samples import Reservoir
 from actors.spool import Spool
 from fleet_wire.adapters import fetch_latest
 from fleet_wire.protocol import (
@@ -92,6 +93,9 @@ from gpp.loop import RolloutLoop
 from gpp.rollout import FinishedEpisodes
 from gpp.train import TrainConfig, build_policy, build_rollout, make_config, make_problem
 from gpp.transitions import Transitions
+
+# Rows each of the actor's per-event samples keeps (actors/samples.py).
+SAMPLE_ROWS = 4096
 
 # A query returns at the first reply (or at once when no learner is there); the timeout
 # only bounds a learner that is slow to answer. A keyframe of a 10M-entry sparse table
@@ -169,12 +173,14 @@ class Actor:
         self.adopted = 0
         self.resyncs = 0
         self.exit_reason = ""
-        self.latencies: list[float] = []  # snapshot publish -> adoption, seconds
-        # Whether each of those was a link (a delta), not a keyframe: a keyframe of a large
-        # table costs its decode once, at a join or a resync; links are the steady state.
-        self.link_adopted: list[bool] = []
-        self.poll_gaps: list[float] = []  # with each: seconds since the channel was polled
-        self.put_s: list[float] = []  # seconds each batch's put took
+        # Per adoption: snapshot publish -> adoption (s), the seconds since the channel was
+        # last polled, and 1 if it was a link (a delta), 0 for a keyframe: a keyframe of a
+        # large table costs its decode once, at a join or a resync; links are the steady
+        # state. A bounded sample (actors/samples.py), so days of adoptions stay flat.
+        self.adoptions = Reservoir(SAMPLE_ROWS, width=3)
+        self.recent_latency: deque[float] = deque(maxlen=1000)  # for the stats' p50
+        self.keyframe_adoption_max: float | None = None  # exact: keyframes are few
+        self.put_s = Reservoir(SAMPLE_ROWS)  # seconds each batch's put took
         self.paused = False
         self.control_rejected = 0
         self.explore_source = "config"
@@ -303,9 +309,12 @@ class Actor:
                 self.adopted += 1
                 self._adopted_at = time.monotonic()
                 if msg.sent:
-                    self.latencies.append(max(0.0, time.time() - msg.sent))
-                    self.poll_gaps.append(gap)
-                    self.link_adopted.append(msg.is_delta)
+                    latency = max(0.0, time.time() - msg.sent)
+                    self.adoptions.add(latency, gap, float(msg.is_delta))
+                    self.recent_latency.append(latency)
+                    if not msg.is_delta:
+                        top = self.keyframe_adoption_max
+                        self.keyframe_adoption_max = latency if top is None else max(top, latency)
             self._note(msg)
         if self.assembler.needs_resync:
             self._resync()
@@ -532,7 +541,7 @@ class Actor:
             self.spool.add(self.epoch, self.seq, payload)
         t_put = time.monotonic()
         self.pub.put(payload)
-        self.put_s.append(time.monotonic() - t_put)  # blocked while the learner is full
+        self.put_s.add(time.monotonic() - t_put)  # blocked while the learner is full
         self.unacked.append((self.seq, payload, time.monotonic()))
         self.unacked_bytes += len(payload)
         self._trim()
@@ -629,7 +638,7 @@ class Actor:
 
     def _publish_stats(self) -> None:
         version = self.rollout.snapshot.version
-        lat = np.asarray(self.latencies[-1000:]) if self.latencies else None
+        lat = np.asarray(self.recent_latency) if self.recent_latency else None
         self.stats_pub.put(
             encode_stats(
                 Stats(
@@ -759,17 +768,19 @@ class Actor:
                 self._wait_ack(self.seq - 1, st.flush_s)
         self._publish_stats()
 
-    def _adoption_by_kind(self, lat: np.ndarray) -> dict[str, float | None]:
-        link = np.asarray(self.link_adopted[: len(lat)], dtype=bool)
-        links, keys = lat[link], lat[~link]
+    def _adoption_by_kind(self, lat: np.ndarray, link: np.ndarray) -> dict[str, float | None]:
+        links = lat[link]
+        top = self.keyframe_adoption_max
         return {
             "link_adoption_ms_p50": float(np.percentile(links, 50) * 1e3) if links.size else None,
             "link_adoption_ms_p99": float(np.percentile(links, 99) * 1e3) if links.size else None,
-            "keyframe_adoption_ms_max": float(keys.max() * 1e3) if keys.size else None,
+            "keyframe_adoption_ms_max": None if top is None else top * 1e3,
         }
 
     def summary(self) -> dict[str, Any]:
-        lat = np.asarray(self.latencies) if self.latencies else np.zeros(0)
+        rows = self.adoptions.array()
+        lat, gaps, link = rows[:, 0], rows[:, 1], rows[:, 2] > 0.5
+        puts = self.put_s.array()[:, 0]
         ro = getattr(self, "rollout", None)
         return {
             "actor": self.id,
@@ -804,13 +815,15 @@ class Actor:
             "missed_links": self.assembler.missed_links,
             "adoption_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else None,
             "adoption_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
-            **self._adoption_by_kind(lat),
+            **self._adoption_by_kind(lat, link),
+            # Percentiles over the whole run, from a uniform sample of at most SAMPLE_ROWS
+            # adoptions (and puts): how many there were, and how many the sample kept.
+            "adoptions_timed": self.adoptions.seen,
+            "adoptions_sampled": len(self.adoptions),
+            "put_ms_p99": float(np.percentile(puts, 99) * 1e3) if puts.size else None,
             # Of the slowest 1% of adoptions, how long the actor had not looked at its
             # channel (its own loop: a step, or a put blocked on a busy learner).
-            "put_ms_p99": float(np.percentile(self.put_s, 99) * 1e3) if self.put_s else None,
-            "poll_gap_ms_slowest": float(
-                np.median(np.asarray(self.poll_gaps)[lat >= np.percentile(lat, 99)]) * 1e3
-            )
+            "poll_gap_ms_slowest": float(np.median(gaps[lat >= np.percentile(lat, 99)]) * 1e3)
             if lat.size
             else None,
         }

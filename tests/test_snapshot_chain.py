@@ -255,6 +255,12 @@ def test_a_real_learner_s_chain_with_dropped_links_ends_on_its_final_table(procs
         a = json.loads((tmp_path / "a.json").read_text())
         assert a["bad_snapshots"] >= 1, json.dumps(a)  # the corrupt link, counted
         assert a["reason"] == "learner finished"
+        # Adoption figures come from a bounded sample of every timed adoption off the
+        # channel (the join's keyframe came by query), whose size the summary says.
+        assert 1 <= a["adoptions_timed"] <= a["adopted"], json.dumps(a)
+        assert a["adoptions_sampled"] == min(a["adoptions_timed"], 4096)
+        assert a["link_adoption_ms_p50"] is not None
+        assert a["adoption_ms_p50"] <= a["adoption_ms_p99"]
         assert dropped >= 5 and resyncs >= dropped and asm.missed_links >= dropped
         # The chain went on after the corrupt link (not only resync keyframes): how many
         # links follow depends on the learner's speed, so no total is asserted.
