@@ -63,6 +63,18 @@ class TrainConfig:
         "behaviour policy (lookahead: rollouts over {table, greedy}, with learner=rollout_pi)",
         choices=("egreedy", "linear", "decay", "pi3", "lookahead"),
     )
+    lookahead_objective: str = param(
+        "length",
+        "policy=lookahead on a problem with hidden state (taxi): what a completion is scored "
+        "by: length (the makespan, then distance), distance (then the makespan) or sum "
+        "(length + distance, in world widths)",
+        choices=("length", "distance", "sum"),
+    )
+    lookahead_crn: bool = param(
+        False,
+        "policy=lookahead: every action of a decision is simulated on the same sampled "
+        "future (common random numbers: hidden taxi destinations, gusts, failures)",
+    )
     greedy_prob: float = param(
         0.8, "thesis epsilon: probability of the GREEDY action (egreedy, decay)", lo=0, hi=1
     )
@@ -123,6 +135,16 @@ class TrainConfig:
             raise ParamError(
                 f"parameter 'learner' = {self.learner!r} with 'policy' = {self.policy!r}: "
                 "learner rollout_pi and policy lookahead go together (use both or neither)"
+            )
+        if self.lookahead_objective != "length" and self.policy != "lookahead":
+            raise ParamError(
+                f"parameter 'lookahead_objective' = {self.lookahead_objective!r} needs "
+                f"policy=lookahead, not {self.policy!r}: only the lookahead scores futures"
+            )
+        if self.lookahead_crn and self.policy != "lookahead":
+            raise ParamError(
+                f"parameter 'lookahead_crn' = true needs policy=lookahead, not "
+                f"{self.policy!r}: only the lookahead simulates futures"
             )
         if self.learner == "rollout_pi" and (self.shaping != "none" or self.sweeping):
             raise ParamError(
@@ -194,10 +216,12 @@ PRESETS: dict[str, Preset] = {
         problem={"n": 3, "m": 3, "interrupt": True},
     ),
     # Rollout policy iteration on taxi's joint view (docs/results/taxi.md): action 0 is
-    # greedy's own option (greedy_first), so the advantages are taken against greedy and
-    # the table keeps greedy wherever no deviation measured better. The actors' rollouts
-    # plan on draws of every waiting fare's hidden destination, never on the true one.
-    # Without it the fleet ran q_lambda's defaults, 75% longer than greedy.
+    # the route plan's option (greedy_first with reference=route, gpp/learning/taxi_route.py),
+    # so the advantages are taken against the plan and the table keeps it wherever no
+    # deviation measured better. The actors' rollouts plan on draws of every waiting
+    # fare's hidden destination, never on the true one. Without the preset the fleet ran
+    # q_lambda's defaults, 75% longer than greedy; with greedy as action 0 the table was
+    # level with greedy.
     "taxi": Preset(
         train={
             "learner": "rollout_pi",
@@ -209,7 +233,7 @@ PRESETS: dict[str, Preset] = {
             "table": "dense",
             "record_every": 100,
         },
-        problem={"greedy_first": True},
+        problem={"greedy_first": True, "reference": "route"},
     ),
 }
 

@@ -107,7 +107,12 @@ def build_policy(config: TrainConfig, problem: Problem):
     if config.policy == "lookahead":
         from gpp.learning.rollout_pi import LookaheadBehaviour
 
-        return LookaheadBehaviour(problem, timeout=config.t_max)
+        return LookaheadBehaviour(
+            problem,
+            timeout=config.t_max,
+            crn=config.lookahead_crn,
+            objective=config.lookahead_objective,
+        )
     return make_policy(
         config.policy,
         problem,

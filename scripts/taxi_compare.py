@@ -47,8 +47,9 @@ sys.path.insert(0, str(ROOT))
 from gpp import evaluation as ev  # noqa: E402
 from gpp.config import make_config  # noqa: E402
 from gpp.learning.greedy_first import GreedyFirst  # noqa: E402
-from gpp.learning.observed_lookahead import ObservedLookahead  # noqa: E402
+from gpp.learning.observed_lookahead import OBJECTIVES, ObservedLookahead  # noqa: E402
 from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
+from gpp.learning.taxi_route import TaxiRouteBase, expected_trip  # noqa: E402
 from gpp.problems import make  # noqa: E402
 from gpp.train import train  # noqa: E402
 
@@ -59,6 +60,9 @@ POLICIES = (
     "lookahead",
     "rpi_lookahead",
     "lookahead_distance",
+    "route",
+    "route_clairvoyant",
+    "rpi_route",
     "planner",
 )
 
@@ -73,6 +77,23 @@ def _paired(a: ev.PolicyTest, b: ev.PolicyTest, metric: str):
     x, y = getattr(a, metric)[:n][ok], getattr(b, metric)[:n][ok]
     d = x - y
     return float(x.mean() / y.mean() - 1), float(d.std(ddof=1) / np.sqrt(d.size) / y.mean())
+
+
+class ClairvoyantRoute(TaxiRouteBase):
+    """The route plan told every waiting fare's true destination: not a policy a cab can
+    run (C5), only a measure of what hiding the destinations costs the plan."""
+
+    name = "route_clairvoyant"
+
+    def costs(self, problem, state):
+        agent_cost, task_cost, head, todo, allowed = super().costs(problem, state)
+        pick, dest = state["task"], state["dest"]
+        trip = problem._metric(dest - pick)  # (B, m)
+        s = expected_trip(problem)
+        waiting = todo[:, None, :]
+        agent_cost = np.where(waiting, agent_cost - s + trip[:, None, :], agent_cost)
+        after = problem._metric(dest[:, :, None, :] - pick[:, None, :, :])
+        return agent_cost, after + trip[:, None, :], head, todo, allowed
 
 
 def measure(args) -> int:
@@ -143,6 +164,37 @@ def measure(args) -> int:
             pol = ev.table_policy(rpi.view())
             run("rpi", pol, joint)
             info["rpi"]["fallback_share"] = pol.fallbacks / max(pol.decisions, 1)
+    if "route" in wanted:
+        run("route", TaxiRouteBase(weight=args.route_weight))
+        for w in args.route_weights:
+            # The sweep that chose the default weight, on validation seeds (taxi.md).
+            run(f"route_w{w:g}", TaxiRouteBase(weight=w))
+    if "route_clairvoyant" in wanted:
+        run("route_clairvoyant", ClairvoyantRoute(weight=args.route_weight))
+    if "rpi_route" in wanted:
+        # Action 0 is the route plan's option: the table learns where deviating pays.
+        on_route = GreedyFirst(problem, reference=TaxiRouteBase(weight=args.route_weight))
+        t = time.perf_counter()
+        r = learn_advantages(
+            on_route,
+            episodes=args.rpi_route_episodes or args.rpi_episodes,
+            batch=256,
+            seed=args.seed,
+            table="sparse",
+            observed=args.rpi_observed,
+            objective=args.rpi_objective,
+            samples=args.rpi_samples,
+            crn=args.rpi_crn,
+        )
+        info["rpi_route"] = {
+            "train_s": time.perf_counter() - t,
+            "train_episodes": r.episodes,
+            "train_decisions": r.decisions,
+            "stored_entries": r.learner.table.stored,
+        }
+        pol = ev.table_policy(r.learner.table.view())
+        run("rpi_route", pol, on_route)
+        info["rpi_route"]["fallback_share"] = pol.fallbacks / max(pol.decisions, 1)
     if "lookahead" in wanted:
         run("lookahead", ObservedLookahead([ev.greedy_policy], samples=args.samples))
     if "rpi_lookahead" in wanted and rpi is not None:
@@ -199,6 +251,14 @@ def measure(args) -> int:
         "test_episodes": args.test_episodes,
         "test_seed": args.test_seed,
         "samples": args.samples,
+        "route_weight": args.route_weight,
+        "rpi_route_training": {
+            "episodes": args.rpi_route_episodes or args.rpi_episodes,
+            "observed": args.rpi_observed,
+            "objective": args.rpi_objective,
+            "samples": args.rpi_samples,
+            "crn": args.rpi_crn,
+        },
         "load1": os.getloadavg()[0],
         "measured_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
         "policies": rows,
@@ -256,8 +316,33 @@ def main() -> int:
     ap.add_argument("--ql-episodes", type=int, default=4000)
     ap.add_argument("--rpi-episodes", type=int, default=2000)
     ap.add_argument("--samples", type=int, default=4, help="lookahead draws per action")
+    ap.add_argument("--rpi-route-episodes", type=int, default=None, help="default: --rpi-episodes")
+    ap.add_argument(
+        "--rpi-observed",
+        action="store_true",
+        help="rpi_route's training rollouts plan on sampled destinations, not the true ones",
+    )
+    ap.add_argument(
+        "--rpi-objective", choices=OBJECTIVES, default="length", help="with --rpi-observed"
+    )
+    ap.add_argument("--rpi-samples", type=int, default=1, help="rpi_route's futures per action")
+    ap.add_argument(
+        "--rpi-crn", action="store_true", help="rpi_route's futures common to a decision's actions"
+    )
     ap.add_argument("--test-episodes", type=int, default=500)
     ap.add_argument("--test-seed", type=int, default=12345)
+    ap.add_argument(
+        "--route-weight",
+        type=float,
+        default=1.2,
+        help="route plan's weight of total cost against makespan (taxi_route.py)",
+    )
+    ap.add_argument(
+        "--route-weights",
+        type=lambda v: [float(x) for x in v.split(",") if x],
+        default=[],
+        help="also run the route plan with each of these weights (comma-separated)",
+    )
     ap.add_argument("--planner-episodes", type=int, default=100)
     ap.add_argument("--planner-time", type=float, default=0.2)
     ap.add_argument("--out", default=str(ROOT / "docs/results/taxi/results.jsonl"))

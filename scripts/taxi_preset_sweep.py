@@ -27,7 +27,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from gpp import evaluation as ev  # noqa: E402
 from gpp.config import TEST_SEED, make_config, run_defaults  # noqa: E402
 from gpp.learning.observed_lookahead import OBJECTIVES  # noqa: E402
-from gpp.learning.rollout_pi import LookaheadBehaviour  # noqa: E402
 from gpp.params import parse_assignments  # noqa: E402
 from gpp.train import make_problem, train  # noqa: E402
 
@@ -50,8 +49,8 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--objective",
         choices=OBJECTIVES,
-        default=LookaheadBehaviour.objective,
-        help="what the actors' lookahead scores (experiment only; the preset: length)",
+        default=None,
+        help="what the actors' lookahead scores (lookahead_objective; default: the preset's)",
     )
     args = ap.parse_args(argv)
     base = run_defaults("taxi")
@@ -60,7 +59,8 @@ def main(argv=None) -> int:
         base["episodes"] = args.episodes
     base["overrides"].update(parse_assignments(args.overrides))
     base.update(parse_assignments(args.set))
-    LookaheadBehaviour.objective = args.objective
+    if args.objective is not None:
+        base["lookahead_objective"] = args.objective
     config = make_config(base)
     problem = make_problem(config.problem, config.overrides)
     t0 = time.perf_counter()
@@ -69,14 +69,16 @@ def main(argv=None) -> int:
     start = ev.start_states(problem, args.test_episodes, args.test_seed)
     table = ev.table_policy(result.snapshot.q)
     learned = ev.run_policy(problem, table, start, name="learned", seed=args.test_seed)
-    greedy = ev.run_policy(problem, ev.greedy_policy, start, name="greedy", seed=args.test_seed)
+    # On the problem itself: on the preset's wrapper action 0 is its reference, not greedy.
+    plain = getattr(problem, "base", problem)
+    greedy = ev.run_policy(plain, ev.greedy_policy, start, name="greedy", seed=args.test_seed)
     both = learned.completed & greedy.completed
     length, length_se = paired_gap(learned.length[both], greedy.length[both])
     dist, dist_se = paired_gap(learned.distance[both], greedy.distance[both])
     row = {
         "overrides": dict(config.overrides),
         "set": parse_assignments(args.set),
-        "objective": args.objective,
+        "objective": config.lookahead_objective,
         "episodes": config.episodes,
         "seed": args.seed,
         "train_s": round(train_s, 1),

@@ -8,9 +8,10 @@ it runs whatever the greedy heuristic picks in the full state, every other actio
 problem's own option of the same index. Nothing is lost: option 0 was only ever valid
 when no task is open, where greedy also leaves everybody idle.
 
-It is what taxi's ``greedy_first=true`` builds (gpp.problems registry), so the learner, the
-actors and every reader of the table agree on what action 0 means; its policy test adds
-the lookahead row the fleet's actors follow.
+It is what taxi's ``greedy_first=true`` builds (gpp.problems registry; with
+``reference=route`` action 0 is the route plan's option instead, gpp/learning/taxi_route.py),
+so the learner, the actors and every reader of the table agree on what action 0 means; its
+policy test adds the lookahead row the fleet's actors follow, and the reference's own row.
 """
 
 from __future__ import annotations
@@ -21,20 +22,34 @@ from gpp.problems.base import Batch, Decision, Problem
 
 
 class GreedyFirst:
-    """``problem`` with action 0 = its greedy option (see module); the rest delegates."""
+    """``problem`` with action 0 = its greedy option (see module); the rest delegates.
 
-    def __init__(self, problem: Problem):
+    With ``reference`` (a base policy on ``problem``: (problem, state, s) -> option), action
+    0 runs that policy's option instead, e.g. taxi's route plan (gpp/learning/taxi_route.py):
+    the table then learns where deviating from the plan pays.
+    """
+
+    def __init__(self, problem: Problem, reference=None):
         self.base = problem
+        self.reference = reference
 
     def __getattr__(self, name):
-        if name == "base":  # not set yet (copy, pickle): no recursion through base
+        if name in ("base", "reference"):  # not set yet (copy, pickle): no recursion
             raise AttributeError(name)
         return getattr(self.base, name)
+
+    def reference_option(self, state: Batch) -> np.ndarray:
+        """The problem's own option that action 0 stands for, per episode."""
+        if self.reference is None:
+            return self.base.greedy(state)
+        return np.asarray(self.reference(self.base, state, None), dtype=np.int64)
 
     def joint(self, state: Batch, action: np.ndarray) -> np.ndarray:
         """The problem's own option index of each action."""
         action = np.asarray(action, dtype=np.int64)
-        return np.where(action == 0, self.base.greedy(state), action)
+        if not (action == 0).any():
+            return action
+        return np.where(action == 0, self.reference_option(state), action)
 
     def decide(self, state, action, rng, gamma=1.0, budget=None) -> Decision:
         return self.base.decide(state, self.joint(state, action), rng, gamma, budget)
@@ -63,8 +78,19 @@ class GreedyFirst:
         tests = [
             ev.run_policy(self, ev.table_policy(q), start, name="learned", seed=seed),
             ev.run_policy(self, look, start, name="learned_lookahead", seed=seed),
-            ev.run_policy(self, ev.greedy_policy, start, name="greedy", seed=seed),
+            # On the problem itself: here greedy's action 0 would be the reference.
+            ev.run_policy(self.base, ev.greedy_policy, start, name="greedy", seed=seed),
         ]
+        if self.reference is not None:
+            tests.append(
+                ev.run_policy(
+                    self.base,
+                    self.reference,
+                    start,
+                    name=getattr(self.reference, "name", "reference"),
+                    seed=seed,
+                )
+            )
         return tests, "greedy"
 
 

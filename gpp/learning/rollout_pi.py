@@ -46,6 +46,7 @@ from gpp.learning.learners import SMDPQ
 from gpp.learning.lookahead import BasePolicy, LookaheadPolicy
 from gpp.learning.observed_lookahead import ObservedLookahead, hides_state
 from gpp.learning.sparse import make_table
+from gpp.params import ParamError
 from gpp.problems.base import Batch, Problem
 from gpp.rollout import Rollout
 from gpp.transitions import Transitions
@@ -102,25 +103,38 @@ class LookaheadBehaviour:
     what ``AdvantageRollout`` turns into the table's training rows.
     """
 
-    # What an observed lookahead scores (ObservedLookahead's objectives); the class
-    # default is what every run uses, an experiment may set another
-    # (scripts/taxi_preset_sweep.py --objective).
-    objective = "length"
-
-    def __init__(self, problem: Problem, timeout: int | None = None):
+    def __init__(
+        self,
+        problem: Problem,
+        timeout: int | None = None,
+        crn: bool = False,
+        objective: str = "length",
+    ):
         self.problem, self.timeout = problem, timeout
+        # Common random numbers (config lookahead_crn): every action of a decision plans
+        # on the same draws, so an advantage measures the action, not the draw.
+        self.crn = bool(crn)
+        # What an observed lookahead scores (config lookahead_objective).
+        self.objective = objective
         # Where the problem hides something (a waiting taxi fare's destination), the
         # rollouts plan on draws of it, never on the true value: the behaviour is a policy
         # the cabs could run. One draw per action and decision: the table averages the
         # advantages over its visits anyway, so more draws buy less per CPU second.
         self.observed = hides_state(problem)
+        if objective != "length" and not self.observed:
+            raise ParamError(
+                f"parameter 'lookahead_objective' = {objective!r} applies to problems with "
+                "hidden state (taxi) only: this problem's lookahead scores length"
+            )
 
     def lookahead(self, learned) -> LookaheadPolicy:
         """The rollout policy over {``learned``, greedy} that this behaviour follows."""
         bases = [learned, greedy_policy]
         if self.observed:
-            return ObservedLookahead(bases, timeout=self.timeout, objective=self.objective)
-        return LookaheadPolicy(bases, timeout=self.timeout)
+            return ObservedLookahead(
+                bases, timeout=self.timeout, objective=self.objective, crn=self.crn
+            )
+        return LookaheadPolicy(bases, timeout=self.timeout, crn=self.crn)
 
     def act(self, q, s, state: Batch, episode, rng) -> ScoredChoice:
         learned = table_policy(q)
@@ -229,6 +243,10 @@ def learn_advantages(
     fresh: bool = False,
     follow: str = "lookahead",
     progress=None,
+    observed: bool = False,
+    objective: str = "length",
+    samples: int = 1,
+    crn: bool = False,
 ) -> RolloutPIResult:
     """Learn A(s, a) over ``iterations`` rounds of ``episodes`` training episodes each.
 
@@ -239,6 +257,11 @@ def learn_advantages(
     previous round's rows where it saw nothing (``merge_rounds``). ``follow`` picks the
     policy whose states training visits: ``lookahead`` (the improved policy) or ``table``
     (the table being learned, ``FollowTable``).
+
+    The training rollouts see the full state, hidden parts included, unless ``observed``:
+    then they plan on draws of what the policy cannot observe (``ObservedLookahead``,
+    scored by ``objective``), ``samples`` futures per action, common to the actions of
+    a decision with ``crn``.
     """
     if follow not in ("lookahead", "table"):
         raise ValueError(f"follow must be lookahead or table, not {follow!r}")
@@ -258,7 +281,12 @@ def learn_advantages(
     for it in range(iterations):
         if fresh and it > 0:
             previous, learner = learner, new_learner()
-        look = LookaheadPolicy([current], seed=seed + 1000 * it)
+        if observed:
+            look = ObservedLookahead(
+                [current], seed=seed + 1000 * it, samples=samples, objective=objective, crn=crn
+            )
+        else:
+            look = LookaheadPolicy([current], seed=seed + 1000 * it, samples=samples, crn=crn)
         follower = FollowTable(learner.table.view(), current) if follow == "table" else None
         started = 0
         state = problem.reset(rng, min(batch, episodes))

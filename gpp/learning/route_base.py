@@ -35,17 +35,36 @@ TIE = 1e-6
 
 def plan_routes(problem: AgentView, state: Batch, rule: str = "cheapest") -> np.ndarray:
     """Open routes (B, n, m) of task indices, -1 padded, by min-makespan insertion."""
-    B, n, m = len(state), problem.n_agents, problem.n_tasks
-    b = np.arange(B)
     agent_cost = problem.base.cost_matrix(state)  # (B, n, m)
     task_cost = problem.times_from(state, state["task"])  # (B, m, m)
-    alloc = state["alloc"]
+    return insert_routes(agent_cost, task_cost, state["alloc"], problem.unclaimed(state), rule)
+
+
+def insert_routes(
+    agent_cost: np.ndarray,
+    task_cost: np.ndarray,
+    alloc: np.ndarray,
+    todo: np.ndarray,
+    rule: str = "cheapest",
+    allowed: np.ndarray | None = None,
+    tie: float = TIE,
+) -> np.ndarray:
+    """Open routes (B, n, m), -1 padded, by min-makespan insertion of the ``todo`` tasks.
+
+    ``agent_cost`` (B, n, m) is the cost of agent i doing task j first, ``task_cost``
+    (B, m, m) of doing task k after task j (any service time folded into both); an agent
+    with ``alloc`` > 0 keeps task alloc - 1 at the head of its route. ``allowed`` (B, n,
+    m), when given, bars task j from agent i's route anywhere (a fare too heavy for a cab).
+    An insertion is scored by the makespan it gives plus ``tie`` times the cost it adds.
+    """
+    B, n, m = agent_cost.shape
+    b = np.arange(B)
+    todo = todo.copy()
     route = np.full((B, n, m), -1, np.int64)
     length = (alloc > 0).astype(np.int64)
     head = np.maximum(alloc - 1, 0)
     route[:, :, 0] = np.where(alloc > 0, head, -1)
     span = np.where(alloc > 0, np.take_along_axis(agent_cost, head[..., None], 2)[..., 0], 0.0)
-    todo = problem.unclaimed(state)
     pos = np.arange(m + 1)
     for _ in range(m):
         if not todo.any():
@@ -76,10 +95,12 @@ def plan_routes(problem: AgentView, state: Batch, rule: str = "cheapest") -> np.
             (pos[None, None, :] == 0) & (alloc > 0)[:, :, None]
         )
         ok = ok[:, None] & todo[:, :, None, None]
+        if allowed is not None:
+            ok &= allowed.transpose(0, 2, 1)[:, :, :, None]
         grown = span[:, None, :, None] + delta
         others = _max_excluding(span)  # (B, n)
         make = np.maximum(grown, others[:, None, :, None])
-        key = np.where(ok, make + TIE * delta, np.inf)  # (B, u, i, p)
+        key = np.where(ok, make + tie * delta, np.inf)  # (B, u, i, p)
         best_p = key.min(axis=3)  # (B, u, i)
         if rule == "regret" and n > 1:
             two = np.sort(best_p, axis=2)[:, :, :2]

@@ -97,12 +97,16 @@ def _taxi_params():
 
 def _taxi():
     from gpp.learning.greedy_first import GreedyFirst
+    from gpp.learning.taxi_route import TaxiRouteBase
     from gpp.problems.taxi import Taxi
 
     def build(params):
         # greedy_first changes what action 0 means, so the table, its policy test and
         # every reader of it agree on it by building the problem the same way.
-        return GreedyFirst(Taxi(params)) if params.greedy_first else Taxi(params)
+        if not params.greedy_first:
+            return Taxi(params)
+        reference = TaxiRouteBase() if params.reference == "route" else None
+        return GreedyFirst(Taxi(params), reference=reference)
 
     return build
 

@@ -161,6 +161,13 @@ class TaxiParams(FleetParams):
         "action of learner=rollout_pi; gpp/learning/greedy_first.py)",
     )
 
+    reference: str = param(
+        "greedy",
+        "with greedy_first: what action 0 runs, greedy's option or the route plan's "
+        "(route: gpp/learning/taxi_route.py)",
+        choices=("greedy", "route"),
+    )
+
     def __post_init__(self) -> None:
         # Resolve "auto" and normalise the per-item lists here so that every consumer of
         # the params (the shared fleet code reads p.agent) sees concrete values.
@@ -180,6 +187,11 @@ class TaxiParams(FleetParams):
                 "states, more than int64 ids can index: lower c, n or m"
             )
         self.check_geometry()
+        if self.reference != "greedy" and not self.greedy_first:
+            raise ParamError(
+                f"parameter 'reference' = '{self.reference}' needs greedy_first=true: it "
+                "says what action 0 runs, and only greedy_first gives action 0 a policy"
+            )
         if self.variant == "noloiter" and self.agent != "uav":
             raise ParamError(
                 f"parameter 'agent' = '{self.agent}' cannot be used with variant 'noloiter': "
