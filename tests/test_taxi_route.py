@@ -102,7 +102,18 @@ def test_plans_are_every_order_of_fares_and_separators():
     assert len(seq) == plan_count(3, 3) == 60
     assert len({tuple(r) for r in seq}) == 60
     assert ((seq == -1).sum(axis=1) == 2).all()
-    assert plan_count(2, 6) == MAX_PLANS
+    assert plan_count(2, 4) == MAX_PLANS
+
+
+def test_above_the_plan_limit_the_plan_is_regret_insertion():
+    p = make("taxi", n=3, m=4)
+    assert plan_count(3, 4) > MAX_PLANS
+    state = mid_episode_states(p, episodes=60)
+    want = TaxiRouteBase("regret", weight=1.2).allocation(p, state)
+    np.testing.assert_array_equal(TaxiRouteBase(weight=1.2).allocation(p, state), want)
+    # Enumerating would have chosen otherwise somewhere: the fallback is what ran.
+    every = enumerate_routes(*taxi_costs(p, state), 1.2)
+    assert (every != want).any()
 
 
 @pytest.mark.parametrize("search", ["enumerate", "regret", "cheapest"])

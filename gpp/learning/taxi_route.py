@@ -6,7 +6,7 @@ for all cabs and gives every cab that is not carrying the first fare of its rout
 carrier keeps its fare at the head (C3). A plan is scored by its makespan plus ``weight``
 times its total cost, both under the cost model below: ``search="enumerate"`` (the
 default) tries every assignment and order of the waiting fares when there are at most
-``MAX_PLANS`` of them (5,040; 2 cabs x 3 fares have 24) and falls back to regret-2
+``MAX_PLANS`` of them (120; 2 cabs x 3 fares have 24) and falls back to regret-2
 insertion above that; ``"regret"`` and ``"cheapest"`` are the insertion rules of the vrp
 route base. The plans are optimal for the model only, not for the simulator.
 
@@ -69,8 +69,11 @@ def taxi_costs(problem, state: Batch):
 
 SEARCHES = ("enumerate", *RULES)
 # Plans tried per row by "enumerate": (n + m - 1)! / (n - 1)! orders of fares and cab
-# separators. 5,040 is 2 cabs x 6 fares or 3 x 5; the next sizes up cost seconds.
-MAX_PLANS = 5040
+# separators. 120 is 2 cabs x 4 fares (3 x 3 has 60). The actors' rollouts call the plan
+# on every simulated decision, so its cost is paid many times: per 1,024 rows, 21 ms at
+# 2x3, 60 ms at 2x4, 271 ms at 3x4 (360 plans), 2.2 s at 3x5, against 8-25 ms for
+# regret-2 insertion at all of these (2026-12-22, load about 2).
+MAX_PLANS = 120
 # Rows evaluated at once, so that rows x plans x cabs floats stay near 16 MB.
 _CHUNK_FLOATS = 2_000_000
 
