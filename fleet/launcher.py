@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass, field
 
 from fleet_wire.signals import PARENT_ENV, StopFlag
+from gpp.evaluation import BASELINES
 from gpp.params import ParamError
 
 BACKOFF_FIRST_S = 0.5
@@ -134,7 +135,7 @@ def progress_fields(s: dict) -> dict | None:
         return None
     out["gap"], out["rejected"] = gap, int(total)
     base = s.get("test_baseline")
-    out["baseline"] = base if base in ("greedy", "greedy_interrupt") else "greedy"
+    out["baseline"] = base if base in BASELINES else "greedy"
     return out
 
 

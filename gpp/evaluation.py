@@ -54,6 +54,23 @@ def greedy_policy(problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
     return problem.greedy(state)
 
 
+def baseline_name(problem: Problem) -> str:
+    """What ``greedy_policy`` runs on ``problem``, for every label that compares with it:
+    the heuristic itself ("greedy"), the heuristic re-applied at every option end on an
+    interruptible view ("greedy_interrupt"), or the reference policy a wrapper put at
+    action 0 (taxi's ``reference=route``: "route")."""
+    reference = getattr(problem, "reference", None)
+    if reference is not None:
+        return str(getattr(reference, "name", "reference"))
+    if getattr(getattr(problem, "params", None), "interrupt", False):
+        return "greedy_interrupt"
+    return "greedy"
+
+
+# Every name baseline_name can give (a reader of stats checks a label against these).
+BASELINES = ("greedy", "greedy_interrupt", "route", "reference")
+
+
 class table_policy:  # noqa: N801 - used like a function, counts like an object
     """Act greedily on a value table Q (n_states, n_actions); ties go to the lowest index.
 

@@ -187,10 +187,10 @@ class LearnerService:
         self._watch: LoopWatch | None = None  # reports a turn held over HELD_S, and where
         self.tests_cut_short = 0  # policy tests given up on a stop request
         self.stopped_at: float | None = None  # when the loop saw the stop request
-        # On an interruptible view the heuristic is re-applied at every option end, which
-        # is a stronger baseline than the project's greedy: every "vs" says which it was.
-        interrupt = bool(getattr(getattr(problem, "params", None), "interrupt", False))
-        self.test_baseline = "greedy_interrupt" if interrupt else "greedy"
+        # The periodic test's baseline is greedy_policy on this problem: on an interruptible
+        # view the heuristic re-applied at every option end, on taxi's reference=route the
+        # route plan; every "vs" says which it was.
+        self.test_baseline = ev.baseline_name(problem)
         if settings.autonomy is not None:
             w = settings.autonomy
         elif service_state:  # resumed: the w in effect when the checkpoint was written

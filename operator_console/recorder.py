@@ -887,7 +887,7 @@ class Recorder:
         start = ev.start_states(p, n, int(cfg.get("test_seed", 12345) or 12345))
         tests = [
             ev.run_policy(p, ev.table_policy(q), start, name="learned"),
-            ev.run_policy(p, ev.greedy_policy, start, name="greedy"),
+            ev.run_policy(p, ev.greedy_policy, start, name=ev.baseline_name(p)),
         ]
         if self._caps().value_iteration:
             if self._optimal_q is None:  # the model does not change during a run

@@ -128,3 +128,24 @@ def test_two_actor_fleet_learns_a_policy_that_beats_greedy(procs, tmp_path):
     assert rows["learned_lookahead"]["gap_to_greedy"] < rows["learned"]["gap_to_greedy"]
     # The lookahead cannot be worse than its greedy base; the table takes it near optimal.
     assert rows["learned_lookahead"]["gap_to_exact_upper"] < 0.03, rows["learned_lookahead"]
+
+
+def test_gpp_up_taxi_names_the_route_plan_as_its_running_baseline(procs, tmp_path):
+    """The taxi preset's action 0 is the route plan, so the learner's periodic test (its
+    stats, the progress line, the summary's test_gap) compares with the plan and says so;
+    the final policy test still has the real greedy row beside the plan's."""
+    port = free_port()
+    summary = tmp_path / "summary.json"
+    up = procs.start(
+        "up", "up", "taxi", "--episodes", "64", "--batch", "16", "--actors", "1",
+        "--test-episodes", "20", "--port", str(port), "--run", "taxi-up",
+        "--checkpoint-dir", str(tmp_path / "ck"), "--summary", str(summary),
+        "--no-record", "--no-progress",
+    )  # fmt: skip
+    assert procs.wait(up, 150) == 0, procs.log("up")
+    s = json.loads(summary.read_text())
+    assert s["test_baseline"] == "route", s.get("test_baseline")
+    rows = {r["policy"]: r for r in s["policy_test"]}
+    assert set(rows) == {"learned", "learned_lookahead", "greedy", "route"}
+    assert rows["greedy"]["length_mean"] != rows["route"]["length_mean"]
+    assert rows["route"]["gap_to_greedy"] < 0, rows["route"]

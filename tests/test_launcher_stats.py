@@ -44,6 +44,8 @@ def test_progress_names_the_baseline_its_gap_is_against():
     assert progress_fields(base)["baseline"] == "greedy"  # an older learner: no name sent
     got = progress_fields({**base, "test_baseline": "greedy_interrupt"})
     assert got["baseline"] == "greedy_interrupt"
+    # taxi's reference=route: the learner's test compares with the route plan.
+    assert progress_fields({**base, "test_baseline": "route"})["baseline"] == "route"
     assert progress_fields({**base, "test_baseline": "x" * 10_000})["baseline"] == "greedy"
 
 

@@ -184,3 +184,21 @@ def test_bad_search_or_weight_is_refused():
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="weight must be a finite number"):
             TaxiRouteBase(weight=bad)
+
+
+def test_every_comparison_with_greedy_policy_names_what_it_ran():
+    """On the route-reference wrapper greedy_policy runs the plan (action 0), so the
+    learner's periodic test, its stats and the recorder call that baseline "route"; the
+    plain problem and the greedy-first wrapper keep "greedy"."""
+    from gpp.evaluation import BASELINES, baseline_name
+
+    assert baseline_name(make("taxi")) == "greedy"
+    assert baseline_name(make("taxi", greedy_first=True)) == "greedy"
+    on_route = make("taxi", greedy_first=True, reference="route")
+    assert baseline_name(on_route) == "route" and "route" in BASELINES
+    assert baseline_name(make("vrp-agent", interrupt=True)) == "greedy_interrupt"
+    # And it is what runs: greedy_policy on the wrapper is the plan, episode for episode.
+    start = ev.start_states(on_route, 40, 2)
+    a = ev.run_policy(on_route, ev.greedy_policy, start, seed=2)
+    b = ev.run_policy(make("taxi"), TaxiRouteBase(), start, seed=2)
+    np.testing.assert_array_equal(a.steps, b.steps)
