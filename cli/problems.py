@@ -63,7 +63,7 @@ def cmd_policy_test(args: argparse.Namespace) -> int:
         elif name == "greedy":
             tests.append(
                 ev.run_policy(
-                    problem,
+                    ev.heuristic_problem(problem),  # not a reference policy at action 0
                     ev.greedy_policy,
                     start,
                     name="greedy",

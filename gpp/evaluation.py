@@ -67,6 +67,12 @@ def baseline_name(problem: Problem) -> str:
     return "greedy"
 
 
+def heuristic_problem(problem: Problem) -> Problem:
+    """The problem on which ``greedy_policy`` is the project's greedy heuristic: a wrapper
+    whose action 0 is another policy (taxi's ``reference=route``) hands over its base."""
+    return problem.base if getattr(problem, "reference", None) is not None else problem
+
+
 # Every name baseline_name can give (a reader of stats checks a label against these).
 BASELINES = ("greedy", "greedy_interrupt", "route", "reference")
 

@@ -197,7 +197,14 @@ def test_every_comparison_with_greedy_policy_names_what_it_ran():
     on_route = make("taxi", greedy_first=True, reference="route")
     assert baseline_name(on_route) == "route" and "route" in BASELINES
     assert baseline_name(make("vrp-agent", interrupt=True)) == "greedy_interrupt"
-    # And it is what runs: greedy_policy on the wrapper is the plan, episode for episode.
+    # A "greedy" row runs on the problem underneath the wrapper (gpp policy-test, the
+    # final policy test): there greedy_policy is the heuristic again.
+    from gpp.evaluation import heuristic_problem
+
+    assert heuristic_problem(on_route) is on_route.base
+    plain_first = make("taxi", greedy_first=True)
+    assert heuristic_problem(plain_first) is plain_first
+    # And what the wrapper runs is the plan, episode for episode.
     start = ev.start_states(on_route, 40, 2)
     a = ev.run_policy(on_route, ev.greedy_policy, start, seed=2)
     b = ev.run_policy(make("taxi"), TaxiRouteBase(), start, seed=2)

@@ -79,7 +79,9 @@ class GreedyFirst:
             ev.run_policy(self, ev.table_policy(q), start, name="learned", seed=seed),
             ev.run_policy(self, look, start, name="learned_lookahead", seed=seed),
             # On the problem itself: here greedy's action 0 would be the reference.
-            ev.run_policy(self.base, ev.greedy_policy, start, name="greedy", seed=seed),
+            ev.run_policy(
+                ev.heuristic_problem(self), ev.greedy_policy, start, name="greedy", seed=seed
+            ),
         ]
         if self.reference is not None:
             tests.append(
