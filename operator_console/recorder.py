@@ -15,6 +15,7 @@ it makes, the learner's for its stats) and on "wall"; learner stats also on
   metrics/td_error      mean |TD error| under the newest snapshot, per logging interval
   fleet/transitions_per_s, fleet/version, fleet/episodes, fleet/lag/<actor>,
   fleet/lag/warning, fleet/live_actors, fleet/rejected, test/gap_to_greedy  learner stats
+                                          (the gap to its test_baseline, named on the line)
   fleet/members         liveliness count; events/fleet joins, leaves, lag warnings (TextLog)
   human/value, events/human   every human/** sample (scalar of 'value' + TextLog)
   events/control        every control/** sample (TextLog)
@@ -175,7 +176,7 @@ def blueprint(world_kind: str | None = "plane") -> rrb.Blueprint:
                 rrb.Tabs(
                     rrb.TextLogView(origin="events/fleet", name="fleet"),
                     _series("fleet/version", "policy version"),
-                    _series("test/gap_to_greedy", "vs greedy"),
+                    _series("test/gap_to_greedy", "vs baseline"),
                     rrb.BarChartView(origin="test/lengths", name="policy test (bars)"),
                     _series("human", "human reward"),
                     rrb.TextLogView(origin="events/human", name="human"),
@@ -588,7 +589,12 @@ class Recorder:
         rr.log("metrics/td_error", rr.SeriesLines(names="mean |TD error|"), static=True)
         rr.log("fleet/transitions_per_s", rr.SeriesLines(names="transitions/s"), static=True)
         rr.log("fleet/version", rr.SeriesLines(names="policy version"), static=True)
-        rr.log("test/gap_to_greedy", rr.SeriesLines(names="gap to greedy"), static=True)
+        # The learner's test_gap_to_greedy is against what greedy_policy runs on the problem
+        # (greedy_interrupt on an interruptible view, taxi's route plan): the line says which.
+        from gpp import evaluation as ev
+
+        base = ev.baseline_name(self.problem) if self.problem is not None else "greedy"
+        rr.log("test/gap_to_greedy", rr.SeriesLines(names=f"gap to {base}"), static=True)
         rr.log(
             "fleet/lag/warning",
             rr.SeriesLines(

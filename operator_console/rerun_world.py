@@ -53,6 +53,9 @@ POLICY_COLOURS = {
     "learned": (66, 135, 245, 255),
     "greedy": (245, 130, 48, 255),
     "optimal": (60, 180, 75, 255),
+    # The other baselines the learner's test can run (gpp.evaluation.BASELINES).
+    "greedy_interrupt": (200, 90, 20, 255),
+    "route": (145, 80, 200, 255),
 }
 # J's level colours: level 0 (task done) dark grey, levels 1..c-1 along a viridis-like
 # ramp (cheap dark blue -> dear yellow), and one more class for infeasible pairs.

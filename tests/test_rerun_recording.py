@@ -207,6 +207,10 @@ def test_recording_matches_the_learner(recorded):
         "fleet",
     } <= names, names
     assert timelines == {"episode"}, timelines
+    # The learner's gap is against its test_baseline, and the line says which (vrp: greedy).
+    assert "vs baseline" in names, names
+    line = [n for v in column(ents["/test/gap_to_greedy"], "SeriesLines:names") for n in v]
+    assert line and line[-1] == "gap to greedy", line
 
 
 def test_everything_is_on_the_episode_timeline_across_the_whole_run(recorded):
