@@ -56,7 +56,9 @@ from gpp.train import make_config, make_problem, train  # noqa: E402
 PROBLEMS = {
     "vrp": ("vrp 2x3 (closed-form SMDP)", "vrp", [], 400_000),
     "mdp": ("vrp 2x3, MDP view (primitive steps)", "vrp", ["view=mdp"], 40_000),
-    "taxi": ("taxi (stepped options)", "taxi", [], 8_000),
+    # The plain joint view, as measured on 2026-12-15: the taxi preset's reference=route
+    # (a learner-side choice for rollout_pi) would add its route plan to every greedy step.
+    "taxi": ("taxi (stepped options)", "taxi", ["greedy_first=false", "reference=greedy"], 8_000),
     "agent": ("vrp-agent 4x6 (agent-centric, largest)", "vrp-agent", ["n=4", "m=6"], 150_000),
 }
 PREFILL = {  # rows of the adoption table: (label, problem args, table)
@@ -64,6 +66,13 @@ PREFILL = {  # rows of the adoption table: (label, problem args, table)
     10_000_000: ("vrp 2x4, 9,765,625 states x 25 (sparse)", ["vrp", "m=4", "--table", "sparse"]),
 }
 LEARN = ["--learner", "smdp_q", "--batch", "1024"]  # --batch B replaces the 1024
+
+
+def behaviour(problem: str) -> str:
+    """The preset's behaviour policy, or egreedy where the preset runs rollout_pi's
+    lookahead (taxi, vrp-agent since 2026-12-19), which smdp_q cannot use."""
+    policy = run_defaults(problem).get("policy", "egreedy")
+    return "egreedy" if policy == "lookahead" else policy
 
 
 def free_port() -> int:
@@ -83,6 +92,7 @@ def in_process(problem: str, extra: list[str], episodes: int) -> dict[str, float
             **d,
             "learner": "smdp_q",
             "batch": int(LEARN[LEARN.index("--batch") + 1]),
+            "policy": behaviour(problem),
             "episodes": episodes,
             "overrides": {**d.get("overrides", {}), **overrides(extra)},
         }
@@ -114,6 +124,7 @@ def distributed(
             [*(head if prefill else gpp), "learner", "--run", run]
             + ["--listen", f"tcp/127.0.0.1:{port}", "--quiet", "--no-checkpoint"]
             + ["--episodes", str(episodes), "--summary", str(tmp / "l.json"), *LEARN]
+            + ["--policy", behaviour(problem_args[0])]
             + problem_args,
             env=env,
             stdout=subprocess.DEVNULL,
