@@ -768,19 +768,11 @@ class Actor:
                 self._wait_ack(self.seq - 1, st.flush_s)
         self._publish_stats()
 
-    def _adoption_by_kind(self, lat: np.ndarray, link: np.ndarray) -> dict[str, float | None]:
-        links = lat[link]
-        top = self.keyframe_adoption_max
-        return {
-            "link_adoption_ms_p50": float(np.percentile(links, 50) * 1e3) if links.size else None,
-            "link_adoption_ms_p99": float(np.percentile(links, 99) * 1e3) if links.size else None,
-            "keyframe_adoption_ms_max": None if top is None else top * 1e3,
-        }
-
     def summary(self) -> dict[str, Any]:
         rows = self.adoptions.array()
         lat, gaps, link = rows[:, 0], rows[:, 1], rows[:, 2] > 0.5
         puts = self.put_s.array()[:, 0]
+        top = self.keyframe_adoption_max
         ro = getattr(self, "rollout", None)
         return {
             "actor": self.id,
@@ -813,20 +805,27 @@ class Actor:
             "bad_snapshots": self.bad_snapshots,
             "snapshot_rejected": dict(self.assembler.rejected),
             "missed_links": self.assembler.missed_links,
-            "adoption_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else None,
-            "adoption_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
-            **self._adoption_by_kind(lat, link),
+            "adoption_ms_p50": _ms(lat, 50),
+            "adoption_ms_p99": _ms(lat, 99),
+            "link_adoption_ms_p50": _ms(lat[link], 50),
+            "link_adoption_ms_p99": _ms(lat[link], 99),
+            "keyframe_adoption_ms_max": None if top is None else top * 1e3,
             # Percentiles over the whole run, from a uniform sample of at most SAMPLE_ROWS
             # adoptions (and puts): how many there were, and how many the sample kept.
             "adoptions_timed": self.adoptions.seen,
             "adoptions_sampled": len(self.adoptions),
-            "put_ms_p99": float(np.percentile(puts, 99) * 1e3) if puts.size else None,
+            "put_ms_p99": _ms(puts, 99),
             # Of the slowest 1% of adoptions, how long the actor had not looked at its
             # channel (its own loop: a step, or a put blocked on a busy learner).
             "poll_gap_ms_slowest": float(np.median(gaps[lat >= np.percentile(lat, 99)]) * 1e3)
             if lat.size
             else None,
         }
+
+
+def _ms(seconds: np.ndarray, q: float) -> float | None:
+    """The q-th percentile in ms, None for no samples."""
+    return float(np.percentile(seconds, q) * 1e3) if seconds.size else None
 
 
 class _Stopped(Exception):

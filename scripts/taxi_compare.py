@@ -145,25 +145,33 @@ def measure(args) -> int:
         run("qlambda", pol)
         info["qlambda"]["fallback_share"] = pol.fallbacks / max(pol.decisions, 1)
     rpi = None
+
     # Action 0 of the wrapped problem is greedy's option, the reference rollout_pi scores
     # every action against.
-    joint = GreedyFirst(problem)
-    if {"rpi", "rpi_lookahead"} & set(wanted):
+    def learn(name, wrapper, episodes, **how):
+        """A rollout-policy-iteration table on ``wrapper`` (its action 0 the reference)."""
         t = time.perf_counter()
         r = learn_advantages(
-            joint, episodes=args.rpi_episodes, batch=256, seed=args.seed, table="sparse"
+            wrapper, episodes=episodes, batch=256, seed=args.seed, table="sparse", **how
         )
-        rpi = r.learner.table
-        info["rpi"] = {
+        info[name] = {
             "train_s": time.perf_counter() - t,
             "train_episodes": r.episodes,
             "train_decisions": r.decisions,
-            "stored_entries": rpi.stored,
+            "stored_entries": r.learner.table.stored,
         }
+        return r.learner.table
+
+    def run_table(name, table, wrapper):
+        pol = ev.table_policy(table.view())
+        run(name, pol, wrapper)
+        info[name]["fallback_share"] = pol.fallbacks / max(pol.decisions, 1)
+
+    joint = GreedyFirst(problem)
+    if {"rpi", "rpi_lookahead"} & set(wanted):
+        rpi = learn("rpi", joint, args.rpi_episodes)
         if "rpi" in wanted:
-            pol = ev.table_policy(rpi.view())
-            run("rpi", pol, joint)
-            info["rpi"]["fallback_share"] = pol.fallbacks / max(pol.decisions, 1)
+            run_table("rpi", rpi, joint)
     if "route" in wanted:
         run("route", TaxiRouteBase(weight=args.route_weight))
         for w in args.route_weights:
@@ -174,27 +182,16 @@ def measure(args) -> int:
     if "rpi_route" in wanted:
         # Action 0 is the route plan's option: the table learns where deviating pays.
         on_route = GreedyFirst(problem, reference=TaxiRouteBase(weight=args.route_weight))
-        t = time.perf_counter()
-        r = learn_advantages(
+        table = learn(
+            "rpi_route",
             on_route,
-            episodes=args.rpi_route_episodes or args.rpi_episodes,
-            batch=256,
-            seed=args.seed,
-            table="sparse",
+            args.rpi_route_episodes or args.rpi_episodes,
             observed=args.rpi_observed,
             objective=args.rpi_objective,
             samples=args.rpi_samples,
             crn=args.rpi_crn,
         )
-        info["rpi_route"] = {
-            "train_s": time.perf_counter() - t,
-            "train_episodes": r.episodes,
-            "train_decisions": r.decisions,
-            "stored_entries": r.learner.table.stored,
-        }
-        pol = ev.table_policy(r.learner.table.view())
-        run("rpi_route", pol, on_route)
-        info["rpi_route"]["fallback_share"] = pol.fallbacks / max(pol.decisions, 1)
+        run_table("rpi_route", table, on_route)
     if "lookahead" in wanted:
         run("lookahead", ObservedLookahead([ev.greedy_policy], samples=args.samples))
     if "rpi_lookahead" in wanted and rpi is not None:
