@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from gpp import evaluation as ev
+from gpp.keyed_noise import noise_for
 from gpp.learning.lookahead import LookaheadPolicy, run_to_end
 from gpp.learning.route_base import RouteBase, plan_routes
 from gpp.problems import make
@@ -63,7 +64,7 @@ class _NoisyStep(Problem):
 
     def decide(self, state, action, rng, gamma=1.0, budget=None):
         live = ~self.done(state)
-        u = rng.random(len(state))
+        u = noise_for(state, rng).random(len(state))  # how a problem offers common numbers
         state["t"] = np.where(live, state["t"] + action + u, state["t"])
         state["done"] = state["done"] | live[:, None]
         return Decision(np.zeros(len(state)), live * 1.0, live, np.zeros(len(state), bool))

@@ -139,7 +139,7 @@ def test_common_random_numbers_need_the_lookahead_policy():
 
 def test_with_common_random_numbers_every_action_plans_on_the_same_destinations():
     """lookahead_crn: the hidden destinations each action's copy plans on are one draw per
-    future, shared by the actions of a row (without it each action has its own)."""
+    row and future, shared by the actions of the row (without it each has its own)."""
     problem = make_problem("taxi", {"greedy_first": True, "reference": "route"})
     state = ev.start_states(problem, 3, 8)
     seen = {}
@@ -159,10 +159,11 @@ def test_with_common_random_numbers_every_action_plans_on_the_same_destinations(
     (flat,) = seen[False]
     per_row = flat.reshape(3, problem.n_actions, *flat.shape[1:])
     assert not np.allclose(per_row[:, 0], per_row[:, 1])
-    # With crn: one copy of the B rows per action, all with the same draws.
-    assert len(seen[True]) == problem.n_actions
-    for other in seen[True][1:]:
-        np.testing.assert_array_equal(other, seen[True][0])
+    # With crn: the same one batch, every action of a row with the row's draws.
+    (keyed,) = seen[True]
+    per_row = keyed.reshape(3, problem.n_actions, *keyed.shape[1:])
+    for a in range(1, problem.n_actions):
+        np.testing.assert_array_equal(per_row[:, a], per_row[:, 0])
 
 
 def test_an_objective_other_than_length_needs_hidden_state():

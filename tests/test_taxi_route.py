@@ -97,6 +97,26 @@ def test_enumeration_finds_the_best_plan_of_its_model(n, m, weight):
     assert checked > 40
 
 
+@pytest.mark.parametrize("n,m", [(2, 3), (3, 3)])
+def test_exact_search_finds_the_enumerations_best_plan(n, m):
+    """search="exact" (Held-Karp over fares plus the best partition) scores as the best
+    plan of every assignment and order, capacity included."""
+    p = make("taxi", n=n, m=m, capacity="1," * (n - 1) + "0.5", weight=("1," * (m - 1)) + "0.5")
+    state = mid_episode_states(p)
+    costs = taxi_costs(p, state)
+    agent_cost, task_cost, head, todo, allowed = costs
+    alloc = TaxiRouteBase("exact", weight=0.7).allocation(p, state)
+    checked = 0
+    for b in range(len(state)):
+        if not todo[b].any():
+            continue
+        best = brute_force(agent_cost[b], task_cost[b], head[b], todo[b], allowed[b], 0.7)
+        got = plan_key(agent_cost[b], task_cost[b], head[b], todo[b], allowed[b], alloc[b], 0.7)
+        assert got == pytest.approx(best, rel=1e-9, abs=1e-6), b
+        checked += 1
+    assert checked > 40
+
+
 def test_plans_are_every_order_of_fares_and_separators():
     seq = plans(3, 3)
     assert len(seq) == plan_count(3, 3) == 60
@@ -116,7 +136,7 @@ def test_above_the_plan_limit_the_plan_is_regret_insertion():
     assert (every != want).any()
 
 
-@pytest.mark.parametrize("search", ["enumerate", "regret", "cheapest"])
+@pytest.mark.parametrize("search", ["enumerate", "exact", "regret", "cheapest"])
 @pytest.mark.parametrize("variant", ["loiter", "noloiter"])
 def test_route_plan_obeys_the_taxi_rules(search, variant):
     p = make("taxi", n=2, m=3, variant=variant, capacity="1,0.5", weight="1,0.5,1")

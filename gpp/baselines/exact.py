@@ -93,7 +93,7 @@ def _check(problem: FleetProblem) -> None:
         raise ParamError("the exact continuous optimum needs p_fail=0 (deterministic moves)")
 
 
-def _held_karp(d0: np.ndarray, dd: np.ndarray):
+def held_karp(d0: np.ndarray, dd: np.ndarray):
     """Shortest open paths from each agent's start through every task subset.
 
     d0 (B, n, m) start -> task, dd (B, m, m) task -> task leg lengths. Returns
@@ -125,18 +125,21 @@ def _held_karp(d0: np.ndarray, dd: np.ndarray):
     return path, value, pred
 
 
-def _assignments(n: int, m: int) -> np.ndarray:
+def assignments(n: int, m: int) -> np.ndarray:
     """Every task -> agent assignment as the subset mask each agent gets (n**m, n)."""
     owner = np.array(list(itertools.product(range(n), repeat=m)), dtype=np.int64)
     weight = 1 << np.arange(m)
     return np.stack([((owner == i) * weight).sum(axis=1) for i in range(n)], axis=1)
 
 
-def _best_partition(path: np.ndarray, open_mask: np.ndarray, assign: np.ndarray):
+def best_partition(
+    path: np.ndarray, open_mask: np.ndarray, assign: np.ndarray, weight: float | None = None
+):
     """Min makespan, then total, over assignments; tasks done at the start are free.
 
-    path (B, n, 2**m); open_mask (B,) subset of open tasks. Returns (makespan, total,
-    per-agent masks (B, n)) of the best assignment.
+    path (B, n, 2**m); open_mask (B,) subset of open tasks. With ``weight`` the score is
+    makespan + weight x total instead. Returns (makespan, total, per-agent masks (B, n))
+    of the best assignment.
     """
     B, n, _ = path.shape
     P = len(assign)
@@ -150,17 +153,20 @@ def _best_partition(path: np.ndarray, open_mask: np.ndarray, assign: np.ndarray)
         cost = path[np.arange(lo, hi)[:, None, None], agents[None, None, :], masks]
         ms = cost.max(axis=2)
         tot = cost.sum(axis=2)
-        # Makespan first; among equal makespans (within rounding) the least distance.
-        best_ms = ms.min(axis=1, keepdims=True)
-        tie = ms <= best_ms * (1 + 1e-12) + 1e-9
-        pick = np.where(tie, tot, np.inf).argmin(axis=1)
+        if weight is None:
+            # Makespan first; among equal makespans (within rounding) the least distance.
+            best_ms = ms.min(axis=1, keepdims=True)
+            tie = ms <= best_ms * (1 + 1e-12) + 1e-9
+            pick = np.where(tie, tot, np.inf).argmin(axis=1)
+        else:
+            pick = (ms + weight * tot).argmin(axis=1)
         rows = np.arange(hi - lo)
         out_ms[lo:hi], out_tot[lo:hi] = ms[rows, pick], tot[rows, pick]
         out_masks[lo:hi] = masks[rows, pick]
     return out_ms, out_tot, out_masks
 
 
-def _routes(value: np.ndarray, pred: np.ndarray, masks: np.ndarray) -> np.ndarray:
+def rebuild_routes(value: np.ndarray, pred: np.ndarray, masks: np.ndarray) -> np.ndarray:
     """Rebuild each agent's route (B, n, m), -1 padded, from the Held-Karp tables."""
     B, n, _, m = value.shape
     routes = np.full((B, n, m), -1, np.int64)
@@ -199,16 +205,16 @@ def solve_exact(problem: FleetProblem, start: Batch, t_max: float | None = None)
     d0 = np.hypot(*(task[:, None, :, :] - pos[:, :, None, :]).transpose(3, 0, 1, 2))
     dd = np.hypot(*(task[:, None, :, :] - task[:, :, None, :]).transpose(3, 0, 1, 2))
     open_mask = ((~done) * (1 << np.arange(m))).sum(axis=1)
-    assign = _assignments(n, m)
+    assign = assignments(n, m)
     # Lower bound: touch legs; centre DP: the r = 0 optimum, whose plan is a candidate.
-    lb_path, lb_val, lb_pred = _held_karp(np.maximum(d0 - r, 0.0), np.maximum(dd - 2 * r, 0.0))
-    lb_ms, lb_tot, lb_masks = _best_partition(lb_path, open_mask, assign)
-    candidates = [_routes(lb_val, lb_pred, lb_masks)]
+    lb_path, lb_val, lb_pred = held_karp(np.maximum(d0 - r, 0.0), np.maximum(dd - 2 * r, 0.0))
+    lb_ms, lb_tot, lb_masks = best_partition(lb_path, open_mask, assign)
+    candidates = [rebuild_routes(lb_val, lb_pred, lb_masks)]
     if r > 0:
         del lb_val, lb_pred
-        c_path, c_val, c_pred = _held_karp(d0, dd)
-        _, _, c_masks = _best_partition(c_path, open_mask, assign)
-        candidates.append(_routes(c_val, c_pred, c_masks))
+        c_path, c_val, c_pred = held_karp(d0, dd)
+        _, _, c_masks = best_partition(c_path, open_mask, assign)
+        candidates.append(rebuild_routes(c_val, c_pred, c_masks))
         del c_val, c_pred
     lower = _metrics(problem, lb_ms, lb_tot)
     # Run every candidate in the continuous simulator and keep the best per episode.

@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from gpp.keyed_noise import row_keys, set_keys
 from gpp.problems.base import Batch, Problem
 
 BasePolicy = Callable[[Problem, Batch, np.ndarray], np.ndarray]
@@ -67,16 +68,14 @@ class LookaheadPolicy:
     """Rollout policy: try each action, finish with each base, keep the best (see module).
 
     ``samples`` = K averages each action's completion over K sampled futures. With
-    ``crn`` they are common random numbers: every candidate
-    action of a row is simulated in its own batch of the B rows, all from the same
-    generator seed per future (and one per base for the completion), so the actions of a
-    row start from the same draws. The simulator draws per primitive step for its whole
-    (sub-)batch, so the streams stay aligned only while the actions' batches shrink alike
-    (the first option, usually); after that the futures are independent again. Exact
-    common numbers need draws keyed by episode row, which the simulator does not offer.
-    Measured (docs/results/scaling.md) they narrowed a slot difference's spread by 0-10%
-    for 1.2-4x the time and changed no result beyond its standard error, so ``crn`` is
-    off unless asked for. K = 1 without ``crn`` is the original lookahead, bit for bit.
+    ``crn`` they are common random numbers: every copy of a row is keyed by the row and
+    the future (gpp/keyed_noise.py), so all its actions meet the same gust, action
+    failure and task wander at the same simulated time, however the batch shrinks, and
+    their difference carries much less noise than two independent futures do.
+    (Until 2026-12-22 ``crn`` gave each action its own batch from the same generator
+    seed, which kept the draws aligned only while the batches shrank alike; the _crn rows
+    measured then in docs/results/ are that older scheme.) K = 1 without ``crn`` is the
+    original lookahead, bit for bit.
 
     ``decisions`` and ``simulated`` count decisions made and rows simulated, so a caller
     can report the lookahead's cost.
@@ -156,20 +155,14 @@ class LookaheadPolicy:
                 seeds = [[int(x)] for x in rng.integers(0, 2**63 - 1, size=self.samples)]
             out = np.zeros((B, A))
             for ent in seeds:
-                if not self.crn:
-                    g = np.random.default_rng(ent)
-                    first = state.take(rows)
-                    sc = self._simulate(problem, first, acts, g, [g] * nb, budget[rows], timeout)
-                    out += sc.reshape(B, A)
-                    continue
-                for a in range(A):
-                    # The same seeds for every action of a row: common random numbers.
-                    g = np.random.default_rng(ent)
-                    base_rngs = [np.random.default_rng(ent + [1 + i]) for i in range(nb)]
-                    one = np.full(B, a, np.int64)
-                    out[:, a] += self._simulate(
-                        problem, state.copy(), one, g, base_rngs, budget, timeout
-                    )
+                g = np.random.default_rng(ent)
+                first = state.take(rows)
+                if self.crn:
+                    # Every action of a row gets the row's key: the same draws at the same
+                    # time, however the batch shrinks (gpp/keyed_noise.py).
+                    set_keys(first, row_keys(*ent, rows=B)[rows])
+                sc = self._simulate(problem, first, acts, g, [g] * nb, budget[rows], timeout)
+                out += sc.reshape(B, A)
             out /= self.samples
         valid = getattr(problem, "valid_actions", None)
         if valid is not None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gpp.keyed_noise import KeyedNoise
 from gpp.learning.lookahead import LookaheadPolicy, tie_break
 from gpp.problems.base import Batch, Problem
 
@@ -41,8 +42,8 @@ class ObservedLookahead(LookaheadPolicy):
 
     Without ``crn`` (the default, how docs/results/taxi.md was measured) every future is
     seeded by (seed, decision, draw) and the hidden parts come from one stream of their
-    own; with ``crn`` they are drawn from each future's common generator, so every action
-    of a row plans on the same destinations.
+    own; with ``crn`` they are drawn from each row's noise key (gpp/keyed_noise.py), so
+    every action of a row plans on the same destinations and the same simulated noise.
     """
 
     one_future_batch = False
@@ -64,7 +65,10 @@ class ObservedLookahead(LookaheadPolicy):
         self._given = False  # a caller's rng drives this decision (see scores)
 
     def _hide(self, problem: Problem, batch: Batch, rng: np.random.Generator) -> None:
-        resample_hidden(problem, batch, rng if self.crn or self._given else self.rng)
+        if self.crn:  # the row's key: every action of a row plans on the same destinations
+            resample_hidden(problem, batch, KeyedNoise(batch))
+            return
+        resample_hidden(problem, batch, rng if self._given else self.rng)
 
     def _score(self, problem: Problem, sim: Batch) -> np.ndarray:
         m = problem.episode_metrics(sim)

@@ -25,19 +25,26 @@ from __future__ import annotations
 
 import numpy as np
 
+from gpp.learning.route_exact import exact_routes
 from gpp.problems.agent_view import IDLE, AgentView
 from gpp.problems.base import Batch
 
-RULES = ("cheapest", "regret")
+RULES = ("cheapest", "regret", "exact")
 # Ties in makespan are broken by the added travel time, weighted far below a step.
 TIE = 1e-6
 
 
 def plan_routes(problem: AgentView, state: Batch, rule: str = "cheapest") -> np.ndarray:
-    """Open routes (B, n, m) of task indices, -1 padded, by min-makespan insertion."""
+    """Open routes (B, n, m) of task indices, -1 padded, by min-makespan insertion.
+
+    ``rule="exact"`` plans them optimally instead (route_exact.py, small instances).
+    """
     agent_cost = problem.base.cost_matrix(state)  # (B, n, m)
     task_cost = problem.times_from(state, state["task"])  # (B, m, m)
-    return insert_routes(agent_cost, task_cost, state["alloc"], problem.unclaimed(state), rule)
+    todo = problem.unclaimed(state)
+    if rule == "exact":
+        return exact_routes(agent_cost, task_cost, state["alloc"], todo)
+    return insert_routes(agent_cost, task_cost, state["alloc"], todo, rule)
 
 
 def insert_routes(
@@ -154,7 +161,10 @@ class RouteBase:
         b = np.arange(len(state))
         agent = problem.decider(state)
         cand = problem.candidates(state, agent)
-        route = plan_routes(problem, state, self.rule)
+        if self.rule == "exact":
+            route = self._exact(problem, state, agent, cand)
+        else:
+            route = plan_routes(problem, state, self.rule)
         mine = route[b, np.maximum(agent, 0)]  # (B, m)
         want = np.where(mine[:, 0] >= 0, mine[:, 0], IDLE)
         hit = cand == want[:, None]
@@ -162,3 +172,28 @@ class RouteBase:
         self.calls += int((agent >= 0).sum())
         self.missed += int(((agent >= 0) & ~found).sum())
         return np.where(found, hit.argmax(axis=1), 0).astype(np.int64)
+
+    @staticmethod
+    def _exact(problem: AgentView, state: Batch, agent: np.ndarray, cand: np.ndarray):
+        """The best routes in which the deciding agent starts with one of its candidate
+        tasks or has none. A best route the view cannot express would send the agent to
+        slot 0 instead (1.3% of decisions at 3x5, K = 3). An empty route still sends it
+        to slot 0: barring that (idling only where the view offers it) was worse, 0.6144
+        against 0.6102 at 3x5 over 200 episodes, since an agent heading for greedy's
+        task is better placed at the next re-plan than one standing still."""
+        B, n, m = len(state), problem.n_agents, problem.n_tasks
+        b = np.arange(B)
+        first = np.ones((B, n, m), bool)
+        deciding = agent >= 0
+        ag = np.maximum(agent, 0)
+        mine = np.zeros((B, m), bool)
+        hit = cand >= 0
+        mine[np.repeat(b, cand.shape[1])[hit.ravel()], cand[hit]] = True
+        first[b[deciding], ag[deciding]] = mine[deciding]
+        return exact_routes(
+            problem.base.cost_matrix(state),
+            problem.times_from(state, state["task"]),
+            state["alloc"],
+            problem.unclaimed(state),
+            first=first,
+        )

@@ -36,6 +36,7 @@ from functools import lru_cache
 import numpy as np
 
 from gpp.learning.route_base import RULES, insert_routes
+from gpp.learning.route_exact import exact_routes
 from gpp.problems.base import Batch
 from gpp.problems.taxi import CARRIED, WAITING
 
@@ -166,6 +167,9 @@ class TaxiRouteBase:
         n, m = agent_cost.shape[1:]
         if self.search == "enumerate" and plan_count(n, m) <= MAX_PLANS:
             return enumerate_routes(agent_cost, task_cost, head, todo, allowed, self.weight)
+        if self.search == "exact":  # the same best plan by dynamic programming
+            first = exact_routes(agent_cost, task_cost, head, todo, allowed, self.weight)[:, :, 0]
+            return np.where(first >= 0, first + 1, 0)
         rule = "regret" if self.search == "enumerate" else self.search
         # The insertion's tie weight is the same trade, per inserted fare.
         tie = max(self.weight, 1e-6)

@@ -40,6 +40,7 @@ import numpy as np
 from gpp import dynamics
 from gpp.costs import CostParts, discretise
 from gpp.kernels import allocate, greedy_match, release
+from gpp.keyed_noise import noise_for
 from gpp.problems.base import Batch, Decision, Problem
 from gpp.rows import fold
 from gpp.state_map import CostStateIndex, JointIndex
@@ -254,6 +255,7 @@ class FleetProblem(Problem):
         reward is then discounted within the step (see the module docstring).
         """
         p = self.params
+        rng = noise_for(state, rng, live)  # per-row common numbers in a lookahead's copies
         p0 = state["pos"]
         p1, heading = dynamics.move_agents(
             p.agent,
