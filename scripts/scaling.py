@@ -39,6 +39,7 @@ from gpp.baselines.exact import check_size  # noqa: E402
 from gpp.learning.lookahead import LookaheadPolicy  # noqa: E402
 from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
 from gpp.learning.route_base import RouteBase  # noqa: E402
+from gpp.learning.route_exact import check_size as route_check_size  # noqa: E402
 from gpp.params import ParamError  # noqa: E402
 from gpp.problems import make  # noqa: E402
 from scripts.experiment_args import add_policy_test_args, add_rollout_pi_args  # noqa: E402
@@ -201,6 +202,20 @@ def policy_tests(args, problem, plain, table, start):
                     bases.append(RouteBase(args.route))
                 run(name, problem, LookaheadPolicy(bases, samples=k, crn=crn))
                 variants[name] = {"samples": k, "crn": crn, "bases": names}
+                if args.protect > 0 and k > 1:
+                    # The incumbent is the first base: the route base where there is one.
+                    order = bases[-1:] + bases[:-1] if with_route else bases
+                    z_name = f"{name}_z{args.protect:g}"
+                    look = LookaheadPolicy(order, samples=k, crn=crn, protect=args.protect)
+                    run(z_name, problem, look)
+                    variants[z_name] = {
+                        "samples": k,
+                        "crn": crn,
+                        "bases": (names[-1:] + names[:-1]) if with_route else names,
+                        "protect": args.protect,
+                        "kept": look.kept,
+                        "decided": look.decided,
+                    }
     # The exact optimum and the planner run on the wrapped vrp (joint options): same
     # simulator, parameters and start states as the agent view.
     vrp = plain.base
@@ -231,6 +246,16 @@ def main() -> int:
     ap.add_argument("--env", default=None, help="vrp environment (static, windy, ...)")
     ap.add_argument("--p-fail", type=float, default=None, help="action failure probability")
     ap.add_argument("--time", default=None, help="continuous (the default) or stepped")
+    ap.add_argument(
+        "--k", type=int, default=None, help="candidate slots per agent decision (vrp-agent k)"
+    )
+    ap.add_argument(
+        "--protect",
+        type=float,
+        default=0.0,
+        help="also every K>1 lookahead row with protect=Z (rows ..._zZ): keep the first "
+        "base's action unless another is shorter by Z standard errors",
+    )
     add_policy_test_args(ap)
     ap.add_argument("--out", default=str(ROOT / "docs/results/scaling/results.jsonl"))
     args = ap.parse_args()
@@ -242,9 +267,15 @@ def main() -> int:
             ("env", args.env),
             ("p_fail", args.p_fail),
             ("time", args.time),
+            ("k", args.k),
         )
         if v is not None
     }
+    if args.route == "exact":  # refused before training, not after it
+        try:
+            route_check_size(args.n, args.m)
+        except ParamError as e:
+            ap.error(str(e))
     problem = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **world)
     # the project's greedy: no interruption
     plain = make("vrp-agent", n=args.n, m=args.m, **world)

@@ -154,6 +154,8 @@ BASE_NAMES = {
     "planner",
 }
 BASES_OF = {"route": "(route base alone)", "greedy_rollout": "greedy"}
+# World keys that change the view or the clock, not the world: such rows stay static.
+VIEW_ONLY = {"time", "k"}
 
 
 def variants(rows) -> None:
@@ -187,8 +189,8 @@ def main() -> int:
     rows = [
         json.loads(line) for path in paths for line in path.read_text().splitlines() if line.strip()
     ]
-    static = [r for r in rows if not set(r.get("world", {})) - {"time"}]
-    varied = [r for r in rows if set(r.get("world", {})) - {"time"}]
+    static = [r for r in rows if not set(r.get("world", {})) - VIEW_ONLY]
+    varied = [r for r in rows if set(r.get("world", {})) - VIEW_ONLY]
     if static:
         headline(static)
         print("\nDecision latency, ms per decision (median / p95):\n")

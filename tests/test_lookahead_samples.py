@@ -118,3 +118,60 @@ def test_lookahead_over_the_route_base_never_loses_to_it():
     assert base.completed.all() and look.completed.all()
     assert (look.length <= base.length + 1e-9).all()
     assert look.length.mean() < base.length.mean()
+
+
+class _FlatNoisy(_NoisyStep):
+    """Every action ends the episode after the same uniform draw of 0-10 steps: no action
+    is better, so any preference the lookahead shows is the noise's."""
+
+    def decide(self, state, action, rng, gamma=1.0, budget=None):
+        live = ~self.done(state)
+        u = noise_for(state, rng).random(len(state)) * 10
+        state["t"] = np.where(live, state["t"] + u, state["t"])
+        state["done"] = state["done"] | live[:, None]
+        return Decision(np.zeros(len(state)), live * 1.0, live, np.zeros(len(state), bool))
+
+
+def _always_one(problem, state, s):
+    return np.ones(len(state), np.int64)
+
+
+def test_protect_keeps_the_incumbent_where_only_noise_prefers_another():
+    p = _FlatNoisy()
+    state = p.reset(None, 400)
+    s = p.observe(state)
+    plain = LookaheadPolicy([_always_one], samples=4)(p, state, s)
+    guarded = LookaheadPolicy([_always_one], samples=4, protect=2.0)
+    got = guarded(p, state, s)
+    # Without protection the noisiest-lucky action wins: any of the three, about evenly.
+    assert 0.2 < (plain == 1).mean() < 0.5
+    # With it, another action wins only where it is 2 standard errors shorter: on 4
+    # futures (3 degrees of freedom) that happens by chance about 7% of the time per rival.
+    assert (got == 1).mean() > 0.8
+    assert guarded.kept == int(((got == 1) & (plain != 1)).sum()) and guarded.decided == 400
+
+
+def test_protect_takes_a_real_improvement_and_keeps_the_deterministic_guarantee():
+    # Common numbers: action a ends after a + u, the same u for every a: the paired
+    # difference to the incumbent (action 1) is exactly -1 for action 0, se 0.
+    p = _NoisyStep()
+    state = p.reset(None, 50)
+    got = LookaheadPolicy([_always_one], samples=3, crn=True, protect=3.0)(
+        p, state, p.observe(state)
+    )
+    assert (got == 0).all()
+    # Static vrp: never longer than the base it protects, episode by episode.
+    v = make("vrp-agent", n=2, m=3, interrupt=True)
+    start = ev.start_states(v, 40, 2)
+    base = ev.run_policy(v, ev.greedy_policy, start, seed=0)
+    look = LookaheadPolicy([ev.greedy_policy], samples=2, protect=1.0)
+    guarded = ev.run_policy(v, look, start, seed=0)
+    assert (guarded.length <= base.length + 1e-9).all()
+    assert guarded.length.mean() < base.length.mean()
+
+
+def test_protect_needs_two_futures():
+    with pytest.raises(ValueError, match="protect needs samples >= 2"):
+        LookaheadPolicy([ev.greedy_policy], protect=1.0)
+    with pytest.raises(ValueError, match="protect must be a finite number"):
+        LookaheadPolicy([ev.greedy_policy], samples=2, protect=-1.0)

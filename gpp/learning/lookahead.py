@@ -77,8 +77,16 @@ class LookaheadPolicy:
     measured then in docs/results/ are that older scheme.) K = 1 without ``crn`` is the
     original lookahead, bit for bit.
 
+    ``protect`` = z > 0 (with K >= 2) keeps the first base's own action unless the best
+    action's completion is shorter by more than z standard errors of their paired
+    difference over the K futures. Taking the shortest of several noisy means favours
+    whichever action drew lucky futures: at 3x5 with p_fail = 0.1 and six slots, the
+    rollout over exact routes with one future was 11.7% longer than those routes alone.
+    On a deterministic world every error is 0, so any real improvement is still taken.
+
     ``decisions`` and ``simulated`` count decisions made and rows simulated, so a caller
-    can report the lookahead's cost.
+    can report the lookahead's cost; ``decided`` counts rows decided and ``kept`` those
+    where ``protect`` kept the first base's action.
     """
 
     def __init__(
@@ -88,17 +96,24 @@ class LookaheadPolicy:
         seed: int = 0,
         samples: int = 1,
         crn: bool = False,
+        protect: float = 0.0,
     ):
         if not bases:
             raise ValueError("a lookahead needs at least one base policy")
         if samples < 1:
             raise ValueError(f"samples must be >= 1, got {samples}")
+        if not (np.isfinite(protect) and protect >= 0):
+            raise ValueError(f"protect must be a finite number >= 0, got {protect!r}")
+        if protect > 0 and samples < 2:
+            raise ValueError("protect needs samples >= 2: one future gives no standard error")
         self.bases = list(bases)
         self.timeout = timeout
         self.seed = seed
         self.samples = samples
         self.crn = bool(crn)
+        self.protect = float(protect)
         self.decisions = self.simulated = 0
+        self.decided = self.kept = 0  # rows decided; of them, kept by ``protect``
 
     # K = 1 without crn runs the original single batch seeded by (seed, decision); a
     # subclass that always seeded futures by (seed, decision, k) turns it off.
@@ -153,8 +168,8 @@ class LookaheadPolicy:
                 seeds = [[self.seed, self.decisions, k] for k in range(self.samples)]
             else:
                 seeds = [[int(x)] for x in rng.integers(0, 2**63 - 1, size=self.samples)]
-            out = np.zeros((B, A))
-            for ent in seeds:
+            futures = np.zeros((self.samples, B, A))
+            for k, ent in enumerate(seeds):
                 g = np.random.default_rng(ent)
                 first = state.take(rows)
                 if self.crn:
@@ -162,12 +177,28 @@ class LookaheadPolicy:
                     # time, however the batch shrinks (gpp/keyed_noise.py).
                     set_keys(first, row_keys(*ent, rows=B)[rows])
                 sc = self._simulate(problem, first, acts, g, [g] * nb, budget[rows], timeout)
-                out += sc.reshape(B, A)
-            out /= self.samples
+                futures[k] = sc.reshape(B, A)
+            self._futures = futures
+            out = futures.mean(axis=0)
         valid = getattr(problem, "valid_actions", None)
         if valid is not None:
             out = np.where(valid(s), out, np.inf)
         return out
+
+    def _keep_incumbent(self, futures: np.ndarray, pick: np.ndarray, inc: np.ndarray):
+        """Rows (B,) where ``pick`` is not shorter than ``inc`` by ``protect`` standard
+        errors of their paired difference over the futures: the noise could explain it."""
+        b = np.arange(len(pick))
+        with np.errstate(invalid="ignore"):
+            d = futures[:, b, pick] - futures[:, b, inc]  # (K, B)
+            mean = d.mean(axis=0)
+            se = d.std(axis=0, ddof=1) / np.sqrt(d.shape[0])
+            better = mean < -self.protect * se
+        # A timed-out incumbent loses to any action whose every future finished.
+        better |= ~np.isfinite(futures[:, b, inc]).all(axis=0) & np.isfinite(
+            futures[:, b, pick]
+        ).all(axis=0)
+        return (pick != inc) & ~better
 
     def __call__(self, problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
         live = ~problem.done(state)
@@ -179,8 +210,14 @@ class LookaheadPolicy:
             pick = sc.argmin(axis=1)
             # Every action timed out: keep the first base's own choice.
             stuck = ~np.isfinite(sc.min(axis=1))
-            if stuck.any():
-                pick[stuck] = self.bases[0](problem, sub, s[idx])[stuck]
+            if stuck.any() or self.protect > 0:
+                own = np.asarray(self.bases[0](problem, sub, s[idx]), np.int64)
+                pick[stuck] = own[stuck]
+                if self.protect > 0:
+                    keep = self._keep_incumbent(self._futures, pick, own)
+                    pick[keep] = own[keep]
+                    self.kept += int(keep.sum())
             action[idx] = pick
+            self.decided += idx.size
         self.decisions += 1
         return action

@@ -177,7 +177,7 @@ class RouteBase:
     def _exact(problem: AgentView, state: Batch, agent: np.ndarray, cand: np.ndarray):
         """The best routes in which the deciding agent starts with one of its candidate
         tasks or has none. A best route the view cannot express would send the agent to
-        slot 0 instead (1.3% of decisions at 3x5, K = 3). An empty route still sends it
+        slot 0 instead (1.1% of decisions at 3x5, K = 3). An empty route still sends it
         to slot 0: barring that (idling only where the view offers it) was worse, 0.6144
         against 0.6102 at 3x5 over 200 episodes, since an agent heading for greedy's
         task is better placed at the next re-plan than one standing still."""

@@ -35,8 +35,8 @@ def check_size(n: int, m: int) -> None:
     if n**m > MAX_ASSIGNMENTS or m > MAX_TASKS:
         raise ParamError(
             f"exact routes for {n} agents x {m} tasks would enumerate {float(n) ** m:.3g} "
-            f"assignments and {2**m} subsets per agent at every decision (limits "
-            f"{MAX_ASSIGNMENTS:,} and {2**MAX_TASKS}): use the route base's regret rule"
+            f"assignments and {2**m:,} subsets per agent at every decision (limits "
+            f"{MAX_ASSIGNMENTS:,} and {2**MAX_TASKS:,}): use the route base's regret rule"
         )
 
 
