@@ -30,8 +30,8 @@ def add_rollout_pi_args(
 
 def add_policy_test_args(ap: argparse.ArgumentParser, *, planner_episodes: int = 50) -> None:
     """The policies and baselines of the test (scripts/scaling.py ``policy_tests``):
-    --no-lookahead, --samples, --crn-samples, --route, --planner-episodes, --planner-time,
-    --no-exact."""
+    --no-lookahead, --samples, --crn-samples, --route, --protect, --planner-episodes,
+    --planner-time, --no-exact."""
     from gpp.learning.route_base import RULES
 
     ap.add_argument("--no-lookahead", action="store_true", help="skip the lookahead policies")
@@ -52,6 +52,13 @@ def add_policy_test_args(ap: argparse.ArgumentParser, *, planner_episodes: int =
         "--crn-samples",
         default="",
         help="the same with common random numbers across actions (rows learned_lookahead_kK_crn)",
+    )
+    ap.add_argument(
+        "--protect",
+        type=float,
+        default=0.0,
+        help="also every K>1 lookahead row with protect=Z (rows ..._zZ): keep the first "
+        "base's action unless another is shorter by Z standard errors",
     )
     ap.add_argument(
         "--planner-episodes",

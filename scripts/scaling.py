@@ -249,13 +249,6 @@ def main() -> int:
     ap.add_argument(
         "--k", type=int, default=None, help="candidate slots per agent decision (vrp-agent k)"
     )
-    ap.add_argument(
-        "--protect",
-        type=float,
-        default=0.0,
-        help="also every K>1 lookahead row with protect=Z (rows ..._zZ): keep the first "
-        "base's action unless another is shorter by Z standard errors",
-    )
     add_policy_test_args(ap)
     ap.add_argument("--out", default=str(ROOT / "docs/results/scaling/results.jsonl"))
     args = ap.parse_args()
