@@ -68,3 +68,16 @@ def add_policy_test_args(ap: argparse.ArgumentParser, *, planner_episodes: int =
     )
     ap.add_argument("--planner-time", type=float, default=1.0, help="OR-Tools seconds per plan")
     ap.add_argument("--no-exact", action="store_true", help="skip the exact optimum")
+
+
+def check_policy_test_args(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse, before any training, what the policy test would refuse halfway: exact
+    routes on an instance too large for them (one line, exit 2)."""
+    if args.route == "exact":
+        from gpp.learning.route_exact import check_size
+        from gpp.params import ParamError
+
+        try:
+            check_size(args.n, args.m)
+        except ParamError as e:
+            ap.error(str(e))

@@ -35,7 +35,11 @@ sys.path.insert(0, str(ROOT))
 
 from gpp import evaluation as ev  # noqa: E402
 from gpp.problems import make  # noqa: E402
-from scripts.experiment_args import add_policy_test_args, add_rollout_pi_args  # noqa: E402
+from scripts.experiment_args import (  # noqa: E402
+    add_policy_test_args,
+    add_rollout_pi_args,
+    check_policy_test_args,
+)
 
 CONDITIONS = {
     "uniform": {},
@@ -329,6 +333,7 @@ def main() -> int:
     args = ap.parse_args()
     if args.report:
         return report(args.report)
+    check_policy_test_args(ap, args)
     bad = [c for c in args.conditions.split(",") if c not in CONDITIONS]
     if bad:
         ap.error(f"unknown condition {bad[0]!r}: choose from {', '.join(CONDITIONS)}")

@@ -39,10 +39,13 @@ from gpp.baselines.exact import check_size  # noqa: E402
 from gpp.learning.lookahead import LookaheadPolicy  # noqa: E402
 from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
 from gpp.learning.route_base import RouteBase  # noqa: E402
-from gpp.learning.route_exact import check_size as route_check_size  # noqa: E402
 from gpp.params import ParamError  # noqa: E402
 from gpp.problems import make  # noqa: E402
-from scripts.experiment_args import add_policy_test_args, add_rollout_pi_args  # noqa: E402
+from scripts.experiment_args import (  # noqa: E402
+    add_policy_test_args,
+    add_rollout_pi_args,
+    check_policy_test_args,
+)
 
 
 def peak_mib() -> float:
@@ -264,11 +267,7 @@ def main() -> int:
         )
         if v is not None
     }
-    if args.route == "exact":  # refused before training, not after it
-        try:
-            route_check_size(args.n, args.m)
-        except ParamError as e:
-            ap.error(str(e))
+    check_policy_test_args(ap, args)
     problem = make("vrp-agent", n=args.n, m=args.m, interrupt=args.interrupt, **world)
     # the project's greedy: no interruption
     plain = make("vrp-agent", n=args.n, m=args.m, **world)

@@ -137,3 +137,20 @@ def test_an_unknown_condition_is_refused_in_one_line():
     )
     assert res.returncode == 2
     assert "unknown condition 'moon'" in res.stderr.splitlines()[-1]
+
+
+@pytest.mark.parametrize("script", ["scaling", "generalisation"])
+def test_exact_routes_too_large_are_refused_before_training(script):
+    """--route exact at 10x30 is refused in one line, before any training starts."""
+    res = subprocess.run(
+        [sys.executable, f"scripts/{script}.py", "--n", "10", "--m", "30", "--route", "exact"],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 2
+    last = res.stderr.splitlines()[-1]
+    assert "exact routes for 10 agents x 30 tasks" in last and "regret" in last
+    assert "Traceback" not in res.stderr
