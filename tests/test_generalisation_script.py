@@ -126,15 +126,20 @@ def test_a_run_over_two_conditions_with_the_route_base(tmp_path):
     assert "gain_drop_se" in rows[1]["policies"]["learned"]
 
 
-def test_an_unknown_condition_is_refused_in_one_line():
-    res = subprocess.run(
-        [sys.executable, "scripts/generalisation.py", "--conditions", "uniform,moon"],
+def _script(name, *args):
+    """Run scripts/NAME.py from the repository root; the finished process."""
+    return subprocess.run(
+        [sys.executable, f"scripts/{name}.py", *args],
         cwd=ROOT,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
         capture_output=True,
         text=True,
         timeout=60,
     )
+
+
+def test_an_unknown_condition_is_refused_in_one_line():
+    res = _script("generalisation", "--conditions", "uniform,moon")
     assert res.returncode == 2
     assert "unknown condition 'moon'" in res.stderr.splitlines()[-1]
 
@@ -142,14 +147,7 @@ def test_an_unknown_condition_is_refused_in_one_line():
 @pytest.mark.parametrize("script", ["scaling", "generalisation"])
 def test_exact_routes_too_large_are_refused_before_training(script):
     """--route exact at 10x30 is refused in one line, before any training starts."""
-    res = subprocess.run(
-        [sys.executable, f"scripts/{script}.py", "--n", "10", "--m", "30", "--route", "exact"],
-        cwd=ROOT,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    res = _script(script, "--n", "10", "--m", "30", "--route", "exact")
     assert res.returncode == 2
     last = res.stderr.splitlines()[-1]
     assert "exact routes for 10 agents x 30 tasks" in last and "regret" in last

@@ -34,16 +34,19 @@ RULES = ("cheapest", "regret", "exact")
 TIE = 1e-6
 
 
-def plan_routes(problem: AgentView, state: Batch, rule: str = "cheapest") -> np.ndarray:
+def plan_routes(
+    problem: AgentView, state: Batch, rule: str = "cheapest", first: np.ndarray | None = None
+) -> np.ndarray:
     """Open routes (B, n, m) of task indices, -1 padded, by min-makespan insertion.
 
-    ``rule="exact"`` plans them optimally instead (route_exact.py, small instances).
+    ``rule="exact"`` plans them optimally instead (route_exact.py, small instances),
+    each agent starting only with a task ``first`` (B, n, m) allows.
     """
     agent_cost = problem.base.cost_matrix(state)  # (B, n, m)
     task_cost = problem.times_from(state, state["task"])  # (B, m, m)
     todo = problem.unclaimed(state)
     if rule == "exact":
-        return exact_routes(agent_cost, task_cost, state["alloc"], todo)
+        return exact_routes(agent_cost, task_cost, state["alloc"], todo, first=first)
     return insert_routes(agent_cost, task_cost, state["alloc"], todo, rule)
 
 
@@ -182,18 +185,8 @@ class RouteBase:
         against 0.6102 at 3x5 over 200 episodes, since an agent heading for greedy's
         task is better placed at the next re-plan than one standing still."""
         B, n, m = len(state), problem.n_agents, problem.n_tasks
-        b = np.arange(B)
+        b = np.flatnonzero(agent >= 0)
         first = np.ones((B, n, m), bool)
-        deciding = agent >= 0
-        ag = np.maximum(agent, 0)
-        mine = np.zeros((B, m), bool)
-        hit = cand >= 0
-        mine[np.repeat(b, cand.shape[1])[hit.ravel()], cand[hit]] = True
-        first[b[deciding], ag[deciding]] = mine[deciding]
-        return exact_routes(
-            problem.base.cost_matrix(state),
-            problem.times_from(state, state["task"]),
-            state["alloc"],
-            problem.unclaimed(state),
-            first=first,
-        )
+        # IDLE and MISSING slots are negative and match no task.
+        first[b, agent[b]] = (cand[b, :, None] == np.arange(m)).any(axis=1)
+        return plan_routes(problem, state, "exact", first=first)
