@@ -95,7 +95,8 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         "--record-mb",
         type=float,
         default=None,
-        help="size budget of the recording in MB (gpp record --max-mb; default 64)",
+        help="disk budget of the recording in MB, kept by rotation (gpp record --max-mb; "
+        "default 64)",
     )
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (--viewer web)")
     p.add_argument("--grpc-port", type=int, default=9876, help="viewer gRPC port on 127.0.0.1")

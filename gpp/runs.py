@@ -187,18 +187,23 @@ def write_run_json(folder: Path, **fields: Any) -> None:
 
 
 def next_segment(rrd: Path) -> Path:
-    """Where a resumed run records: ``run.rrd`` if there is none yet, else the next free
-    ``run.N.rrd`` beside it. Rerun 0.41 ends each .rrd with a manifest, so appending to a
-    finished file makes it unreadable (`rerun rrd verify`: "More than one RRD manifest");
-    segments with the same recording id open as one recording: `rerun runs/<run>/*.rrd`."""
+    """Where the next file of a recording goes: ``run.rrd`` if there is none yet, else
+    ``run.N.rrd`` beside it, N one past the highest there (a resumed run's recorder, or the
+    recorder's rotation, which removes old segments: a freed low N would sort first).
+    Rerun 0.41 ends each .rrd with a manifest, so appending to a finished file makes it
+    unreadable (`rerun rrd verify`: "More than one RRD manifest"); segments with the same
+    recording id open as one recording: `rerun runs/<run>/*.rrd`."""
     rrd = Path(rrd)
-    if not rrd.exists():
-        return rrd
     stem = rrd.name[: -len(".rrd")] if rrd.name.endswith(".rrd") else rrd.name
-    n = 1
-    while (rrd.parent / f"{stem}.{n}.rrd").exists():
-        n += 1
-    return rrd.parent / f"{stem}.{n}.rrd"
+    m = re.match(r"^(.*)\.(\d+)$", stem)
+    if m and (rrd.parent / f"{m.group(1)}.rrd").exists():
+        stem = m.group(1)  # run.3.rrd -> the family of run.rrd
+    head = rrd.parent / f"{stem}.rrd"
+    if not head.exists():
+        return head
+    seg = re.compile(rf"^{re.escape(stem)}\.(\d+)\.rrd$")
+    taken = [int(m.group(1)) for p in rrd.parent.iterdir() if (m := seg.match(p.name))]
+    return rrd.parent / f"{stem}.{max(taken, default=0) + 1}.rrd"
 
 
 @dataclass

@@ -51,8 +51,16 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         "--max-mb",
         type=float,
         default=None,
-        help="size budget of the .rrd file in MB (default 64); once reached, only the "
-        "learning-curve buckets and the learner's figures (once a minute) are recorded",
+        help="disk budget of the recording in MB (default 64): the first file keeps the "
+        "run's start up to half of it, then rotating segments run.N.rrd of an eighth each, "
+        "the four newest kept, each with the whole learning curve",
+    )
+    p.add_argument(
+        "--keep-segments",
+        type=int,
+        default=None,
+        help="rotated segments kept beside the first file (default 4); they share the "
+        "budget's second half, so more of them are smaller",
     )
     p.add_argument("--quiet", action="store_true", help="no start/stop lines")
     add_zenoh_args(p, role="recorder")
@@ -67,7 +75,14 @@ def cmd_record(args: argparse.Namespace) -> int:
     from fleet_wire.protocol import check_run
     from fleet_wire.signals import StopFlag
     from fleet_wire.zsession import SessionError, zenoh_config
-    from operator_console.recorder import LEARNER_GONE_S, MAX_MB, Recorder, Sink, web_url
+    from operator_console.recorder import (
+        KEEP_SEGMENTS,
+        LEARNER_GONE_S,
+        MAX_MB,
+        Recorder,
+        Sink,
+        web_url,
+    )
 
     stop = StopFlag()
     runs.resolve_client(args)
@@ -101,6 +116,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     check_value("episode-offset", args.episode_offset, {"lo": 0, "integer": True})
     max_mb = MAX_MB if args.max_mb is None else args.max_mb
     check_value("max-mb", max_mb, {"lo": 0, "lo_open": True, "hi": 1e7, "hi_open": True})
+    keep = KEEP_SEGMENTS if args.keep_segments is None else args.keep_segments
+    check_value("keep-segments", keep, {"lo": 1, "hi": 1000, "integer": True})
     gone = LEARNER_GONE_S if args.learner_gone_s is None else args.learner_gone_s
     check_value("learner-gone-s", gone, {"lo": 0, "lo_open": True, "hi": 1e6, "hi_open": True})
     rec = Recorder(
@@ -110,6 +127,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         quiet=args.quiet,
         episode_offset=args.episode_offset,
         max_bytes=int(max_mb * 2**20),
+        keep_segments=keep,
     )
     try:
         summary = rec.run(stop, exit_when_done=not args.keep_going, learner_gone_s=gone)
@@ -118,14 +136,20 @@ def cmd_record(args: argparse.Namespace) -> int:
             return 0
         raise ParamError(str(exc)) from None
     if not args.quiet:
-        where = [f"rerun {rrd}"] if rrd else []
+        # Rotated segments share one recording id: opened together they are the run.
+        files = summary["segments"]
+        where = [f"rerun {rrd}" if len(files) < 2 else f"rerun {rrd.parent}/*.rrd"] if rrd else []
         if viewer == "web":
             where.append(web_url(args.web_port, args.grpc_port))
         print(
             f"gpp record: {summary['episodes']:,} episodes, {summary['stats']:,} stats, "
             f"{summary['snapshots']:,} snapshots, {summary['dropped_batches']} batches dropped"
-            f"{', over its size budget' if summary['over_budget'] else ''}; "
-            f"open with: {' or '.join(where)}",
+            + (
+                f", {summary['segments_removed']} old segments removed to keep the budget"
+                if summary["segments_removed"]
+                else ""
+            )
+            + f"; open with: {' or '.join(where)}",
             flush=True,
         )
     return 0

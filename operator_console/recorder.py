@@ -27,8 +27,12 @@ it makes, the learner's for its stats) and on "wall"; learner stats also on
 
 Bounded whatever the run length (series.py): per-episode series in geometric buckets,
 stats, TD error, policy tests and watched episodes at intervals that grow with the run;
-and a size budget (``max_bytes``, default 64 MB) after which only the learning-curve
-buckets and the learner's figures (at most once a minute) are recorded.
+and a disk budget (``max_bytes``, default 64 MB) kept by rotation (series.Segments): the
+first file holds the run's start up to half the budget and stays; then the recording goes
+on in segments run.N.rrd of an eighth each, and the oldest beyond the four newest is
+removed. Each segment starts with the layout, the static entities and, under
+metrics/<series>/earlier, the learning curve of the stretch already removed (coarser
+buckets, so it stays small), so the files on disk together always show the whole curve.
 """
 
 from __future__ import annotations
@@ -69,7 +73,7 @@ from fleet_wire.signals import StopFlag
 from fleet_wire.snapshots import SnapshotAssembler
 from fleet_wire.zsession import undeclare_all
 from operator_console import rerun_world as rw
-from operator_console.series import Buckets, Interval, SizeBudget
+from operator_console.series import Buckets, Interval, Segments
 
 APP_ID = "gpp-fleet"
 # (first interval s, intervals per elapsed time): a watched episode every 2 s at first,
@@ -84,9 +88,14 @@ TD_EVERY = (0.5, 400.0)
 # batcher cuts a chunk per entity every 200 ms; the recorder flushes by itself instead, every
 # 2 s at first, then every elapsed/20, at most once a minute, so chunks hold many rows.
 FLUSH_EVERY = (2.0, 20.0, 60.0)
-OVER_BUDGET_EVERY_S = 60.0  # learner figures once the budget is reached
 RAW_EPISODES = 2048  # every episode of these is kept, then buckets (series.Buckets)
+# The removed stretch of the learning curve, logged again at the start of every segment:
+# buckets with fixed edges of 64 episodes per octave (Buckets(128)), so every segment
+# carries the same points for the same episodes, whichever segments a reader opens, and a
+# run of 1e12 episodes costs about 1,900 points per series.
+EARLIER_RAW = 128
 MAX_MB = 64.0
+KEEP_SEGMENTS = 4  # tail segments on disk beside the first file (gpp record --keep-segments)
 # A learner gone this long without its final stats reaching the recorder has ended (a
 # learner `gpp up` restarts after a crash is back within a few seconds of back-off).
 LEARNER_GONE_S = 30.0
@@ -193,16 +202,24 @@ def blueprint(world_kind: str | None = "plane") -> rrb.Blueprint:
     )
 
 
+def _sinks(sink: Sink, rrd: Path | None) -> list[Any]:
+    """The Rerun sinks for ``sink`` with the file at ``rrd`` (a viewer already running)."""
+    sinks: list[Any] = []
+    if rrd is not None:
+        rrd.parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(str(rrd)))
+    if sink.viewer in ("spawn", "web"):
+        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{sink.grpc_port}/proxy"))
+    elif sink.viewer == "connect":
+        sinks.append(rr.GrpcSink(sink.url))
+    return sinks
+
+
 def start_sinks(sink: Sink, world_kind: str | None = "plane") -> subprocess.Popen | None:
     """Point the current recording at ``sink``; returns the web-viewer process if started."""
-    sinks: list[Any] = []
     proc = None
-    if sink.rrd is not None:
-        sink.rrd.parent.mkdir(parents=True, exist_ok=True)
-        sinks.append(rr.FileSink(str(sink.rrd)))
     if sink.viewer == "spawn":
         rr.spawn(port=sink.grpc_port, connect=False)
-        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{sink.grpc_port}/proxy"))
     elif sink.viewer == "web":
         # A separate `rerun --serve-web` bound to loopback: rr.serve_grpc would listen on
         # every interface, and the viewer outlives the recorder for a look afterwards.
@@ -226,10 +243,8 @@ def start_sinks(sink: Sink, world_kind: str | None = "plane") -> subprocess.Pope
             start_new_session=True,
         )
         time.sleep(1.0)  # let it bind before the gRPC sink connects
-        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{sink.grpc_port}/proxy"))
         print(f"recorder: web viewer at {web_url(sink.web_port, sink.grpc_port)}", flush=True)
-    elif sink.viewer == "connect":
-        sinks.append(rr.GrpcSink(sink.url))
+    sinks = _sinks(sink, sink.rrd)
     if not sinks:
         raise ValueError("the recorder needs at least one sink (an .rrd path or a viewer)")
     rr.set_sinks(*sinks)
@@ -293,6 +308,7 @@ class Recorder:
         quiet: bool = False,
         episode_offset: int = 0,
         max_bytes: int = int(MAX_MB * 2**20),
+        keep_segments: int = KEEP_SEGMENTS,
     ):
         self.run_name, self.conf, self.sink, self.quiet = run, zenoh_config, sink, quiet
         self.keys = Keys(run)
@@ -309,6 +325,11 @@ class Recorder:
         self.curves = {
             name: Buckets(RAW_EPISODES, start=self.episode) for name in ("episode_length", "return")
         }
+        # The same curve, coarser, kept for the stretch that rotation removes (EARLIER_RAW).
+        self.coarse = {name: Buckets(EARLIER_RAW, start=self.episode) for name in self.curves}
+        self.earlier: dict[str, list[np.ndarray]] = {name: [] for name in self.curves}
+        self.head_end: int | None = None  # first episode not in the first file
+        self.tail_starts: dict[Path, int] = {}  # first episode of each tail segment
         self.members: set[str] = set()
         self.last_seq: dict[tuple[int, int], int] = {}
         self.dropped = 0
@@ -324,11 +345,17 @@ class Recorder:
         self.last_stats: Stats | None = None
         self.rejected: dict[str, int] = {}  # messages that did not decode, by reason
         self.final_seen = False
+        self.finished = False  # finish() ran: the files are as they will stay
         self.learner_left_at: float | None = None  # its liveliness token went, not back yet
         self.counts = {"stats": 0, "snapshots": 0, "batches": 0, "human": 0, "control": 0}
         self.lag_warned_at = 0
         self.lag_actors: set[str] = set()  # actors whose lag has been logged at least once
-        self.budget = SizeBudget(sink.rrd, max_bytes)
+        from gpp.runs import next_segment
+
+        # A stat() a quarter second: a file may outgrow its share by one quarter second.
+        self.segments = Segments(
+            sink.rrd, max_bytes, next_segment, keep=keep_segments, every_s=0.25
+        )
         self._timers_from(time.monotonic())
         self._viewer: subprocess.Popen | None = None
 
@@ -437,7 +464,8 @@ class Recorder:
             "dropped_batches": self.dropped,
             "episodes": self.episode - self.start_episode,
             "rejected": dict(self.rejected),
-            "over_budget": self.budget.over,
+            "segments": [str(f) for f in self.segments.files()],
+            "segments_removed": len(self.segments.removed),
             **self.counts,
         }
 
@@ -449,6 +477,7 @@ class Recorder:
             stop.wait(0.2)
         self._viewer = start_sinks(self.sink, self._caps().world if self.problem else None)
         self._log_static()
+        self._started()
         self._timers_from(time.monotonic())
         if not self.quiet:
             print(f"recorder: recording run {self.run_name}", flush=True)
@@ -481,8 +510,10 @@ class Recorder:
 
     def tick(self, now: float) -> None:
         """Everything the loop does besides draining the subscriptions."""
-        if self.budget.check(now):
-            self._say_over_budget()
+        # Not once the run has ended: a rotation in the linger would remove the final
+        # policy test and watched episode, and leave a file of preamble only.
+        if not self.finished and self.segments.check(now):
+            self._rotate()
         if self.flush_timer.due(now):
             self._log_curves()
             rec = rr.get_global_data_recording()
@@ -491,9 +522,6 @@ class Recorder:
         if self.frames and now >= self.frame_at:
             self._log_frame()
             self.frame_at = now + self.frame_every
-        if self.budget.over:
-            self.frames.clear()
-            return
         if self.q is not None and not self.frames and self.watch_timer.due(now):
             self._watch(self.watch_timer.period(now))
         if self.q is not None and self.test_timer.due(now):
@@ -506,6 +534,7 @@ class Recorder:
     def finish(self) -> None:
         """The end of the run: the last partial buckets, the final policy's watched
         episode (all its frames at once) and policy test, whatever the intervals say."""
+        self.finished = True
         for name, b in self.curves.items():
             pts = b.flush()
             for entity, vals in (
@@ -516,8 +545,6 @@ class Recorder:
                 if len(pts.index):
                     self.pending.setdefault(entity, []).append((pts.index, vals))
         self._log_curves()
-        if self.budget.over:
-            return
         while self.frames:
             self._log_frame()
         if self.q is not None:
@@ -526,17 +553,78 @@ class Recorder:
                 self._log_frame()
             self._policy_test()
 
-    def _say_over_budget(self) -> None:
-        mb = self.budget.max_bytes / 2**20
-        text = (
-            f"recording reached its {mb:.3g} MB budget ({self.budget.path}); from here on only "
-            "the learning-curve buckets and the learner's figures (once a minute) are recorded, "
-            "no watched episodes, policy tests, TD error or actor figures (gpp record --max-mb)"
+    def _started(self) -> None:
+        """The current file's preamble is on disk: its share of the budget starts here."""
+        rec = rr.get_global_data_recording()
+        if rec is not None:
+            rec.flush(timeout_sec=5.0)
+        f = self.segments.current
+        try:
+            self.segments.started(f.stat().st_size if f is not None else 0)
+        except OSError:
+            self.segments.started(0)
+
+    def _rotate(self) -> None:
+        """The current file is full: go on in the next segment and remove the oldest one
+        beyond KEEP_SEGMENTS. The new file starts with what a reader needs without the
+        others: the layout, the static entities and the removed stretch of the curve."""
+        self._log_curves()  # what is pending belongs to the file that is ending
+        rec = rr.get_global_data_recording()
+        if rec is not None:
+            rec.flush(timeout_sec=5.0)
+        first = self.head_end is None
+        if first:
+            self.head_end = self.episode
+        new, gone = self.segments.rotate()
+        self.tail_starts[new] = self.episode
+        rr.set_sinks(*_sinks(self.sink, new))
+        rr.send_blueprint(
+            blueprint(self._caps().world if self.problem else None),
+            make_active=False,
+            make_default=True,
         )
-        print(f"recorder: {text}", file=sys.stderr, flush=True)
+        self._log_static()
+        # Of the removed stretch, what the files still on disk do not hold: from the end of
+        # the first file to the start of the oldest segment kept.
+        kept = self.segments.tails
+        upto = self.tail_starts[kept[0]]
+        for name, parts in self.earlier.items():
+            if not parts:
+                continue
+            idx, mean = np.concatenate(parts, axis=1)
+            keep = (idx >= self.head_end) & (idx < upto)
+            if keep.any():
+                rr.reset_time()
+                rr.send_columns(
+                    f"metrics/{name}/earlier",
+                    indexes=[rr.TimeColumn("episode", sequence=idx[keep].astype(np.int64))],
+                    columns=rr.Scalars.columns(scalars=mean[keep]),
+                )
+        mb = self.segments.max_bytes / 2**20
+        text = (
+            f"recording goes on in {new.name} (episode {self.episode:,}): the first file keeps "
+            f"the run up to episode {self.head_end:,}, and the {self.segments.keep} newest "
+            "segments of "
+            f"{self.segments.tail_bytes / 2**20:.3g} MB are kept within the {mb:.3g} MB budget"
+            + (f"; removed {', '.join(p.name for p in gone)}" if gone else "")
+            + " (gpp record --max-mb)"
+        )
         self._time(episode=self.episode, learner_step=self.version)
-        rr.log("events/fleet", rr.TextLog(text, level="WARN"))
-        self.stats_timer = Interval(OVER_BUDGET_EVERY_S, 1e12, t0=time.monotonic())
+        rr.log("events/fleet", rr.TextLog(text, level="INFO"))
+        self._started()
+        for p in gone:
+            p.unlink(missing_ok=True)
+            self.tail_starts.pop(p, None)
+        if first:
+            print(
+                f"recorder: {self.sink.rrd} reached half its {mb:.3g} MB budget; the recording "
+                f"goes on in rotating segments beside it ({new.name}, ...; the "
+                f"{self.segments.keep} newest of {self.segments.tail_bytes / 2**20:.3g} MB "
+                "kept); open them "
+                f"together: rerun {new.parent}/*.rrd",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def _poll(self) -> bool:
         busy = False
@@ -586,6 +674,15 @@ class Recorder:
                     rr.SeriesLines(names=f"{part} per bucket", colors=grey, widths=0.5),
                     static=True,
                 )
+            rr.log(
+                f"metrics/{name}/earlier",
+                rr.SeriesLines(
+                    names=f"{label} (removed segments, coarser buckets)",
+                    colors=(240, 160, 40, 255),
+                    widths=2.0,
+                ),
+                static=True,
+            )
         rr.log("metrics/td_error", rr.SeriesLines(names="mean |TD error|"), static=True)
         rr.log("fleet/transitions_per_s", rr.SeriesLines(names="transitions/s"), static=True)
         rr.log("fleet/version", rr.SeriesLines(names="policy version"), static=True)
@@ -651,7 +748,7 @@ class Recorder:
         timer = self.actor_timers.get((st.role, st.ident))
         if timer is None:
             timer = self.actor_timers[(st.role, st.ident)] = Interval(*ACTOR_STATS_EVERY, t0=now)
-        if self.budget.over or not timer.due(now):
+        if not timer.due(now):
             return
         self._time(episode=self.learner_episodes, learner_step=self.version)
         for name, v in st.values.items():
@@ -746,22 +843,20 @@ class Recorder:
             value_bound=math.inf,
             potential_bound=math.inf,
         )
-        if self._log_operator(key, "human", msg) and isinstance(msg, Feedback | PairFeedback):
+        self._log_operator(key, "human", msg)
+        if isinstance(msg, Feedback | PairFeedback):
             rr.log("human/value", rr.Scalars(float(msg.value)))
 
     def _on_control(self, sample: zenoh.Sample) -> None:
         msg = decode_control(sample.payload.to_bytes(), str(sample.key_expr))
         self._log_operator(str(sample.key_expr), "control", msg)
 
-    def _log_operator(self, key: str, kind: str, msg: Any) -> bool:
-        """Log one operator message (False over budget: then it is only counted)."""
+    def _log_operator(self, key: str, kind: str, msg: Any) -> None:
+        """Log one operator message, and count it."""
         self.counts[kind] += 1
-        if self.budget.over:
-            return False
         self._time(episode=self.episode, learner_step=self.version)
         short = key.split(f"/{kind}/", 1)[-1]
         rr.log(f"events/{kind}", rr.TextLog(f"{short}: {_describe(msg)}"[:500]))
-        return True
 
     def _on_transitions(self, sample: zenoh.Sample) -> None:
         if self.problem is None:
@@ -780,7 +875,7 @@ class Recorder:
         if msg.episodes:
             self.episode += msg.episodes
             self.add_episodes(msg.lengths, msg.returns)
-        if self.q is not None and len(msg.batch) and not self.budget.over:
+        if self.q is not None and len(msg.batch):
             b = msg.batch
             gamma = float((self.config or {}).get("gamma", 0.99))
             boot = np.where(b.terminated, 0.0, self.q[b.s2].max(axis=1))
@@ -793,6 +888,9 @@ class Recorder:
         are sent in one chunk per entity at each flush (FLUSH_EVERY; a chunk per batch
         cost more in chunk headers than the points themselves)."""
         for name, values in (("episode_length", lengths), ("return", returns)):
+            coarse = self.coarse[name].add(values)
+            if len(coarse.index):
+                self.earlier[name].append(np.stack([coarse.index, coarse.mean]))
             pts = self.curves[name].add(values)
             for entity, idx, vals in (
                 (f"metrics/{name}", pts.raw_index, pts.raw),

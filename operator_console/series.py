@@ -1,5 +1,6 @@
 """Bounded recording: geometric buckets for per-episode series, a logging interval that
-grows with the run, and the recording's size budget. Pure numpy and stdlib.
+grows with the run, and the recording's files within a disk budget (rotation). Pure numpy
+and stdlib.
 
 A fleet finishes tens of thousands of episodes a second; one row per episode made run.rrd
 grow by about 4 MB a second (77 MB after 20 s of vrp on 2026-12-15) and the recorder's
@@ -12,6 +13,7 @@ N episodes costs ``raw + raw / 2 * log2(N / raw)`` points per series.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -151,26 +153,85 @@ class Interval:
         return True
 
 
-class SizeBudget:
-    """The recording's budget in bytes, checked against the file on disk at most once a
-    second. ``over`` becomes True once the file reached it; ``check`` returns True exactly
-    once, when that happens, so the caller says so once."""
+class Segments:
+    """The recording's files within a disk budget of ``max_bytes``, checked against the
+    disk at most once every ``every_s``.
 
-    def __init__(self, path: Path | None, max_bytes: int, every_s: float = 1.0):
-        self.path, self.max_bytes, self.every_s = path, int(max_bytes), every_s
-        self.over = False
+    The first file (the head) keeps the run's start in full detail up to half the budget
+    and is never removed. After it the recording goes on in tail segments of
+    ``max_bytes / (2 keep)`` each, and opening a new one removes the oldest beyond the
+    ``keep`` newest. Every file's share is counted from the end of its preamble (what the
+    recorder logs at the start of a file so that it opens by itself: the layout, about
+    145 KB in Rerun 0.41, the static entities and, in a tail, the removed stretch of the
+    learning curve). On disk there are then at most the head and ``keep`` tails: the budget
+    plus ``keep + 1`` preambles; once it has rotated past ``keep`` the total moves by at
+    most one tail (1 / (2 keep) of the budget) plus what one check interval adds.
+
+    ``next_path(path)`` names the file after ``path`` (gpp.runs.next_segment: run.N.rrd).
+    Only files this object opened are ever removed."""
+
+    def __init__(
+        self,
+        head: Path | None,
+        max_bytes: int,
+        next_path: Callable[[Path], Path],
+        keep: int = 4,
+        every_s: float = 1.0,
+    ):
+        if keep < 1:
+            raise ValueError(f"keep must be >= 1, not {keep}")
+        self.head = self.current = head
+        self.max_bytes, self.keep, self.every_s = int(max_bytes), int(keep), every_s
+        self.next_path = next_path
+        self.tails: list[Path] = []  # oldest first, the current one last
+        self.removed: list[Path] = []
+        self.base = 0  # the current file's size when its own data began (its preamble)
         self.size = 0
         self._next = 0.0
 
+    @property
+    def tail_bytes(self) -> int:
+        return max(1, self.max_bytes // (2 * self.keep))
+
+    @property
+    def limit(self) -> int:
+        """The size at which the current file is full."""
+        return self.base + (self.max_bytes // 2 if not self.tails else self.tail_bytes)
+
     def check(self, now: float) -> bool:
-        if self.over or self.path is None or now < self._next:
+        """True when the current file is full: the caller then calls ``rotate``."""
+        if self.current is None or now < self._next:
             return False
         self._next = now + self.every_s
         try:
-            self.size = self.path.stat().st_size
+            self.size = self.current.stat().st_size
         except OSError:
             return False
-        if self.size >= self.max_bytes:
-            self.over = True
-            return True
-        return False
+        return self.size >= self.limit
+
+    def rotate(self) -> tuple[Path, list[Path]]:
+        """The next file to record to, and the files to remove once it is in use."""
+        new = self.next_path(self.current)
+        self.tails.append(new)
+        self.current = new
+        gone, self.tails = self.tails[: -self.keep], self.tails[-self.keep :]
+        self.removed += gone
+        self.base = self.size = 0
+        return new, gone
+
+    def started(self, size: int) -> None:
+        """The current file's size once its preamble is written: its own budget starts here."""
+        self.base = self.size = int(size)
+
+    def files(self) -> list[Path]:
+        """What is on disk of this recording, the head first."""
+        return [p for p in ([self.head] if self.head else []) + self.tails if p.exists()]
+
+    def on_disk(self) -> int:
+        total = 0
+        for p in self.files():
+            try:
+                total += p.stat().st_size
+            except OSError:
+                pass
+        return total

@@ -8,6 +8,7 @@ with a tiny budget, read back with Rerun's own reader.
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -16,7 +17,7 @@ import numpy as np
 import pytest
 from test_rerun_recording import read_rrd, record_fleet, rows
 
-from operator_console.series import Buckets, Interval, SizeBudget
+from operator_console.series import Buckets, Interval, Segments
 
 
 def brute_force(values: np.ndarray, raw: int) -> tuple[list, list]:
@@ -87,38 +88,132 @@ def test_interval_points_grow_with_the_log_of_the_elapsed_time():
     assert day < 2 * hour  # 24 times the run, not 24 times the points
 
 
-def test_size_budget_says_so_once(tmp_path):
-    f = tmp_path / "run.rrd"
-    f.write_bytes(b"x" * 100)
-    budget = SizeBudget(f, 1000, every_s=0.0)
-    assert not budget.check(1.0) and not budget.over
-    f.write_bytes(b"x" * 2000)
-    assert budget.check(2.0) and budget.over
-    assert not budget.check(3.0)  # once
+def test_segments_keep_the_head_and_the_newest_tails_within_the_budget(tmp_path):
+    from gpp.runs import next_segment
+
+    head = tmp_path / "run.rrd"
+    seg = Segments(head, 8000, next_segment, keep=4, every_s=0.0)
+    head.write_bytes(b"x" * 100)  # its preamble
+    seg.started(100)
+    head.write_bytes(b"x" * 4099)
+    assert not seg.check(0.0)
+    head.write_bytes(b"x" * 4100)  # half the budget past the preamble
+    assert seg.check(1.0)
+    written, preamble = [], 300
+    for k in range(1, 10):
+        new, gone = seg.rotate()
+        assert new == tmp_path / f"run.{k}.rrd"
+        new.write_bytes(b"p" * preamble)
+        seg.started(new.stat().st_size)
+        for g in gone:  # what the recorder does once the new file is in use
+            g.unlink()
+        assert [p.name for p in gone] == ([f"run.{k - 4}.rrd"] if k > 4 else [])
+        new.write_bytes(b"p" * (preamble + 999))
+        assert not seg.check(2.0 + k)  # 999 < 8000 / 8
+        new.write_bytes(b"p" * (preamble + 1000))
+        assert seg.check(2.5 + k)
+        written.append(seg.on_disk())
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["run.6.rrd", "run.7.rrd", "run.8.rrd", "run.9.rrd", "run.rrd"]
+    assert seg.files()[0] == head and len(seg.removed) == 5
+    # Once it has rotated past `keep`: head + keep tails, the budget plus their preambles.
+    assert max(written[4:]) == 4100 + 4 * (preamble + 1000) <= 8000 + 5 * preamble
 
 
-def test_a_fleet_over_its_budget_keeps_only_aggregates(tmp_path):
-    run = record_fleet(tmp_path, record_args=("--max-mb", "0.05"))
+def test_segments_never_remove_a_file_they_did_not_open(tmp_path):
+    from gpp.runs import next_segment
+
+    (tmp_path / "run.rrd").write_bytes(b"x" * 10)
+    (tmp_path / "run.1.rrd").write_bytes(b"x" * 10)  # an earlier life of the run
+    head = next_segment(tmp_path / "run.rrd")
+    assert head.name == "run.2.rrd"
+    head.write_bytes(b"x" * 600)
+    seg = Segments(head, 1000, next_segment, keep=1, every_s=0.0)
+    seg.started(0)
+    removed = []
+    for _ in range(3):
+        assert seg.check(0.0)
+        new, gone = seg.rotate()
+        removed += gone
+        new.write_bytes(b"x" * 700)
+        seg.started(100)  # full at 100 + 1000 / 2
+    assert {p.name for p in removed} == {"run.3.rrd", "run.4.rrd"}
+    assert new.name == "run.5.rrd"
+
+
+def test_next_segment_goes_past_the_highest_even_after_removals(tmp_path):
+    from gpp.runs import next_segment
+
+    assert next_segment(tmp_path / "run.rrd").name == "run.rrd"
+    for name in ("run.rrd", "run.5.rrd", "run.7.rrd", "other.9.rrd"):
+        (tmp_path / name).write_bytes(b"")
+    assert next_segment(tmp_path / "run.rrd").name == "run.8.rrd"
+    assert next_segment(tmp_path / "run.5.rrd").name == "run.8.rrd"
+    # A name with a dotted number of its own and no family head is its own family.
+    assert next_segment(tmp_path / "data.2024.rrd").name == "data.2024.rrd"
+
+
+def test_a_fleet_over_its_budget_rotates_and_keeps_the_whole_curve(tmp_path):
+    """A tiny budget on a real fleet: the first file and the newest segments stay, each a
+    valid recording; the removed stretch of the learning curve is in the newest segment."""
+    # One segment kept beside the first file: the second rotation already removes one.
+    keep = 1
+    run = record_fleet(
+        tmp_path,
+        record_args=("--max-mb", "0.2", "--keep-segments", str(keep)),
+        episodes=2_500_000,
+    )
     log = (run / "recorder.log").read_text()
-    said = [line for line in log.splitlines() if "recording reached its 0.05 MB budget" in line]
+    said = [line for line in log.splitlines() if "reached half its 0.2 MB budget" in line]
     assert len(said) == 1, log
-    v = subprocess.run(
-        [sys.executable, "-m", "rerun", "rrd", "verify", str(run / "run.rrd")],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert v.returncode == 0, v.stdout + v.stderr
-    ents = read_rrd(run / "run.rrd")
-    warn = [
-        (e, t[0]) for e, t in rows(ents["/events/fleet"], "TextLog:text", "episode")
-        if "budget" in t[0]
-    ]  # fmt: skip
-    assert len(warn) == 1, warn
-    at = warn[0][0]
-    # After the budget: the learning curve goes on (buckets) to the end of the run, the
-    # watched episodes and policy tests stop.
-    curve = [e for e, _ in rows(ents["/metrics/episode_length"], "Scalars:scalars", "episode")]
-    assert max(curve) > at
-    for e in ("/cost/J", "/world/agents", "/test/mean_length/learned"):
-        late = [x for x, _ in rows(ents.get(e, []), "rerun.controls.RowId", "episode") if x > at]
-        assert not late, (e, late[:5])
-    assert "over its size budget" in log
+    files = sorted(
+        run.glob("run*.rrd"),
+        key=lambda p: int(p.name.split(".")[1] if p.name.count(".") == 2 else 0),
+    )
+    assert files[0].name == "run.rrd" and 2 <= len(files) <= 1 + keep, files
+    last = int(files[-1].name.split(".")[1])
+    assert last > keep, ("too few rotations to remove any", files)  # some removed
+    for f in files:
+        v = subprocess.run(
+            [sys.executable, "-m", "rerun", "rrd", "verify", str(f)],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert v.returncode == 0, (f, v.stdout + v.stderr)
+    ents = [read_rrd(f) for f in files]
+    head_curve = [
+        e for e, _ in rows(ents[0]["/metrics/episode_length"], "Scalars:scalars", "episode")
+    ]
+    tails = ents[1:]
+    # Each segment opens as a recording of its own: layout styles and run description.
+    for t in tails:
+        assert "/run" in t and "/metrics/episode_length/earlier" in t, sorted(t)
+    # The removed stretch: from the end of the first file to the first kept segment.
+    kept_curve = sorted(
+        e
+        for t in tails
+        for e, _ in rows(t.get("/metrics/episode_length", []), "Scalars:scalars", "episode")
+    )
+    earlier = sorted(
+        e
+        for e, _ in rows(tails[-1]["/metrics/episode_length/earlier"], "Scalars:scalars", "episode")
+    )
+    assert earlier, "the newest segment carries no removed stretch"
+    assert max(head_curve) <= min(earlier) and max(earlier) < min(kept_curve)
+    # The end of the run is in the newest segment, not rotated away after it.
+    assert "learner finished" in " ".join(
+        t[0] for _, t in rows(tails[-1]["/events/fleet"], "TextLog:text", "episode")
+    )
+    # The whole curve without holes wider than the coarse buckets at that point.
+    whole = sorted(set(head_curve) | set(earlier) | set(kept_curve))
+    for a, b in zip(whole, whole[1:], strict=False):
+        assert b - a <= 2 * Buckets(128).width(b), (a, b)
+    learner = json.loads((run / "learner.json").read_text())
+    assert max(whole) > 0.9 * learner["episodes"]
+    # Detail goes on in the newest segments (before rotation it stopped at the budget).
+    late = [
+        e
+        for t in tails
+        for e, _ in rows(t.get("/test/mean_length/learned", []), "Scalars:scalars", "episode")
+    ]
+    assert late and min(late) >= max(head_curve) - 1, late
+    assert "old segments removed to keep the budget" in log
