@@ -224,7 +224,11 @@ def measure(up_pid: int, folder: Path, watch: Watch) -> dict:
         "load": loadavg(),
         "rss": {name: rss_mb(pid) for name, pid in sorted(kids.items())},
         "checkpoint_mb": size_mb(folder / "checkpoint.npz"),
-        "recording_mb": size_mb(folder / "run.rrd"),
+        # Every file of the recording: the first and the rotated segments beside it.
+        "recording_mb": sum(size_mb(f) or 0.0 for f in folder.glob("run*.rrd")),
+        "recording_files": [
+            f"{f.name} {size_mb(f) or 0.0:.2f} MB" for f in sorted(folder.glob("run*.rrd"))
+        ],
         "episodes": learner.get("episodes"),
         "applied": learner.get("batches"),
         "sent": sum(sent.values()),
@@ -251,6 +255,10 @@ def main() -> int:
         help="SIGKILL the learner in every n-th cycle (0: never)",
     )  # fmt: skip
     ap.add_argument("--warmup-s", type=float, default=45.0, help="start figures after this")
+    ap.add_argument(
+        "--record-mb", type=float, default=None,
+        help="gpp up --record-mb: the recording's disk budget (default gpp up's, 64 MB)",
+    )  # fmt: skip
     ap.add_argument("--workdir", default=None, help="run folder (default: a temporary one)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "soak.md"))
     ap.add_argument(
@@ -270,6 +278,7 @@ def main() -> int:
     cmd = [sys.executable, "-m", "cli", "up", "--run", run, "--port", str(port),
            "--actors", str(args.actors), "--checkpoint-dir", str(folder),
            "--summary", str(work / "learner.json"), "--episodes", str(10**9),
+           *(["--record-mb", str(args.record_mb)] if args.record_mb else []),
            *args.problem]  # fmt: skip
     shown = "gpp up " + " ".join(cmd[4:])
     load0 = loadavg()
@@ -440,7 +449,13 @@ def report(args, shown, first, last, summary, events, code, load0, load1, work, 
             label += " (end: its last life, since the last kill)"
         table.append((label, a, b))
     table.append(("checkpoint.npz (MB)", first["checkpoint_mb"], last["checkpoint_mb"]))
-    table.append(("run.rrd (MB)", first["recording_mb"], last["recording_mb"]))
+    table.append(
+        (
+            "recording, every run*.rrd file (MB)",
+            first["recording_mb"],
+            last["recording_mb"],
+        )
+    )
     lines = ["| figure | start | end | end/start |", "|---|---|---|---|"]
     for label, a, b in table:
         fa = "-" if a is None else f"{a:,.1f}"
@@ -488,12 +503,19 @@ def report(args, shown, first, last, summary, events, code, load0, load1, work, 
         if args.learner_every
         else ""
     )
+    rec_arg = f" --record-mb {args.record_mb:g}" if args.record_mb else ""
+    files = (
+        f"Recording files at the start: {', '.join(first['recording_files']) or 'none'}; at "
+        f"the end: {', '.join(last['recording_files']) or 'none'} (the budget, "
+        f"{args.record_mb or 64:g} MB, is kept by rotation: operator_console/series.Segments)."
+    )
     text = f"""# Soak: `gpp up` for {args.minutes:g} minutes with faults on a schedule
 
 Command (bench/soak.py, {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}):
 
     python bench/soak.py --minutes {args.minutes:g} --actors {args.actors} \\
-        --cycle-s {args.cycle_s:g} --learner-every {args.learner_every} {" ".join(args.problem)}
+        --cycle-s {args.cycle_s:g} --learner-every {args.learner_every} \\
+        --warmup-s {args.warmup_s:g}{rec_arg} {" ".join(args.problem)}
 
 which runs `{shown}` (per-run credentials and ACL, recorder on) and,
 every {args.cycle_s:g} s: SIGKILL of one actor (alternating; the launcher restarts it),
@@ -521,6 +543,8 @@ Figures at the start (after {args.warmup_s:g} s of warm-up, the first checkpoint
 included) and at the end, {minutes:.1f} minutes later:
 
 {chr(10).join(lines)}
+
+{files}
 
 The learner's resident memory at the end of each of its lives (minutes since the schedule
 started):

@@ -160,12 +160,16 @@ class Segments:
     The first file (the head) keeps the run's start in full detail up to half the budget
     and is never removed. After it the recording goes on in tail segments of
     ``max_bytes / (2 keep)`` each, and opening a new one removes the oldest beyond the
-    ``keep`` newest. Every file's share is counted from the end of its preamble (what the
-    recorder logs at the start of a file so that it opens by itself: the layout, about
-    145 KB in Rerun 0.41, the static entities and, in a tail, the removed stretch of the
-    learning curve). On disk there are then at most the head and ``keep`` tails: the budget
-    plus ``keep + 1`` preambles; once it has rotated past ``keep`` the total moves by at
-    most one tail (1 / (2 keep) of the budget) plus what one check interval adds.
+    ``keep`` newest. A file's share includes its preamble (what the recorder logs at the
+    start of a file so that it opens by itself: the layout, about 80 KB in Rerun 0.41, the
+    static entities and, in a tail, the removed stretch of the learning curve).
+
+    Data reaches the file in steps (the recorder's flushes), so a file is full when the
+    next step, estimated as the largest step seen in it so far, would take it past its
+    share; it always keeps at least one step past its preamble, so a preamble larger than
+    a share cannot make it rotate at every check. On disk there are then at most the head
+    and ``keep`` tails, each within its share unless a step was larger than any before it
+    or than the share itself, plus the manifest Rerun appends when it closes a file.
 
     ``next_path(path)`` names the file after ``path`` (gpp.runs.next_segment: run.N.rrd).
     Only files this object opened are ever removed."""
@@ -185,8 +189,9 @@ class Segments:
         self.next_path = next_path
         self.tails: list[Path] = []  # oldest first, the current one last
         self.removed: list[Path] = []
-        self.base = 0  # the current file's size when its own data began (its preamble)
+        self.base = 0  # the current file's size once its preamble was written
         self.size = 0
+        self.step = 0  # the largest growth between two checks of the current file
         self._next = 0.0
 
     @property
@@ -194,9 +199,9 @@ class Segments:
         return max(1, self.max_bytes // (2 * self.keep))
 
     @property
-    def limit(self) -> int:
-        """The size at which the current file is full."""
-        return self.base + (self.max_bytes // 2 if not self.tails else self.tail_bytes)
+    def share(self) -> int:
+        """The current file's share of the budget, its preamble included."""
+        return self.max_bytes // 2 if not self.tails else self.tail_bytes
 
     def check(self, now: float) -> bool:
         """True when the current file is full: the caller then calls ``rotate``."""
@@ -204,10 +209,12 @@ class Segments:
             return False
         self._next = now + self.every_s
         try:
-            self.size = self.current.stat().st_size
+            size = self.current.stat().st_size
         except OSError:
             return False
-        return self.size >= self.limit
+        self.step = max(self.step, size - self.size)
+        self.size = size
+        return size > self.base and size + self.step >= self.share
 
     def rotate(self) -> tuple[Path, list[Path]]:
         """The next file to record to, and the files to remove once it is in use."""
@@ -216,11 +223,11 @@ class Segments:
         self.current = new
         gone, self.tails = self.tails[: -self.keep], self.tails[-self.keep :]
         self.removed += gone
-        self.base = self.size = 0
+        self.base = self.size = self.step = 0
         return new, gone
 
     def started(self, size: int) -> None:
-        """The current file's size once its preamble is written: its own budget starts here."""
+        """The current file's size once its preamble is written."""
         self.base = self.size = int(size)
 
     def files(self) -> list[Path]:

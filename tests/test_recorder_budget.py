@@ -92,14 +92,16 @@ def test_segments_keep_the_head_and_the_newest_tails_within_the_budget(tmp_path)
     from gpp.runs import next_segment
 
     head = tmp_path / "run.rrd"
-    seg = Segments(head, 8000, next_segment, keep=4, every_s=0.0)
+    seg = Segments(head, 8000, next_segment, keep=4, every_s=0.0)  # shares 4000 and 1000
     head.write_bytes(b"x" * 100)  # its preamble
     seg.started(100)
-    head.write_bytes(b"x" * 4099)
     assert not seg.check(0.0)
-    head.write_bytes(b"x" * 4100)  # half the budget past the preamble
-    assert seg.check(1.0)
-    written, preamble = [], 300
+    for size in (1100, 2100):  # steps of 1000, as the recorder's flushes arrive
+        head.write_bytes(b"x" * size)
+        assert not seg.check(1.0)
+    head.write_bytes(b"x" * 3100)
+    assert seg.check(2.0)  # the next step would take it past 4000
+    on_disk, preamble = [], 300
     for k in range(1, 10):
         new, gone = seg.rotate()
         assert new == tmp_path / f"run.{k}.rrd"
@@ -108,16 +110,29 @@ def test_segments_keep_the_head_and_the_newest_tails_within_the_budget(tmp_path)
         for g in gone:  # what the recorder does once the new file is in use
             g.unlink()
         assert [p.name for p in gone] == ([f"run.{k - 4}.rrd"] if k > 4 else [])
-        new.write_bytes(b"p" * (preamble + 999))
-        assert not seg.check(2.0 + k)  # 999 < 8000 / 8
-        new.write_bytes(b"p" * (preamble + 1000))
-        assert seg.check(2.5 + k)
-        written.append(seg.on_disk())
+        assert not seg.check(3.0 + k)  # nothing past its preamble yet
+        new.write_bytes(b"p" * 600)
+        assert not seg.check(3.2 + k)  # 600 + a step of 300 < 1000
+        new.write_bytes(b"p" * 900)
+        assert seg.check(3.4 + k)
+        on_disk.append(seg.on_disk())
     names = sorted(p.name for p in tmp_path.iterdir())
     assert names == ["run.6.rrd", "run.7.rrd", "run.8.rrd", "run.9.rrd", "run.rrd"]
     assert seg.files()[0] == head and len(seg.removed) == 5
-    # Once it has rotated past `keep`: head + keep tails, the budget plus their preambles.
-    assert max(written[4:]) == 4100 + 4 * (preamble + 1000) <= 8000 + 5 * preamble
+    # Each file within its share, so the whole within the budget.
+    assert max(on_disk) == 3100 + 4 * 900 <= 8000
+
+
+def test_a_preamble_larger_than_a_share_does_not_rotate_at_every_check(tmp_path):
+    from gpp.runs import next_segment
+
+    head = tmp_path / "run.rrd"
+    head.write_bytes(b"x" * 5000)
+    seg = Segments(head, 2000, next_segment, keep=2, every_s=0.0)  # shares 1000 and 500
+    seg.started(5000)
+    assert not seg.check(0.0) and not seg.check(1.0)  # only its preamble: it stays
+    head.write_bytes(b"x" * 5001)
+    assert seg.check(2.0)  # one step past it: full
 
 
 def test_segments_never_remove_a_file_they_did_not_open(tmp_path):
@@ -160,11 +175,11 @@ def test_a_fleet_over_its_budget_rotates_and_keeps_the_whole_curve(tmp_path):
     keep = 1
     run = record_fleet(
         tmp_path,
-        record_args=("--max-mb", "0.2", "--keep-segments", str(keep)),
+        record_args=("--max-mb", "0.3", "--keep-segments", str(keep)),
         episodes=2_500_000,
     )
     log = (run / "recorder.log").read_text()
-    said = [line for line in log.splitlines() if "reached half its 0.2 MB budget" in line]
+    said = [line for line in log.splitlines() if "reached half its 0.3 MB budget" in line]
     assert len(said) == 1, log
     files = sorted(
         run.glob("run*.rrd"),
@@ -198,7 +213,9 @@ def test_a_fleet_over_its_budget_rotates_and_keeps_the_whole_curve(tmp_path):
         for e, _ in rows(tails[-1]["/metrics/episode_length/earlier"], "Scalars:scalars", "episode")
     )
     assert earlier, "the newest segment carries no removed stretch"
-    assert max(head_curve) <= min(earlier) and max(earlier) < min(kept_curve)
+    # (The first file may have rotated before any curve reached it: then the removed
+    # stretch starts at the first episode.)
+    assert all(e <= min(earlier) for e in head_curve) and max(earlier) < min(kept_curve)
     # The end of the run is in the newest segment, not rotated away after it.
     assert "learner finished" in " ".join(
         t[0] for _, t in rows(tails[-1]["/events/fleet"], "TextLog:text", "episode")
@@ -208,12 +225,12 @@ def test_a_fleet_over_its_budget_rotates_and_keeps_the_whole_curve(tmp_path):
     for a, b in zip(whole, whole[1:], strict=False):
         assert b - a <= 2 * Buckets(128).width(b), (a, b)
     learner = json.loads((run / "learner.json").read_text())
-    assert max(whole) > 0.9 * learner["episodes"]
+    assert min(whole) < 64 and max(whole) > 0.9 * learner["episodes"]
     # Detail goes on in the newest segments (before rotation it stopped at the budget).
     late = [
         e
         for t in tails
         for e, _ in rows(t.get("/test/mean_length/learned", []), "Scalars:scalars", "episode")
     ]
-    assert late and min(late) >= max(head_curve) - 1, late
+    assert late and min(late) >= max(head_curve, default=0) - 1, late
     assert "old segments removed to keep the budget" in log
