@@ -13,6 +13,7 @@ N episodes costs ``raw + raw / 2 * log2(N / raw)`` points per series.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -165,14 +166,17 @@ class Segments:
     static entities and, in a tail, the removed stretch of the learning curve).
 
     Data reaches the file in steps (the recorder's flushes), so a file is full when the
-    next step, estimated as the largest step seen in it so far, would take it past its
-    share; it always keeps at least one step past its preamble, so a preamble larger than
-    a share cannot make it rotate at every check. On disk there are then at most the head
-    and ``keep`` tails, each within its share unless a step was larger than any before it
-    or than the share itself, plus the manifest Rerun appends when it closes a file.
+    next step, estimated as the largest of the last ``STEPS`` it grew by, would take it
+    past its share (a run's first flushes, with the raw curve, are its largest). It always
+    keeps at least one step past its preamble, so a preamble larger than a share cannot
+    make it rotate at every check. On disk there are then at most the head and ``keep``
+    tails, each within its share unless a step was larger than the recent ones or than the
+    share itself, plus the manifest Rerun appends when it closes a file.
 
     ``next_path(path)`` names the file after ``path`` (gpp.runs.next_segment: run.N.rrd).
     Only files this object opened are ever removed."""
+
+    STEPS = 4
 
     def __init__(
         self,
@@ -191,7 +195,7 @@ class Segments:
         self.removed: list[Path] = []
         self.base = 0  # the current file's size once its preamble was written
         self.size = 0
-        self.step = 0  # the largest growth between two checks of the current file
+        self.steps: deque[int] = deque(maxlen=self.STEPS)  # the current file's last growths
         self._next = 0.0
 
     @property
@@ -212,9 +216,10 @@ class Segments:
             size = self.current.stat().st_size
         except OSError:
             return False
-        self.step = max(self.step, size - self.size)
+        if size > self.size:
+            self.steps.append(size - self.size)
         self.size = size
-        return size > self.base and size + self.step >= self.share
+        return size > self.base and size + max(self.steps, default=0) >= self.share
 
     def rotate(self) -> tuple[Path, list[Path]]:
         """The next file to record to, and the files to remove once it is in use."""
@@ -223,7 +228,8 @@ class Segments:
         self.current = new
         gone, self.tails = self.tails[: -self.keep], self.tails[-self.keep :]
         self.removed += gone
-        self.base = self.size = self.step = 0
+        self.base = self.size = 0
+        self.steps.clear()
         return new, gone
 
     def started(self, size: int) -> None:
