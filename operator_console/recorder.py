@@ -352,7 +352,7 @@ class Recorder:
         self.lag_actors: set[str] = set()  # actors whose lag has been logged at least once
         from gpp.runs import next_segment
 
-        # A stat() a quarter second: a file may outgrow its share by one quarter second.
+        # A stat() every quarter second: the file grows only at flushes (2 s to 60 s apart).
         self.segments = Segments(
             sink.rrd, max_bytes, next_segment, keep=keep_segments, every_s=0.25
         )

@@ -169,9 +169,11 @@ class Segments:
     next step, estimated as the largest of the last ``STEPS`` it grew by, would take it
     past its share (a run's first flushes, with the raw curve, are its largest). It always
     keeps at least one step past its preamble, so a preamble larger than a share cannot
-    make it rotate at every check. On disk there are then at most the head and ``keep``
-    tails, each within its share unless a step was larger than the recent ones or than the
-    share itself, plus the manifest Rerun appends when it closes a file.
+    make it rotate at every check. Rerun appends a manifest when it closes a file (the
+    chunks' metadata, 0.1-0.2 MB for a file of a few flushes); the estimate adds the last
+    closed file's. On disk there are then at most the head and ``keep`` tails, each within
+    its share unless a step or a manifest was larger than the recent ones, or a single step
+    larger than the share.
 
     ``next_path(path)`` names the file after ``path`` (gpp.runs.next_segment: run.N.rrd).
     Only files this object opened are ever removed."""
@@ -196,6 +198,8 @@ class Segments:
         self.base = 0  # the current file's size once its preamble was written
         self.size = 0
         self.steps: deque[int] = deque(maxlen=self.STEPS)  # the current file's last growths
+        self.manifest = 0  # what the last closed file grew by when it was closed
+        self._closing: tuple[Path, int] | None = None
         self._next = 0.0
 
     @property
@@ -212,6 +216,7 @@ class Segments:
         if self.current is None or now < self._next:
             return False
         self._next = now + self.every_s
+        self._closed()
         try:
             size = self.current.stat().st_size
         except OSError:
@@ -219,11 +224,26 @@ class Segments:
         if size > self.size:
             self.steps.append(size - self.size)
         self.size = size
-        return size > self.base and size + max(self.steps, default=0) >= self.share
+        ahead = max(self.steps, default=0) + self.manifest
+        return size > self.base and size + ahead >= self.share
+
+    def _closed(self) -> None:
+        """The manifest of the file rotated away, once Rerun has closed it."""
+        if self._closing is None:
+            return
+        path, before = self._closing
+        try:
+            after = path.stat().st_size
+        except OSError:  # removed already
+            self._closing = None
+            return
+        if after != before:
+            self.manifest, self._closing = max(0, after - before), None
 
     def rotate(self) -> tuple[Path, list[Path]]:
         """The next file to record to, and the files to remove once it is in use."""
         new = self.next_path(self.current)
+        self._closing = (self.current, self.size)
         self.tails.append(new)
         self.current = new
         gone, self.tails = self.tails[: -self.keep], self.tails[-self.keep :]

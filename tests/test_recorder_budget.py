@@ -135,6 +135,26 @@ def test_a_preamble_larger_than_a_share_does_not_rotate_at_every_check(tmp_path)
     assert seg.check(2.0)  # one step past it: full
 
 
+def test_segments_count_the_manifest_a_closed_file_grew_by(tmp_path):
+    from gpp.runs import next_segment
+
+    head = tmp_path / "run.rrd"
+    head.write_bytes(b"x" * 1000)
+    seg = Segments(head, 4000, next_segment, keep=2, every_s=0.0)  # shares 2000 and 1000
+    seg.started(1000)
+    head.write_bytes(b"x" * 1400)
+    assert not seg.check(0.0)  # 1400 + a step of 400 < 2000
+    head.write_bytes(b"x" * 1600)
+    assert seg.check(1.0)  # 1600 + 400 >= 2000
+    new, _ = seg.rotate()
+    head.write_bytes(b"x" * 1900)  # closed: Rerun wrote its manifest, 300 bytes
+    new.write_bytes(b"p" * 100)
+    seg.started(100)
+    new.write_bytes(b"p" * 400)
+    # 400 + a step of 300 < 1000, but with the last file's manifest it would not fit.
+    assert seg.check(2.0) and seg.manifest == 300
+
+
 def test_segments_never_remove_a_file_they_did_not_open(tmp_path):
     from gpp.runs import next_segment
 
