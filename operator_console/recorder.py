@@ -30,9 +30,9 @@ stats, TD error, policy tests and watched episodes at intervals that grow with t
 and a disk budget (``max_bytes``, default 64 MB) kept by rotation (series.Segments): the
 first file holds the run's start up to half the budget and stays; then the recording goes
 on in segments run.N.rrd of an eighth each, and the oldest beyond the four newest is
-removed. Each segment starts with the layout, the static entities and, under
-metrics/<series>/earlier, the learning curve of the stretch already removed (coarser
-buckets, so it stays small), so the files on disk together always show the whole curve.
+removed. Each segment starts with the static entities and, under metrics/<series>/earlier,
+the learning curve of the stretch already removed (coarser buckets, so it stays small),
+so the files on disk together always show the whole curve; the layout is in the first.
 """
 
 from __future__ import annotations
@@ -566,8 +566,8 @@ class Recorder:
 
     def _rotate(self) -> None:
         """The current file is full: go on in the next segment and remove the oldest one
-        beyond KEEP_SEGMENTS. The new file starts with what a reader needs without the
-        others: the layout, the static entities and the removed stretch of the curve."""
+        beyond KEEP_SEGMENTS. The new file starts with the static entities and the removed
+        stretch of the curve."""
         self._log_curves()  # what is pending belongs to the file that is ending
         rec = rr.get_global_data_recording()
         if rec is not None:
@@ -578,11 +578,11 @@ class Recorder:
         new, gone = self.segments.rotate()
         self.tail_starts[new] = self.episode
         rr.set_sinks(*_sinks(self.sink, new))
-        rr.send_blueprint(
-            blueprint(self._caps().world if self.problem else None),
-            make_active=False,
-            make_default=True,
-        )
+        # No layout in a segment: the first file, never removed, has it, and the viewer
+        # applies it to every file of the recording opened with it (one application id).
+        # Sending it again leaked about 1.5 MB of the recorder's memory per segment in
+        # Rerun 0.41 (each send builds an in-memory blueprint recording that is never
+        # freed): 63 segments took a soak's recorder from 356 to 406 MB.
         self._log_static()
         # Of the removed stretch, what the files still on disk do not hold: from the end of
         # the first file to the start of the oldest segment kept.

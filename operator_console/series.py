@@ -162,8 +162,8 @@ class Segments:
     and is never removed. After it the recording goes on in tail segments of
     ``max_bytes / (2 keep)`` each, and opening a new one removes the oldest beyond the
     ``keep`` newest. A file's share includes its preamble (what the recorder logs at the
-    start of a file so that it opens by itself: the layout, about 80 KB in Rerun 0.41, the
-    static entities and, in a tail, the removed stretch of the learning curve).
+    start of a file: in the head the layout, about 80 KB in Rerun 0.41, and in every file
+    the static entities and, in a tail, the removed stretch of the learning curve).
 
     Data reaches the file in steps (the recorder's flushes), so a file is full when the
     next step, estimated as the largest of the last ``STEPS`` it grew by, would take it

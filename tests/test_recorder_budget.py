@@ -219,7 +219,7 @@ def test_a_fleet_over_its_budget_rotates_and_keeps_the_whole_curve(tmp_path):
         e for e, _ in rows(ents[0]["/metrics/episode_length"], "Scalars:scalars", "episode")
     ]
     tails = ents[1:]
-    # Each segment opens as a recording of its own: layout styles and run description.
+    # Each segment has the static entities (series styles, the run description).
     for t in tails:
         assert "/run" in t and "/metrics/episode_length/earlier" in t, sorted(t)
     # The removed stretch: from the end of the first file to the first kept segment.
