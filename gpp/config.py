@@ -75,6 +75,13 @@ class TrainConfig:
         "policy=lookahead: every action of a decision is simulated on the same sampled "
         "future (common random numbers: hidden taxi destinations, gusts, failures)",
     )
+    lookahead_follow: str = param(
+        "lookahead",
+        "policy=lookahead: what the actors act on while every decision's lookahead scores "
+        "train the table: lookahead (the improved policy) or table (the table's own choice, "
+        "so it is trained on the states it reaches itself: DAgger)",
+        choices=("lookahead", "table"),
+    )
     greedy_prob: float = param(
         0.8, "thesis epsilon: probability of the GREEDY action (egreedy, decay)", lo=0, hi=1
     )
@@ -140,6 +147,11 @@ class TrainConfig:
             raise ParamError(
                 f"parameter 'lookahead_objective' = {self.lookahead_objective!r} needs "
                 f"policy=lookahead, not {self.policy!r}: only the lookahead scores futures"
+            )
+        if self.lookahead_follow != "lookahead" and self.policy != "lookahead":
+            raise ParamError(
+                f"parameter 'lookahead_follow' = {self.lookahead_follow!r} needs "
+                f"policy=lookahead, not {self.policy!r}: only the lookahead scores decisions"
             )
         if self.lookahead_crn and self.policy != "lookahead":
             raise ParamError(

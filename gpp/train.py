@@ -112,6 +112,7 @@ def build_policy(config: TrainConfig, problem: Problem):
             timeout=config.t_max,
             crn=config.lookahead_crn,
             objective=config.lookahead_objective,
+            follow=config.lookahead_follow,
         )
     return make_policy(
         config.policy,

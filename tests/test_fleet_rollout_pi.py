@@ -149,3 +149,46 @@ def test_gpp_up_taxi_names_the_route_plan_as_its_running_baseline(procs, tmp_pat
     assert set(rows) == {"learned", "learned_lookahead", "greedy", "route"}
     assert rows["greedy"]["length_mean"] != rows["route"]["length_mean"]
     assert rows["route"]["gap_to_greedy"] < 0, rows["route"]
+
+
+def test_following_the_table_acts_on_its_choice_and_learns_from_the_same_scores():
+    """lookahead_follow=table (DAgger): the action is the table's own (slot 0 where it has
+    no row), while the rows are the lookahead's, the same as when following it."""
+    import pytest
+
+    from gpp.evaluation import table_policy
+    from gpp.params import ParamError
+
+    problem = make("vrp-agent", n=3, m=3, interrupt=True)
+    q = np.zeros((problem.n_states, problem.n_actions))
+    state = problem.reset(np.random.default_rng([5, 0]), 64)
+    s = problem.observe(state)
+    q[s[:32], 2] = 1.0  # half the episodes in states where the table prefers slot 2
+    lead = LookaheadBehaviour(problem, follow="lookahead")
+    table = LookaheadBehaviour(problem, follow="table")
+    a = lead.act(q, s, state, np.zeros(64, np.int64), np.random.default_rng(1))
+    b = table.act(q, s, state, np.zeros(64, np.int64), np.random.default_rng(1))
+    assert np.array_equal(a.scores, b.scores, equal_nan=True)
+    own = table_policy(q)(problem, state, s)
+    assert np.array_equal(b.action, own) and b.greedy.all()
+    valid = problem.valid_actions(s)
+    assert (b.action[:32][valid[:32, 2]] == 2).all()
+    # The lookahead's choice differs from the table's somewhere, or this shows nothing.
+    assert (a.action != b.action).any()
+    with pytest.raises(ParamError, match="'lookahead_follow' = 'table' needs policy=lookahead"):
+        make_config({"problem": "vrp-agent", "lookahead_follow": "table"})
+
+
+def test_a_fleet_following_its_table_learns_a_table_that_beats_greedy(procs, tmp_path):
+    """`gpp up --lookahead-follow table`: real launcher, learner and 2 actors; the table the
+    actors act on while it learns beats greedy on fresh test episodes."""
+    summary = tmp_path / "summary.json"
+    up = procs.start(
+        "up", "up", *SMALL, "--lookahead-follow", "table", "--episodes", "1500",
+        "--port", str(free_port()), "--run", "follow-up", "--checkpoint-dir",
+        str(tmp_path / "ck"), "--summary", str(summary), "--no-record", "--no-progress",
+    )  # fmt: skip
+    assert procs.wait(up, 150) == 0, procs.log("up")
+    rows = {r["policy"]: r for r in json.loads(summary.read_text())["policy_test"]}
+    assert rows["learned"]["gap_to_greedy"] < 0, rows["learned"]
+    assert all(r["timeouts"] == 0 for r in rows.values())

@@ -109,8 +109,15 @@ class LookaheadBehaviour:
         timeout: int | None = None,
         crn: bool = False,
         objective: str = "length",
+        follow: str = "lookahead",
     ):
         self.problem, self.timeout = problem, timeout
+        if follow not in ("lookahead", "table"):
+            raise ValueError(f"follow must be lookahead or table, not {follow!r}")
+        # config lookahead_follow: "table" acts on the table's own choice (slot 0 where it
+        # has no row, as in the policy test) while the rows still come from the lookahead's
+        # scores, so the table is trained where it goes itself (FollowTable, DAgger).
+        self.follow = follow
         # Common random numbers (config lookahead_crn): every action of a decision plans
         # on the same draws, so an advantage measures the action, not the draw.
         self.crn = bool(crn)
@@ -142,6 +149,8 @@ class LookaheadBehaviour:
         sc = look.scores(self.problem, state, s, rng=rng)
         _, _, action = advantages(sc)
         own = learned(self.problem, state, s)
+        if self.follow == "table":
+            action = own
         greedy = action == own
         kind = np.where(greedy, KIND_Q, KIND_HEURISTIC).astype(np.int8)
         return ScoredChoice(action.astype(np.int64), greedy, kind, scores=sc)
