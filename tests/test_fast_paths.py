@@ -1,6 +1,12 @@
 """The actor loop's shortcuts give the same floats as the plain computations they replace
 (seeded runs must not change when the loop gets faster)."""
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -239,6 +245,36 @@ RECORDED = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(SEEDED))
-def test_seeded_runs_are_bit_for_bit_as_recorded(name):
-    assert seeded_digests(*SEEDED[name]) == RECORDED[name]
+def recorded_path_env() -> dict[str, str]:
+    """The environment for numpy's code path of the recording. On a CPU with AVX-512
+    numpy dispatches some float64 math to its X86_V4 kernels, which round differently
+    from the AVX2 ones in the last bits; the stepped simulators (vrp stepped options,
+    grid, taxi) carry that into every state array. The digests were recorded without
+    them: with NPY_DISABLE_CPU_FEATURES=X86_V4 an AVX-512 machine reproduces all 16
+    (2026-12-24; without it, 4 differ in their rollout half, none in their training half)."""
+    env = dict(os.environ)
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as found
+    except ImportError:  # a numpy without it: nothing to switch off
+        found = {}
+    if found.get("X86_V4"):
+        env["NPY_DISABLE_CPU_FEATURES"] = "X86_V4"
+    return env
+
+
+def test_seeded_runs_are_bit_for_bit_as_recorded():
+    """All 16 configurations, in a process of their own (numpy reads the CPU features it
+    may use once, at import)."""
+    code = (
+        "import json, sys; sys.path.insert(0, sys.argv[1]); "
+        "from test_fast_paths import SEEDED, seeded_digests; "
+        "print(json.dumps({n: seeded_digests(*SEEDED[n]) for n in sorted(SEEDED)}))"
+    )
+    here = Path(__file__).resolve().parent
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(here)],
+        env=recorded_path_env(), cwd=here.parent, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    got = {k: tuple(v) for k, v in json.loads(out.stdout.strip().splitlines()[-1]).items()}
+    assert got == RECORDED
