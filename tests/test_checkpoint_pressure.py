@@ -18,7 +18,9 @@ from faults import LearnerStats, actor_args, learner_args, router, until  # noqa
 from procs import free_port  # noqa: E402
 
 RUN = "pressure"
-CAP_MB = 12.0
+# 12 MB left a loaded CI run (2026-12-24) 240 batches short: the pressure checkpoints were
+# written, but not before the other half of the buffer filled. 24 MB doubles the headroom.
+CAP_MB = 24.0
 
 
 def test_a_half_full_resend_buffer_brings_the_checkpoint_forward(procs, tmp_path):

@@ -76,7 +76,7 @@ def test_two_actors_learn_vrp_2x2_to_the_greedy_baseline(procs, tmp_path):
         "--run",
         "b",
         "--episodes",
-        "100000",
+        "300000",
         "--checkpoint-dir",
         str(tmp_path / "ck"),
         "--summary",
@@ -87,8 +87,9 @@ def test_two_actors_learn_vrp_2x2_to_the_greedy_baseline(procs, tmp_path):
     summary = json.loads((tmp_path / "learner.json").read_text())
     learned = next(r for r in summary["policy_test"] if r["policy"] == "learned")
     assert learned["gap_to_greedy"] <= 0.0, procs.log("up")
-    assert summary["episodes"] >= 100_000 and summary["gaps"] == 0
-    assert len(summary["actors"]) == 2
+    assert summary["episodes"] >= 300_000 and summary["gaps"] == 0
+    # Both actors delivered (300,000 episodes leave a loaded machine time to start both).
+    assert len(summary["actors"]) == 2, summary["actors"]
     log = procs.log("up")
     assert "vs greedy" in log and "optimal" in log
     # What the fleet ran is what `gpp up --help` shows for every flag not given above.
