@@ -465,7 +465,7 @@ class Recorder:
             "episodes": self.episode - self.start_episode,
             "rejected": dict(self.rejected),
             "segments": [str(f) for f in self.segments.files()],
-            "segments_removed": len(self.segments.removed),
+            "segments_removed": self.segments.removed,
             **self.counts,
         }
 
@@ -516,9 +516,7 @@ class Recorder:
             self._rotate()
         if self.flush_timer.due(now):
             self._log_curves()
-            rec = rr.get_global_data_recording()
-            if rec is not None:
-                rec.flush(timeout_sec=5.0)
+            self._flush()
         if self.frames and now >= self.frame_at:
             self._log_frame()
             self.frame_at = now + self.frame_every
@@ -553,11 +551,16 @@ class Recorder:
                 self._log_frame()
             self._policy_test()
 
-    def _started(self) -> None:
-        """The current file's preamble is on disk: its share of the budget starts here."""
+    @staticmethod
+    def _flush() -> None:
+        """What the batcher holds, to the sinks (the file grows here)."""
         rec = rr.get_global_data_recording()
         if rec is not None:
             rec.flush(timeout_sec=5.0)
+
+    def _started(self) -> None:
+        """The current file's preamble is on disk: its share of the budget starts here."""
+        self._flush()
         f = self.segments.current
         try:
             self.segments.started(f.stat().st_size if f is not None else 0)
@@ -569,9 +572,7 @@ class Recorder:
         beyond KEEP_SEGMENTS. The new file starts with the static entities and the removed
         stretch of the curve."""
         self._log_curves()  # what is pending belongs to the file that is ending
-        rec = rr.get_global_data_recording()
-        if rec is not None:
-            rec.flush(timeout_sec=5.0)
+        self._flush()
         first = self.head_end is None
         if first:
             self.head_end = self.episode

@@ -194,7 +194,7 @@ class Segments:
         self.max_bytes, self.keep, self.every_s = int(max_bytes), int(keep), every_s
         self.next_path = next_path
         self.tails: list[Path] = []  # oldest first, the current one last
-        self.removed: list[Path] = []
+        self.removed = 0  # files removed so far (a count: a list would grow for days)
         self.base = 0  # the current file's size once its preamble was written
         self.size = 0
         self.steps: deque[int] = deque(maxlen=self.STEPS)  # the current file's last growths
@@ -247,7 +247,7 @@ class Segments:
         self.tails.append(new)
         self.current = new
         gone, self.tails = self.tails[: -self.keep], self.tails[-self.keep :]
-        self.removed += gone
+        self.removed += len(gone)
         self.base = self.size = 0
         self.steps.clear()
         return new, gone
@@ -259,12 +259,3 @@ class Segments:
     def files(self) -> list[Path]:
         """What is on disk of this recording, the head first."""
         return [p for p in ([self.head] if self.head else []) + self.tails if p.exists()]
-
-    def on_disk(self) -> int:
-        total = 0
-        for p in self.files():
-            try:
-                total += p.stat().st_size
-            except OSError:
-                pass
-        return total

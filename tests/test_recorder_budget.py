@@ -115,10 +115,10 @@ def test_segments_keep_the_head_and_the_newest_tails_within_the_budget(tmp_path)
         assert not seg.check(3.2 + k)  # 600 + a step of 300 < 1000
         new.write_bytes(b"p" * 900)
         assert seg.check(3.4 + k)
-        on_disk.append(seg.on_disk())
+        on_disk.append(sum(f.stat().st_size for f in seg.files()))
     names = sorted(p.name for p in tmp_path.iterdir())
     assert names == ["run.6.rrd", "run.7.rrd", "run.8.rrd", "run.9.rrd", "run.rrd"]
-    assert seg.files()[0] == head and len(seg.removed) == 5
+    assert seg.files()[0] == head and seg.removed == 5
     # Each file within its share, so the whole within the budget.
     assert max(on_disk) == 3100 + 4 * 900 <= 8000
 
