@@ -47,11 +47,13 @@ def _stop_within(procs, p, bound: float) -> float:
 
 
 def test_sigterm_during_a_long_policy_test_cuts_it_short_and_stops_in_time(procs, tmp_path):
-    """2,000 test episodes: the first policy test (greedy baseline, then the table) runs
+    """5,000 test episodes: the first policy test (greedy baseline, then the table) runs
     for seconds from the loop's start; a SIGTERM in it ends the learner within the bound,
     the test reported as cut short (no figures), the final checkpoint written."""
     port = free_port()
-    learner = _learner(procs, tmp_path, port, "--test-episodes", "2000")
+    # 5,000, not 2,000: on a faster machine (2026-12-24) the whole 2,000-episode test was
+    # over before the SIGTERM came.
+    learner = _learner(procs, tmp_path, port, "--test-episodes", "5000")
     until(lambda: "learner: run 'stop'" in procs.log("learner"), 60, "the learner to start")
     # Into the first policy test (a ~7 s greedy baseline here, idle; twice that with the
     # other core busy), past the learner's set-up before its loop (1 s was not, loaded).
@@ -66,9 +68,9 @@ def test_sigterm_during_a_long_policy_test_cuts_it_short_and_stops_in_time(procs
     # The test ran for seconds in slices, and the loop went on turning (it held the loop
     # for all of them when it ran whole).
     assert summary["loop_gap_max_s"] < 1.0, summary["loop_gap_max_s"]
-    assert "policy test, 2000 episodes" not in log
+    assert "policy test, 5000 episodes" not in log
     assert load_checkpoint(tmp_path / "ck" / "checkpoint.npz").snapshot.version == 0
-    print(f"\nlearner in a 2,000-episode policy test at 10x30: stopped {took:.2f} s after SIGTERM")
+    print(f"\nlearner in a 5,000-episode policy test at 10x30: stopped {took:.2f} s after SIGTERM")
 
 
 def test_sigterm_at_10x30_with_an_actor_loses_no_applied_batch(procs, tmp_path):
