@@ -4,8 +4,9 @@
 
 For vrp 2x3 (SMDP options in closed form, in both time models, and step by step: the
 reference and the stochastic variants; MDP moves) and taxi at B = 1, 64 and 1024 episodes
-per call, with uniformly random decisions and automatic resets. Every
-figure is the median of ``repeats`` timed windows measured in this one run, so the
+per call, with uniformly random decisions and automatic resets; the variants that run
+their options step by step in the compiled loop also in the numpy loop it replaced
+(B = 1024). Every figure is the median of ``repeats`` timed windows measured in this one run, so the
 configurations are compared side by side on the same (shared, noisy) machine. Writes
 docs/benchmarks/sim_throughput.{json,md}.
 """
@@ -43,6 +44,7 @@ CONFIGS = [
     ("vrp 2x3 smdp env=windy (step by step)", "vrp", {**VRP23, "env": "windy"}),
     ("vrp 2x3 smdp p_fail=0.1 (step by step)", "vrp", {**VRP23, "p_fail": 0.1}),
     ("vrp 2x3 smdp task=wandering (step by step)", "vrp", {**VRP23, "task": "wandering"}),
+    ("vrp 2x3 smdp agent=grid (step by step)", "vrp", {**VRP23, "agent": "grid"}),
     ("vrp 2x3 mdp (compass moves)", "vrp", {**VRP23, "view": "mdp"}),
     ("taxi 2x3 smdp (loiter)", "taxi", {}),
     ("taxi 2x3 smdp (noloiter)", "taxi", {"variant": "noloiter"}),
@@ -74,6 +76,7 @@ def main() -> None:
     args = ap.parse_args()
     load0 = loadavg()
     rows = []
+    numpy_rows = []
     for label, name, params in CONFIGS:
         try:
             problem = make(name, **params)
@@ -94,6 +97,14 @@ def main() -> None:
                 }
             )
             print(f"{label:38s} B={batch:5d}  {sps:12,.0f} steps/s  {dps:11,.0f} decisions/s")
+        if uses_compiled_steps(problem):
+            # The numpy loop the compiled one replaced, side by side in this run (B = 1024).
+            problem.compiled = False
+            samples = [window(problem, 1024, args.seconds, seed) for seed in range(args.repeats)]
+            problem.compiled = True
+            dps = statistics.median(d for _, d in samples)
+            numpy_rows.append({"config": label, "decisions_per_s": dps})
+            print(f"{label:38s} B= 1024  numpy loop {dps:11,.0f} decisions/s")
     load1 = loadavg()
     print(f"load average: start {load0}, end {load1}")
     out = pathlib.Path(args.out)
@@ -109,7 +120,9 @@ def main() -> None:
         "loadavg_start": load0,
         "loadavg_end": load1,
     }
-    (out / "sim_throughput.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    (out / "sim_throughput.json").write_text(
+        json.dumps({"meta": meta, "rows": rows, "numpy_loop": numpy_rows}, indent=1)
+    )
     lines = [
         "# Simulator throughput",
         "",
@@ -126,8 +139,39 @@ def main() -> None:
         f"| {r['config']} | {r['batch']} | {r['steps_per_s']:,.0f} | {r['decisions_per_s']:,.0f} |"
         for r in rows
     ]
-    lines += ["", *ratio_lines(rows)]
+    lines += ["", *ratio_lines(rows), "", *numpy_lines(rows, numpy_rows)]
     (out / "sim_throughput.md").write_text("\n".join(lines) + "\n")
+
+
+def uses_compiled_steps(problem) -> bool:
+    """The problem runs its step-by-step options in the compiled loop (vrp: line and grid
+    agents where the closed form does not apply)."""
+    if not hasattr(problem, "compiled") or problem.can_jump():
+        return False
+    rng = np.random.default_rng(0)
+    return bool(problem.compiled_steps(problem.reset(rng, 1), rng))
+
+
+def numpy_lines(rows: list[dict], numpy_rows: list[dict]) -> list[str]:
+    """The compiled step-by-step loop against the numpy loop, B = 1024, this run."""
+    if not numpy_rows:
+        return []
+    at = {r["config"]: r["decisions_per_s"] for r in rows if r["batch"] == 1024}
+    out = [
+        "The compiled step-by-step options (gpp.kernels.option_steps) against the numpy loop "
+        "they replaced (`FleetProblem._step_loop`, which uav and taxi agents still run), "
+        "B = 1,024, measured side by side in this run:",
+        "",
+        "| configuration | numpy loop, decisions/s | compiled, decisions/s | speed-up |",
+        "|---|---:|---:|---:|",
+    ]
+    for r in numpy_rows:
+        fast = at[r["config"]]
+        out.append(
+            f"| {r['config']} | {r['decisions_per_s']:,.0f} | {fast:,.0f} | "
+            f"{fast / r['decisions_per_s']:.1f}x |"
+        )
+    return out
 
 
 def ratio_lines(rows: list[dict]) -> list[str]:

@@ -1,14 +1,18 @@
 """Compiled kernels of the actor's hot paths, one pass over the batch each.
 
-``jump``: the closed-form vrp option (``Vrp.jump_option``); ``greedy_match``: the greedy
-allocation heuristic (``FleetProblem.greedy_allocation``); ``cost_levels``: the absolute
-and relative cost levels of J (``gpp.costs.discretise``). In numpy each was tens of
-array operations on (B, n, m) arrays of a few entries, numpy's per-call cost times the
-row loop inside; here every row is done in registers. The arithmetic is the numpy
-formulation's, operation for operation and in the same order (+ - * / sqrt and libm's
-pow, no fast-math, so no reassociation or fused multiply-add), and ties and NaN go the
-way numpy's went, so seeded runs are bit for bit those of the numpy code these replaced
-(tests/test_fast_paths.py). ``cache=True``: a second start loads the machine code from
+``jump``: the closed-form vrp option (``Vrp.jump_option``); ``option_steps``: the vrp
+option run primitive step by primitive step where there is no closed form (wind, action
+failure, wandering tasks, grid agents; ``FleetProblem._step_loop`` in numpy, which uav and
+taxi agents keep); ``greedy_match``: the greedy allocation heuristic
+(``FleetProblem.greedy_allocation``); ``cost_levels``: the absolute and relative cost
+levels of J (``gpp.costs.discretise``). In numpy each was tens of array operations on
+(B, n, m) arrays of a few entries, numpy's per-call cost times the row loop inside; here
+every row is done in registers. The arithmetic is the numpy formulation's, operation for
+operation and in the same order (+ - * / sqrt and libm's pow, no fast-math, so no
+reassociation or fused multiply-add), and ties and NaN go the way numpy's went, so seeded
+runs are bit for bit those of the numpy code these replaced (tests/test_fast_paths.py;
+``option_steps`` also draws the numpy loop's random numbers in its order,
+tests/test_option_steps.py). ``cache=True``: a second start loads the machine code from
 __pycache__ instead of compiling it (docs/benchmarks/numba.md has the start-up cost).
 
 numba itself is imported at the first call of any kernel, not at import: importing it and
@@ -165,6 +169,351 @@ def jump(
         reward[b] = penalty[b] * total + lump
         k_out[b] = k
     return new_pos, new_done, new_dist, new_t, new_hour, reward, k_out, goal
+
+
+# splitmix64's constants (gpp.keyed_noise): the keyed draws of ``option_steps``.
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_GOLD = np.uint64(0x9E3779B97F4A7C15)
+_TAU = 2 * np.pi  # as numpy's ``rng.random(...) * (2 * np.pi)`` groups it
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _mix(x):
+    # gpp.keyed_noise._mix on one uint64 (numba's unsigned arithmetic wraps, as numpy's).
+    x = (x ^ (x >> np.uint64(30))) * _M1
+    x = (x ^ (x >> np.uint64(27))) * _M2
+    return x ^ (x >> np.uint64(31))
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _keyed(base, call, col):
+    # KeyedNoise.random: element ``col`` of the row's ``call``-th draw of this step.
+    c = (np.uint64(col) + (np.uint64(call) << np.uint64(32))) * _GOLD
+    return np.float64(_mix(base ^ c) >> np.uint64(11)) * 2.0**-53
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _keyed_normal(base, call, col):
+    # KeyedNoise.standard_normal: Box-Muller over draws ``call`` and ``call + 1``.
+    u1 = 1.0 - _keyed(base, call, col)
+    u2 = _keyed(base, call + 1, col)
+    return np.sqrt(-2.0 * np.log(u1)) * np.cos(_TAU * u2)
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _entry(x0, y0, x1, y1, qx, qy, radius):
+    # gpp.problems.fleet.segment_entry_fraction for one segment and one point.
+    dx, dy = x1 - x0, y1 - y0
+    rx, ry = x0 - qx, y0 - qy
+    a = dx * dx + dy * dy
+    b = rx * dx + ry * dy
+    c = rx * rx + ry * ry - radius * radius
+    if c <= 0.0:
+        return 0.0
+    disc = b * b - a * c
+    if not (a > 0.0 and disc >= 0.0):
+        return np.inf
+    f = (-b - np.sqrt(disc)) / a
+    return f if 0.0 <= f <= 1.0 else np.inf
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _near(x0, y0, x1, y1, qx, qy):
+    # gpp.dynamics.segment_point_distance for one segment and one point.
+    dx, dy = x1 - x0, y1 - y0
+    rx, ry = qx - x0, qy - y0
+    t = (rx * dx + ry * dy) / max(dx * dx + dy * dy, 1e-300)
+    t = min(max(t, 0.0), 1.0)
+    cx, cy = rx - t * dx, ry - t * dy
+    return np.sqrt(cx * cx + cy * cy)
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _penalty(alloc, done, b, r_nloiter, r_ndualalloc):
+    # Vrp.constraint_reward for row b: R_nloiter when an agent is idle while an open task
+    # has nobody, R_ndualalloc when two agents share an open task.
+    n, m = alloc.shape[1], done.shape[1]
+    unserved = dual = False
+    idle = False
+    for i in range(n):
+        a = alloc[b, i]
+        idle = idle or not (a > 0 and not done[b, a - 1])
+    for j in range(m):
+        count = 0
+        for i in range(n):
+            if alloc[b, i] == j + 1:
+                count += 1
+        if not done[b, j]:
+            unserved = unserved or count == 0
+            dual = dual or count > 1
+    return (r_nloiter if idle and unserved else 0.0) + (r_ndualalloc if dual else 0.0)
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def option_steps(
+    pos,
+    heading,
+    task,
+    done,
+    alloc,
+    dist,
+    t,
+    hour,
+    wind,
+    active,
+    limit,
+    keyed,
+    key,
+    last,
+    sub,
+    rng,
+    geometry,
+    physics,
+    rewards,
+):
+    """Run each active row's vrp option primitive step by primitive step until it ends:
+    ``FleetProblem._step_loop`` over ``_primitive`` for line and grid agents, compiled.
+
+    Writes pos, heading, task, done, dist, t, hour and the noise counters last, sub in
+    place; returns (reward, k, goal). geometry = (step v dt, done radius, world w, grid
+    agents 1/0, continuous 1/0); physics = (p_fail, windy 1/0, gust, dt, wandering 1/0,
+    v_T); rewards = (gamma, R_goal, R_nloiter, R_ndualalloc, penalties on 1/0).
+
+    The noise is the numpy loop's, number for number. From a generator: at every step
+    the loop's draws for its whole sub-batch, in its order (action failure u and
+    direction, gusts, wander; each row after row), over the same shrinking sub-batch of
+    running rows (halved whenever half of it has stopped); deterministic variants draw
+    them too. From keys: each row's own draws (gpp.keyed_noise.KeyedNoise: calls 1-2
+    failure, 3-4 gusts, then the wander). The arithmetic is the numpy step's, operation
+    for operation.
+    """
+    B, n, _ = pos.shape
+    m = task.shape[1]
+    step, radius, world = geometry[0], geometry[1], geometry[2]
+    grid, continuous = geometry[3] > 0.0, geometry[4] > 0.0
+    p_fail, windy, gust, dt = physics[0], physics[1] > 0.0, physics[2], physics[3]
+    wander, v_task = physics[4] > 0.0, physics[5]
+    gamma, r_goal, r_nloiter, r_ndual = rewards[0], rewards[1], rewards[2], rewards[3]
+    penalties = rewards[4] > 0.0
+    slack = 1e-6 if continuous else 0.0
+    wander_call = 5 if windy else 3
+    reward = np.zeros(B)  # the option's discounted reward so far, per row
+    k_out = np.zeros(B)  # its duration so far
+    goal = np.zeros(B, np.bool_)
+    disc = np.ones(B)
+    idle = np.zeros(B, np.bool_)
+    left = np.zeros(B, np.int64)
+    idx = np.empty(B, np.int64)  # the sub-batch: rows whose option may still run
+    S = 0
+    for b in range(B):
+        if active[b]:
+            idx[S] = b
+            S += 1
+            any_alloc = False
+            for i in range(n):
+                any_alloc = any_alloc or alloc[b, i] > 0
+            idle[b] = not any_alloc
+            # A bound on the steps, so that no row can hold this (GIL-free,
+            # uninterruptible) loop forever: an option takes at most ceil(limit) whole
+            # steps plus cut ones, and a cut step ends it unless rounding hid its event.
+            left[b] = np.int64(np.ceil(limit[b])) + 64
+    run = np.ones(B, np.bool_)
+    fail_us = np.zeros((B, n))
+    fail_dirs = np.zeros((B, n))
+    gusts = np.zeros((B, n, 2))
+    wanders = np.zeros((B, m))
+    x0 = np.empty(n)
+    y0 = np.empty(n)
+    x1 = np.empty(n)
+    y1 = np.empty(n)
+    part = np.empty(n)
+    h1 = np.empty(n)
+    close = np.empty((n, m), np.bool_)
+    while S > 0:
+        if not keyed:
+            for r in range(S):
+                for i in range(n):
+                    fail_us[r, i] = rng.random()
+            for r in range(S):
+                for i in range(n):
+                    fail_dirs[r, i] = rng.random() * _TAU
+            if windy:
+                for r in range(S):
+                    for i in range(n):
+                        for c in range(2):
+                            gusts[r, i, c] = rng.standard_normal()
+            if wander:
+                for r in range(S):
+                    for j in range(m):
+                        wanders[r, j] = rng.random() * _TAU
+        n_run = 0
+        for r in range(S):
+            if not run[r]:
+                continue
+            b = idx[r]
+            base = np.uint64(0)
+            if keyed:
+                here = np.int64(np.floor(t[b] + 1e-9))
+                sub[b] = sub[b] + 1 if here == last[b] else 0
+                last[b] = here
+                base = _mix(key[b] ^ (np.uint64(here) * _M1) ^ (np.uint64(sub[b]) * _M2))
+            pen = _penalty(alloc, done, b, r_nloiter, r_ndual) if penalties else 0.0
+            was_done = True
+            for j in range(m):
+                was_done = was_done and done[b, j]
+            # dynamics.move_agents (line or grid), the wind's push, the world's edge.
+            for i in range(n):
+                a = alloc[b, i]
+                has = a > 0
+                px, py = pos[b, i, 0], pos[b, i, 1]
+                x0[i], y0[i] = px, py
+                tx, ty = (task[b, a - 1, 0], task[b, a - 1, 1]) if has else (px, py)
+                dx, dy = tx - px, ty - py
+                hd = heading[b, i]
+                if grid:
+                    use_x = abs(dx) >= abs(dy)
+                    gap = dx if use_x else dy
+                    length = min(abs(gap), step)
+                    sign = 1.0 if gap > 0.0 else (-1.0 if gap < 0.0 else 0.0)
+                    mx = sign * length if use_x else 0.0
+                    my = 0.0 if use_x else sign * length
+                    if length > 0.0:
+                        hd = np.arctan2(my, mx)
+                else:
+                    d = np.sqrt(dx * dx + dy * dy)
+                    scale = min(step / max(d, 1e-300), 1.0)
+                    mx, my = dx * scale, dy * scale
+                if p_fail > 0.0:
+                    fail_u = _keyed(base, 1, i) if keyed else fail_us[r, i]
+                    fail_dir = _keyed(base, 2, i) * _TAU if keyed else fail_dirs[r, i]
+                    if fail_u < p_fail and has:
+                        mx, my = np.cos(fail_dir) * step, np.sin(fail_dir) * step
+                        hd = fail_dir
+                if not has:
+                    mx, my = 0.0, 0.0
+                qx, qy = px + mx, py + my
+                if windy and not grid:  # ground vehicles feel no wind
+                    g0 = _keyed_normal(base, 3, 2 * i) if keyed else gusts[r, i, 0]
+                    g1 = _keyed_normal(base, 3, 2 * i + 1) if keyed else gusts[r, i, 1]
+                    qx = qx + (wind[b, 0] + gust * g0) * dt
+                    qy = qy + (wind[b, 1] + gust * g1) * dt
+                x1[i] = min(max(qx, 0.0), world)
+                y1[i] = min(max(qy, 0.0), world)
+                h1[i] = hd
+                # Tasks farther from p0 than the done radius plus the step's length cannot
+                # be reached on any part of the step (a margin covers rounding): no event
+                # search for them. Most pairs are far, and the search is most of the cost.
+                sx, sy = x1[i] - px, y1[i] - py
+                reach = radius + slack + np.sqrt(sx * sx + sy * sy)
+                reach2 = reach * reach * (1.0 + 1e-9) + 1e-9
+                for j in range(m):
+                    rx, ry = task[b, j, 0] - px, task[b, j, 1] - py
+                    close[i, j] = rx * rx + ry * ry <= reach2
+                if continuous:
+                    span = np.hypot(x1[i] - px, y1[i] - py)
+                    arrived = has and np.hypot(x1[i] - tx, y1[i] - ty) <= 1e-9
+                    part[i] = span / max(max(span, step), 1e-300) if arrived else 1.0
+            # Continuous time: the step ends at its first event (an agent entering an
+            # open task's done radius), located on each agent's straight path.
+            frac = 1.0
+            if continuous:
+                first = np.inf
+                for i in range(n):
+                    f = np.inf
+                    for j in range(m):
+                        if close[i, j] and not done[b, j]:
+                            e = _entry(
+                                x0[i], y0[i], x1[i], y1[i], task[b, j, 0], task[b, j, 1], radius
+                            )
+                            f = min(f, e)
+                    if f < np.inf:
+                        first = min(first, f * part[i])
+                frac = min(min(first, 1.0), min(limit[b] - k_out[b], 1.0))
+                for i in range(n):
+                    along = frac / max(part[i], 1e-300) if part[i] > 0 else 1.0
+                    along = min(along, 1.0)
+                    x1[i] = x0[i] + along * (x1[i] - x0[i])
+                    y1[i] = y0[i] + along * (y1[i] - y0[i])
+                    h = heading[b, i]
+                    if h1[i] != h:  # (else the turn is 0.0 and the heading stays, exactly)
+                        turn = (h1[i] - h + np.pi) % (2 * np.pi) - np.pi
+                        h1[i] = h + frac * turn
+            # Vrp.update_tasks: any agent's path through an open task's radius does it.
+            event = False
+            for j in range(m):
+                if done[b, j]:
+                    continue  # (a done task has no event to give)
+                hit = False
+                for i in range(n):
+                    if close[i, j]:
+                        d = _near(x0[i], y0[i], x1[i], y1[i], task[b, j, 0], task[b, j, 1])
+                        hit = hit or d <= radius + slack
+                if hit:
+                    done[b, j] = True
+                    event = True
+            if wander:  # dynamics.wander_tasks, open tasks only (a done task stays)
+                for j in range(m):
+                    if done[b, j]:
+                        continue
+                    angle = _keyed(base, wander_call, j) * _TAU if keyed else wanders[r, j]
+                    qx, qy = task[b, j, 0], task[b, j, 1]
+                    tx = world - abs(world - abs(qx + np.cos(angle) * (v_task * dt)))
+                    ty = world - abs(world - abs(qy + np.sin(angle) * (v_task * dt)))
+                    if continuous:
+                        tx, ty = qx + frac * (tx - qx), qy + frac * (ty - qy)
+                    task[b, j, 0], task[b, j, 1] = tx, ty
+            for i in range(n):
+                dist[b, i] = dist[b, i] + np.hypot(x1[i] - x0[i], y1[i] - y0[i])
+                pos[b, i, 0], pos[b, i, 1] = x1[i], y1[i]
+                heading[b, i] = h1[i]
+            t0 = t[b]
+            t[b] = t0 + frac
+            h = hour[b] + frac * (dt / 3600.0)
+            hour[b] = h if 0.0 <= h < 24.0 else h % 24.0  # (% is the identity there)
+            all_done = True
+            for j in range(m):
+                all_done = all_done and done[b, j]
+            goal_now = all_done and not was_done
+            lump = r_goal if goal_now else 0.0
+            if continuous:
+                # gamma**1.0 is gamma exactly, and a zero rate or lump adds 0.0 whatever
+                # it is multiplied by: pow only where it can change a bit.
+                rate = 0.0 + pen
+                lump = lump - rate + pen
+                rew = 0.0
+                if rate != 0.0:
+                    total = frac if gamma == 1.0 else (1.0 - gamma**frac) / (1.0 - gamma)
+                    rew = rate * total
+                if lump != 0.0:
+                    rew = rew + lump * (gamma if frac == 1.0 else gamma**frac)
+                took = t[b] - t0
+                reward[b] += disc[b] * rew
+                disc[b] = disc[b] * (gamma if took == 1.0 else gamma**took)
+                k_out[b] += took
+            else:
+                took = 1.0
+                reward[b] += disc[b] * (lump + (0.0 if goal_now else pen))
+                disc[b] = disc[b] * gamma
+                k_out[b] += 1.0
+            goal[b] = goal[b] or goal_now
+            left[b] -= 1
+            # 1e-9 of a step: fractional durations need not add up to the limit exactly.
+            stop = goal_now or event or idle[b] or k_out[b] >= limit[b] - 1e-9
+            if stop or (continuous and took <= 0.0) or left[b] <= 0:
+                run[r] = False
+            else:
+                n_run += 1
+        if n_run == 0 or n_run * 2 <= S:  # the numpy loop's shrink, at the same steps
+            w = 0
+            for r in range(S):
+                if run[r]:
+                    idx[w] = idx[r]
+                    w += 1
+            S = w
+            for r in range(S):
+                run[r] = True
+    return reward, k_out, goal
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
@@ -353,4 +702,11 @@ def warm() -> None:
     release(alloc, done)
     start_done(pos, task, 0.1)
     hash_find(np.full(16, -1, np.int64), np.zeros(1, np.int64), 4)
+    counter = np.zeros(1, np.int64)
+    option_steps(
+        pos.copy(), dist.copy(), task.copy(), done.copy(), alloc, dist.copy(), one.copy(),
+        one.copy(),
+        np.zeros((1, 2)), flag, one, False, np.zeros(1, np.uint64), counter, counter,
+        np.random.default_rng(0), np.ones(5), np.zeros(6), np.ones(5),
+    )  # fmt: skip
     pair_distance(pos, task, False)

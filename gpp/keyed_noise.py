@@ -94,6 +94,15 @@ class KeyedNoise:
         return np.sqrt(-2.0 * np.log(u1)) * np.cos(2 * np.pi * u2)
 
 
+def counters(state: Batch) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(key, last integer step, draws in it) of a keyed batch, for a compiled simulator
+    that draws the same numbers (gpp.kernels.option_steps) and advances the counters in
+    place; None when it has no keys."""
+    if KEY not in state.arrays:
+        return None
+    return state[KEY], state[_LAST], state[_SUB]
+
+
 def noise_for(state: Batch, rng, live: np.ndarray | None = None):
     """The draws for this step of ``state`` (rows ``live`` move): keyed when it carries
     keys, else ``rng``."""

@@ -8,8 +8,8 @@ in the problem's action view: a primitive joint action (MDP view) or an option r
 terminates (SMDP view), returning the discounted path reward and the duration k.
 
 Nothing here loops over episodes in Python: every method acts on the whole batch. All
-randomness comes from the ``numpy.random.Generator`` passed in, and every method draws the
-same amount of randomness whatever the state, so a seed fixes the episodes bit for bit.
+randomness comes from the ``numpy.random.Generator`` passed in (or from a batch's noise
+keys, gpp/keyed_noise.py), so a seed fixes the episodes bit for bit.
 """
 
 from __future__ import annotations

@@ -379,9 +379,6 @@ class FleetProblem(Problem):
         k = np.zeros(len(state), np.float64)
         goal = np.zeros(len(state), bool)
         limit = np.minimum(budget, self.params.option_timeout).astype(np.float64)
-        # Step only the episodes whose option is still running: gather them into a
-        # sub-batch and shrink it whenever half of it has stopped, so the cost follows the
-        # number of running options rather than the longest one.
         idx = np.flatnonzero(active)
         if self.can_jump():
             if idx.size == len(state):  # the usual case: no copy out and back
@@ -393,51 +390,70 @@ class FleetProblem(Problem):
                 state.put(idx, sub)
                 reward[idx], k[idx], goal[idx] = r, kk, g
             idx = idx[:0]
-        if idx.size:  # options run step by step (closed-form ones are done)
-            sub = state.take(idx)
-            run = np.ones(idx.size, bool)
-            s_rew = np.zeros(idx.size)
-            s_disc = np.ones(idx.size)
-            s_k = np.zeros(idx.size, np.float64)
-            s_goal = np.zeros(idx.size, bool)
-            s_lim = limit[idx]
-            while idx.size:
-                target, has = self.targets(sub)
-                if self.continuous:
-                    t0 = sub["t"]
-                    cut = np.minimum(s_lim - s_k, 1.0)
-                    r, events, goal_now = self._primitive(sub, target, has, run, rng, cut, gamma)
-                    took = sub["t"] - t0
-                    s_rew += s_disc * r
-                    s_disc = np.where(run, s_disc * np.power(gamma, took), s_disc)
-                    s_k += took
-                else:
-                    r, events, goal_now = self._primitive(sub, target, has, run, rng)
-                    s_rew += s_disc * r
-                    s_disc = np.where(run, s_disc * gamma, s_disc)
-                    s_k += run
-                s_goal |= goal_now
-                idle = ~(sub["alloc"] > 0).any(axis=1)
-                # 1e-9 of a step: fractional durations need not add up to the limit exactly.
-                stop = goal_now | events.any(axis=1) | idle | (s_k >= s_lim - 1e-9)
-                if self.continuous:
-                    # A step cut to nothing without an event would be cut again forever.
-                    stop |= took <= 0.0
-                run &= ~stop
-                n_run = int(run.sum())
-                if n_run == 0 or n_run * 2 <= run.size:
-                    stopped = ~run
-                    state.put(idx[stopped], sub.take(stopped))
-                    reward[idx[stopped]] = s_rew[stopped]
-                    k[idx[stopped]] = s_k[stopped]
-                    goal[idx[stopped]] = s_goal[stopped]
-                    idx, sub = idx[run], sub.take(run)
-                    s_rew, s_disc, s_k = s_rew[run], s_disc[run], s_k[run]
-                    s_goal, s_lim = s_goal[run], s_lim[run]
-                    run = np.ones(idx.size, bool)
+        if idx.size and self.compiled_steps(state, rng):
+            reward, k, goal = self.run_steps(state, active, limit, rng, gamma)
+        elif idx.size:  # options run step by step (closed-form ones are done)
+            self._step_loop(state, idx, limit, rng, gamma, reward, k, goal)
         self._release(state)
         truncated = active & ~goal & ((k >= budget) | (state["t"] >= self.t_max))
         return Decision(reward, k, goal, truncated)
+
+    def compiled_steps(self, state: Batch, rng) -> bool:
+        """Whether ``run_steps`` (compiled) runs this batch's step-by-step options."""
+        return False
+
+    def run_steps(self, state: Batch, active, limit, rng, gamma):
+        raise NotImplementedError
+
+    def _step_loop(self, state, idx, limit, rng, gamma, reward, k, goal) -> None:
+        """Run the options of rows ``idx`` primitive step by primitive step, in numpy:
+        writes their outcome into ``reward``, ``k`` and ``goal``.
+
+        Only the episodes whose option is still running are stepped: they are gathered
+        into a sub-batch that shrinks whenever half of it has stopped, so the cost follows
+        the number of running options rather than the longest one.
+        """
+        sub = state.take(idx)
+        run = np.ones(idx.size, bool)
+        s_rew = np.zeros(idx.size)
+        s_disc = np.ones(idx.size)
+        s_k = np.zeros(idx.size, np.float64)
+        s_goal = np.zeros(idx.size, bool)
+        s_lim = limit[idx]
+        while idx.size:
+            target, has = self.targets(sub)
+            if self.continuous:
+                t0 = sub["t"]
+                cut = np.minimum(s_lim - s_k, 1.0)
+                r, events, goal_now = self._primitive(sub, target, has, run, rng, cut, gamma)
+                took = sub["t"] - t0
+                s_rew += s_disc * r
+                s_disc = np.where(run, s_disc * np.power(gamma, took), s_disc)
+                s_k += took
+            else:
+                r, events, goal_now = self._primitive(sub, target, has, run, rng)
+                s_rew += s_disc * r
+                s_disc = np.where(run, s_disc * gamma, s_disc)
+                s_k += run
+            s_goal |= goal_now
+            idle = ~(sub["alloc"] > 0).any(axis=1)
+            # 1e-9 of a step: fractional durations need not add up to the limit exactly.
+            stop = goal_now | events.any(axis=1) | idle | (s_k >= s_lim - 1e-9)
+            if self.continuous:
+                # A step cut to nothing without an event would be cut again forever.
+                stop |= took <= 0.0
+            run &= ~stop
+            n_run = int(run.sum())
+            if n_run == 0 or n_run * 2 <= run.size:
+                stopped = ~run
+                state.put(idx[stopped], sub.take(stopped))
+                reward[idx[stopped]] = s_rew[stopped]
+                k[idx[stopped]] = s_k[stopped]
+                goal[idx[stopped]] = s_goal[stopped]
+                idx, sub = idx[run], sub.take(run)
+                s_rew, s_disc, s_k = s_rew[run], s_disc[run], s_k[run]
+                s_goal, s_lim = s_goal[run], s_lim[run]
+                run = np.ones(idx.size, bool)
 
     def can_jump(self) -> bool:
         """Whether ``jump_option`` may replace the step-by-step option loop."""

@@ -1,0 +1,130 @@
+"""The compiled step-by-step option loop (gpp.kernels.option_steps) against the numpy loop
+it runs instead of (FleetProblem._step_loop, kept for uav and taxi agents): the same
+floats from the same start states, actions and generator seed, in deterministic and
+noisy variants (wind, action failure, wandering tasks), on a generator (the same numbers
+drawn in the same order) and on keyed batches (gpp/keyed_noise.py). The seeded digests
+of tests/test_fast_paths.py, recorded with the numpy loop, hold for it bit for bit."""
+
+import numpy as np
+import pytest
+
+from gpp.keyed_noise import row_keys, set_keys
+from gpp.problems import make
+
+FIELDS = ("pos", "heading", "task", "done", "dist", "t", "hour", "alloc")
+
+
+def pair(overrides: dict):
+    """The same problem twice: the compiled loop, and the numpy loop."""
+    fast = make("vrp", **overrides)
+    slow = make("vrp", **overrides)
+    slow.compiled = False
+    assert not fast.can_jump()
+    return fast, slow
+
+
+def run_both(overrides: dict, batch: int, decisions: int, seed: int, keyed: bool):
+    """Drive both loops with the same actions from the same start states; return every
+    decision's outcome and the final states of each."""
+    fast, slow = pair(overrides)
+    a = fast.reset(np.random.default_rng(seed), batch)
+    if keyed:
+        set_keys(a, row_keys(seed, rows=batch))
+    b = a.copy()
+    actions = np.random.default_rng(seed + 1)
+    outcomes = []
+    for _ in range(decisions):
+        # Half the rows act greedily (options that finish tasks), half at random (idle
+        # agents, dual allocations, options cut short by the timeout).
+        act = np.where(
+            actions.random(batch) < 0.5,
+            fast.greedy(a),
+            actions.integers(0, fast.n_actions, batch),
+        )
+        budget = np.minimum(actions.integers(1, 40, batch), fast.t_max - a["t"]).clip(0)
+        da = fast.decide(a, act, np.random.default_rng(seed + 2), 0.97, budget)
+        db = slow.decide(b, act, np.random.default_rng(seed + 2), 0.97, budget)
+        outcomes.append((da, db))
+    return fast, a, b, outcomes
+
+
+def assert_same(a, b, outcomes, exact_k: bool):
+    for da, db in outcomes:
+        np.testing.assert_array_equal(da.terminated, db.terminated)
+        np.testing.assert_array_equal(da.truncated, db.truncated)
+        if exact_k:
+            np.testing.assert_array_equal(da.duration, db.duration)
+        else:
+            np.testing.assert_allclose(da.duration, db.duration, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(da.reward, db.reward, rtol=1e-12, atol=1e-12)
+    for name in FIELDS:
+        if a[name].dtype.kind in "bi":
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+        else:
+            np.testing.assert_allclose(a[name], b[name], rtol=1e-12, atol=1e-9, err_msg=name)
+
+
+DETERMINISTIC = [
+    {"jump": False},
+    {"jump": False, "time": "stepped"},
+    {"agent": "grid"},
+    {"agent": "grid", "time": "stepped"},
+    {"jump": False, "r_nloiter": -1.0, "r_ndualalloc": -0.5, "layout": "depot"},
+    {"jump": False, "time": "stepped", "r_nloiter": -1.0, "r_ndualalloc": -0.5},
+    {"jump": False, "n": 3, "m": 5, "option_timeout": 7},
+]
+
+
+@pytest.mark.parametrize("overrides", DETERMINISTIC, ids=str)
+def test_deterministic_options_give_the_numpy_loops_floats(overrides):
+    fast, a, b, outcomes = run_both({"n": 2, "m": 3, **overrides}, 256, 12, 4, keyed=False)
+    stepped = fast.params.time == "stepped"
+    assert_same(a, b, outcomes, exact_k=stepped)
+    # The comparison covered every way an option ends.
+    ks = np.concatenate([da.duration for da, _ in outcomes])
+    assert (ks > 1).mean() > 0.2 and fast.done(a).mean() > 0.2
+
+
+NOISY = [
+    {"env": "windy"},
+    {"p_fail": 0.2},
+    {"task": "wandering"},
+    {"env": "windy", "p_fail": 0.1, "task": "wandering"},
+    {"env": "windy", "p_fail": 0.1, "task": "wandering", "time": "stepped"},
+    {"agent": "grid", "env": "windy", "p_fail": 0.2, "task": "wandering"},
+]
+
+
+@pytest.mark.parametrize("overrides", NOISY, ids=str)
+def test_keyed_noisy_options_give_the_numpy_loops_floats(overrides):
+    _, a, b, outcomes = run_both({"n": 2, "m": 3, **overrides}, 256, 12, 5, keyed=True)
+    assert_same(a, b, outcomes, exact_k=overrides.get("time") == "stepped")
+    # The keys' counters advanced alike: later draws stay in step.
+    for name in ("noise_step", "noise_sub"):
+        np.testing.assert_array_equal(a[name], b[name])
+
+
+@pytest.mark.parametrize("overrides", NOISY, ids=str)
+def test_noisy_options_on_a_generator_give_the_numpy_loops_floats(overrides):
+    _, a, b, outcomes = run_both({"n": 2, "m": 3, **overrides}, 256, 12, 6, keyed=False)
+    assert_same(a, b, outcomes, exact_k=overrides.get("time") == "stepped")
+
+
+def test_both_loops_leave_the_generator_in_the_same_state():
+    # What the rollout draws next (exploration, resets) depends on it.
+    fast, slow = pair({"n": 2, "m": 3, "p_fail": 0.1, "task": "wandering", "env": "windy"})
+    start = fast.reset(np.random.default_rng(0), 64)
+    ends = []
+    for p in (fast, slow):
+        state, rng = start.copy(), np.random.default_rng(9)
+        p.decide(state, p.greedy(state), rng, 0.99)
+        ends.append(rng.bit_generator.state)
+    assert ends[0] == ends[1]
+
+
+def test_uav_and_taxi_agents_stay_on_the_numpy_loop():
+    rng = np.random.default_rng(0)
+    for p in (make("vrp", agent="uav"), make("taxi")):
+        assert not p.compiled_steps(p.reset(rng, 2), rng)
+    p = make("vrp", env="windy")
+    assert p.compiled_steps(p.reset(rng, 2), rng)
