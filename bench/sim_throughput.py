@@ -159,7 +159,8 @@ def numpy_lines(rows: list[dict], numpy_rows: list[dict]) -> list[str]:
     at = {r["config"]: r["decisions_per_s"] for r in rows if r["batch"] == 1024}
     out = [
         "The compiled step-by-step options (gpp.kernels.option_steps) against the numpy loop "
-        "they replaced (`FleetProblem._step_loop`, which uav and taxi agents still run), "
+        "they replaced (`FleetProblem._step_loop`, which uav agents (taxi noloiter), taxi's "
+        "traffic-bound cabs and nyc speeds still run), "
         "B = 1,024, measured side by side in this run:",
         "",
         "| configuration | numpy loop, decisions/s | compiled, decisions/s | speed-up |",

@@ -251,6 +251,90 @@ def _penalty(alloc, done, b, r_nloiter, r_ndualalloc):
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _fare_penalty(alloc, status, carrying, b, r_nloiter, r_ndualalloc):
+    # Taxi.constraint_reward for row b: on waiting fares; a carrier is not idle.
+    n, m = alloc.shape[1], status.shape[1]
+    idle = False
+    for i in range(n):
+        idle = idle or (alloc[b, i] == 0 and not carrying[i])
+    unserved = dual = False
+    for j in range(m):
+        if status[b, j] != 0:
+            continue
+        count = 0
+        for i in range(n):
+            if alloc[b, i] == j + 1:
+                count += 1
+        unserved = unserved or count == 0
+        dual = dual or count > 1
+    return (r_nloiter if idle and unserved else 0.0) + (r_ndualalloc if dual else 0.0)
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _fares_step(
+    b, x0, y0, x1, y1, task, dest, status, carrier, load, done, weight, may, close,
+    close_d, delivered, picker, gap, r,
+):  # fmt: skip
+    # Taxi.update_tasks for row b, the cabs moving x0, y0 -> x1, y1: deliveries by the
+    # carrier (C4), then pickups by an empty cab with room allocated to the waiting fare,
+    # at most one fare per cab and one cab per fare, nearest pair first (C2). Returns
+    # whether any cab delivered or picked up (the option ends).
+    n, m = load.shape[1], status.shape[1]
+    any_pick = False
+    for j in range(m):
+        delivered[j] = False
+        picker[j] = -1
+        for i in range(n):
+            gap[i, j] = np.inf
+            if not close[i, j] and not close_d[i, j]:
+                continue
+            if close_d[i, j] and status[b, j] == 1 and carrier[b, j] == i:
+                d = _near(x0[i], y0[i], x1[i], y1[i], dest[b, j, 0], dest[b, j, 1])
+                delivered[j] = delivered[j] or d <= r
+            if may[i, j]:
+                d = _near(x0[i], y0[i], x1[i], y1[i], task[b, j, 0], task[b, j, 1])
+                if d <= r:
+                    gap[i, j] = d
+                    any_pick = True
+    if any_pick:
+        for _ in range(min(n, m)):
+            best, best_v = 0, gap[0, 0]
+            for f in range(1, n * m):
+                if gap[f // m, f % m] < best_v:
+                    best, best_v = f, gap[f // m, f % m]
+            if not best_v < np.inf:
+                break
+            bi, bj = best // m, best % m
+            picker[bj] = bi
+            for j in range(m):
+                gap[bi, j] = np.inf
+            for i in range(n):
+                gap[i, bj] = np.inf
+    event = False
+    for i in range(n):
+        gone = 0.0
+        got = 0.0
+        for j in range(m):
+            if status[b, j] == 1 and carrier[b, j] == i and delivered[j]:
+                gone += weight[j]
+                event = True
+            if picker[j] == i:
+                got += weight[j]
+                event = True
+        w = load[b, i] - gone
+        w = w + got
+        load[b, i] = 0.0 if abs(w) < 1e-12 else w
+    for j in range(m):
+        if delivered[j]:
+            status[b, j] = 2
+            done[b, j] = True
+        elif picker[j] >= 0:
+            status[b, j] = 1
+            carrier[b, j] = picker[j]
+    return event
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def option_steps(
     pos,
     heading,
@@ -268,17 +352,28 @@ def option_steps(
     last,
     sub,
     rng,
+    dest,
+    status,
+    carrier,
+    load,
+    weight,
+    cap,
     geometry,
     physics,
     rewards,
 ):
-    """Run each active row's vrp option primitive step by primitive step until it ends:
-    ``FleetProblem._step_loop`` over ``_primitive`` for line and grid agents, compiled.
+    """Run each active row's vrp or taxi option primitive step by primitive step until it ends:
+    ``FleetProblem._step_loop`` over ``_primitive`` for line and grid agents at a constant
+    speed, compiled.
 
     Writes pos, heading, task, done, dist, t, hour and the noise counters last, sub in
-    place; returns (reward, k, goal). geometry = (step v dt, done radius, world w, grid
-    agents 1/0, continuous 1/0); physics = (p_fail, windy 1/0, gust, dt, wandering 1/0,
-    v_T); rewards = (gamma, R_goal, R_nloiter, R_ndualalloc, penalties on 1/0).
+    place, and for taxi the fares' status, carrier and the cabs' load; returns (reward, k,
+    goal). geometry = (step v dt, done radius, world w, grid agents 1/0, continuous 1/0,
+    taxi 1/0); physics = (p_fail, windy 1/0, gust, dt, wandering 1/0, v_T); rewards =
+    (gamma, R_goal, R_nloiter, R_ndualalloc, penalties on 1/0, taxi R_t). Taxi rows
+    follow gpp.problems.taxi (targets, event_fraction, update_tasks, step_reward):
+    dest, status (0 waiting, 1 carried, 2 delivered), carrier, load, and the fares'
+    weight and cabs' capacity; vrp passes stand-ins it never reads.
 
     The noise is the numpy loop's, number for number. From a generator: at every step
     the loop's draws for its whole sub-batch, in its order (action failure u and
@@ -291,11 +386,11 @@ def option_steps(
     B, n, _ = pos.shape
     m = task.shape[1]
     step, radius, world = geometry[0], geometry[1], geometry[2]
-    grid, continuous = geometry[3] > 0.0, geometry[4] > 0.0
+    grid, continuous, taxi = geometry[3] > 0.0, geometry[4] > 0.0, geometry[5] > 0.0
     p_fail, windy, gust, dt = physics[0], physics[1] > 0.0, physics[2], physics[3]
     wander, v_task = physics[4] > 0.0, physics[5]
     gamma, r_goal, r_nloiter, r_ndual = rewards[0], rewards[1], rewards[2], rewards[3]
-    penalties = rewards[4] > 0.0
+    penalties, r_time = rewards[4] > 0.0, rewards[5]
     slack = 1e-6 if continuous else 0.0
     wander_call = 5 if windy else 3
     reward = np.zeros(B)  # the option's discounted reward so far, per row
@@ -330,6 +425,13 @@ def option_steps(
     part = np.empty(n)
     h1 = np.empty(n)
     close = np.empty((n, m), np.bool_)
+    close_d = np.empty((n, m), np.bool_)  # taxi: near a destination
+    may = np.empty((n, m), np.bool_)  # taxi: cab i may pick fare j up
+    carrying = np.zeros(n, np.bool_)
+    own = np.zeros(n, np.int64)
+    delivered = np.zeros(m, np.bool_)
+    picker = np.zeros(m, np.int64)
+    pair_gap = np.empty((n, m))
     while S > 0:
         if not keyed:
             for r in range(S):
@@ -358,7 +460,19 @@ def option_steps(
                 sub[b] = sub[b] + 1 if here == last[b] else 0
                 last[b] = here
                 base = _mix(key[b] ^ (np.uint64(here) * _M1) ^ (np.uint64(sub[b]) * _M2))
-            pen = _penalty(alloc, done, b, r_nloiter, r_ndual) if penalties else 0.0
+            if taxi:  # Taxi._carry: who carries what (the first fare, as argmax)
+                for i in range(n):
+                    carrying[i] = False
+                    own[i] = 0
+                for j in range(m):
+                    if status[b, j] == 1 and not carrying[carrier[b, j]]:
+                        carrying[carrier[b, j]] = True
+                        own[carrier[b, j]] = j
+                pen = 0.0
+                if penalties:
+                    pen = _fare_penalty(alloc, status, carrying, b, r_nloiter, r_ndual)
+            else:
+                pen = _penalty(alloc, done, b, r_nloiter, r_ndual) if penalties else 0.0
             was_done = True
             for j in range(m):
                 was_done = was_done and done[b, j]
@@ -369,6 +483,15 @@ def option_steps(
                 px, py = pos[b, i, 0], pos[b, i, 1]
                 x0[i], y0[i] = px, py
                 tx, ty = (task[b, a - 1, 0], task[b, a - 1, 1]) if has else (px, py)
+                if taxi:  # Taxi.targets: a carrier heads for its fare's destination (C3)
+                    ja = max(a - 1, 0)
+                    has = carrying[i] or (a > 0 and status[b, ja] == 0)
+                    if carrying[i]:
+                        tx, ty = dest[b, own[i], 0], dest[b, own[i], 1]
+                    elif has:
+                        tx, ty = task[b, ja, 0], task[b, ja, 1]
+                    else:
+                        tx, ty = px, py
                 dx, dy = tx - px, ty - py
                 hd = heading[b, i]
                 if grid:
@@ -410,6 +533,19 @@ def option_steps(
                 for j in range(m):
                     rx, ry = task[b, j, 0] - px, task[b, j, 1] - py
                     close[i, j] = rx * rx + ry * ry <= reach2
+                    if taxi:
+                        rx, ry = dest[b, j, 0] - px, dest[b, j, 1] - py
+                        close_d[i, j] = rx * rx + ry * ry <= reach2
+                        # Taxi.update_tasks' ``eligible`` but for the distance, on the
+                        # state the step began with: near, empty, room, allocated to j
+                        # waiting (only near pairs are ever looked at).
+                        may[i, j] = (
+                            close[i, j]
+                            and load[b, i] + weight[j] <= cap[i] + 1e-12
+                            and not carrying[i]
+                            and status[b, j] == 0
+                            and alloc[b, i] == j + 1
+                        )
                 if continuous:
                     span = np.hypot(x1[i] - px, y1[i] - py)
                     arrived = has and np.hypot(x1[i] - tx, y1[i] - ty) <= 1e-9
@@ -422,7 +558,20 @@ def option_steps(
                 for i in range(n):
                     f = np.inf
                     for j in range(m):
-                        if close[i, j] and not done[b, j]:
+                        if taxi:
+                            # Taxi.event_fraction: the carrier at its fare's destination,
+                            # an allocated empty cab with room at its waiting fare.
+                            if close_d[i, j] and status[b, j] == 1 and carrier[b, j] == i:
+                                e = _entry(
+                                    x0[i], y0[i], x1[i], y1[i], dest[b, j, 0], dest[b, j, 1], radius
+                                )
+                                f = min(f, e)
+                            if may[i, j]:
+                                e = _entry(
+                                    x0[i], y0[i], x1[i], y1[i], task[b, j, 0], task[b, j, 1], radius
+                                )
+                                f = min(f, e)
+                        elif close[i, j] and not done[b, j]:
                             e = _entry(
                                 x0[i], y0[i], x1[i], y1[i], task[b, j, 0], task[b, j, 1], radius
                             )
@@ -439,9 +588,17 @@ def option_steps(
                     if h1[i] != h:  # (else the turn is 0.0 and the heading stays, exactly)
                         turn = (h1[i] - h + np.pi) % (2 * np.pi) - np.pi
                         h1[i] = h + frac * turn
-            # Vrp.update_tasks: any agent's path through an open task's radius does it.
             event = False
+            if taxi:
+                event = _fares_step(
+                    b, x0, y0, x1, y1, task, dest, status, carrier, load, done, weight, may,
+                    close, close_d, delivered, picker, pair_gap,
+                    radius + slack,
+                )  # fmt: skip
+            # Vrp.update_tasks: any agent's path through an open task's radius does it.
             for j in range(m):
+                if taxi:
+                    break
                 if done[b, j]:
                     continue  # (a done task has no event to give)
                 hit = False
@@ -476,10 +633,20 @@ def option_steps(
                 all_done = all_done and done[b, j]
             goal_now = all_done and not was_done
             lump = r_goal if goal_now else 0.0
+            if taxi:  # Taxi.step_reward: R_t per second of every cab moving or allocated
+                count = 0
+                for i in range(n):
+                    if alloc[b, i] > 0 or np.hypot(x1[i] - x0[i], y1[i] - y0[i]) > 0.0:
+                        count += 1
+                plain = r_time * (dt * count)
+                lump = plain + lump
+                plain = plain + 0.0
+            else:
+                plain = 0.0
             if continuous:
                 # gamma**1.0 is gamma exactly, and a zero rate or lump adds 0.0 whatever
                 # it is multiplied by: pow only where it can change a bit.
-                rate = 0.0 + pen
+                rate = plain + pen  # step_reward without the goal, plus the penalty
                 lump = lump - rate + pen
                 rew = 0.0
                 if rate != 0.0:
@@ -687,7 +854,7 @@ def warm() -> None:
     """Load (or, the first time on a machine, compile) every kernel for the array types the
     problems pass, on one-row inputs: a process that must not pay that inside a timed
     section (the estimate's probe, a test suite) calls this first. About 0.6 s with
-    numba's cache, 6-8 s without (docs/benchmarks/numba.md)."""
+    numba's cache, 7-8 s of CPU without (docs/benchmarks/numba.md)."""
     pos, task = np.zeros((1, 1, 2)), np.ones((1, 1, 2))
     done, alloc = np.zeros((1, 1), np.bool_), np.ones((1, 1), np.int64)
     one, flag = np.ones(1), np.ones(1, np.bool_)
@@ -707,6 +874,8 @@ def warm() -> None:
         pos.copy(), dist.copy(), task.copy(), done.copy(), alloc, dist.copy(), one.copy(),
         one.copy(),
         np.zeros((1, 2)), flag, one, False, np.zeros(1, np.uint64), counter, counter,
-        np.random.default_rng(0), np.ones(5), np.zeros(6), np.ones(5),
+        np.random.default_rng(0), task.copy(), alloc.copy(), alloc.copy(), dist.copy(),
+        np.ones(1), np.ones(1), np.array([1.0, 1.0, 1.0, 0.0, 1.0, 0.0]), np.zeros(6),
+        np.ones(6),
     )  # fmt: skip
     pair_distance(pos, task, False)

@@ -12,21 +12,22 @@ from gpp.keyed_noise import row_keys, set_keys
 from gpp.problems import make
 
 FIELDS = ("pos", "heading", "task", "done", "dist", "t", "hour", "alloc")
+FARES = ("dest", "status", "carrier", "load")
 
 
-def pair(overrides: dict):
+def pair(overrides: dict, name: str = "vrp"):
     """The same problem twice: the compiled loop, and the numpy loop."""
-    fast = make("vrp", **overrides)
-    slow = make("vrp", **overrides)
+    fast = make(name, **overrides)
+    slow = make(name, **overrides)
     slow.compiled = False
-    assert not fast.can_jump()
+    assert not fast.can_jump() and fast.steps_compile()
     return fast, slow
 
 
-def run_both(overrides: dict, batch: int, decisions: int, seed: int, keyed: bool):
+def run_both(overrides: dict, batch: int, decisions: int, seed: int, keyed: bool, name="vrp"):
     """Drive both loops with the same actions from the same start states; return every
     decision's outcome and the final states of each."""
-    fast, slow = pair(overrides)
+    fast, slow = pair(overrides, name)
     a = fast.reset(np.random.default_rng(seed), batch)
     if keyed:
         set_keys(a, row_keys(seed, rows=batch))
@@ -57,7 +58,7 @@ def assert_same(a, b, outcomes, exact_k: bool):
         else:
             np.testing.assert_allclose(da.duration, db.duration, rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(da.reward, db.reward, rtol=1e-12, atol=1e-12)
-    for name in FIELDS:
+    for name in FIELDS + tuple(f for f in FARES if f in a.arrays):
         if a[name].dtype.kind in "bi":
             np.testing.assert_array_equal(a[name], b[name], err_msg=name)
         else:
@@ -122,9 +123,36 @@ def test_both_loops_leave_the_generator_in_the_same_state():
     assert ends[0] == ends[1]
 
 
-def test_uav_and_taxi_agents_stay_on_the_numpy_loop():
+TAXI = [
+    {"p_fail": 0.0},
+    {"p_fail": 0.0, "time": "stepped", "r_nloiter": -0.5, "r_ndualalloc": -0.25},
+    {},
+    {"time": "stepped"},
+    {"agent": "grid", "env": "windy", "task": "wandering"},
+    {"n": 3, "m": 4, "capacity": "2,1,1", "weight": "1,2,1,1", "r_ndualalloc": -1.0},
+]
+
+
+@pytest.mark.parametrize("keyed", [False, True], ids=["generator", "keyed"])
+@pytest.mark.parametrize("overrides", TAXI, ids=str)
+def test_taxi_options_give_the_numpy_loops_floats(overrides, keyed):
+    fast, a, b, outcomes = run_both(overrides, 256, 14, 7, keyed=keyed, name="taxi")
+    assert_same(a, b, outcomes, exact_k=fast.params.time == "stepped")
+    # Pickups and deliveries happened: the fare rules were compared, not only the moves.
+    assert (a["status"] == 1).any() or (a["status"] == 2).mean() > 0.2
+    assert (a["status"] == 2).any()
+
+
+def test_uav_nyc_and_traffic_cabs_stay_on_the_numpy_loop():
     rng = np.random.default_rng(0)
-    for p in (make("vrp", agent="uav"), make("taxi")):
-        assert not p.compiled_steps(p.reset(rng, 2), rng)
-    p = make("vrp", env="windy")
-    assert p.compiled_steps(p.reset(rng, 2), rng)
+    for name, kw in (
+        ("vrp", {"agent": "uav"}),
+        ("taxi", {"variant": "noloiter"}),
+        ("taxi", {"cost_model": "nyc"}),
+        ("taxi", {"agent": "taxi"}),
+    ):
+        p = make(name, **kw)
+        assert not p.compiled_steps(p.reset(rng, 2), rng), (name, kw)
+    for name, kw in (("vrp", {"env": "windy"}), ("taxi", {}), ("taxi", {"agent": "grid"})):
+        p = make(name, **kw)
+        assert p.compiled_steps(p.reset(rng, 2), rng), (name, kw)

@@ -39,13 +39,27 @@ import numpy as np
 
 from gpp import dynamics
 from gpp.costs import CostParts, discretise
-from gpp.kernels import allocate, greedy_match, release
-from gpp.keyed_noise import noise_for
+from gpp.kernels import allocate, greedy_match, option_steps, release
+from gpp.keyed_noise import counters, noise_for
 from gpp.problems.base import Batch, Decision, Problem
 from gpp.rows import fold
 from gpp.state_map import CostStateIndex, JointIndex
 
 TIMES = ("continuous", "stepped")
+
+# What option_steps writes in place (copies of the state's arrays), with their dtypes.
+_STEPPED = {
+    "pos": np.float64,
+    "heading": np.float64,
+    "task": np.float64,
+    "done": np.bool_,
+    "dist": np.float64,
+    "t": np.float64,
+    "hour": np.float64,
+}
+_FARES = {"status": np.int64, "carrier": np.int64, "load": np.float64}  # taxi's as well
+_NO_KEY, _NO_COUNT = np.zeros(0, np.uint64), np.zeros(0, np.int64)
+_SPARE = np.random.default_rng(0)  # a typed stand-in: keyed rows never draw from it
 
 
 def segment_entry_fraction(
@@ -398,12 +412,111 @@ class FleetProblem(Problem):
         truncated = active & ~goal & ((k >= budget) | (state["t"] >= self.t_max))
         return Decision(reward, k, goal, truncated)
 
-    def compiled_steps(self, state: Batch, rng) -> bool:
-        """Whether ``run_steps`` (compiled) runs this batch's step-by-step options."""
+    # The compiled step-by-step loop (gpp.kernels.option_steps) runs the options the
+    # closed form cannot, where ``steps_compile`` says it models the problem. False: the
+    # numpy loop instead (``_step_loop``, the tests' reference).
+    compiled = True
+
+    def steps_compile(self) -> bool:
+        """Whether option_steps models this problem's options (its agents, speeds and
+        task rules); the numpy loop runs the others."""
         return False
 
+    def compiled_steps(self, state: Batch, rng) -> bool:
+        """Whether ``run_steps`` (compiled) runs this batch's step-by-step options."""
+        return (
+            self.compiled
+            and self.smdp
+            and self.steps_compile()
+            and (counters(state) is not None or isinstance(rng, np.random.Generator))
+        )
+
+    def fare_arrays(self, state: Batch):
+        """Taxi's fare state for option_steps: (dest, weight, capacity, R_t); None for a
+        problem without fares."""
+        return None
+
     def run_steps(self, state: Batch, active, limit, rng, gamma):
-        raise NotImplementedError
+        """The options of rows ``active`` run step by step in option_steps: (reward, k,
+        goal), the state updated as ``_step_loop`` would."""
+        p = self.params
+        keyed = counters(state)
+        if keyed is None:
+            key, last, sub = _NO_KEY, _NO_COUNT, _NO_COUNT
+        else:
+            key, last, sub = keyed  # the counters are advanced in place
+            rng = rng if isinstance(rng, np.random.Generator) else _SPARE
+        fares = self.fare_arrays(state)
+        written = {**_STEPPED, **(_FARES if fares is not None else {})}
+        out = {
+            name: np.array(state[name], dtype=dtype, order="C") for name, dtype in written.items()
+        }
+        if fares is None:  # stand-ins of the right types, never read
+            n, m = self.n_agents, self.n_tasks
+            dest, weight, cap, r_time = out["task"], np.zeros(m), np.zeros(n), 0.0
+            status = carrier = np.zeros((len(state), m), np.int64)
+            load = np.zeros((len(state), n))
+        else:
+            dest, weight, cap, r_time = fares
+            status, carrier, load = out["status"], out["carrier"], out["load"]
+        reward, k, goal = option_steps(
+            out["pos"],
+            out["heading"],
+            out["task"],
+            out["done"],
+            np.ascontiguousarray(state["alloc"], dtype=np.int64),
+            out["dist"],
+            out["t"],
+            out["hour"],
+            np.ascontiguousarray(state["wind"], dtype=np.float64),
+            np.ascontiguousarray(active),
+            np.ascontiguousarray(limit, dtype=np.float64),
+            keyed is not None,
+            np.ascontiguousarray(key, dtype=np.uint64),
+            last,
+            sub,
+            rng,
+            np.ascontiguousarray(dest, dtype=np.float64),
+            status,
+            carrier,
+            load,
+            np.ascontiguousarray(weight, dtype=np.float64),
+            np.ascontiguousarray(cap, dtype=np.float64),
+            np.array(
+                [
+                    self.step_length,
+                    self.done_radius,
+                    p.w,
+                    float(p.agent == "grid"),
+                    float(self.continuous),
+                    float(fares is not None),
+                ]
+            ),
+            np.array(
+                [
+                    p.p_fail,
+                    float(p.env == "windy"),
+                    p.gust,
+                    p.dt,
+                    float(p.task == "wandering"),
+                    p.v_T,
+                ]
+            ),
+            np.array(
+                [
+                    gamma,
+                    p.r_goal,
+                    p.r_nloiter,
+                    p.r_ndualalloc,
+                    float(p.r_nloiter != 0.0 or p.r_ndualalloc != 0.0),
+                    r_time,
+                ],
+                dtype=np.float64,
+            ),
+        )
+        for name, array in out.items():
+            state[name] = array
+        return reward, k, goal
 
     def _step_loop(self, state, idx, limit, rng, gamma, reward, k, goal) -> None:
         """Run the options of rows ``idx`` primitive step by primitive step, in numpy:

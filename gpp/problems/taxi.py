@@ -343,6 +343,14 @@ class Taxi(FleetProblem):
     def free_task_mask(self, state):
         return state["status"] == WAITING
 
+    def steps_compile(self):
+        # Cabs that can park at the constant speed of cost_model "time"; uav cabs
+        # (noloiter), traffic-bound taxi cabs and nyc speeds keep the numpy loop.
+        return self.params.agent in ("line", "grid") and self.nyc is None
+
+    def fare_arrays(self, state):
+        return state["dest"], self._weight, self._cap, float(self.params.r_time)
+
     def update_tasks(self, state, p0, p1, live):
         p = self.params
         b = len(live)

@@ -20,8 +20,7 @@ import numpy as np
 
 from gpp import dynamics
 from gpp.costs import CostParts
-from gpp.kernels import jump, option_steps, pair_distance, start_done
-from gpp.keyed_noise import counters
+from gpp.kernels import jump, pair_distance, start_done
 from gpp.params import ParamError, param
 from gpp.problems.base import Batch
 from gpp.problems.fleet import FleetProblem, segment_entry_fraction
@@ -31,19 +30,6 @@ from gpp.rows import fold
 # Where episodes start: tasks uniform over the world (Example 6), tasks drawn around a few
 # random centres, or every agent starting together at one random point (a depot).
 LAYOUTS = ("uniform", "clustered", "depot")
-
-# What option_steps writes, with the dtype it takes.
-_STEPPED = {
-    "pos": np.float64,
-    "heading": np.float64,
-    "task": np.float64,
-    "done": np.bool_,
-    "dist": np.float64,
-    "t": np.float64,
-    "hour": np.float64,
-}
-_NO_KEY, _NO_COUNT = np.zeros(0, np.uint64), np.zeros(0, np.int64)
-_SPARE = np.random.default_rng(0)  # a typed stand-in: keyed rows never draw from it
 
 
 @dataclass(frozen=True)
@@ -223,80 +209,8 @@ class Vrp(FleetProblem):
             and p.p_fail == 0.0
         )
 
-    # The compiled step-by-step loop (gpp.kernels.option_steps) runs the options the
-    # closed form cannot: line and grid agents under wind, action failure, wandering
-    # tasks, or jump = false. False: the numpy loop instead (the tests' reference).
-    compiled = True
-
-    def compiled_steps(self, state, rng) -> bool:
-        return (
-            self.compiled
-            and self.params.agent in ("line", "grid")
-            and (counters(state) is not None or isinstance(rng, np.random.Generator))
-        )
-
-    def run_steps(self, state, active, limit, rng, gamma):
-        p = self.params
-        keyed = counters(state)
-        if keyed is None:
-            key, last, sub = _NO_KEY, _NO_COUNT, _NO_COUNT
-        else:
-            key, last, sub = keyed  # the counters are advanced in place
-            rng = rng if isinstance(rng, np.random.Generator) else _SPARE
-        out = {
-            name: np.array(state[name], dtype=dtype, order="C")  # a copy: written in place
-            for name, dtype in _STEPPED.items()
-        }
-        reward, k, goal = option_steps(
-            out["pos"],
-            out["heading"],
-            out["task"],
-            out["done"],
-            np.ascontiguousarray(state["alloc"], dtype=np.int64),
-            out["dist"],
-            out["t"],
-            out["hour"],
-            np.ascontiguousarray(state["wind"], dtype=np.float64),
-            np.ascontiguousarray(active),
-            np.ascontiguousarray(limit, dtype=np.float64),
-            keyed is not None,
-            np.ascontiguousarray(key, dtype=np.uint64),
-            last,
-            sub,
-            rng,
-            np.array(
-                [
-                    self.step_length,
-                    self.done_radius,
-                    p.w,
-                    float(p.agent == "grid"),
-                    float(self.continuous),
-                ]
-            ),
-            np.array(
-                [
-                    p.p_fail,
-                    float(p.env == "windy"),
-                    p.gust,
-                    p.dt,
-                    float(p.task == "wandering"),
-                    p.v_T,
-                ]
-            ),
-            np.array(
-                [
-                    gamma,
-                    p.r_goal,
-                    p.r_nloiter,
-                    p.r_ndualalloc,
-                    float(p.r_nloiter != 0.0 or p.r_ndualalloc != 0.0),
-                ],
-                dtype=np.float64,
-            ),
-        )
-        for name, array in out.items():
-            state[name] = array
-        return reward, k, goal
+    def steps_compile(self) -> bool:
+        return self.params.agent in ("line", "grid")
 
     def jump_option(self, state: Batch, limit: np.ndarray, gamma: float):
         """Run every row's option to termination in one shot (deterministic line agents).
