@@ -45,6 +45,7 @@ CONFIGS = [
     ("vrp 2x3 smdp p_fail=0.1 (step by step)", "vrp", {**VRP23, "p_fail": 0.1}),
     ("vrp 2x3 smdp task=wandering (step by step)", "vrp", {**VRP23, "task": "wandering"}),
     ("vrp 2x3 smdp agent=grid (step by step)", "vrp", {**VRP23, "agent": "grid"}),
+    ("vrp 2x3 smdp agent=uav (step by step)", "vrp", {**VRP23, "agent": "uav"}),
     ("vrp 2x3 mdp (compass moves)", "vrp", {**VRP23, "view": "mdp"}),
     ("taxi 2x3 smdp (loiter)", "taxi", {}),
     ("taxi 2x3 smdp (noloiter)", "taxi", {"variant": "noloiter"}),
@@ -159,8 +160,8 @@ def numpy_lines(rows: list[dict], numpy_rows: list[dict]) -> list[str]:
     at = {r["config"]: r["decisions_per_s"] for r in rows if r["batch"] == 1024}
     out = [
         "The compiled step-by-step options (gpp.kernels.option_steps) against the numpy loop "
-        "they replaced (`FleetProblem._step_loop`, which uav agents (taxi noloiter), taxi's "
-        "traffic-bound cabs and nyc speeds still run), "
+        "they replaced (`FleetProblem._step_loop`, which taxi's traffic-bound cabs and nyc "
+        "speeds still run), "
         "B = 1,024, measured side by side in this run:",
         "",
         "| configuration | numpy loop, decisions/s | compiled, decisions/s | speed-up |",

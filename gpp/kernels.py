@@ -1,9 +1,10 @@
 """Compiled kernels of the actor's hot paths, one pass over the batch each.
 
-``jump``: the closed-form vrp option (``Vrp.jump_option``); ``option_steps``: the vrp
-option run primitive step by primitive step where there is no closed form (wind, action
-failure, wandering tasks, grid agents; ``FleetProblem._step_loop`` in numpy, which uav and
-taxi agents keep); ``greedy_match``: the greedy allocation heuristic
+``jump``: the closed-form vrp option (``Vrp.jump_option``); ``option_steps``: a vrp or
+taxi option run primitive step by primitive step where there is no closed form (wind,
+action failure, wandering tasks, grid and uav agents, every taxi option;
+``FleetProblem._step_loop`` in numpy, which taxi's traffic-bound cabs and nyc speeds
+keep); ``greedy_match``: the greedy allocation heuristic
 (``FleetProblem.greedy_allocation``); ``cost_levels``: the absolute and relative cost
 levels of J (``gpp.costs.discretise``). In numpy each was tens of array operations on
 (B, n, m) arrays of a few entries, numpy's per-call cost times the row loop inside; here
@@ -363,13 +364,14 @@ def option_steps(
     rewards,
 ):
     """Run each active row's vrp or taxi option primitive step by primitive step until it ends:
-    ``FleetProblem._step_loop`` over ``_primitive`` for line and grid agents at a constant
-    speed, compiled.
+    ``FleetProblem._step_loop`` over ``_primitive`` for line, grid and uav agents at a
+    constant speed, compiled.
 
     Writes pos, heading, task, done, dist, t, hour and the noise counters last, sub in
     place, and for taxi the fares' status, carrier and the cabs' load; returns (reward, k,
-    goal). geometry = (step v dt, done radius, world w, grid agents 1/0, continuous 1/0,
-    taxi 1/0); physics = (p_fail, windy 1/0, gust, dt, wandering 1/0, v_T); rewards =
+    goal). geometry = (step v dt, done radius, world w, agents 0 line / 1 grid / 2 uav,
+    continuous 1/0, taxi 1/0); physics = (p_fail, windy 1/0, gust, dt, wandering 1/0,
+    v_T, uav turn rate, loiter speed v_L, speed v); rewards =
     (gamma, R_goal, R_nloiter, R_ndualalloc, penalties on 1/0, taxi R_t). Taxi rows
     follow gpp.problems.taxi (targets, event_fraction, update_tasks, step_reward):
     dest, status (0 waiting, 1 carried, 2 delivered), carrier, load, and the fares'
@@ -386,9 +388,11 @@ def option_steps(
     B, n, _ = pos.shape
     m = task.shape[1]
     step, radius, world = geometry[0], geometry[1], geometry[2]
-    grid, continuous, taxi = geometry[3] > 0.0, geometry[4] > 0.0, geometry[5] > 0.0
+    grid, uav = geometry[3] == 1.0, geometry[3] == 2.0
+    continuous, taxi = geometry[4] > 0.0, geometry[5] > 0.0
     p_fail, windy, gust, dt = physics[0], physics[1] > 0.0, physics[2], physics[3]
     wander, v_task = physics[4] > 0.0, physics[5]
+    turn_rate, v_loiter, speed = physics[6], physics[7], physics[8]
     gamma, r_goal, r_nloiter, r_ndual = rewards[0], rewards[1], rewards[2], rewards[3]
     penalties, r_time = rewards[4] > 0.0, rewards[5]
     slack = 1e-6 if continuous else 0.0
@@ -503,6 +507,30 @@ def option_steps(
                     my = 0.0 if use_x else sign * length
                     if length > 0.0:
                         hd = np.arctan2(my, mx)
+                elif uav:
+                    # Bounded turn rate; it cannot stop, so it circles when unallocated.
+                    x = np.arctan2(dy, dx) - hd
+                    turn = np.arctan2(np.sin(x), np.cos(x))  # np.angle(np.exp(1j * x))
+                    max_turn = turn_rate * dt
+                    d = np.hypot(dx, dy)
+                    # A target inside the turning circle on its side cannot be reached by
+                    # turning towards it: fly straight until it is out (10% margin).
+                    r_min = speed / turn_rate
+                    sign = 1.0 if turn > 0.0 else (-1.0 if turn < 0.0 else 0.0)
+                    normal = hd + sign * (np.pi / 2)
+                    cx = px + r_min * np.cos(normal) - tx
+                    cy = py + r_min * np.sin(normal) - ty
+                    if np.hypot(cx, cy) < 1.1 * r_min and abs(turn) > max_turn:
+                        turn = 0.0
+                    else:
+                        turn = min(max(turn, -max_turn), max_turn)
+                    if not has:
+                        turn = max_turn
+                    hd = hd + turn
+                    v = step if has else v_loiter * dt
+                    if has and abs(turn) < max_turn and d <= v:
+                        v = d  # close enough to reach the target this step: go there
+                    mx, my = np.cos(hd) * v, np.sin(hd) * v
                 else:
                     d = np.sqrt(dx * dx + dy * dy)
                     scale = min(step / max(d, 1e-300), 1.0)
@@ -510,10 +538,10 @@ def option_steps(
                 if p_fail > 0.0:
                     fail_u = _keyed(base, 1, i) if keyed else fail_us[r, i]
                     fail_dir = _keyed(base, 2, i) * _TAU if keyed else fail_dirs[r, i]
-                    if fail_u < p_fail and has:
+                    if fail_u < p_fail and (has or uav):
                         mx, my = np.cos(fail_dir) * step, np.sin(fail_dir) * step
                         hd = fail_dir
-                if not has:
+                if not has and not uav:
                     mx, my = 0.0, 0.0
                 qx, qy = px + mx, py + my
                 if windy and not grid:  # ground vehicles feel no wind
@@ -521,8 +549,11 @@ def option_steps(
                     g1 = _keyed_normal(base, 3, 2 * i + 1) if keyed else gusts[r, i, 1]
                     qx = qx + (wind[b, 0] + gust * g0) * dt
                     qy = qy + (wind[b, 1] + gust * g1) * dt
-                x1[i] = min(max(qx, 0.0), world)
-                y1[i] = min(max(qy, 0.0), world)
+                if uav:  # aircraft may overfly the edge while they turn back
+                    x1[i], y1[i] = qx, qy
+                else:
+                    x1[i] = min(max(qx, 0.0), world)
+                    y1[i] = min(max(qy, 0.0), world)
                 h1[i] = hd
                 # Tasks farther from p0 than the done radius plus the step's length cannot
                 # be reached on any part of the step (a margin covers rounding): no event
@@ -854,7 +885,7 @@ def warm() -> None:
     """Load (or, the first time on a machine, compile) every kernel for the array types the
     problems pass, on one-row inputs: a process that must not pay that inside a timed
     section (the estimate's probe, a test suite) calls this first. About 0.6 s with
-    numba's cache, 7-8 s of CPU without (docs/benchmarks/numba.md)."""
+    numba's cache, 12-14 s of CPU without (docs/benchmarks/numba.md)."""
     pos, task = np.zeros((1, 1, 2)), np.ones((1, 1, 2))
     done, alloc = np.zeros((1, 1), np.bool_), np.ones((1, 1), np.int64)
     one, flag = np.ones(1), np.ones(1, np.bool_)
@@ -875,7 +906,7 @@ def warm() -> None:
         one.copy(),
         np.zeros((1, 2)), flag, one, False, np.zeros(1, np.uint64), counter, counter,
         np.random.default_rng(0), task.copy(), alloc.copy(), alloc.copy(), dist.copy(),
-        np.ones(1), np.ones(1), np.array([1.0, 1.0, 1.0, 0.0, 1.0, 0.0]), np.zeros(6),
+        np.ones(1), np.ones(1), np.array([1.0, 1.0, 1.0, 0.0, 1.0, 0.0]), np.zeros(9),
         np.ones(6),
     )  # fmt: skip
     pair_distance(pos, task, False)

@@ -215,23 +215,40 @@ def test_a_live_fleet_survives_the_fuzzer_and_counts_every_reject(procs, tmp_pat
         *["--checkpoint-dir", str(tmp_path / "ck"), "--summary", str(tmp_path / "learner.json")],
         *["--no-record", *VRP22],
     )
-    session, forger = client(port), client(port)
+    # The hostile input goes out on two sessions (forger: actor keys), the operator's
+    # own input, reads and the test's view of the stats on a third, as a console is
+    # another client than an attacker. When the operator's flood shared the attacker's
+    # session, it never reached the learner in 2 of about 10 runs under load (in one,
+    # stats stopped reaching that session too), while the fleet itself ran on. The
+    # suspected cause, not proven: Zenoh closes a link whose BLOCK messages could not be
+    # pushed for 5 s (transport/link/tx/queue/congestion_control/block/wait_before_close),
+    # dropping what was queued on it, and the attacker's BLOCK snapshots and stats wait on
+    # every slow subscriber.
+    session, forger, console = client(port), client(port), client(port)
     try:
-        check_fleet(procs, tmp_path, up, port, session, forger)
+        check_fleet(procs, tmp_path, up, port, session, forger, console)
     finally:
-        session.close()  # an open session keeps the interpreter from exiting
-        forger.close()
+        for s_ in (session, forger, console):
+            s_.close()  # an open session keeps the interpreter from exiting
 
 
-def check_fleet(procs, tmp_path, up, port, session, forger) -> None:
-    stats = Stats(session)
+def check_fleet(procs, tmp_path, up, port, session, forger, console) -> None:
+    stats = Stats(console)
+    says: dict[str, zenoh.Publisher] = {}
+
+    def say(key: str, payload: bytes) -> None:
+        """The operator's own input, from the console's session."""
+        if key not in says:
+            says[key] = console.declare_publisher(key, congestion_control=BLOCK)
+        says[key].put(payload)
+
     stats.wait(lambda: applied(stats, 0) >= 5 and applied(stats, 1) >= 5, 120, "the fleet", procs)
     rec = procs.start(
         "record",
         *["record", "--run", RUN, "--connect", f"tcp/127.0.0.1:{port}"],
         *["--rrd", str(tmp_path / "fuzz.rrd"), "--credentials", "none"],
     )
-    reply = fetch_latest(session, KEYS, timeout=5.0)
+    reply = fetch_latest(console, KEYS, timeout=5.0)
     shape = reply.shape
     thrower = Thrower(session, forger, shape)
     # The baseline of stats gaps under this machine's load, without the fuzzer: 10 s, so
@@ -270,7 +287,7 @@ def check_fleet(procs, tmp_path, up, port, session, forger) -> None:
     flood = 300
     for seq in range(flood):
         fb = m.Feedback(0, 1.0, 1, None, 1.0, seq, "fuzz-flood")
-        thrower.put(KEYS.human("feedback"), codec.encode_feedback(fb))
+        say(KEYS.human("feedback"), codec.encode_feedback(fb))
     op = lambda: stats.learner.get("operator") or {}  # noqa: E731
     flooded = lambda: op().get("acks", {}).get("fuzz-flood", -1) == flood - 1  # noqa: E731
     stats.wait(flooded, 60, lambda: f"the flood's last ack (operator {op()})", procs)
@@ -283,7 +300,7 @@ def check_fleet(procs, tmp_path, up, port, session, forger) -> None:
     )  # fmt: skip
 
     # -- round 2: paused, only rejected input; Q must not move -----------------------------
-    thrower.put(KEYS.control("pause"), codec.encode_control(m.Pause(0, "fuzz-console")))
+    say(KEYS.control("pause"), codec.encode_control(m.Pause(0, "fuzz-console")))
 
     def settled() -> bool:
         with stats.lock:
@@ -292,7 +309,7 @@ def check_fleet(procs, tmp_path, up, port, session, forger) -> None:
             return all(a.get("paused") for a in actors) and stats.learner["transitions"] == sent
 
     stats.wait(settled, 60, "a paused, drained fleet", procs)
-    q0 = SnapshotAssembler().apply(fetch_latest(session, KEYS, timeout=5.0), trusted=True)
+    q0 = SnapshotAssembler().apply(fetch_latest(console, KEYS, timeout=5.0), trusted=True)
     v0 = stats.learner["version"]
     e0 = int(stats.learner["actors"]["0"]["epoch"])
     # Well-formed batches the learner's state refuses (not its decoder): sent as they are.
@@ -328,13 +345,13 @@ def check_fleet(procs, tmp_path, up, port, session, forger) -> None:
         return rej == thrower.rejected and orej == thrower.op_rejected
 
     stats.wait(counted, 60, lambda: f"every reject counted (got, expected) {diff}", procs)
-    q1 = SnapshotAssembler().apply(fetch_latest(session, KEYS, timeout=5.0), trusted=True)
+    q1 = SnapshotAssembler().apply(fetch_latest(console, KEYS, timeout=5.0), trusted=True)
     assert np.isfinite(q0).all() and np.array_equal(q0, q1), "rejected input changed Q"
     assert stats.learner["version"] == v0
     paused_gap = stats.max_gap(t1)
     loop_paused = stats.max_loop_gap(t1, time.monotonic())
 
-    thrower.put(KEYS.control("resume"), codec.encode_control(m.Resume(1, "fuzz-console")))
+    say(KEYS.control("resume"), codec.encode_control(m.Resume(1, "fuzz-console")))
     moved = (applied(stats, 0), applied(stats, 1))
     stats.wait(lambda: applied(stats, 0) > moved[0] and applied(stats, 1) > moved[1], 30,
                "the actors after resume", procs)  # fmt: skip

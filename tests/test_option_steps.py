@@ -1,15 +1,36 @@
 """The compiled step-by-step option loop (gpp.kernels.option_steps) against the numpy loop
-it runs instead of (FleetProblem._step_loop, kept for uav and taxi agents): the same
-floats from the same start states, actions and generator seed, in deterministic and
-noisy variants (wind, action failure, wandering tasks), on a generator (the same numbers
-drawn in the same order) and on keyed batches (gpp/keyed_noise.py). The seeded digests
-of tests/test_fast_paths.py, recorded with the numpy loop, hold for it bit for bit."""
+it runs instead of (FleetProblem._step_loop, kept for taxi's traffic-bound cabs and nyc
+speeds): the same floats from the same start states, actions and generator seed, for
+line, grid and uav agents, vrp and taxi, deterministic and noisy (wind, action failure,
+wandering tasks), on a generator (the same numbers drawn in the same order) and on keyed
+batches (gpp/keyed_noise.py). The seeded digests of tests/test_fast_paths.py, recorded
+with the numpy loop, hold for it bit for bit."""
+
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gpp.keyed_noise import row_keys, set_keys
 from gpp.problems import make
+
+try:
+    from numpy._core._multiarray_umath import __cpu_features__ as _FOUND
+except ImportError:  # a numpy without it
+    _FOUND = {}
+# uav agents steer by arctan2, where numpy's AVX-512 (X86_V4) kernel rounds otherwise than
+# libm's in the last bit (12.8% of angles here), and their paths amplify that. On such a
+# CPU their cases run in a process with X86_V4 off (test_uav_cases_on_numpys_libm_path),
+# as tests/test_fast_paths.py runs its digests.
+LIBM_PATH = not _FOUND.get("X86_V4")
+UAV = pytest.mark.skipif(not LIBM_PATH, reason="numpy's AVX-512 arctan2: run in a subprocess")
+
+
+def uav(overrides: dict):
+    return pytest.param(overrides, marks=UAV)
+
 
 FIELDS = ("pos", "heading", "task", "done", "dist", "t", "hour", "alloc")
 FARES = ("dest", "status", "carrier", "load")
@@ -73,6 +94,8 @@ DETERMINISTIC = [
     {"jump": False, "r_nloiter": -1.0, "r_ndualalloc": -0.5, "layout": "depot"},
     {"jump": False, "time": "stepped", "r_nloiter": -1.0, "r_ndualalloc": -0.5},
     {"jump": False, "n": 3, "m": 5, "option_timeout": 7},
+    uav({"agent": "uav"}),
+    uav({"agent": "uav", "time": "stepped", "r_nloiter": -1.0}),
 ]
 
 
@@ -93,6 +116,8 @@ NOISY = [
     {"env": "windy", "p_fail": 0.1, "task": "wandering"},
     {"env": "windy", "p_fail": 0.1, "task": "wandering", "time": "stepped"},
     {"agent": "grid", "env": "windy", "p_fail": 0.2, "task": "wandering"},
+    uav({"agent": "uav", "env": "windy", "p_fail": 0.1}),
+    uav({"agent": "uav", "task": "wandering", "time": "stepped"}),
 ]
 
 
@@ -130,6 +155,8 @@ TAXI = [
     {"time": "stepped"},
     {"agent": "grid", "env": "windy", "task": "wandering"},
     {"n": 3, "m": 4, "capacity": "2,1,1", "weight": "1,2,1,1", "r_ndualalloc": -1.0},
+    uav({"variant": "noloiter"}),
+    uav({"variant": "noloiter", "time": "stepped", "env": "windy"}),
 ]
 
 
@@ -143,16 +170,33 @@ def test_taxi_options_give_the_numpy_loops_floats(overrides, keyed):
     assert (a["status"] == 2).any()
 
 
-def test_uav_nyc_and_traffic_cabs_stay_on_the_numpy_loop():
+def test_nyc_and_traffic_cabs_stay_on_the_numpy_loop():
     rng = np.random.default_rng(0)
+    for kw in ({"cost_model": "nyc"}, {"agent": "taxi"}):
+        p = make("taxi", **kw)
+        assert not p.compiled_steps(p.reset(rng, 2), rng), kw
     for name, kw in (
+        ("vrp", {"env": "windy"}),
         ("vrp", {"agent": "uav"}),
+        ("taxi", {}),
+        ("taxi", {"agent": "grid"}),
         ("taxi", {"variant": "noloiter"}),
-        ("taxi", {"cost_model": "nyc"}),
-        ("taxi", {"agent": "taxi"}),
     ):
         p = make(name, **kw)
-        assert not p.compiled_steps(p.reset(rng, 2), rng), (name, kw)
-    for name, kw in (("vrp", {"env": "windy"}), ("taxi", {}), ("taxi", {"agent": "grid"})):
-        p = make(name, **kw)
         assert p.compiled_steps(p.reset(rng, 2), rng), (name, kw)
+
+
+@pytest.mark.skipif(LIBM_PATH, reason="numpy takes libm's path here: the cases ran above")
+def test_uav_cases_on_numpys_libm_path():
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_fast_paths import recorded_path_env
+
+    here = Path(__file__).resolve()
+    out = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", str(here),
+         "-k", "(uav or noloiter) and not libm_path"],
+        env=recorded_path_env(), cwd=here.parents[1], capture_output=True, text=True,
+        timeout=600,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
+    assert " passed" in out.stdout and "skipped" not in out.stdout, out.stdout[-2000:]

@@ -58,6 +58,7 @@ _STEPPED = {
     "hour": np.float64,
 }
 _FARES = {"status": np.int64, "carrier": np.int64, "load": np.float64}  # taxi's as well
+_AGENT_CODE = {"line": 0.0, "grid": 1.0, "uav": 2.0}  # option_steps' agent models
 _NO_KEY, _NO_COUNT = np.zeros(0, np.uint64), np.zeros(0, np.int64)
 _SPARE = np.random.default_rng(0)  # a typed stand-in: keyed rows never draw from it
 
@@ -487,7 +488,7 @@ class FleetProblem(Problem):
                     self.step_length,
                     self.done_radius,
                     p.w,
-                    float(p.agent == "grid"),
+                    _AGENT_CODE[p.agent],
                     float(self.continuous),
                     float(fares is not None),
                 ]
@@ -500,6 +501,9 @@ class FleetProblem(Problem):
                     p.dt,
                     float(p.task == "wandering"),
                     p.v_T,
+                    p.turn_rate,
+                    p.v_L,
+                    p.v,
                 ]
             ),
             np.array(

@@ -344,9 +344,9 @@ class Taxi(FleetProblem):
         return state["status"] == WAITING
 
     def steps_compile(self):
-        # Cabs that can park at the constant speed of cost_model "time"; uav cabs
-        # (noloiter), traffic-bound taxi cabs and nyc speeds keep the numpy loop.
-        return self.params.agent in ("line", "grid") and self.nyc is None
+        # Cabs at the constant speed of cost_model "time"; traffic-bound taxi cabs and
+        # nyc speeds keep the numpy loop.
+        return self.params.agent in ("line", "grid", "uav") and self.nyc is None
 
     def fare_arrays(self, state):
         return state["dest"], self._weight, self._cap, float(self.params.r_time)

@@ -210,7 +210,7 @@ class Vrp(FleetProblem):
         )
 
     def steps_compile(self) -> bool:
-        return self.params.agent in ("line", "grid")
+        return self.params.agent in ("line", "grid", "uav")
 
     def jump_option(self, state: Batch, limit: np.ndarray, gamma: float):
         """Run every row's option to termination in one shot (deterministic line agents).
