@@ -11,7 +11,8 @@ Zenoh's advanced subscriber: it receives the actors' cached batches as history w
 
 Nothing here waits on one peer: snapshots, stats and query replies go out with congestion
 control DROP (each supersedes the last; a stopped actor or a subscriber that never reads
-loses messages instead of stalling the loop), and queries are answered before each drain,
+loses messages instead of stalling the loop; replies from a thread of their own,
+learner_service/replies.py), and queries are answered before each drain,
 so a restarted learner serves snapshots while its backlog of history and re-sends drains.
 Snapshots carry, besides the live ``acks``, the ``durable`` acks of the newest checkpoint
 written: what survives a crash of this process; actors keep and re-send what lies above.
@@ -74,6 +75,7 @@ from learner_service.loop_watch import LoopWatch
 from learner_service.operator import OperatorInput
 from learner_service.policy_tests import Outcome as PolicyOutcome
 from learner_service.policy_tests import PolicyTests
+from learner_service.replies import Replier
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
 MISS_DEPTH = 1024  # miss notifications buffered (dropped beyond: they are only counted)
@@ -243,6 +245,7 @@ class LearnerService:
         # later), recovery of missed batches from their caches; the tracker de-duplicates.
         self.sub = advanced_subscriber(s, k.transitions_all, zenoh.handlers.FifoChannel(FIFO_DEPTH))
         self.miss = self.sub.sample_miss_listener(zenoh.handlers.FifoChannel(MISS_DEPTH))
+        self.replier = Replier(LATEST_PRIORITY)  # sends the replies off the loop
         self.queryable = s.declare_queryable(k.policy_latest, zenoh.handlers.FifoChannel(64))
         self.control = s.declare_subscriber(k.control_all, zenoh.handlers.FifoChannel(256))
         self.human_sub = s.declare_subscriber(k.human_all, zenoh.handlers.FifoChannel(256))
@@ -260,6 +263,7 @@ class LearnerService:
 
     def _undeclare(self) -> None:
         undeclare_all(self, ("token", "alive_sub", "control", "human_sub", "queryable"))
+        self.replier.close()
         # The miss listener before its advanced subscriber, both before the session
         # closes; the subscriber's channel may be full of batches that came too late.
         undeclare_draining(self, ("miss", "sub"), drain="sub")
@@ -434,16 +438,14 @@ class LearnerService:
                     msg.config, msg.seq = config_dict(self.config), self.snap_seq
                     msg.final, msg.operator = self._finished, op
                     self._reply = (key, encode_snapshot(msg))
-                query.reply(
-                    self.keys.policy_latest,
-                    self._reply[1],
-                    congestion_control=zenoh.CongestionControl.DROP,  # a stopped querier
-                    priority=LATEST_PRIORITY,  # apart from BLOCK senders (zsession.py)
-                )
             except zenoh.ZError as exc:
                 print(f"learner: query reply failed: {exc}", file=sys.stderr)
-            finally:
                 query.drop()
+                continue
+            except BaseException:
+                query.drop()
+                raise
+            self.replier.send(query, self.keys.policy_latest, self._reply[1])
 
     # -- control, liveliness --------------------------------------------------------------------
     def _poll_control(self) -> None:

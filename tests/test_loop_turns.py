@@ -122,8 +122,10 @@ def test_a_blocked_link_does_not_hold_the_learners_snapshots(procs, tmp_path):
         "learner",
         "learner", "--run", run, "--listen", f"tcp/127.0.0.1:{port}", "--stats-ms", "100",
         "--quiet", "--summary", str(tmp_path / "learner.json"),
-        "--checkpoint-dir", str(tmp_path / "ck"), "vrp", "m=2",
+        "--checkpoint-dir", str(tmp_path / "ck"), "--episodes", "100000000", "vrp", "m=2",
     )  # fmt: skip
+    # (Episodes enough to be running at the SIGTERM below: with the default 1,000,000 the
+    # learner finished first in one CI run and was killed in its exit, -15.)
     procs.start("actor", "actor", "--run", run, "--id", "0", "--connect", f"tcp/127.0.0.1:{port}")
     keys = Keys(run)
     junk = f"{keys.prefix}/junk"
