@@ -890,8 +890,12 @@ class Recorder:
         cost more in chunk headers than the points themselves)."""
         for name, values in (("episode_length", lengths), ("return", returns)):
             coarse = self.coarse[name].add(values)
-            if len(coarse.index):
-                self.earlier[name].append(np.stack([coarse.index, coarse.mean]))
+            # Its raw part too (the first EARLIER_RAW episodes, one point each): when the
+            # first file rotates before any curve reached it, the removed stretch starts
+            # at the first episode (without these, the files held the curve from 129 on).
+            for idx, vals in ((coarse.raw_index, coarse.raw), (coarse.index, coarse.mean)):
+                if len(idx):
+                    self.earlier[name].append(np.stack([idx, vals]))
             pts = self.curves[name].add(values)
             for entity, idx, vals in (
                 (f"metrics/{name}", pts.raw_index, pts.raw),

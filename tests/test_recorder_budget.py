@@ -254,3 +254,27 @@ def test_a_fleet_over_its_budget_rotates_and_keeps_the_whole_curve(tmp_path):
     ]
     assert late and min(late) >= max(head_curve, default=0) - 1, late
     assert "old segments removed to keep the budget" in log
+
+
+def test_the_removed_stretch_keeps_the_first_episodes_one_by_one():
+    """When the first file rotates before any curve reached it (its preamble alone filled
+    its share: seen under load), the removed stretch starts at episode 0. Its coarse curve
+    must then hold the first EARLIER_RAW episodes too: without them the files held the
+    curve from episode 129 on (the fleet test below, in one CI run and here under load)."""
+    import rerun as rr
+    import zenoh
+
+    from operator_console.recorder import EARLIER_RAW, Recorder, Sink
+
+    rr.init("gpp-earlier", spawn=False)
+    rr.memory_recording()
+    rec = Recorder("earlier", zenoh.Config(), Sink(), quiet=True)
+    lengths = np.arange(1000, dtype=np.float64)
+    rec.add_episodes(lengths, -lengths)
+    for name in ("episode_length", "return"):
+        idx, mean = np.concatenate(rec.earlier[name], axis=1)
+        first = np.sort(idx[idx < EARLIER_RAW]).astype(np.int64)
+        assert first.tolist() == list(range(EARLIER_RAW)), name
+        sign = 1.0 if name == "episode_length" else -1.0
+        np.testing.assert_array_equal(mean[idx < EARLIER_RAW], sign * idx[idx < EARLIER_RAW])
+        assert idx.max() > EARLIER_RAW  # and the buckets after them
