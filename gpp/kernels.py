@@ -428,6 +428,7 @@ def option_steps(
     y1 = np.empty(n)
     part = np.empty(n)
     h1 = np.empty(n)
+    moved = np.empty(n)  # each agent's distance this step
     close = np.empty((n, m), np.bool_)
     close_d = np.empty((n, m), np.bool_)  # taxi: near a destination
     may = np.empty((n, m), np.bool_)  # taxi: cab i may pick fare j up
@@ -652,7 +653,8 @@ def option_steps(
                         tx, ty = qx + frac * (tx - qx), qy + frac * (ty - qy)
                     task[b, j, 0], task[b, j, 1] = tx, ty
             for i in range(n):
-                dist[b, i] = dist[b, i] + np.hypot(x1[i] - x0[i], y1[i] - y0[i])
+                moved[i] = np.hypot(x1[i] - x0[i], y1[i] - y0[i])
+                dist[b, i] = dist[b, i] + moved[i]
                 pos[b, i, 0], pos[b, i, 1] = x1[i], y1[i]
                 heading[b, i] = h1[i]
             t0 = t[b]
@@ -667,7 +669,7 @@ def option_steps(
             if taxi:  # Taxi.step_reward: R_t per second of every cab moving or allocated
                 count = 0
                 for i in range(n):
-                    if alloc[b, i] > 0 or np.hypot(x1[i] - x0[i], y1[i] - y0[i]) > 0.0:
+                    if alloc[b, i] > 0 or moved[i] > 0.0:
                         count += 1
                 plain = r_time * (dt * count)
                 lump = plain + lump

@@ -41,7 +41,7 @@ def pair(overrides: dict, name: str = "vrp"):
     fast = make(name, **overrides)
     slow = make(name, **overrides)
     slow.compiled = False
-    assert not fast.can_jump() and fast.steps_compile()
+    assert not fast.can_jump() and fast.kernel_models()
     return fast, slow
 
 

@@ -414,11 +414,11 @@ class FleetProblem(Problem):
         return Decision(reward, k, goal, truncated)
 
     # The compiled step-by-step loop (gpp.kernels.option_steps) runs the options the
-    # closed form cannot, where ``steps_compile`` says it models the problem. False: the
+    # closed form cannot, where ``kernel_models`` says it models the problem. False: the
     # numpy loop instead (``_step_loop``, the tests' reference).
     compiled = True
 
-    def steps_compile(self) -> bool:
+    def kernel_models(self) -> bool:
         """Whether option_steps models this problem's options (its agents, speeds and
         task rules); the numpy loop runs the others."""
         return False
@@ -428,7 +428,7 @@ class FleetProblem(Problem):
         return (
             self.compiled
             and self.smdp
-            and self.steps_compile()
+            and self.kernel_models()
             and (counters(state) is not None or isinstance(rng, np.random.Generator))
         )
 

@@ -343,7 +343,7 @@ class Taxi(FleetProblem):
     def free_task_mask(self, state):
         return state["status"] == WAITING
 
-    def steps_compile(self):
+    def kernel_models(self):
         # Cabs at the constant speed of cost_model "time"; traffic-bound taxi cabs and
         # nyc speeds keep the numpy loop.
         return self.params.agent in ("line", "grid", "uav") and self.nyc is None

@@ -209,7 +209,7 @@ class Vrp(FleetProblem):
             and p.p_fail == 0.0
         )
 
-    def steps_compile(self) -> bool:
+    def kernel_models(self) -> bool:
         return self.params.agent in ("line", "grid", "uav")
 
     def jump_option(self, state: Batch, limit: np.ndarray, gamma: float):
