@@ -144,6 +144,10 @@ def cmd_record(args: argparse.Namespace) -> int:
         print(
             f"gpp record: {summary['episodes']:,} episodes, {summary['stats']:,} stats, "
             f"{summary['snapshots']:,} snapshots, {summary['dropped_batches']} batches dropped"
+            + "".join(
+                f", {n:,} {name} messages dropped (behind)"
+                for name, n in summary["dropped"].items()
+            )
             + (
                 f", {summary['segments_removed']} old segments removed to keep the budget"
                 if summary["segments_removed"]

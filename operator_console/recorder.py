@@ -1,10 +1,13 @@
 """Record a live run to Rerun: a Zenoh observer that never slows the fleet down.
 
-``Recorder`` is a Zenoh client. Every subscription delivers into a pull channel and the
-recorder's own loop drains them; callbacks never log or decode. The transitions topic goes
-through a ring channel (oldest dropped when the recorder falls behind) because an observer
-must never back-pressure the actors; drops are counted from the batches' sequence numbers
-and logged.
+``Recorder`` is a Zenoh client. Every subscription delivers into a ring channel, which
+never blocks Zenoh, and a thread of its own empties them as they fill (inbox.py): an
+observer must never back-pressure the router, and through it the actors and the learner.
+That thread does each batch's accounting (the learning curve, TD error) as it arrives and
+keeps the rest in bounded queues for the recorder's loop, which does all the logging.
+Drops are counted and logged: batches from their sequence numbers
+(recorder/dropped_batches, at the episode where the gap was seen), the rest by
+subscription (recorder/dropped/<name>).
 
 Everything is on the "episode" timeline (finished episodes: the recorder's count for what
 it makes, the learner's for its stats) and on "wall"; learner stats also on
@@ -47,6 +50,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -73,6 +77,7 @@ from fleet_wire.signals import StopFlag
 from fleet_wire.snapshots import SnapshotAssembler
 from fleet_wire.zsession import undeclare_all
 from operator_console import rerun_world as rw
+from operator_console.inbox import Inbox
 from operator_console.series import Buckets, Interval, Segments
 
 APP_ID = "gpp-fleet"
@@ -102,11 +107,13 @@ LEARNER_GONE_S = 30.0
 WATCH_MAX_DECISIONS = 300  # long (MDP-view) episodes are cut short in the view
 WATCH_SEED = 4242
 # What the recorder holds while it is behind is its memory: batches (a ring, oldest dropped
-# and counted) and policy deltas (a FIFO: a lost delta costs a full-table resync). With
-# 4,096 and 256 its RSS grew 412 -> 616 MB in 20 s of vrp; with 512 and 256, 441 -> 615 MB
-# in 180 s; with 64 and 16, 435 -> 467 MB in 120 s (2026-12-15, load 13-20).
-TRANSITIONS_RING = 64
-POLICY_FIFO = 32
+# and counted) and policy deltas (a queue: a lost delta costs a full-table resync). When
+# the loop itself drained the batches, with 4,096 and 256 its RSS grew 412 -> 616 MB in
+# 20 s of vrp; with 512 and 256, 441 -> 615 MB in 180 s; with 64 and 16, 435 -> 467 MB in
+# 120 s (2026-12-15, load 13-20). The inbox's thread now handles each batch as it comes,
+# so the ring fills only while the whole process is starved of CPU.
+TRANSITIONS_RING = 256
+POLICY_QUEUE = 32
 # The launcher's LagWatch floor (fleet/launcher.py): above it a fleet no longer keeps up.
 # The recorder cannot import the launcher (roles meet only on fleet_wire); a test keeps
 # the two equal.
@@ -333,6 +340,9 @@ class Recorder:
         self.members: set[str] = set()
         self.last_seq: dict[tuple[int, int], int] = {}
         self.dropped = 0
+        self.drop_marks: list[tuple[int, int]] = []  # (episode, dropped so far) to log
+        self.logged_drops: dict[str, int] = {}  # inbox drops logged, by subscription
+        self.inbox = Inbox()  # what the subscriptions deliver into (_declare)
         self.watch_step = 0
         self.watched = 0
         self.frames: list[Any] = []  # the watched episode's states still to be logged
@@ -369,18 +379,34 @@ class Recorder:
 
     # -- set-up -------------------------------------------------------------------------------
     def _declare(self) -> None:
-        s, k = self.session, self.keys
-        fifo = zenoh.handlers.FifoChannel
-        self.stats_sub = s.declare_subscriber(k.stats_all, fifo(1024))
-        self.policy_sub = s.declare_subscriber(k.policy, fifo(POLICY_FIFO))
-        self.human_sub = s.declare_subscriber(k.human_all, fifo(1024))
-        self.control_sub = s.declare_subscriber(k.control_all, fifo(256))
-        self.trans_sub = s.declare_subscriber(
-            k.transitions_all, zenoh.handlers.RingChannel(TRANSITIONS_RING)
+        s, k, inbox = self.session, self.keys, self.inbox
+        self.stats_sub = s.declare_subscriber(k.stats_all, inbox.keep("stats", 1024))
+        self.policy_sub = s.declare_subscriber(k.policy, inbox.keep("policy", POLICY_QUEUE))
+        self.human_sub = s.declare_subscriber(k.human_all, inbox.keep("human", 4096))
+        self.control_sub = s.declare_subscriber(k.control_all, inbox.keep("control", 4096))
+        # A lost leave or join would mislead the view until the next one: a long queue.
+        self.alive_sub = s.liveliness().declare_subscriber(
+            k.alive_all, inbox.keep("alive", 4096), history=True
         )
-        self.alive_sub = s.liveliness().declare_subscriber(k.alive_all, fifo(256), history=True)
+        ring = zenoh.handlers.RingChannel(TRANSITIONS_RING)  # never blocks Zenoh
+        self.trans_sub = s.declare_subscriber(k.transitions_all, ring)
+        # Every batch's accounting on the inbox's thread, as it arrives: the curve is exact
+        # while the loop is busy logging (the ring then holds only what arrives in 5 ms).
+        inbox.handle("transitions", self.trans_sub, self._guarded(self._on_transitions))
+        self.handlers = {  # what the loop handles, in this order
+            name: self._guarded(handle)
+            for name, handle in (
+                ("alive", self._on_alive),
+                ("stats", self._on_stats),
+                ("policy", self._on_policy),
+                ("human", self._on_human),
+                ("control", self._on_control),
+            )
+        }
+        inbox.start()  # batches before the config are not counted: the loop waits for it
 
     def _undeclare(self) -> None:
+        self.inbox.stop(drain=False)
         undeclare_all(
             self,
             ("alive_sub", "trans_sub", "control_sub", "human_sub", "policy_sub", "stats_sub"),
@@ -462,6 +488,7 @@ class Recorder:
             stop_viewer(self._viewer)
         return {
             "dropped_batches": self.dropped,
+            "dropped": dict(self.inbox.dropped),  # kept messages the loop never reached
             "episodes": self.episode - self.start_episode,
             "rejected": dict(self.rejected),
             "segments": [str(f) for f in self.segments.files()],
@@ -504,7 +531,8 @@ class Recorder:
                 break
             if not busy:
                 stop.wait(0.01)
-        self._poll()  # what arrived while stopping
+        self.inbox.stop()  # and what arrived while stopping
+        self._poll()
         if done_at is None:
             self.finish()
 
@@ -525,23 +553,25 @@ class Recorder:
         if self.q is not None and self.test_timer.due(now):
             self._policy_test()
         if self.td_n and self.td_timer.due(now):
+            with self.inbox.lock:
+                td, self.td_sum, self.td_n = self.td_sum / self.td_n, 0.0, 0
             self._time(episode=self.episode, learner_step=self.version)
-            rr.log("metrics/td_error", rr.Scalars(self.td_sum / self.td_n))
-            self.td_sum, self.td_n = 0.0, 0
+            rr.log("metrics/td_error", rr.Scalars(td))
 
     def finish(self) -> None:
         """The end of the run: the last partial buckets, the final policy's watched
         episode (all its frames at once) and policy test, whatever the intervals say."""
         self.finished = True
-        for name, b in self.curves.items():
-            pts = b.flush()
-            for entity, vals in (
-                (f"metrics/{name}", pts.mean),
-                (f"metrics/{name}/min", pts.lo),
-                (f"metrics/{name}/max", pts.hi),
-            ):
-                if len(pts.index):
-                    self.pending.setdefault(entity, []).append((pts.index, vals))
+        with self.inbox.lock:
+            for name, b in self.curves.items():
+                pts = b.flush()
+                for entity, vals in (
+                    (f"metrics/{name}", pts.mean),
+                    (f"metrics/{name}/min", pts.lo),
+                    (f"metrics/{name}/max", pts.hi),
+                ):
+                    if len(pts.index):
+                        self.pending.setdefault(entity, []).append((pts.index, vals))
         self._log_curves()
         while self.frames:
             self._log_frame()
@@ -571,13 +601,15 @@ class Recorder:
         """The current file is full: go on in the next segment and remove the oldest one
         beyond KEEP_SEGMENTS. The new file starts with the static entities and the removed
         stretch of the curve."""
-        self._log_curves()  # what is pending belongs to the file that is ending
+        # What is pending belongs to the file that is ending, and the episodes after it
+        # (counted on by the inbox's thread meanwhile) to the next.
+        episode = self._log_curves()
         self._flush()
         first = self.head_end is None
         if first:
-            self.head_end = self.episode
+            self.head_end = episode
         new, gone = self.segments.rotate()
-        self.tail_starts[new] = self.episode
+        self.tail_starts[new] = episode
         rr.set_sinks(*_sinks(self.sink, new))
         # No layout in a segment: the first file, never removed, has it, and the viewer
         # applies it to every file of the recording opened with it (one application id).
@@ -589,7 +621,9 @@ class Recorder:
         # the first file to the start of the oldest segment kept.
         kept = self.segments.tails
         upto = self.tail_starts[kept[0]]
-        for name, parts in self.earlier.items():
+        with self.inbox.lock:
+            earlier = {name: list(parts) for name, parts in self.earlier.items()}
+        for name, parts in earlier.items():
             if not parts:
                 continue
             idx, mean = np.concatenate(parts, axis=1)
@@ -627,32 +661,44 @@ class Recorder:
                 flush=True,
             )
 
+    def _guarded(self, handle: Callable[[zenoh.Sample], None]) -> Callable[[zenoh.Sample], None]:
+        """``handle``, with what does not decode counted and said (not raised)."""
+
+        def guarded(sample: zenoh.Sample) -> None:
+            try:
+                handle(sample)
+            except WireError as exc:
+                self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+                total = sum(self.rejected.values())
+                if total <= 10 or total % 1000 == 0:  # say so, without flooding the log
+                    print(f"recorder: ignored {sample.key_expr}: {exc} ({total} so far)",
+                          file=sys.stderr)  # fmt: skip
+
+        return guarded
+
     def _poll(self) -> bool:
+        """Handle what the inbox kept (batches were handled on its thread)."""
         busy = False
-        for sub, handle in (
-            (self.alive_sub, self._on_alive),
-            (self.stats_sub, self._on_stats),
-            (self.policy_sub, self._on_policy),
-            (self.human_sub, self._on_human),
-            (self.control_sub, self._on_control),
-            (self.trans_sub, self._on_transitions),
-        ):
-            for _ in range(256):
-                sample = sub.try_recv()
-                if sample is None:
-                    break
+        for name, handle in self.handlers.items():
+            for sample in self.inbox.take(name):
                 busy = True
-                try:
-                    handle(sample)
-                except WireError as exc:
-                    self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
-                    total = sum(self.rejected.values())
-                    if total <= 10 or total % 1000 == 0:  # say so, without flooding the log
-                        print(
-                            f"recorder: ignored {sample.key_expr}: {exc} ({total} so far)",
-                            file=sys.stderr,
-                        )
+                handle(sample)
+        self._log_drops()
         return busy
+
+    def _log_drops(self) -> None:
+        """What the inbox dropped: batches at the episode where the gap was seen (the
+        curve is exact before it), the rest by subscription."""
+        with self.inbox.lock:
+            marks, self.drop_marks = self.drop_marks, []
+        for episode, total in marks:
+            self._time(episode=episode, learner_step=self.version)
+            rr.log("recorder/dropped_batches", rr.Scalars(float(total)))
+        for name, n in self.inbox.dropped.items():
+            if n > self.logged_drops.get(name, 0):
+                self.logged_drops[name] = n
+                self._time(episode=self.episode, learner_step=self.version)
+                rr.log(f"recorder/dropped/{name}", rr.Scalars(float(n)))
 
     # -- time ---------------------------------------------------------------------------------
     def _time(self, **seqs: int) -> None:
@@ -870,8 +916,7 @@ class Recorder:
         last = self.last_seq.get(tag)
         if last is not None and msg.seq > last + 1:
             self.dropped += msg.seq - last - 1  # the ring channel overflowed
-            self._time(episode=self.episode, learner_step=self.version)
-            rr.log("recorder/dropped_batches", rr.Scalars(float(self.dropped)))
+            self.drop_marks.append((self.episode, self.dropped))  # logged by the loop
         self.last_seq[tag] = max(msg.seq, last if last is not None else -1)
         if msg.episodes:
             self.episode += msg.episodes
@@ -906,10 +951,12 @@ class Recorder:
                 if len(idx):
                     self.pending.setdefault(entity, []).append((idx, vals))
 
-    def _log_curves(self) -> None:
+    def _log_curves(self) -> int:
         """Send the pending learning-curve points, one chunk per entity (send_columns
-        makes its chunk at once, beside the batcher)."""
-        pending, self.pending = self.pending, {}
+        makes its chunk at once, beside the batcher). Returns the episode count they go
+        up to."""
+        with self.inbox.lock:
+            pending, self.pending, episode = self.pending, {}, self.episode
         rr.reset_time()
         for entity, parts in pending.items():
             idx = np.concatenate([i for i, _ in parts])
@@ -922,6 +969,7 @@ class Recorder:
                 ],
                 columns=rr.Scalars.columns(scalars=np.asarray(vals, np.float64)),
             )
+        return episode
 
     # -- watched episodes and policy tests ----------------------------------------------------
     def _watch(self, period_s: float) -> None:
