@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from gpp.learning.learners import Learner, PolicySnapshot
+from gpp.learning.sparse import SparseQ
 from gpp.problems.base import Problem
 from gpp.train import (
     CheckpointError,
@@ -89,10 +90,16 @@ def freeze(
 ) -> TrainResult:
     """Everything a checkpoint holds, copied now (the caller may go on changing it)."""
     frozen = FrozenLearner(learner)
+    state = frozen.state_dict()
+    if "q" in state:
+        q = state["q"]
+    else:  # a sparse table: its stored entries, as the snapshot actors get
+        q = SparseQ(frozen.n_states, frozen.n_actions, learner.table.init,
+                    state["q.keys"], state["q.values"])  # fmt: skip
     return TrainResult(
         config=config,
         learner=frozen,  # type: ignore[arg-type]
-        snapshot=PolicySnapshot(frozen.version, frozen.state_dict()["q"], {}),
+        snapshot=PolicySnapshot(frozen.version, q, {}),
         lengths=np.array(lengths, dtype=np.float64),
         returns=np.array(returns, dtype=np.float64),
         log={k: np.array(v) for k, v in (log or {}).items()},

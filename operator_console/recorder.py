@@ -76,6 +76,7 @@ from fleet_wire.protocol import (
 from fleet_wire.signals import StopFlag
 from fleet_wire.snapshots import SnapshotAssembler
 from fleet_wire.zsession import undeclare_all
+from gpp.transitions import Transitions
 from operator_console import rerun_world as rw
 from operator_console.inbox import Inbox
 from operator_console.series import Buckets, Interval, Segments
@@ -922,12 +923,17 @@ class Recorder:
             self.episode += msg.episodes
             self.add_episodes(msg.lengths, msg.returns)
         if self.q is not None and len(msg.batch):
-            b = msg.batch
-            gamma = float((self.config or {}).get("gamma", 0.99))
-            boot = np.where(b.terminated, 0.0, self.q[b.s2].max(axis=1))
-            td = b.r + gamma ** b.k.astype(np.float64) * boot - self.q[b.s, b.a]
-            self.td_sum += float(np.abs(td).sum())
-            self.td_n += len(td)
+            self._add_td(msg.batch)
+
+    def _add_td(self, b: Transitions) -> None:
+        """|TD error| of a batch under the newest snapshot, into the interval's sums."""
+        gamma = float((self.config or {}).get("gamma", 0.99))
+        # Rows, then the action: a sparse snapshot (SparseQ) is indexed by states only.
+        boot = np.where(b.terminated, 0.0, np.asarray(self.q[b.s2]).max(axis=1))
+        q_sa = np.asarray(self.q[b.s])[np.arange(len(b.a)), b.a]
+        td = b.r + gamma ** b.k.astype(np.float64) * boot - q_sa
+        self.td_sum += float(np.abs(td).sum())
+        self.td_n += len(td)
 
     def add_episodes(self, lengths: np.ndarray, returns: np.ndarray) -> None:
         """Finished episodes, in arrival order, into the learning-curve buckets; the points

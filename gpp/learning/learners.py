@@ -52,6 +52,13 @@ from gpp.transitions import Transitions
 _ACTOR_SHIFT = 40
 
 
+def _sparse(table: ValueTable) -> bool:
+    """A sparse backend, also behind a wrapper that forwards to its ``inner`` table (the
+    learner service's GuardedTable): seen as dense, a checkpoint densified it (2.1 GB for
+    vrp-agent's order view)."""
+    return isinstance(getattr(table, "inner", table), SparseTable)
+
+
 def episode_keys(episode: np.ndarray, actor: int) -> np.ndarray:
     """Globally unique int64 episode keys: ``actor << 40 | episode``."""
     if not 0 <= actor < (1 << 22):
@@ -304,7 +311,7 @@ class Learner:
             "version": np.int64(self.version),
             "total_updates": np.int64(self.total_updates),
         }
-        if isinstance(self.table, SparseTable):
+        if _sparse(self.table):
             # Only the stored entries: a sparse table's checkpoint grows with what was
             # learned, not with the state space.
             out["q.keys"], out["q.values"] = self.table.items()
@@ -321,7 +328,7 @@ class Learner:
     def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
         """Restore from ``state_dict()`` output (of a learner built with the same settings)."""
         if "q.keys" in d:
-            if not isinstance(self.table, SparseTable):
+            if not _sparse(self.table):
                 raise ValueError("checkpoint holds a sparse table: build the learner sparse")
             self.table.load_items(d["q.keys"], d["q.values"])
         else:
