@@ -59,13 +59,23 @@ PROBLEMS = {
     # The plain joint view, as measured on 2026-12-15: the taxi preset's reference=route
     # (a learner-side choice for rollout_pi) would add its route plan to every greedy step.
     "taxi": ("taxi (stepped options)", "taxi", ["greedy_first=false", "reference=greedy"], 8_000),
-    "agent": ("vrp-agent 4x6 (agent-centric, largest)", "vrp-agent", ["n=4", "m=6"], 150_000),
+    # The coarse view as measured (658,464 states, dense): the preset's order view since
+    # 2026-12-24 has 87.6M states and needs the sparse table.
+    "agent": (
+        "vrp-agent 4x6 (agent-centric, largest)",
+        "vrp-agent",
+        ["n=4", "m=6", "features=coarse"],
+        150_000,
+    ),  # fmt: skip
 }
 PREFILL = {  # rows of the adoption table: (label, problem args, table)
     4_000_000: ("vrp 2x3, 250,000 states x 16 (dense, every entry)", ["vrp"]),
     10_000_000: ("vrp 2x4, 9,765,625 states x 25 (sparse)", ["vrp", "m=4", "--table", "sparse"]),
 }
-LEARN = ["--learner", "smdp_q", "--batch", "1024"]  # --batch B replaces the 1024
+# smdp_q on every problem (--batch B replaces the 1024); the actors act on the behaviour
+# policy, whatever a preset's lookahead_follow says, and the table is the default backend.
+LEARN = ["--learner", "smdp_q", "--batch", "1024", "--lookahead-follow", "lookahead"]
+LEARN += ["--table", "auto"]
 
 
 def behaviour(problem: str) -> str:
@@ -91,6 +101,8 @@ def in_process(problem: str, extra: list[str], episodes: int) -> dict[str, float
         {
             **d,
             "learner": "smdp_q",
+            "lookahead_follow": "lookahead",
+            "table": "auto",
             "batch": int(LEARN[LEARN.index("--batch") + 1]),
             "policy": behaviour(problem),
             "episodes": episodes,

@@ -32,7 +32,14 @@ from typing import Any
 import numpy as np
 
 from gpp import runs as _runs
-from gpp.config import TEST_EPISODES, TEST_SEED, TrainConfig, make_config, run_defaults
+from gpp.config import (
+    TEST_EPISODES,
+    TEST_SEED,
+    TrainConfig,
+    make_config,
+    run_defaults,
+    with_given,
+)
 from gpp.params import ParamError
 
 __all__ = ["Policy", "Run", "learn", "load", "policy_test", "recording"]
@@ -122,7 +129,7 @@ def _config(problem: str, kwargs: Mapping[str, Any], params: Mapping[str, Any] |
     from gpp.problems import params_class
 
     names = {f.name for f in dataclasses.fields(params_class(problem))}
-    base = run_defaults(problem)
+    base, given = run_defaults(problem), {}
     for key, value in kwargs.items():
         if key in _FIELDS and key in names:
             raise ParamError(
@@ -130,7 +137,7 @@ def _config(problem: str, kwargs: Mapping[str, Any], params: Mapping[str, Any] |
                 f"problem's as params={{'{key}': ...}}"
             )
         if key in _FIELDS:
-            base[key] = value
+            given[key] = value
         elif key in names:
             base["overrides"][key] = value
         else:
@@ -139,7 +146,7 @@ def _config(problem: str, kwargs: Mapping[str, Any], params: Mapping[str, Any] |
                 f"parameter of '{problem}' (gpp problems {problem})"
             )
     base["overrides"].update(params or {})
-    return make_config(base)
+    return make_config(with_given(base, given))
 
 
 def learn(

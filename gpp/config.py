@@ -211,21 +211,27 @@ PRESETS: dict[str, Preset] = {
     ),
     # Rollout policy iteration on the agent-centric view (docs/results/scaling.md): the
     # actors simulate every slot of every decision to the end with {table, greedy} and
-    # send the advantages; SMDP-Q with a decaying step averages them per canonical state.
-    # The table (658,464 states x 3 slots whatever n and m) is dense: 15 MiB, 30 MiB with
-    # the visit counts, and its snapshots cost the learner no conversion.
+    # send the advantages; SMDP-Q with alpha = alpha_d = 1 (the step 1 / (1 + n): the
+    # sample mean) averages them per canonical state. The order-aware view (the makespan
+    # of a greedy list schedule per slot) has 87.6M states x 3 slots whatever n and m, so
+    # the table is sparse. The actors act on the table's own choice (lookahead_follow),
+    # so it is trained on the states it reaches itself, while every decision's lookahead
+    # scores stay the training rows (DAgger). On the main job, 3x3 with interruption,
+    # this took the table alone from +8.1% to +3.0% above the exact bound (500 test
+    # episodes) in 33-46 s instead of 7-12 (docs/results/fleet_main_job.md).
     "vrp-agent": Preset(
         train={
             "learner": "rollout_pi",
             "policy": "lookahead",
-            "alpha": 0.5,
-            "alpha_d": 0.05,
-            "episodes": 4000,
+            "lookahead_follow": "table",
+            "alpha": 1.0,
+            "alpha_d": 1.0,
+            "episodes": 32000,
             "batch": 64,
-            "table": "dense",
+            "table": "sparse",
             "record_every": 100,
         },
-        problem={"n": 3, "m": 3, "interrupt": True},
+        problem={"n": 3, "m": 3, "interrupt": True, "features": "order"},
     ),
     # Rollout policy iteration on taxi's joint view (docs/results/taxi.md): action 0 is
     # the route plan's option (greedy_first with reference=route, gpp/learning/taxi_route.py),
@@ -263,6 +269,18 @@ def run_defaults(problem: str) -> dict[str, Any]:
     """What the commands run for ``problem`` before a file or flag says otherwise."""
     preset = PRESETS.get(problem, Preset({}, {}))
     return {"problem": problem, **preset.train, "overrides": dict(preset.problem)}
+
+
+def with_given(base: dict[str, Any], given: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` (a problem's ``run_defaults``) with the fields a file, flag or caller gave.
+
+    A preset's ``lookahead_follow`` belongs to its lookahead: a run that names another
+    policy and not ``lookahead_follow`` gets the field's default, not a refusal of a
+    setting it never made (`gpp train vrp-agent --learner smdp_q --policy pi3`)."""
+    out = {**base, **given}
+    if "lookahead_follow" not in given and out.get("policy") != "lookahead":
+        out.pop("lookahead_follow", None)
+    return out
 
 
 def read_experiment(path: str | os.PathLike) -> dict[str, Any]:
@@ -427,12 +445,10 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         raise ParamError(f"parameter 'overrides'{where} must be a table of problem parameters")
     name = problem or file_problem or getattr(args, "_problem_default", None) or DEFAULT_PROBLEM
     base = run_defaults(name)
-    base.update(data)
     if file_problem in (None, name):
         base["overrides"].update(file_overrides)
     base["overrides"].update(parse_assignments(overrides))
-    base.update(given_learning_flags(args))
-    return make_config(base, where=where)
+    return make_config(with_given(base, {**data, **given_learning_flags(args)}), where=where)
 
 
 def resolved_problem(args: argparse.Namespace) -> str:

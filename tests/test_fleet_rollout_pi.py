@@ -56,7 +56,8 @@ def test_rollout_pi_needs_the_lookahead_behaviour():
 def test_sparse_and_dense_tables_learn_the_same_advantages():
     """The learner may keep the table sparse or dense: the same numbers either way."""
     base = {**run_defaults("vrp-agent"), "episodes": 120, "batch": 16, "seed": 2}
-    base["overrides"] = {**base["overrides"], "n": 2, "m": 3}
+    # The coarse view: the preset's order view (87.6M states) fits only a sparse table.
+    base["overrides"] = {**base["overrides"], "n": 2, "m": 3, "features": "coarse"}
     dense = train(make_config({**base, "table": "dense"}))
     sparse = train(make_config({**base, "table": "sparse"}))
     q = np.asarray(dense.snapshot.q)
@@ -177,6 +178,25 @@ def test_following_the_table_acts_on_its_choice_and_learns_from_the_same_scores(
     assert (a.action != b.action).any()
     with pytest.raises(ParamError, match="'lookahead_follow' = 'table' needs policy=lookahead"):
         make_config({"problem": "vrp-agent", "lookahead_follow": "table"})
+
+
+def test_the_presets_lookahead_follow_gives_way_to_another_named_policy():
+    """The vrp-agent preset follows its table; a run naming another policy is not refused
+    for that (it was: `gpp train vrp-agent --learner smdp_q --policy pi3`), one that names
+    both still is."""
+    import pytest
+
+    from gpp.api import _config
+    from gpp.params import ParamError
+
+    assert run_defaults("vrp-agent")["lookahead_follow"] == "table"
+    cfg = _config("vrp-agent", {"learner": "smdp_q", "policy": "pi3"}, {"n": 2, "m": 3})
+    assert cfg.policy == "pi3" and cfg.lookahead_follow == "lookahead"
+    assert _config("vrp-agent", {}, None).lookahead_follow == "table"
+    with pytest.raises(ParamError, match="'lookahead_follow' = 'table' needs policy=lookahead"):
+        _config(
+            "vrp-agent", {"learner": "smdp_q", "policy": "pi3", "lookahead_follow": "table"}, None
+        )
 
 
 def test_a_fleet_following_its_table_learns_a_table_that_beats_greedy(procs, tmp_path):
