@@ -208,13 +208,15 @@ def describe_refusal(
         f"{part} dominates: {est.decisions:.0f} decisions per episode, each simulating every "
         "slot to the episode's end, so an episode costs about D^2/2 simulated decisions"
     )
-    how = "at least" if alt is not None and alt.lower_bound else "about"
-    instead = "interrupt=false" if alt is None else f"interrupt=false ({how} {human(alt.seconds)})"
+    # Without ``alt`` the run is not interruptible: interrupt=false is no way out.
+    instead = ""
     if alt is not None:
+        how = "at least" if alt.lower_bound else "about"
+        instead = f"interrupt=false ({how} {human(alt.seconds)}), "
         why += " (interrupt=true re-decides every agent at every option end)"
     return (
         f"run refused: estimated {est.describe()} with {actors} {what}, over --max-hours "
-        f"{max_hours:g}; {why}; use {instead}, fewer --episodes or --test-episodes, "
+        f"{max_hours:g}; {why}; use {instead}fewer --episodes or --test-episodes, "
         "--policy pi3 --learner smdp_q (no lookahead), or more actors on more cores; "
         "--max-hours N or --no-estimate runs it anyway"
     )

@@ -65,6 +65,10 @@ def test_refusal_is_one_line_with_the_estimate_and_the_alternatives():
     for part in ("about 2.0 h", "287 decisions", "interrupt=false (about 4 min", "--episodes"):
         assert part in line, line
     assert "--policy pi3 --learner smdp_q" in line and "--no-estimate" in line
+    # A run without interruption is not told to turn it off (it was: "use interrupt=false"
+    # to `gpp up vrp-agent n=10 m=30 interrupt=false`).
+    plain = describe_refusal(est, None, 1.0, 2)
+    assert "interrupt" not in plain and "fewer --episodes" in plain, plain
 
 
 def test_progress_eta_before_any_episode_from_the_estimate_then_transitions():
