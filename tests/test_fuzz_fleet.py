@@ -219,11 +219,11 @@ def test_a_live_fleet_survives_the_fuzzer_and_counts_every_reject(procs, tmp_pat
     # own input, reads and the test's view of the stats on a third, as a console is
     # another client than an attacker. When the operator's flood shared the attacker's
     # session, it never reached the learner in 2 of about 10 runs under load (in one,
-    # stats stopped reaching that session too), while the fleet itself ran on. The
-    # suspected cause, not proven: Zenoh closes a link whose BLOCK messages could not be
-    # pushed for 5 s (transport/link/tx/queue/congestion_control/block/wait_before_close),
-    # dropping what was queued on it, and the attacker's BLOCK snapshots and stats wait on
-    # every slow subscriber.
+    # stats stopped reaching that session too), while the fleet itself ran on. The cause
+    # found later: the recorder's FIFO handlers, full while its loop was busy, blocked
+    # its link, and the router held every BLOCK message meant for it, the learner's copy
+    # included (tests/test_recorder_inbox.py; the recorder reads through
+    # operator_console/inbox.py since).
     session, forger, console = client(port), client(port), client(port)
     try:
         check_fleet(procs, tmp_path, up, port, session, forger, console)
