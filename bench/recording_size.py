@@ -151,7 +151,11 @@ def main() -> None:
     ap.add_argument("--repo", default=str(Path(__file__).resolve().parents[1]))
     ap.add_argument("--json", default=None, help="also write the results here")
     ap.add_argument("--keep", default=None, help="copy the recordings into this folder")
-    ap.add_argument("extra", nargs="*", help="more `gpp up` arguments (after --)")
+    ap.add_argument(
+        "extra", nargs="*", default=["vrp"],
+        help="problem and more `gpp up` arguments (after --; default vrp, which the docs' "
+        "rows measured: since 2026-12-19 `gpp up` alone runs vrp-agent)",
+    )  # fmt: skip
     args = ap.parse_args()
     results = []
     for s in args.seconds:

@@ -12,26 +12,34 @@ one that reads.
 - ``keep``: a Zenoh callback that puts each sample in a bounded queue for ``take``; a
   full queue drops its oldest sample and counts it in ``dropped``, by name. Exact counts,
   for messages that are few and small (stats, operator input, snapshots, liveliness).
-- ``handle``: a ring channel polled by a daemon thread of the inbox's own, which calls a
-  handler on each sample right there, under ``lock``: what must see every sample and
-  whose work should not run on Zenoh's thread (the recorder's batch accounting). Polled
-  with ``try_recv``: a blocked ``recv`` cannot be undeclared from another thread in
-  zenoh-python 1.x. The ring holds what arrives between two polls.
+- ``handle``: a ring channel whose samples a handler takes one by one, under ``lock``:
+  what must see every sample and whose work should not run on Zenoh's thread (the
+  recorder's batch accounting). The owner's loop polls it (``poll``) at every turn; when
+  the loop has not polled for ``takeover_s`` (a flush, a policy test), a daemon thread of
+  the inbox's own polls it instead, until the loop is back. Not the thread all the time:
+  with every batch handled on it, two threads contended for the GIL and a recorder at
+  load 5 dropped 2,475-2,795 batches in 180 s, against 609 with the loop polling
+  (bench/recording_size.py, docs/benchmarks/recording.md). Polled with ``try_recv``: a
+  blocked ``recv`` cannot be undeclared from another thread in zenoh-python 1.x. The
+  ring holds what arrives between two polls.
 """
 
 from __future__ import annotations
 
 import collections
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
-POLL_S = 0.005  # at 5 ms a ring of 256 holds 51,200 samples/s between polls
+TAKEOVER_S = 0.05  # the loop's pause after which the thread polls (a ring of 256 then
+# holds 5,120 batches/s; two vrp actors send about 600)
 
 
 class Inbox:
-    def __init__(self, poll_s: float = POLL_S):
-        self.poll_s = poll_s
+    def __init__(self, takeover_s: float = TAKEOVER_S):
+        self.takeover_s = takeover_s
+        self._polled_at = time.monotonic()  # the owner's last poll
         self.lock = threading.Lock()  # held while a handler runs on the thread
         self.dropped: collections.Counter[str] = collections.Counter()
         self._queues: dict[str, collections.deque] = {}
@@ -90,20 +98,29 @@ class Inbox:
             failure, self._failure = self._failure, None
             raise failure
 
-    def poll(self) -> bool:
-        """Empty every polled subscription once; True if anything arrived."""
+    def poll(self, limit: int | None = None) -> bool:
+        """Handle what the polled subscriptions hold (at most ``limit`` samples of each);
+        True if anything arrived. The owner's loop calls it at every turn."""
         busy = False
         for sub, handler in self._handlers.values():
-            while (sample := sub.try_recv()) is not None:
-                busy = True
-                with self.lock:
+            n = 0
+            while limit is None or n < limit:
+                with self.lock:  # the loop and the thread never read the ring at once
+                    sample = sub.try_recv()
+                    if sample is None:
+                        break
                     handler(sample)
+                busy = True
+                n += 1
+        if threading.current_thread() is not self._thread:
+            self._polled_at = time.monotonic()
         return busy
 
     def _run(self) -> None:
         try:
-            while not self._stop.is_set():
-                if not self.poll():
-                    self._stop.wait(self.poll_s)
+            while not self._stop.wait(self.takeover_s / 2):
+                if time.monotonic() - self._polled_at > self.takeover_s:
+                    while self.poll() and time.monotonic() - self._polled_at > self.takeover_s:
+                        pass
         except BaseException as exc:  # raised again by the owner's next take()
             self._failure = exc

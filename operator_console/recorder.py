@@ -1,10 +1,12 @@
 """Record a live run to Rerun: a Zenoh observer that never slows the fleet down.
 
-``Recorder`` is a Zenoh client. Every subscription delivers into a ring channel, which
-never blocks Zenoh, and a thread of its own empties them as they fill (inbox.py): an
+``Recorder`` is a Zenoh client whose subscriptions never block Zenoh (inbox.py): an
 observer must never back-pressure the router, and through it the actors and the learner.
-That thread does each batch's accounting (the learning curve, TD error) as it arrives and
-keeps the rest in bounded queues for the recorder's loop, which does all the logging.
+Batches arrive in a ring channel; the loop does each one's accounting (the learning
+curve, TD error) at every turn, and while the loop is busy logging (a flush, a policy
+test) a thread of the inbox's takes over. The rest (stats, snapshots, operator input,
+liveliness) goes by callbacks into bounded queues for the loop, which does all the
+logging.
 Drops are counted and logged: batches from their sequence numbers
 (recorder/dropped_batches, at the episode where the gap was seen), the rest by
 subscription (recorder/dropped/<name>).
@@ -391,8 +393,8 @@ class Recorder:
         )
         ring = zenoh.handlers.RingChannel(TRANSITIONS_RING)  # never blocks Zenoh
         self.trans_sub = s.declare_subscriber(k.transitions_all, ring)
-        # Every batch's accounting on the inbox's thread, as it arrives: the curve is exact
-        # while the loop is busy logging (the ring then holds only what arrives in 5 ms).
+        # Every batch's accounting as it arrives, by this loop or, while it is busy logging,
+        # by the inbox's thread: the curve is exact through flushes and policy tests.
         inbox.handle("transitions", self.trans_sub, self._guarded(self._on_transitions))
         self.handlers = {  # what the loop handles, in this order
             name: self._guarded(handle)
@@ -678,8 +680,9 @@ class Recorder:
         return guarded
 
     def _poll(self) -> bool:
-        """Handle what the inbox kept (batches were handled on its thread)."""
-        busy = False
+        """Handle what arrived: the batches (the inbox's thread does it while this loop is
+        busy elsewhere), then what the inbox kept."""
+        busy = self.inbox.poll(limit=256)
         for name, handle in self.handlers.items():
             for sample in self.inbox.take(name):
                 busy = True
@@ -928,9 +931,12 @@ class Recorder:
     def _add_td(self, b: Transitions) -> None:
         """|TD error| of a batch under the newest snapshot, into the interval's sums."""
         gamma = float((self.config or {}).get("gamma", 0.99))
-        # Rows, then the action: a sparse snapshot (SparseQ) is indexed by states only.
-        boot = np.where(b.terminated, 0.0, np.asarray(self.q[b.s2]).max(axis=1))
-        q_sa = np.asarray(self.q[b.s])[np.arange(len(b.a)), b.a]
+        q = self.q
+        boot = np.where(b.terminated, 0.0, np.asarray(q[b.s2]).max(axis=1))
+        if isinstance(q, np.ndarray):
+            q_sa = q[b.s, b.a]
+        else:  # a sparse snapshot (SparseQ) is indexed by states only: rows, then actions
+            q_sa = q[b.s][np.arange(len(b.a)), b.a]
         td = b.r + gamma ** b.k.astype(np.float64) * boot - q_sa
         self.td_sum += float(np.abs(td).sum())
         self.td_n += len(td)
