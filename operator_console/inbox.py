@@ -19,9 +19,10 @@ one that reads.
   the inbox's own polls it instead, until the loop is back. Not the thread all the time:
   with every batch handled on it, two threads contended for the GIL and a recorder at
   load 5 dropped 2,475-2,795 batches in 180 s, against 609 with the loop alone and 279
-  with the loop and this takeover (bench/recording_size.py, docs/benchmarks/recording.md). Polled with ``try_recv``: a
-  blocked ``recv`` cannot be undeclared from another thread in zenoh-python 1.x. The
-  ring holds what arrives between two polls.
+  with the loop and this takeover (bench/recording_size.py,
+  docs/benchmarks/recording.md). Polled with ``try_recv``: a blocked ``recv`` cannot be
+  undeclared from another thread in zenoh-python 1.x. The ring holds what arrives
+  between two polls.
 """
 
 from __future__ import annotations
