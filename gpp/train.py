@@ -29,7 +29,7 @@ from gpp.learning.behaviour import make_policy
 from gpp.learning.learners import Learner, PolicySnapshot, make_learner
 from gpp.learning.metrics import Rate, VisitCounter, coverage, utility
 from gpp.learning.shaping import make_shaper
-from gpp.learning.sparse import SparseTable, SparseVisitCounter, make_table
+from gpp.learning.sparse import SparseVisitCounter, is_sparse_table, make_table
 from gpp.learning.sweeping import Sweeper
 from gpp.loop import RolloutLoop
 from gpp.params import ParamError
@@ -152,7 +152,7 @@ class _LearnerSink:
     ):
         self.config, self.learner, self.sweeper, self.progress = config, learner, sweeper, progress
         self.intra = intra  # IntraOption: its queued rows are learned after each batch
-        self.sparse = isinstance(learner.table, SparseTable)
+        self.sparse = is_sparse_table(learner.table)
         # A dense visit count is as large as the state space: sparse tables get sparse counts.
         counter = SparseVisitCounter if self.sparse else VisitCounter
         self.visits = counter(problem.n_states)

@@ -44,19 +44,12 @@ import numpy as np
 
 from gpp.learning.human import HumanChannel
 from gpp.learning.shaping import Shaper
-from gpp.learning.sparse import SparseTable
+from gpp.learning.sparse import SparseTable, is_sparse_table
 from gpp.learning.tables import DenseTable, ValueTable
 from gpp.transitions import Transitions
 
 # Episode keys combine the actor id and the episode id (unique within one actor).
 _ACTOR_SHIFT = 40
-
-
-def _sparse(table: ValueTable) -> bool:
-    """A sparse backend, also behind a wrapper that forwards to its ``inner`` table (the
-    learner service's GuardedTable): seen as dense, a checkpoint densified it (2.1 GB for
-    vrp-agent's order view)."""
-    return isinstance(getattr(table, "inner", table), SparseTable)
 
 
 def episode_keys(episode: np.ndarray, actor: int) -> np.ndarray:
@@ -221,7 +214,7 @@ class Learner:
         # value table gets sparse counts, so neither grows with the state space.
         self.counts: np.ndarray | SparseTable | None = None
         if alpha_d > 0:
-            if isinstance(self.table, SparseTable):
+            if is_sparse_table(self.table):
                 self.counts = SparseTable(n_states, n_actions)
             else:
                 self.counts = np.zeros((n_states, n_actions), dtype=np.int64)
@@ -311,7 +304,7 @@ class Learner:
             "version": np.int64(self.version),
             "total_updates": np.int64(self.total_updates),
         }
-        if _sparse(self.table):
+        if is_sparse_table(self.table):
             # Only the stored entries: a sparse table's checkpoint grows with what was
             # learned, not with the state space.
             out["q.keys"], out["q.values"] = self.table.items()
@@ -328,7 +321,7 @@ class Learner:
     def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
         """Restore from ``state_dict()`` output (of a learner built with the same settings)."""
         if "q.keys" in d:
-            if not _sparse(self.table):
+            if not is_sparse_table(self.table):
                 raise ValueError("checkpoint holds a sparse table: build the learner sparse")
             self.table.load_items(d["q.keys"], d["q.values"])
         else:

@@ -253,6 +253,13 @@ class SparseTable:
         return f"SparseTable({self.n_states}, {self.n_actions}, stored={self.stored})"
 
 
+def is_sparse_table(table) -> bool:
+    """A ``SparseTable``, also behind a wrapper that forwards to its ``inner`` table (the
+    learner service's GuardedTable): taken for dense, a checkpoint densified it (2.1 GB
+    for vrp-agent's order view)."""
+    return isinstance(getattr(table, "inner", table), SparseTable)
+
+
 class SparseQ:
     """Read-only Q of a sparse table, indexed like the dense (S, A) array by state rows.
 
