@@ -76,7 +76,7 @@ from fleet_wire.protocol import (
     decode_transitions,
 )
 from fleet_wire.signals import StopFlag
-from fleet_wire.snapshots import SnapshotAssembler
+from fleet_wire.snapshots import SnapshotAssembler, take
 from fleet_wire.zsession import undeclare_all
 from gpp.transitions import Transitions
 from operator_console import rerun_world as rw
@@ -933,10 +933,7 @@ class Recorder:
         gamma = float((self.config or {}).get("gamma", 0.99))
         q = self.q
         boot = np.where(b.terminated, 0.0, np.asarray(q[b.s2]).max(axis=1))
-        if isinstance(q, np.ndarray):
-            q_sa = q[b.s, b.a]
-        else:  # a sparse snapshot (SparseQ) is indexed by states only: rows, then actions
-            q_sa = q[b.s][np.arange(len(b.a)), b.a]
+        q_sa = take(q, b.s * q.shape[1] + b.a)  # dense or sparse (SparseQ) alike
         td = b.r + gamma ** b.k.astype(np.float64) * boot - q_sa
         self.td_sum += float(np.abs(td).sum())
         self.td_n += len(td)
