@@ -883,6 +883,299 @@ def hash_find(table, keys, bits):
     return out
 
 
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _digitize(x, edges):
+    # np.digitize(x, edges) for increasing edges: how many edges are <= x; NaN sorts after
+    # every edge, as searchsorted puts it.
+    if x != x:
+        return edges.size
+    k = 0
+    for e in range(edges.size):
+        if edges[e] <= x:
+            k += 1
+    return k
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _floor9(x):
+    # np.maximum(x, 1e-9): NaN propagates.
+    return x if x >= 1e-9 or x != x else 1e-9
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _min_nan(a, b):
+    # np.minimum (and the .min reduction): NaN propagates.
+    if a != a or b != b:
+        return np.nan
+    return a if a <= b else b
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _max_nan(a, b):
+    if a != a or b != b:
+        return np.nan
+    return a if a >= b else b
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _row_candidates(cost, greedy, alloc, done, agent, b, K, unclaimed, cand):
+    """One row of ``AgentView.candidates`` into ``cand`` (K,), ``unclaimed`` (m,) filled."""
+    n, m = alloc.shape[1], done.shape[1]
+    for j in range(m):
+        unclaimed[j] = not done[b, j]
+    for i in range(n):
+        if alloc[b, i] > 0:
+            unclaimed[alloc[b, i] - 1] = False
+    if agent[b] < 0:
+        for k in range(K):
+            cand[k] = -2
+        return
+    ag = agent[b]
+    g = greedy[b, ag] - 1
+    cand[0] = g if g >= 0 else -1
+    # The K - 1 cheapest other unclaimed tasks, ties to the lower index (a stable argsort);
+    # an infinite cost is no candidate.
+    for k in range(1, K):
+        best, best_v = -1, np.inf
+        for j in range(m):
+            if not unclaimed[j] or j == g:
+                continue
+            taken = False
+            for q in range(1, k):
+                taken = taken or cand[q] == j
+            v = cost[b, ag, j]
+            if not taken and v < best_v:
+                best, best_v = j, v
+        cand[k] = best if best >= 0 else -2
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def agent_candidates(cost, greedy, alloc, done, agent, K):
+    """``AgentView.candidates`` (B, K): slot 0 the greedy task (-1 idle), then the agent's
+    other unclaimed open tasks nearest first (-2 missing), all -2 where ``agent`` < 0."""
+    B, m = done.shape
+    out = np.empty((B, K), np.int64)
+    unclaimed = np.empty(m, np.bool_)
+    for b in range(B):
+        _row_candidates(cost, greedy, alloc, done, agent, b, K, unclaimed, out[b])
+    return out
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _row_schedule(cost, hop, alloc, unclaimed, b, ag, t, take, mine, ready, reach, left):
+    """Makespan of the greedy list schedule that starts with ``ag`` at task ``t``
+    (``AgentView.schedule_makespan``, one row and slot; scratch ready (n,), reach (n, m),
+    left (m,))."""
+    n, m = alloc.shape[1], unclaimed.size
+    for i in range(n):
+        if alloc[b, i] > 0:
+            own_task = alloc[b, i] - 1
+            ready[i] = cost[b, i, own_task]
+            for j in range(m):
+                reach[i, j] = hop[b, own_task, j]
+        else:
+            ready[i] = 0.0
+            for j in range(m):
+                reach[i, j] = cost[b, i, j]
+    ready[ag] = mine if take else 0.0
+    for j in range(m):
+        reach[ag, j] = hop[b, t, j] if take else cost[b, ag, j]
+    todo = 0
+    for j in range(m):
+        left[j] = unclaimed[j] and not (take and j == t)
+        todo += left[j]
+    for _ in range(todo):
+        # argmin over the (agent, task) pairs of the finish time: the first minimum, or
+        # the first NaN.
+        who, task, best_v = 0, 0, np.inf
+        found = False
+        for f in range(n * m):
+            i, j = f // m, f % m
+            v = ready[i] + reach[i, j] if left[j] else np.inf
+            if v != v:
+                who, task, best_v = i, j, v
+                break
+            if not found or v < best_v:
+                who, task, best_v, found = i, j, v, True
+        ready[who] = best_v
+        for j in range(m):
+            reach[who, j] = hop[b, task, j]
+        left[task] = False
+    est = ready[0]
+    for i in range(1, n):
+        est = _max_nan(est, ready[i])
+    return est
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def schedule_rows(cost, hop, alloc, done, agent, cand, mine):
+    """``AgentView.schedule_makespan`` (B, K) for agent ``agent`` at each candidate."""
+    B, n, m = cost.shape
+    K = cand.shape[1]
+    out = np.empty((B, K))
+    unclaimed = np.empty(m, np.bool_)
+    ready, reach, left = np.empty(n), np.empty((n, m)), np.empty(m, np.bool_)
+    for b in range(B):
+        for j in range(m):
+            unclaimed[j] = not done[b, j]
+        for i in range(n):
+            if alloc[b, i] > 0:
+                unclaimed[alloc[b, i] - 1] = False
+        for k in range(K):
+            take = cand[b, k] >= 0
+            t = cand[b, k] if take else 0
+            out[b, k] = _row_schedule(
+                cost, hop, alloc, unclaimed, b, agent[b], t, take, mine[b, k], ready, reach, left
+            )
+    return out
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def agent_views(
+    cost, hop, greedy, alloc, decided, done, agent, K, span, first_edges, ratio_edges,
+    iso_edges, margin_edges, use_margin, mode, b_first_edges, b_ratio_edges, open_cap,
+    others_cap, slot_place,
+):  # fmt: skip
+    """``AgentView.agent_view``: (canonical state id (B,), candidates (B, K)).
+
+    cost (B, n, m) agent -> task and hop (B, m, m) task -> task travel times; greedy the
+    greedy allocation (B, n); mode 0 no makespan level, 1 the bottleneck, 2 the order
+    (list schedule) view. The levels are computed as the numpy formulation computed them
+    (tests/test_agent_view_kernel.py holds it and compares every view).
+    """
+    B, n, m = cost.shape
+    rank_levels = 3
+    second_levels = rank_levels if not use_margin else margin_edges.size + 1
+    iso_levels = iso_edges.size + 1
+    b_levels = 1 if mode == 0 else max(b_first_edges.size, b_ratio_edges.size) + 1
+    s_out = np.empty(B, np.int64)
+    c_out = np.empty((B, K), np.int64)
+    unclaimed = np.empty(m, np.bool_)
+    arrive = np.empty((n, m))
+    mine = np.empty(K)
+    est = np.empty(K)
+    code = np.empty(K, np.int64)
+    best = np.empty(m)
+    ready, reach, left = np.empty(n), np.empty((n, m)), np.empty(m, np.bool_)
+    for b in range(B):
+        cand = c_out[b]
+        _row_candidates(cost, greedy, alloc, done, agent, b, K, unclaimed, cand)
+        ag = max(agent[b], 0)
+        # Arrival estimate of every agent at every task: a free agent flies straight, a
+        # busy one finishes its own task first; the deciding agent flies straight.
+        for i in range(n):
+            busy = alloc[b, i] > 0 and i != ag
+            own_task = max(alloc[b, i] - 1, 0)
+            own = cost[b, i, own_task]
+            for j in range(m):
+                arrive[i, j] = own + hop[b, own_task, j] if busy else cost[b, i, j]
+        for k in range(K):
+            mine[k] = cost[b, ag, max(cand[k], 0)]
+        c0 = mine[0]
+        has0 = cand[0] >= 0
+        for k in range(K):
+            t = max(cand[k], 0)
+            if has0 and k > 0:
+                lvl = _digitize(mine[k] / _floor9(c0), ratio_edges)
+            else:
+                lvl = _digitize(mine[k] / span, first_edges)
+            if not use_margin:
+                ahead = 0
+                for i in range(n):
+                    ahead += arrive[i, t] < mine[k]
+                second = min(ahead, rank_levels - 1)
+            else:
+                lo = np.inf
+                for i in range(n):
+                    lo = _min_nan(lo, np.inf if i == ag else arrive[i, t])
+                margin = lo / _floor9(mine[k])
+                second = _digitize(margin if np.isfinite(margin) else 1e9, margin_edges)
+            # Isolation: travel time from the candidate to its nearest other open task.
+            iso = np.inf
+            for j in range(m):
+                if not done[b, j] and j != t:
+                    iso = _min_nan(iso, hop[b, t, j])
+            rel = iso / _floor9(mine[k])
+            isl = _digitize(rel if np.isfinite(rel) else 1e9, iso_edges)
+            code[k] = 2 + (lvl * second_levels + second) * iso_levels + isl
+        if mode != 0:
+            if mode == 2:
+                for k in range(K):
+                    take = cand[k] >= 0
+                    t = cand[k] if take else 0
+                    est[k] = _row_schedule(
+                        cost, hop, alloc, unclaimed, b, ag, t, take, mine[k], ready, reach, left
+                    )
+                first = est[0]
+                own0 = mine[0]
+            else:
+                # The bottleneck: the latest other open task if the others take them.
+                for j in range(m):
+                    lo = np.inf
+                    for i in range(n):
+                        lo = _min_nan(lo, np.inf if i == ag else arrive[i, j])
+                    best[j] = lo if np.isfinite(lo) else 1e9 * span
+                for k in range(K):
+                    take = cand[k] >= 0
+                    bott = 0.0
+                    for j in range(m):
+                        v = best[j] if unclaimed[j] and not (take and j == cand[k]) else 0.0
+                        bott = _max_nan(bott, v) if j > 0 else v
+                    own = mine[k] if take else 0.0
+                    est[k] = _max_nan(own, bott)
+                    if k == 0:
+                        first = bott
+                        own0 = own
+            for k in range(K):
+                if k == 0:
+                    span_lvl = _digitize(first / _floor9(own0), b_first_edges)
+                else:
+                    span_lvl = _digitize(est[k] / _floor9(est[0]), b_ratio_edges)
+                code[k] = (code[k] - 2) * b_levels + 2 + span_lvl
+        n_open = 0
+        for j in range(m):
+            n_open += unclaimed[j]
+        n_open = min(n_open, open_cap) - 1
+        free = 0
+        for i in range(n):
+            free += alloc[b, i] == 0 and not decided[b, i]
+        others = min(free - 1, others_cap - 1)
+        s = 0
+        for k in range(K):
+            c = 1 if cand[k] == -1 else (0 if cand[k] == -2 else code[k])
+            s += c * slot_place[k]
+        s_out[b] = s * (open_cap * others_cap) + max(n_open, 0) * others_cap + max(others, 0)
+    return s_out, c_out
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def agent_decider(alloc, decided, done):
+    """``AgentView.decider``: the lowest-index free agent that has not decided yet, where
+    an open task is left that nobody is allocated to; -1 where none (B,)."""
+    B, n = alloc.shape
+    m = done.shape[1]
+    out = np.full(B, -1, np.int64)
+    claimed = np.empty(m, np.bool_)
+    for b in range(B):
+        who = -1
+        for i in range(n):
+            if alloc[b, i] == 0 and not decided[b, i]:
+                who = i
+                break
+        if who < 0:
+            continue
+        for j in range(m):
+            claimed[j] = False
+        for i in range(n):
+            if alloc[b, i] > 0:
+                claimed[alloc[b, i] - 1] = True
+        for j in range(m):
+            if not done[b, j] and not claimed[j]:
+                out[b] = who
+                break
+    return out
+
+
 def warm() -> None:
     """Load (or, the first time on a machine, compile) every kernel for the array types the
     problems pass, on one-row inputs: a process that must not pay that inside a timed
@@ -912,3 +1205,15 @@ def warm() -> None:
         np.ones(6),
     )  # fmt: skip
     pair_distance(pos, task, False)
+    # The agent-centric view, as AgentView passes its arrays (one agent, one task).
+    cost, agent, edges = np.ones((1, 1, 1)), np.zeros(1, np.int64), np.ones(1)
+    agent_decider(alloc, done, done)
+    agent_candidates(cost, alloc, alloc, done, agent, 3)
+    cand = np.zeros((1, 3), np.int64)
+    schedule_rows(cost, cost, alloc, done, agent, cand, np.ones((1, 3)))
+    place = np.ones(3, np.int64)
+    for mode in (0, 1, 2):
+        agent_views(
+            cost, cost, alloc, alloc, done, done, agent, 3, 1.0, edges, edges, edges, edges,
+            True, mode, edges, edges, 4, 3, place,
+        )  # fmt: skip

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gpp import kernels
 from gpp.params import ParamError, param
 from gpp.problems.base import Batch, Decision, Problem
 from gpp.problems.vrp import Vrp, VrpParams
@@ -216,6 +217,12 @@ class AgentView(Problem):
         self.n_slots = f.slot_values**self.K
         self.n_states = self.n_slots * f.open_cap * f.others_cap
         self.span = self.base.cost_reference()
+        # The kernels take every edge array, used or not (numba compiles one signature).
+        none = np.zeros(0)
+        self._margin_edges = none if f.margin_edges is None else f.margin_edges
+        self._span_edges = none, none
+        if f.bottleneck_edges is not None:
+            self._span_edges = tuple(np.asarray(e, np.float64) for e in f.bottleneck_edges)
 
     # -- episodes ----------------------------------------------------------------------------
     def reset(self, rng, batch):
@@ -242,9 +249,8 @@ class AgentView(Problem):
 
     def decider(self, state: Batch) -> np.ndarray:
         """The agent that decides next in every episode, -1 when none can (B,)."""
-        free = (state["alloc"] == 0) & ~state["decided"]
-        can = free.any(axis=1) & self.unclaimed(state).any(axis=1) & ~self.done(state)
-        return np.where(can, free.argmax(axis=1), -1)
+        # Where every task is done none is unclaimed, so the goal needs no test of its own.
+        return kernels.agent_decider(state["alloc"], state["decided"], state["done"])
 
     def candidates(
         self, state: Batch, agent: np.ndarray, cost: np.ndarray | None = None
@@ -253,117 +259,30 @@ class AgentView(Problem):
 
         ``cost`` is the cost matrix of ``state`` when the caller has it already.
         """
-        B = len(state)
-        b = np.arange(B)
-        ag = np.maximum(agent, 0)
-        g = self.base.greedy_allocation(state)[b, ag] - 1  # -1: greedy leaves it idle
-        if cost is None:
-            cost = self.base.cost_matrix(state)
-        cost = cost[b, ag]  # (B, m)
-        unclaimed = self.unclaimed(state)
-        other = unclaimed.copy()
-        other[b[g >= 0], g[g >= 0]] = False
-        key = np.where(other, cost, np.inf)
-        order = np.argsort(key, axis=1, kind="stable")[:, : self.K - 1]
-        ok = np.take_along_axis(np.isfinite(key), order, 1)
-        rest = np.where(ok, order, MISSING)
-        if rest.shape[1] < self.K - 1:
-            pad = np.full((B, self.K - 1 - rest.shape[1]), MISSING)
-            rest = np.concatenate([rest, pad], axis=1)
-        cand = np.concatenate([np.where(g >= 0, g, IDLE)[:, None], rest], axis=1)
-        return np.where((agent >= 0)[:, None], cand, MISSING)
+        cost, greedy = self._costs(state, cost)
+        return kernels.agent_candidates(
+            cost, greedy, state["alloc"], state["done"], self._agents(agent, len(state)), self.K
+        )
 
     def agent_view(self, state: Batch, agent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(canonical state id (B,), candidates (B, K)) of ``agent`` deciding now."""
-        B = len(state)
-        b = np.arange(B)
-        ag = np.maximum(agent, 0)
-        cost = self.base.cost_matrix(state)  # (B, n, m)
-        cand = self.candidates(state, agent, cost)
-        done = state["done"]
-        t = np.maximum(cand, 0)
-        # Arrival estimate of every agent at every candidate: a free agent flies straight,
-        # a busy one finishes its own task first.
-        alloc = state["alloc"]
-        own_task = np.maximum(alloc - 1, 0)
-        own = np.take_along_axis(cost, own_task[:, :, None], 2)[..., 0]  # (B, n)
-        onward = self.times_from(state, state["task"][b[:, None], own_task])  # (B, n, m)
-        via = own[:, :, None] + onward
-        arrive = np.where((alloc > 0)[:, :, None], via, cost)
-        arrive[b, ag] = cost[b, ag]
-        # Isolation: travel time from each candidate to its nearest other open task.
-        nxt = self.times_from(state, state["task"][b[:, None], t])  # (B, K, m)
-        nxt = np.where(done[:, None, :] | (np.arange(self.n_tasks) == t[..., None]), np.inf, nxt)
-        iso_k = nxt.min(axis=2)  # (B, K)
+        """(canonical state id (B,), candidates (B, K)) of ``agent`` deciding now.
 
+        Per candidate (see the module docstring): its travel-time level, the agent's arrival
+        rank or margin among all agents (a busy agent arrives after finishing its own
+        task), its isolation (the nearest other open task), and for the makespan views the
+        bottleneck or list-schedule level; one compiled pass over the batch
+        (``gpp.kernels.agent_views``; tests/agent_view_plain.py is the numpy formulation
+        it reproduces).
+        """
         f = self.f
-        mine = cost[b[:, None], ag[:, None], t]  # (B, K)
-        c0 = mine[:, :1]
-        first = np.digitize(mine / self.span, f.first_edges)
-        ratio = np.digitize(mine / np.maximum(c0, 1e-9), f.ratio_edges)
-        has0 = cand[:, :1] >= 0
-        lvl = np.where(has0 & (np.arange(self.K) > 0)[None, :], ratio, first)
-        arr = arrive[b[:, None], :, t]  # (B, K, n)
-        if f.margin_edges is None:
-            ahead = (arr < mine[..., None]).sum(axis=2)
-            second = np.minimum(ahead, RANK_LEVELS - 1)
-        else:
-            arr[b, :, ag] = np.inf  # the others only
-            with np.errstate(invalid="ignore", divide="ignore"):
-                margin = arr.min(axis=2) / np.maximum(mine, 1e-9)
-            second = np.digitize(np.where(np.isfinite(margin), margin, 1e9), f.margin_edges)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            rel = iso_k / np.maximum(mine, 1e-9)
-        isl = np.digitize(np.where(np.isfinite(rel), rel, 1e9), f.iso_edges)
-        code = 2 + (lvl * f.second_levels + second) * f.iso_levels + isl
-        if f.bottleneck_edges is not None:
-            span = (
-                self._schedule(state, ag, cand, mine)
-                if f.order
-                else self._bottleneck(state, ag, arrive, cand, mine)
-            )
-            code = (code - 2) * f.bottleneck_levels + 2 + span
-        code = np.where(cand == IDLE, 1, np.where(cand == MISSING, 0, code))
-        n_open = np.minimum(self.unclaimed(state).sum(axis=1), f.open_cap) - 1
-        free = (alloc == 0) & ~state["decided"]
-        others = np.minimum(free.sum(axis=1) - 1, f.others_cap - 1)
-        s = (code @ self.slot_place) * (f.open_cap * f.others_cap)
-        s = s + np.maximum(n_open, 0) * f.others_cap + np.maximum(others, 0)
-        return s.astype(np.int64), cand
-
-    def _bottleneck(self, state, ag, arrive, cand, mine) -> np.ndarray:
-        """Bottleneck level of every slot (B, K): see ``Features.bottleneck_edges``. An
-        idle (or empty) slot takes nothing first: the others take every open task, and its
-        own leg is 0 (until 2026-12-22 it read task 0 there, so where slot 0 idled the
-        other slots' levels depended on how the tasks were numbered)."""
-        B = len(state)
-        b = np.arange(B)
-        others = arrive.copy()
-        others[b, ag] = np.inf
-        best = others.min(axis=1)  # (B, m): the earliest other agent at each task
-        best = np.where(np.isfinite(best), best, 1e9 * self.span)
-        take = cand >= 0
-        mine = np.where(take, mine, 0.0)
-        taken = (np.arange(self.n_tasks) == cand[..., None]) & take[..., None]
-        rest = self.unclaimed(state)[:, None, :] & ~taken
-        bott = np.where(rest, best[:, None, :], 0.0).max(axis=2)  # (B, K)
-        return self._binned(bott[:, :1], np.maximum(mine, bott), mine)
-
-    def _schedule(self, state, ag, cand, mine) -> np.ndarray:
-        """Order-aware makespan level of every slot (B, K): ``schedule_makespan`` binned
-        as the bottleneck is, slot 0 over its own travel time, the others over slot 0's
-        (over idling's where slot 0 idles)."""
-        est = self.schedule_makespan(state, ag, cand, mine)
-        return self._binned(est[:, :1], est, mine)
-
-    def _binned(self, first, est, mine) -> np.ndarray:
-        """Slot 0: ``first`` over its own travel time; the other slots: ``est`` over slot
-        0's (the two edge arrays of ``Features.bottleneck_edges``)."""
-        first_edges, ratio_edges = self.f.bottleneck_edges
-        with np.errstate(invalid="ignore", divide="ignore"):
-            lvl0 = np.digitize(first / np.maximum(mine[:, :1], 1e-9), first_edges)
-            ratio = np.digitize(est / np.maximum(est[:, :1], 1e-9), ratio_edges)
-        return np.where(np.arange(self.K) == 0, lvl0, ratio)
+        cost, greedy = self._costs(state)
+        return kernels.agent_views(
+            cost, self._hops(state), greedy, state["alloc"], state["decided"], state["done"],
+            self._agents(agent, len(state)), self.K, float(self.span), f.first_edges,
+            f.ratio_edges, f.iso_edges, self._margin_edges, f.margin_edges is not None,
+            0 if f.bottleneck_edges is None else (2 if f.order else 1), *self._span_edges,
+            f.open_cap, f.others_cap, self.slot_place,
+        )  # fmt: skip
 
     def schedule_makespan(self, state, ag, cand, mine) -> np.ndarray:
         """Makespan (B, K) of a greedy list schedule that starts with ``ag`` at ``cand``.
@@ -374,41 +293,34 @@ class AgentView(Problem):
         sees the second and third tasks an agent serves in a row, which the bottleneck
         cue does not. It is a fixed function of the cost matrix (at most m - 1 rounds of
         an argmin), not a simulation, so it stays one look-up per decision. ``mine`` is
-        the agent's travel time to each candidate.
+        the agent's travel time to each candidate. An idle (or empty) slot schedules the
+        agent from where it stands, free now and taking nothing first.
         """
-        B, n, m, K = len(state), self.n_agents, self.n_tasks, self.K
-        b = np.arange(B)
-        t = np.maximum(cand, 0)
-        cost = self.base.cost_matrix(state)  # (B, n, m)
-        hop = self.times_from(state, state["task"])  # (B, m, m): task -> task
-        alloc = state["alloc"]
-        busy = alloc > 0
-        own_task = np.maximum(alloc - 1, 0)
-        # A busy agent is ready at its own task when it gets there; a free one now.
-        own = np.take_along_axis(cost, own_task[:, :, None], 2)[..., 0]
-        ready = np.where(busy, own, 0.0)
-        reach = np.where(busy[..., None], hop[b[:, None], own_task], cost)  # (B, n, m)
-        ready = np.repeat(ready[:, None, :], K, axis=1)  # (B, K, n)
-        reach = np.repeat(reach[:, None], K, axis=1)  # (B, K, n, m)
-        # An idle (or empty) slot schedules the agent from where it stands, free now and
-        # taking nothing first; reading ``t`` there would make it depend on task order.
-        take = cand >= 0
-        ready[b, :, ag] = np.where(take, mine, 0.0)
-        reach[b, :, ag] = np.where(take[..., None], hop[b[:, None], t], cost[b, ag][:, None])
-        left = self.unclaimed(state)[:, None, :] & ~(
-            (np.arange(m) == t[..., None]) & take[..., None]
-        )  # (B, K, m)
-        while left.any():
-            finish = np.where(left[:, :, None, :], ready[..., None] + reach, np.inf)
-            flat = finish.reshape(B, K, n * m).argmin(axis=2)
-            who, task = flat // m, flat % m
-            go = left.any(axis=2)
-            bb, kk = np.nonzero(go)
-            w, j = who[bb, kk], task[bb, kk]
-            ready[bb, kk, w] = finish[bb, kk, w, j]
-            reach[bb, kk, w] = hop[bb, j]
-            left[bb, kk, j] = False
-        return ready.max(axis=2)
+        cost, _ = self._costs(state, need_greedy=False)
+        return kernels.schedule_rows(
+            cost, self._hops(state), state["alloc"], state["done"],
+            self._agents(ag, len(state)), np.ascontiguousarray(cand, np.int64),
+            np.ascontiguousarray(mine, np.float64),
+        )  # fmt: skip
+
+    def _costs(self, state, cost=None, need_greedy=True):
+        """The cost matrix (B, n, m) as the kernels take it, and the greedy allocation."""
+        if cost is None:
+            cost = self.base.cost_matrix(state)
+        cost = np.ascontiguousarray(cost, np.float64)
+        if not need_greedy:
+            return cost, None
+        return cost, self.base.greedy_allocation(state, cost)
+
+    def _hops(self, state) -> np.ndarray:
+        return np.ascontiguousarray(self.times_from(state, state["task"]), np.float64)
+
+    @staticmethod
+    def _agents(agent, B) -> np.ndarray:
+        agent = np.ascontiguousarray(agent, np.int64)
+        if agent.shape != (B,):
+            agent = np.ascontiguousarray(np.broadcast_to(agent, (B,)))
+        return agent
 
     def times_from(self, state: Batch, points: np.ndarray) -> np.ndarray:
         """Travel time from each of ``points`` (B, P, 2) to every task (B, P, m).

@@ -588,12 +588,15 @@ class FleetProblem(Problem):
         state["alloc"] = release(state["alloc"], state["done"])
 
     # -- greedy heuristic --------------------------------------------------------------------------
-    def greedy_allocation(self, state: Batch) -> np.ndarray:
+    def greedy_allocation(self, state: Batch, cost: np.ndarray | None = None) -> np.ndarray:
         """Each free agent to the nearest available task, no dual allocation (B, n).
 
         Busy agents keep their task; free agents are matched greedily, cheapest pair first.
+        ``cost`` is the cost matrix of ``state`` when the caller has it already.
         """
-        cost = np.ascontiguousarray(self.cost_matrix(state), dtype=np.float64)
+        if cost is None:
+            cost = self.cost_matrix(state)
+        cost = np.ascontiguousarray(cost, dtype=np.float64)
         alloc = np.ascontiguousarray(state["alloc"], dtype=np.int64)
         return greedy_match(cost, alloc, np.ascontiguousarray(self.free_task_mask(state)))
 
