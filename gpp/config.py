@@ -217,8 +217,9 @@ PRESETS: dict[str, Preset] = {
     # the table is sparse. The actors act on the table's own choice (lookahead_follow),
     # so it is trained on the states it reaches itself, while every decision's lookahead
     # scores stay the training rows (DAgger). On the main job, 3x3 with interruption,
-    # this took the table alone from +8.1% to +3.0% above the exact bound (500 test
-    # episodes) in 33-46 s instead of 7-12 (docs/results/fleet_main_job.md).
+    # this took the table alone from +8.1% to +3.0-3.5% above the exact bound (500 test
+    # episodes, 32,000 episodes); since the view is compiled, 64,000 episodes fit in about
+    # a minute and give +2.6-2.7% (docs/results/fleet_main_job.md).
     "vrp-agent": Preset(
         train={
             "learner": "rollout_pi",
@@ -226,7 +227,7 @@ PRESETS: dict[str, Preset] = {
             "lookahead_follow": "table",
             "alpha": 1.0,
             "alpha_d": 1.0,
-            "episodes": 32000,
+            "episodes": 64000,
             "batch": 64,
             "table": "sparse",
             "record_every": 100,

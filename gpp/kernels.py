@@ -6,7 +6,10 @@ action failure, wandering tasks, grid and uav agents, every taxi option;
 ``FleetProblem._step_loop`` in numpy, which taxi's traffic-bound cabs and nyc speeds
 keep); ``greedy_match``: the greedy allocation heuristic
 (``FleetProblem.greedy_allocation``); ``cost_levels``: the absolute and relative cost
-levels of J (``gpp.costs.discretise``). In numpy each was tens of array operations on
+levels of J (``gpp.costs.discretise``); ``agent_views``, ``agent_candidates``,
+``agent_decider`` and ``schedule_rows``: the agent-centric view of vrp-agent
+(``gpp.problems.agent_view``), which a lookahead's rollouts read at every simulated
+decision. In numpy each was tens of array operations on
 (B, n, m) arrays of a few entries, numpy's per-call cost times the row loop inside; here
 every row is done in registers. The arithmetic is the numpy formulation's, operation for
 operation and in the same order (+ - * / sqrt and libm's pow, no fast-math, so no
@@ -1179,8 +1182,8 @@ def agent_decider(alloc, decided, done):
 def warm() -> None:
     """Load (or, the first time on a machine, compile) every kernel for the array types the
     problems pass, on one-row inputs: a process that must not pay that inside a timed
-    section (the estimate's probe, a test suite) calls this first. About 0.6 s with
-    numba's cache, 12-14 s of CPU without (docs/benchmarks/numba.md)."""
+    section (the estimate's probe, a test suite) calls this first. About 1 s of CPU
+    with numba's cache, 20-26 s without (2026-12-24, docs/benchmarks/numba.md)."""
     pos, task = np.zeros((1, 1, 2)), np.ones((1, 1, 2))
     done, alloc = np.zeros((1, 1), np.bool_), np.ones((1, 1), np.int64)
     one, flag = np.ones(1), np.ones(1, np.bool_)
