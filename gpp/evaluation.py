@@ -368,7 +368,8 @@ LEGEND = (
     (("distance_mean",), "distance: mean cumulative distance, same unit"),
     (("timeouts",), "timeouts: episodes not finished within the step limit (not in the means)"),
     (("fallback_share",), "unlearned: share of the table's decisions in states it never "
-     "stored (it took the problem's greedy choice there: taxi's preset runs its route plan)"),
+     "stored (it took the problem's greedy choice there: taxi's preset runs its route plan), "
+     "including states with one valid action, which need no row"),
     (("latency_ms_median",), "ms/decision, p95 ms: wall time per decision, median and 95th "
      "percentile (a batched call's time / its live episodes)"),
     (("plan_ms_median",), "ms/plan: median planner time per (re-)plan"),
