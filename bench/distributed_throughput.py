@@ -47,6 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.machine import load_note, loadavg  # noqa: E402
+from gpp import kernels  # noqa: E402
 from gpp.config import run_defaults  # noqa: E402
 from gpp.train import make_config, make_problem, train  # noqa: E402
 
@@ -110,6 +111,9 @@ def in_process(problem: str, extra: list[str], episodes: int) -> dict[str, float
         }
     )
     problem_ = make_problem(cfg.problem, cfg.overrides)
+    # The distributed rows time first to last applied batch, after the actors loaded the
+    # compiled kernels; loading them (about 1 s) is kept out of this row's time too.
+    kernels.warm()
     t0 = time.perf_counter()
     result = train(cfg, problem=problem_)
     wall = time.perf_counter() - t0

@@ -27,7 +27,7 @@ from gpp.config import TrainConfig, make_config
 from gpp.config import load_experiment as load_experiment
 from gpp.learning.behaviour import make_policy
 from gpp.learning.learners import Learner, PolicySnapshot, make_learner
-from gpp.learning.metrics import Rate, VisitCounter, coverage, utility
+from gpp.learning.metrics import Rate, VisitCounter, coverage
 from gpp.learning.shaping import make_shaper
 from gpp.learning.sparse import SparseVisitCounter, is_sparse_table, make_table
 from gpp.learning.sweeping import Sweeper
@@ -191,7 +191,7 @@ class _LearnerSink:
         if self.sparse:
             util, cover = self.visits.utility(self.learner.table), self.visits.coverage()
         else:
-            util = utility(self.learner.table.view(), self.visits.frequency())
+            util = self.visits.utility(self.learner.table.view())
             cover = coverage(self.visits.seen, self.valid)
         record = {
             "episode": float(len(self.lengths)),

@@ -99,11 +99,21 @@ def test_rollout_with_sweeper_starts():
     assert sw.starts_archive > 0
 
 
+def test_visited_utility_is_the_full_sum():
+    rng = np.random.default_rng(0)
+    q = rng.standard_normal((5000, 3))
+    v = VisitCounter(5000)
+    v.add(rng.integers(0, 5000, 700) // 7)
+    np.testing.assert_allclose(v.utility(q), utility(q, v.frequency()), rtol=1e-12)
+
+
 def test_metrics():
     q = np.array([[1.0, 3.0], [2.0, 0.0], [0.0, 0.0]])
     v = VisitCounter(3)
     v.add(np.array([0, 0, 0, 1]), np.array([2, 2, 2, 2]))
     assert utility(q, v.frequency()) == 0.75 * 3 + 0.25 * 2
+    assert v.utility(q) == 0.75 * 3 + 0.25 * 2  # over the visited rows only
+    assert VisitCounter(3).utility(q) == utility(q, VisitCounter(3).frequency())  # uniform
     assert coverage(v.seen) == 1.0
     assert coverage(v.counts) == 2 / 3
     assert coverage(v.counts, np.array([True, True, False])) == 1.0

@@ -36,6 +36,16 @@ class VisitCounter:
         if s2 is not None:
             self.seen[s2] = True
 
+    def utility(self, q: np.ndarray) -> float:
+        """Eq. 3.18 over the visited states, the only ones with P(s) > 0. The max over every
+        row of a 658,464 x 3 table took 35 ms, more than half of an in-process vrp-agent
+        run recording its curve every 100 episodes; the visited rows are a few thousand."""
+        visited = np.flatnonzero(self.counts)
+        if visited.size == 0:
+            return utility(q, self.frequency())
+        p = self.counts[visited] / self.counts[visited].sum()
+        return float(np.asarray(q[visited]).max(axis=1) @ p)
+
     def frequency(self) -> np.ndarray:
         total = self.counts.sum()
         if total == 0:
