@@ -82,6 +82,9 @@ MISS_DEPTH = 1024  # miss notifications buffered (dropped beyond: they are only 
 PRESSURE_AT = 0.5  # an actor's re-send buffer this full brings the next checkpoint forward
 PRESSURE_GRACE_S = 0.5  # after a checkpoint, pressure counts again this late (or later)
 
+# After the run: how long the final stats and snapshot are repeated, and how often.
+FINAL_STATS_S = 1.0
+FINAL_STATS_EVERY_S = 0.25
 
 @dataclass
 class LearnerSettings:
@@ -521,18 +524,23 @@ class LearnerService:
     def _linger(self) -> None:
         """Give actors that got the final snapshot time to leave while the router is up;
         the final snapshot and stats are repeated (they go out with DROP: one copy may have
-        met a full queue)."""
-        deadline = time.monotonic() + self.settings.linger_s
-        again = time.monotonic() + 0.5
-        while self.live and time.monotonic() < deadline:
+        met a full queue). For FINAL_STATS_S at least, even once every actor has left: the
+        recorder and the console hold no token here, and a recorder busy when the one copy
+        went out never learnt that the run had finished."""
+        now = time.monotonic()
+        deadline = now + self.settings.linger_s
+        at_least = now + min(FINAL_STATS_S, self.settings.linger_s)
+        again = now + FINAL_STATS_EVERY_S
+        while (self.live or now < at_least) and now < deadline:
             self._discard_late()
             self._serve_queries()
             self._poll_liveliness()
-            if time.monotonic() >= again:
+            if now >= again:
                 self._broadcast(final=True)
                 self._publish_stats(done=True)
-                again = time.monotonic() + 0.5
+                again = now + FINAL_STATS_EVERY_S
             time.sleep(0.01)
+            now = time.monotonic()
         self._discard_late()
 
     def _discard_late(self) -> None:
