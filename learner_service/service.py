@@ -86,6 +86,7 @@ PRESSURE_GRACE_S = 0.5  # after a checkpoint, pressure counts again this late (o
 FINAL_STATS_S = 1.0
 FINAL_STATS_EVERY_S = 0.25
 
+
 @dataclass
 class LearnerSettings:
     """How the service runs (the learning itself is the TrainConfig)."""
