@@ -12,8 +12,10 @@ from gpp.problems import make
 from gpp.problems.agent_view import FEATURES
 
 
-def _states(p, seed: int, batch: int = 96):
-    """Start states and states part-way through episodes under random slots."""
+def _states(p, seed: int):
+    """Start states and states part-way through episodes under random slots (fewer rows
+    at 10x30, where the numpy reference is slow and every row has many decisions)."""
+    batch = 96 if p.n_agents * p.n_tasks <= 30 else 16
     rng = np.random.default_rng(seed)
     state = p.reset(rng, batch)
     out = [state.copy()]
