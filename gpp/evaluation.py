@@ -85,22 +85,27 @@ class table_policy:  # noqa: N801 - used like a function, counts like an object
     (all zeros) has no learned preference, so with ``fallback`` (the default) it defers to
     the problem's greedy heuristic, the same policy that seeds learning.
     ``fallbacks``/``decisions`` count how often that happened; the policy test reports it.
+    ``fallbacks_with_choice`` counts the fallbacks where two or more actions were valid
+    (the others need no row: scripts/unlearned.py).
     """
 
     def __init__(self, q: np.ndarray, fallback: bool = True):
         self.q, self.fallback = q, fallback
-        self.decisions = self.fallbacks = 0
+        self.decisions = self.fallbacks = self.fallbacks_with_choice = 0
 
     def __call__(self, problem: Problem, state: Batch, s: np.ndarray) -> np.ndarray:
         rows = np.asarray(self.q[s])
         valid = getattr(problem, "valid_actions", None)
-        action = (np.where(valid(s), rows, -np.inf) if valid else rows).argmax(axis=1)
+        ok = valid(s) if valid else None
+        action = (np.where(ok, rows, -np.inf) if valid else rows).argmax(axis=1)
         live = ~problem.done(state)
         self.decisions += int(live.sum())
         if self.fallback:
             unknown = ~(rows != 0).any(axis=1) & live
             if unknown.any():
                 self.fallbacks += int(unknown.sum())
+                choice = ok.sum(axis=1) > 1 if ok is not None else rows.shape[1] > 1
+                self.fallbacks_with_choice += int((unknown & choice).sum())
                 action = np.where(unknown, problem.greedy(state), action)
         return action
 

@@ -921,14 +921,20 @@ def _max_nan(a, b):
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
-def _row_candidates(cost, greedy, alloc, done, agent, b, K, unclaimed, cand):
-    """One row of ``AgentView.candidates`` into ``cand`` (K,), ``unclaimed`` (m,) filled."""
-    n, m = alloc.shape[1], done.shape[1]
-    for j in range(m):
+def _row_unclaimed(alloc, done, b, unclaimed):
+    """Row ``b``'s open tasks nobody is allocated to, into ``unclaimed`` (m,)."""
+    for j in range(done.shape[1]):
         unclaimed[j] = not done[b, j]
-    for i in range(n):
+    for i in range(alloc.shape[1]):
         if alloc[b, i] > 0:
             unclaimed[alloc[b, i] - 1] = False
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _row_candidates(cost, greedy, alloc, done, agent, b, K, unclaimed, cand):
+    """One row of ``AgentView.candidates`` into ``cand`` (K,), ``unclaimed`` (m,) filled."""
+    m = done.shape[1]
+    _row_unclaimed(alloc, done, b, unclaimed)
     if agent[b] < 0:
         for k in range(K):
             cand[k] = -2
@@ -1019,11 +1025,7 @@ def schedule_rows(cost, hop, alloc, done, agent, cand, mine):
     unclaimed = np.empty(m, np.bool_)
     ready, reach, left = np.empty(n), np.empty((n, m)), np.empty(m, np.bool_)
     for b in range(B):
-        for j in range(m):
-            unclaimed[j] = not done[b, j]
-        for i in range(n):
-            if alloc[b, i] > 0:
-                unclaimed[alloc[b, i] - 1] = False
+        _row_unclaimed(alloc, done, b, unclaimed)
         for k in range(K):
             take = cand[b, k] >= 0
             t = cand[b, k] if take else 0
@@ -1158,7 +1160,7 @@ def agent_decider(alloc, decided, done):
     B, n = alloc.shape
     m = done.shape[1]
     out = np.full(B, -1, np.int64)
-    claimed = np.empty(m, np.bool_)
+    unclaimed = np.empty(m, np.bool_)
     for b in range(B):
         who = -1
         for i in range(n):
@@ -1167,15 +1169,9 @@ def agent_decider(alloc, decided, done):
                 break
         if who < 0:
             continue
-        for j in range(m):
-            claimed[j] = False
-        for i in range(n):
-            if alloc[b, i] > 0:
-                claimed[alloc[b, i] - 1] = True
-        for j in range(m):
-            if not done[b, j] and not claimed[j]:
-                out[b] = who
-                break
+        _row_unclaimed(alloc, done, b, unclaimed)
+        if unclaimed.any():
+            out[b] = who
     return out
 
 

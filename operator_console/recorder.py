@@ -76,8 +76,9 @@ from fleet_wire.protocol import (
     decode_transitions,
 )
 from fleet_wire.signals import StopFlag
-from fleet_wire.snapshots import SnapshotAssembler, take
+from fleet_wire.snapshots import SnapshotAssembler
 from fleet_wire.zsession import undeclare_all
+from gpp.learning.metrics import td_errors
 from gpp.transitions import Transitions
 from operator_console import rerun_world as rw
 from operator_console.inbox import Inbox
@@ -929,12 +930,9 @@ class Recorder:
             self._add_td(msg.batch)
 
     def _add_td(self, b: Transitions) -> None:
-        """|TD error| of a batch under the newest snapshot, into the interval's sums."""
-        gamma = float((self.config or {}).get("gamma", 0.99))
-        q = self.q
-        boot = np.where(b.terminated, 0.0, np.asarray(q[b.s2]).max(axis=1))
-        q_sa = take(q, b.s * q.shape[1] + b.a)  # dense or sparse (SparseQ) alike
-        td = b.r + gamma ** b.k.astype(np.float64) * boot - q_sa
+        """|TD error| of a batch under the newest snapshot (dense or sparse), into the
+        interval's sums."""
+        td = td_errors(self.q, b, float((self.config or {}).get("gamma", 0.99)))
         self.td_sum += float(np.abs(td).sum())
         self.td_n += len(td)
 

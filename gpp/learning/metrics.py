@@ -86,15 +86,27 @@ def bellman_error(
     return float(err.max()) if err.size else 0.0
 
 
+def td_errors(
+    q: np.ndarray, batch: Transitions, gamma: float, r: np.ndarray | None = None
+) -> np.ndarray:
+    """``r + gamma**k max Q(s2) - Q(s, a)`` of every row (no bootstrap where terminated).
+
+    ``q`` is a dense (S, A) array or a sparse table's ``SparseQ``: both are read by rows.
+    """
+    r = batch.r if r is None else r
+    best = np.asarray(q[batch.s2]).max(axis=1)
+    boot = np.where(batch.terminated, 0.0, np.power(gamma, batch.k) * best)
+    q_sa = np.take_along_axis(np.asarray(q[batch.s]), batch.a[:, None], 1)[:, 0]
+    return r + boot - q_sa
+
+
 def sampled_td_error(
     q: np.ndarray, batch: Transitions, gamma: float, r: np.ndarray | None = None
 ) -> float:
-    """The largest |r + gamma**k max Q(s2) - Q(s, a)| over a batch (no model needed)."""
+    """The largest |TD error| over a batch (``td_errors``; no model needed)."""
     if len(batch) == 0:
         return 0.0
-    r = batch.r if r is None else r
-    boot = np.where(batch.terminated, 0.0, np.power(gamma, batch.k) * q[batch.s2].max(axis=1))
-    return float(np.abs(r + boot - q[batch.s, batch.a]).max())
+    return float(np.abs(td_errors(q, batch, gamma, r)).max())
 
 
 def greedy_agreement(q: np.ndarray, optimal: np.ndarray, states: np.ndarray) -> float:
