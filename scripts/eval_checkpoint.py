@@ -1,15 +1,21 @@
-"""The table of a vrp-agent 10x30 checkpoint alone against greedy, with the paired error.
+"""The table of a vrp-agent checkpoint alone against greedy, with the paired error.
 
     FEATURES=coarse PYTHONPATH=. python scripts/eval_checkpoint.py CKPT...
 
-FEATURES names the view the table was trained on (the preset's since 2026-12-24: order;
-default coarse, the view of the rows measured before); INTERRUPT=true for a table trained
-with interruption. Dense and sparse checkpoints both load.
+N and M give the size (default 10 and 30). FEATURES names the view the table was trained
+on (the preset's since 2026-12-24: order; default coarse, the view of the rows measured
+before); INTERRUPT=true for a table trained with interruption, where "greedy" is the
+interruptible view's slot 0, greedy_interrupt. Dense and sparse checkpoints both load.
 
 For each checkpoint, on the first 100 and on 500 test episodes (seed 12345, the start states
 of the policy test): mean lengths, the gap, one standard error of the paired gap, the
 episodes the table makes longer or shorter than greedy, and the share of decisions with no
 learned preference. `gpp up` prints the 100-episode row without the error.
+
+GATES="N:EPS,..." adds, per gate, the table trusted only where its chosen slot was
+updated at least N times with a mean advantage above EPS, and greedy's choice elsewhere
+(the visit counts are the checkpoint's; the preset's sample-mean step keeps them). It asks
+whether the table's losses come from states seen too rarely to be trusted.
 """
 
 import os
@@ -18,19 +24,60 @@ import sys
 import numpy as np
 
 from gpp import evaluation as ev
-from gpp.learning.sparse import SparseQ
+from gpp.learning.sparse import SparseQ, SparseTable
 from gpp.problems import make
 from gpp.train import load_checkpoint
 
 p = make(
     "vrp-agent",
-    n=10,
-    m=30,
+    n=int(os.environ.get("N", "10")),
+    m=int(os.environ.get("M", "30")),
     features=os.environ.get("FEATURES", "coarse"),
     interrupt=os.environ.get("INTERRUPT", "false") == "true",
 )
+GATES = [
+    (int(g.split(":")[0]), float(g.split(":")[1]))
+    for g in os.environ.get("GATES", "").split(",")
+    if g
+]
+
+
+class gated:  # noqa: N801 - a policy, like ev.table_policy
+    """The table's choice where its slot has >= n_min updates and advantage > eps."""
+
+    def __init__(self, q, counts, n_min: int, eps: float):
+        self.q, self.counts, self.n_min, self.eps = q, counts, n_min, eps
+        self.decisions = self.deviations = 0
+
+    def __call__(self, problem, state, s):
+        rows = np.where(problem.valid_actions(s), np.asarray(self.q[s]), -np.inf)
+        a = rows.argmax(axis=1)
+        if isinstance(self.counts, SparseTable):
+            n = self.counts.get(s, a)
+        else:
+            n = np.asarray(self.counts)[s, a]
+        trust = (n >= self.n_min) & (rows[np.arange(len(a)), a] > self.eps)
+        greedy = problem.greedy(state)
+        live = ~problem.done(state)
+        self.decisions += int(live.sum())
+        self.deviations += int((trust & live & (a != greedy)).sum())
+        return np.where(trust, a, greedy)
+
+
+def row(name, t, g, n, extra=""):
+    d = t.length - g.length
+    gap = t.length.mean() / g.length.mean() - 1
+    se = d.std(ddof=1) / np.sqrt(n) / g.length.mean()
+    return (
+        f"{name} {n} learned {t.length.mean():.4f} greedy {g.length.mean():.4f} "
+        f"gap {gap:+.2%} se {se:.2%} worse-episodes {(d > 1e-9).sum()} "
+        f"better {(d < -1e-9).sum()} {extra}"
+    )
+
+
 for path in sys.argv[1:]:
-    q = load_checkpoint(path).snapshot.q
+    result = load_checkpoint(path)
+    q = result.snapshot.q
     if isinstance(q, SparseQ):
         keys, vals = q.items()
         stored = len(np.unique(keys[vals != 0] // q.shape[1]))
@@ -42,12 +89,12 @@ for path in sys.argv[1:]:
         g = ev.run_policy(p, ev.greedy_policy, start, name="greedy", seed=12345)
         pol = ev.table_policy(q)
         t = ev.run_policy(p, pol, start, name="learned", seed=12345)
-        d = t.length - g.length
-        gap = t.length.mean() / g.length.mean() - 1
-        se = d.std(ddof=1) / np.sqrt(n) / g.length.mean()
-        print(
-            f"{path} {n} learned {t.length.mean():.4f} greedy {g.length.mean():.4f} "
-            f"gap {gap:+.2%} se {se:.2%} worse-episodes {(d > 1e-9).sum()} "
-            f"better {(d < -1e-9).sum()} unlearned {pol.fallbacks / pol.decisions:.1%} "
-            f"nonzero-states {stored}"
-        )
+        extra = f"unlearned {pol.fallbacks / pol.decisions:.1%} nonzero-states {stored}"
+        print(row(path, t, g, n, extra))
+        for n_min, eps in GATES:
+            if result.learner.counts is None:
+                sys.exit("GATES needs visit counts: the checkpoint's run had alpha_d = 0")
+            gp = gated(q, result.learner.counts, n_min, eps)
+            t = ev.run_policy(p, gp, start, name="gated", seed=12345)
+            extra = f"deviates {gp.deviations / gp.decisions:.1%}"
+            print(row(f"{path} gate n>={n_min} adv>{eps}", t, g, n, extra))
