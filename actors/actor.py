@@ -677,8 +677,11 @@ class Actor:
         # Load every compiled kernel before the learner can count this actor: loaded
         # lazily, they stalled its first step (0.87 s for taxi at B = 1,024, against 5 ms
         # for the next) while the learner's first snapshots waited, and those waits were
-        # the fleet's slowest adoptions (docs/benchmarks/distributed.md).
-        kernels.warm()
+        # the fleet's slowest adoptions (docs/benchmarks/distributed.md). Only from the
+        # cache: compiling every kernel (26 s) where the run needs a few (vrp: 6 s) would
+        # slow a fresh machine's first start instead.
+        if kernels.cached():
+            kernels.warm()
         if self.settings.spool is not None:
             try:
                 self.spool = Spool(self.settings.spool, self.id, self.settings.spool_sync)

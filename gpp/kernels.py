@@ -48,6 +48,23 @@ class _Kernel:
         return self.fn(*args)
 
 
+def cached() -> bool:
+    """Whether numba's cache on disk has an index for every kernel, so that ``warm`` loads
+    machine code (0.7 s of CPU) instead of compiling it (26 s cold, 2026-12-24): a
+    process that may warm up front but must not compile everything where it would compile
+    only what it uses (a fresh container's actor) asks this first. An index may be stale
+    after an edit of this module (then ``warm`` recompiles); numba's cache layout is
+    private, so anything unexpected in it answers False."""
+    import os
+
+    if any(isinstance(k, _Kernel) and k.fn is None for k in globals().values()):
+        _compile_all()  # dispatchers only: nothing is compiled or loaded until a call
+    try:
+        return all(os.path.exists(globals()[name]._cache._cache_file._index_path) for name in _RAW)
+    except AttributeError:
+        return False
+
+
 def _compile_all() -> None:
     from numba import njit
 
