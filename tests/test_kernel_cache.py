@@ -1,8 +1,9 @@
 """``kernels.cached()``: actors warm every kernel up front only when numba's cache holds
 them all, so a fresh machine's first actor compiles what it uses, not everything.
 
-Real processes with their own NUMBA_CACHE_DIR: an empty directory answers False; after
-``warm`` in one process, a new process answers True and loads rather than compiles.
+An empty NUMBA_CACHE_DIR (a real process of its own) answers False and compiles nothing;
+the cache this suite warmed before its tests (conftest) answers True. (Filling a cache of
+its own would cost this test the 26 s of a cold compile.)
 """
 
 import os
@@ -13,8 +14,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _cached(cache_dir: Path, warm_first: bool = False) -> str:
-    code = "import gpp.kernels as k; " + ("k.warm(); " if warm_first else "") + "print(k.cached())"
+def _cached(cache_dir: Path) -> str:
+    code = "import gpp.kernels as k; print(k.cached())"
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir), "PYTHONPATH": str(REPO)}
     out = subprocess.run(
         [sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True, timeout=300
