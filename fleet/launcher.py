@@ -55,6 +55,22 @@ class Child:
         print(f"gpp up: started {self.name} (pid {self.proc.pid})", flush=True)
 
 
+def same_code_env() -> dict[str, str]:
+    """Environment that makes a ``python -m cli`` child import the code this process runs.
+
+    ``-m`` puts the working directory first on the child's path. After `pip install .`
+    in a checkout the `gpp` script runs the installed package, so its children imported
+    the checkout instead: two copies of the code in one fleet (an edited checkout's
+    actors under the installed launcher), and on a fresh machine numba compiled every
+    kernel twice, once per copy (tests/test_up_children_code.py). PYTHONSAFEPATH (3.11)
+    drops that first entry; the directory this package came from (``cli`` is installed
+    beside it) goes first on PYTHONPATH.
+    """
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    path = [root, *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
+    return {"PYTHONSAFEPATH": "1", "PYTHONPATH": os.pathsep.join(path)}
+
+
 def check_port_free(port: int, what: str = "port", flag: str = "--port") -> None:
     """Refuse a loopback port something already listens on, before any process starts (a
     second fleet on a busy port used to fail its learner while its actors and recorder
@@ -374,7 +390,7 @@ def supervise(
     A recorder that serves the web viewer (``viewer_note``: where) keeps serving after a
     finished run until ``stop``; it then ends the viewer, so nothing outlives the command.
     """
-    env = {**os.environ, PARENT_ENV: str(os.getpid())}
+    env = {**os.environ, PARENT_ENV: str(os.getpid()), **same_code_env()}
     learner.start(env)
     if recorder is not None:
         recorder.start(env)
