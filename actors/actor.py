@@ -87,7 +87,6 @@ from fleet_wire.zsession import (
     reliable_publisher,
     undeclare_all,
 )
-from gpp import kernels
 from gpp.evaluation import CutShort, stop_hook
 from gpp.learning.learners import PolicySnapshot
 from gpp.loop import RolloutLoop
@@ -674,14 +673,6 @@ class Actor:
     # -- the loop -----------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         k, s = self.keys, self.session
-        # Load every compiled kernel before the learner can count this actor: loaded
-        # lazily, they stalled its first step (0.87 s for taxi at B = 1,024, against 5 ms
-        # for the next) while the learner's first snapshots waited, and those waits were
-        # the fleet's slowest adoptions (docs/benchmarks/distributed.md). Only from the
-        # cache: compiling every kernel (26 s) where the run needs a few (vrp: 6 s) would
-        # slow a fresh machine's first start instead.
-        if kernels.cached():
-            kernels.warm()
         if self.settings.spool is not None:
             try:
                 self.spool = Spool(self.settings.spool, self.id, self.settings.spool_sync)

@@ -161,6 +161,17 @@ def cmd_actor(args: argparse.Namespace) -> int:
         spool_sync=args.spool_sync,
     )
     check = config_checker(args)
+    # Load every compiled kernel before the learner can count this actor: loaded lazily,
+    # they stalled its first step (0.87 s for taxi at B = 1,024, against 5 ms for the
+    # next) while the learner's first snapshots waited, and those waits were the fleet's
+    # slowest adoptions (docs/benchmarks/distributed.md). Only from the cache: compiling
+    # every kernel (26 s) where the run needs a few (vrp: 6 s) would slow a fresh
+    # machine's first start instead. Before the session opens: nothing on the network
+    # waits for it.
+    from gpp import kernels
+
+    if kernels.cached():
+        kernels.warm()
     try:
         session = open_session(
             zenoh_config(args, role="actor"),

@@ -55,6 +55,15 @@ def test_router_restarts_lose_and_double_nothing(procs, tmp_path):
             procs.start(f"actor{i}", *actor_args(RUN, i, endpoint, tmp_path, "--cache", "16"))
             for i in range(2)
         ]
+        # Both actors in the fleet before the first outage: one still asking for the
+        # learner when the router goes has nothing to rejoin, and an actor's start (its
+        # kernels loaded from numba's cache first) can outlast its peer's first 100 batches.
+        until(
+            lambda: "(2 live)" in procs.log("learner"),
+            60,
+            "both actors joining",
+            log=lambda: procs.log("learner"),
+        )
         for k in range(2):
             before = stats.batches()
             until(
