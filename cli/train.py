@@ -100,6 +100,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         args.test_seed,
         lambda: bool(stop),
         ev.STOP_TEST_S - (time.monotonic() - ended),
+        counts=result.learner.counts,
     )
     if rows is None:
         print(f"{cut} ({stop.reason}); gpp test {path} runs it")
@@ -131,7 +132,12 @@ def cmd_test(args: argparse.Namespace) -> int:
     cfg = result.config
     problem = make_problem(cfg.problem, cfg.overrides)
     _, rows = ev.policy_report(
-        problem, result.snapshot.q, args.episodes, args.seed, reject_outliers=True
+        problem,
+        result.snapshot.q,
+        args.episodes,
+        args.seed,
+        reject_outliers=True,
+        counts=result.learner.counts,
     )
     if args.json:
         print(json.dumps({"checkpoint": args.checkpoint, "rows": rows}))

@@ -65,8 +65,10 @@ class Run:
 class Policy:
     """A learned value table with its problem: greedy actions for batches of states."""
 
-    def __init__(self, config: TrainConfig, q: np.ndarray, source: str = ""):
-        self.config, self.q, self.source = config, q, source
+    def __init__(self, config: TrainConfig, q: np.ndarray, source: str = "", counts=None):
+        # counts: the learner's update counts (None where it kept none), for the rows a
+        # problem fits to the table (vrp-agent's learned_factored).
+        self.config, self.q, self.source, self.counts = config, q, source, counts
         self._problem = None
 
     def __repr__(self) -> str:
@@ -186,7 +188,7 @@ def learn(
     finally:
         if lock is not None:
             lock.release()
-    policy = Policy(config, result.snapshot.q, str(checkpoint or ""))
+    policy = Policy(config, result.snapshot.q, str(checkpoint or ""), result.learner.counts)
     policy._problem = prob
     return Run(folder, checkpoint, policy, result.wall_time, result.lengths)
 
@@ -208,7 +210,7 @@ def load(where: str | os.PathLike = "latest") -> Policy:
 
     path = _checkpoint_path(where)
     result = load_checkpoint(path)
-    return Policy(result.config, result.snapshot.q, str(path))
+    return Policy(result.config, result.snapshot.q, str(path), result.learner.counts)
 
 
 def policy_test(
@@ -221,7 +223,7 @@ def policy_test(
         policy = load(policy)
     if episodes < 1:
         raise ParamError(f"parameter 'episodes' = {episodes} is out of range: must be >= 1")
-    _, rows = policy_report(policy.problem, policy.q, episodes, seed)
+    _, rows = policy_report(policy.problem, policy.q, episodes, seed, counts=policy.counts)
     return rows
 
 

@@ -110,6 +110,28 @@ class table_policy:  # noqa: N801 - used like a function, counts like an object
         return action
 
 
+def paired_gap(a, b, metric: str = "length") -> tuple[float | None, float | None]:
+    """mean(a) / mean(b) - 1 on paired episodes, and one standard error of it (of the
+    per-episode differences' mean, over b's mean, b's mean taken as exact).
+
+    ``a``, ``b``: PolicyTests, paired on the episodes both ran (the first ones of the
+    shorter: a planner's test is a prefix of the others) and both completed; or arrays of
+    per-episode values, already paired. (None, None) without a pair; the error is None
+    with one.
+    """
+    if isinstance(a, PolicyTest):
+        n = min(len(a.length), len(b.length))
+        ok = a.completed[:n] & b.completed[:n]
+        a, b = getattr(a, metric)[:n][ok], getattr(b, metric)[:n][ok]
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.size == 0:
+        return None, None
+    gap = float(a.mean() / b.mean() - 1)
+    if a.size < 2:
+        return gap, None
+    return gap, float((a - b).std(ddof=1) / np.sqrt(a.size) / b.mean())
+
+
 def random_policy(seed: int = 0) -> Policy:
     rng = np.random.default_rng(seed)
 
@@ -462,7 +484,13 @@ STOP_TEST_S = 2.0
 
 
 def final_report(
-    problem: Problem, q, episodes: int, seed: int, stop: Callable[[], bool], budget_s: float
+    problem: Problem,
+    q,
+    episodes: int,
+    seed: int,
+    stop: Callable[[], bool],
+    budget_s: float,
+    counts=None,
 ) -> tuple[list[dict[str, object]] | None, str]:
     """``policy_report`` at the end of a run: in full after a normal end (cut short if
     ``stop()`` turns true meanwhile), at most ``budget_s`` seconds after a stopped one.
@@ -475,19 +503,23 @@ def final_report(
         hook, limit = stop, "a stop request"
     try:
         with stop_hook(hook):
-            return policy_report(problem, q, episodes, seed)[1], ""
+            return policy_report(problem, q, episodes, seed, counts=counts)[1], ""
     except CutShort:
         took = time.monotonic() - t0
         return None, f"final policy test cut short after {took:.1f} s ({limit}): no result"
 
 
-def policy_report(problem: Problem, q, episodes: int, seed: int, reject_outliers: bool = True):
+def policy_report(
+    problem: Problem, q, episodes: int, seed: int, reject_outliers: bool = True, counts=None
+):
     """Learned table vs greedy (vs the exact optimum where it is defined) on one set of
-    seeded test episodes: (tests, rows of ``compare``)."""
+    seeded test episodes: (tests, rows of ``compare``). ``counts``, the learner's update
+    counts where it keeps them, let a problem add rows fitted to the table (vrp-agent's
+    learned_factored)."""
     start = start_states(problem, episodes, seed)
     own = getattr(problem, "policy_test", None)
     if own is not None:  # a problem with its own rows and reference (vrp-agent)
-        tests, reference = own(q, start, seed)
+        tests, reference = own(q, start, seed, counts=counts)
         return tests, compare(tests, reject_outliers=reject_outliers, reference=reference)
     tests = [
         run_policy(problem, table_policy(q), start, name="learned", seed=seed),

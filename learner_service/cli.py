@@ -225,6 +225,7 @@ def _final_test(stop, args, problem, learner, ckdir: Path | None, stopped_at: fl
         args.test_seed,
         lambda: bool(stop),
         args.stop_test_s - (0.0 if stopped_at is None else time.monotonic() - stopped_at),
+        counts=getattr(learner, "counts", None),
     )
     if rows is None:
         again = f"; gpp test {checkpoint_path(ckdir)} runs it" if ckdir else ""

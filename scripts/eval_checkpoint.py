@@ -7,10 +7,12 @@ on (the preset's since 2026-12-24: order; default coarse, the view of the rows m
 before); INTERRUPT=true for a table trained with interruption, where "greedy" is the
 interruptible view's slot 0, greedy_interrupt. Dense and sparse checkpoints both load.
 
-For each checkpoint, on the first 100 and on 500 test episodes (seed 12345, the start states
-of the policy test): mean lengths, the gap, one standard error of the paired gap, the
-episodes the table makes longer or shorter than greedy, and the share of decisions with no
-learned preference. `gpp up` prints the 100-episode row without the error.
+For each checkpoint, on the first 100 and on 500 test episodes (SEEDS, default 12345: the
+start states of the policy test; 999 is a held-out second set): mean lengths, the gap, one
+standard error of the paired gap, the episodes the table makes longer or shorter than
+greedy, and the share of decisions with no learned preference. `gpp up` prints the
+100-episode row without the error. A second row per set ("factored") is the additive model
+fitted to the table (gpp.learning.factored), the policy test's learned_factored.
 
 GATES="N:EPS,..." adds, per gate, the table trusted only where its chosen slot was
 updated at least N times with a mean advantage above EPS, and greedy's choice elsewhere
@@ -24,6 +26,7 @@ import sys
 import numpy as np
 
 from gpp import evaluation as ev
+from gpp.learning.factored import FactoredQ
 from gpp.learning.sparse import SparseQ, SparseTable
 from gpp.problems import make
 from gpp.train import load_checkpoint
@@ -35,6 +38,7 @@ p = make(
     features=os.environ.get("FEATURES", "coarse"),
     interrupt=os.environ.get("INTERRUPT", "false") == "true",
 )
+SEEDS = os.environ.get("SEEDS", "12345").split(",")
 GATES = [
     (int(g.split(":")[0]), float(g.split(":")[1]))
     for g in os.environ.get("GATES", "").split(",")
@@ -66,8 +70,7 @@ class gated:  # noqa: N801 - a policy, like ev.table_policy
 
 def row(name, t, g, n, extra=""):
     d = t.length - g.length
-    gap = t.length.mean() / g.length.mean() - 1
-    se = d.std(ddof=1) / np.sqrt(n) / g.length.mean()
+    gap, se = ev.paired_gap(t, g)
     return (
         f"{name} {n} learned {t.length.mean():.4f} greedy {g.length.mean():.4f} "
         f"gap {gap:+.2%} se {se:.2%} worse-episodes {(d > 1e-9).sum()} "
@@ -84,17 +87,21 @@ for path in sys.argv[1:]:
     else:
         q = np.asarray(q)
         stored = int((q != 0).any(axis=1).sum())
-    for n in (100, 500):
-        start = ev.start_states(p, n, 12345)
-        g = ev.run_policy(p, ev.greedy_policy, start, name="greedy", seed=12345)
+    fitted = FactoredQ.fit(p, q, result.learner.counts)
+    for seed, n in [(int(x), n) for x in SEEDS for n in (100, 500)]:
+        start = ev.start_states(p, n, seed)
+        g = ev.run_policy(p, ev.greedy_policy, start, name="greedy", seed=seed)
         pol = ev.table_policy(q)
-        t = ev.run_policy(p, pol, start, name="learned", seed=12345)
+        t = ev.run_policy(p, pol, start, name="learned", seed=seed)
         extra = f"unlearned {pol.fallbacks / pol.decisions:.1%} nonzero-states {stored}"
-        print(row(path, t, g, n, extra))
+        print(row(f"{path} seed {seed}", t, g, n, extra))
+        t = ev.run_policy(p, ev.table_policy(fitted), start, name="factored", seed=seed)
+        extra = f"fitted to {fitted.entries} entries, {fitted.n_params} numbers"
+        print(row(f"{path} seed {seed} factored", t, g, n, extra))
         for n_min, eps in GATES:
             if result.learner.counts is None:
                 sys.exit("GATES needs visit counts: the checkpoint's run had alpha_d = 0")
             gp = gated(q, result.learner.counts, n_min, eps)
-            t = ev.run_policy(p, gp, start, name="gated", seed=12345)
+            t = ev.run_policy(p, gp, start, name="gated", seed=seed)
             extra = f"deviates {gp.deviations / gp.decisions:.1%}"
             print(row(f"{path} gate n>={n_min} adv>{eps}", t, g, n, extra))

@@ -53,24 +53,11 @@ def peak_mib() -> float:
 
 
 def _gap(a, b) -> float | None:
-    """Ratio of mean lengths minus 1 on the episodes both ran (the first ones of the shorter
-    test: a planner test is a prefix of the others) and both completed."""
-    n = min(len(a.length), len(b.length))
-    ok = a.completed[:n] & b.completed[:n]
-    if not ok.any():
-        return None
-    return float(a.length[:n][ok].mean() / b.length[:n][ok].mean() - 1)
+    return ev.paired_gap(a, b)[0]
 
 
 def _gap_se(a, b) -> float | None:
-    """Standard error of ``_gap``: of the paired per-episode differences' mean, over b's
-    mean length (b's mean taken as exact)."""
-    n = min(len(a.length), len(b.length))
-    ok = a.completed[:n] & b.completed[:n]
-    if ok.sum() < 2:
-        return None
-    d = a.length[:n][ok] - b.length[:n][ok]
-    return float(d.std(ddof=1) / np.sqrt(d.size) / b.length[:n][ok].mean())
+    return ev.paired_gap(a, b)[1]
 
 
 def compare_rows(tests: dict) -> dict:

@@ -67,18 +67,6 @@ POLICIES = (
 )
 
 
-def _paired(a: ev.PolicyTest, b: ev.PolicyTest, metric: str):
-    """Ratio of means minus 1 on the episodes both ran and completed, and its standard
-    error (of the paired differences' mean, over b's mean)."""
-    n = min(len(a.length), len(b.length))
-    ok = a.completed[:n] & b.completed[:n]
-    if ok.sum() < 2:
-        return None, None
-    x, y = getattr(a, metric)[:n][ok], getattr(b, metric)[:n][ok]
-    d = x - y
-    return float(x.mean() / y.mean() - 1), float(d.std(ddof=1) / np.sqrt(d.size) / y.mean())
-
-
 class ClairvoyantRoute(TaxiRouteBase):
     """The route plan told every waiting fare's true destination: not a policy a cab can
     run (C5), only a measure of what hiding the destinations costs the plan."""
@@ -233,11 +221,11 @@ def measure(args) -> int:
             if key in tr.extra:
                 row[key] = tr.extra[key]
         for metric in ("length", "distance"):
-            row[f"{metric}_vs_greedy"], row[f"{metric}_vs_greedy_se"] = _paired(
+            row[f"{metric}_vs_greedy"], row[f"{metric}_vs_greedy_se"] = ev.paired_gap(
                 tr, tests["greedy"], metric
             )
             if "planner" in tests:
-                row[f"{metric}_vs_planner"], row[f"{metric}_vs_planner_se"] = _paired(
+                row[f"{metric}_vs_planner"], row[f"{metric}_vs_planner_se"] = ev.paired_gap(
                     tr, tests["planner"], metric
                 )
         rows[name] = row

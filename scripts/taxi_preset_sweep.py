@@ -20,8 +20,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gpp import evaluation as ev  # noqa: E402
@@ -29,11 +27,6 @@ from gpp.config import TEST_SEED, make_config, run_defaults  # noqa: E402
 from gpp.learning.observed_lookahead import OBJECTIVES  # noqa: E402
 from gpp.params import parse_assignments  # noqa: E402
 from gpp.train import make_problem, train  # noqa: E402
-
-
-def paired_gap(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """Mean(a) / mean(b) - 1 and one standard error of the paired difference, relative."""
-    return a.mean() / b.mean() - 1, (a - b).std(ddof=1) / np.sqrt(len(a)) / b.mean()
 
 
 def main(argv=None) -> int:
@@ -73,8 +66,8 @@ def main(argv=None) -> int:
     plain = getattr(problem, "base", problem)
     greedy = ev.run_policy(plain, ev.greedy_policy, start, name="greedy", seed=args.test_seed)
     both = learned.completed & greedy.completed
-    length, length_se = paired_gap(learned.length[both], greedy.length[both])
-    dist, dist_se = paired_gap(learned.distance[both], greedy.distance[both])
+    length, length_se = ev.paired_gap(learned.length[both], greedy.length[both])
+    dist, dist_se = ev.paired_gap(learned.distance[both], greedy.distance[both])
     row = {
         "overrides": dict(config.overrides),
         "set": parse_assignments(args.set),

@@ -65,7 +65,7 @@ class GreedyFirst:
     def reset_where(self, state: Batch, mask: np.ndarray, rng: np.random.Generator) -> None:
         self.base.reset_where(state, mask, rng)
 
-    def policy_test(self, q, start: Batch, seed: int):
+    def policy_test(self, q, start: Batch, seed: int, counts=None):
         """The policy test's rows on ``start`` and the reference of their gaps: learned
         (the table alone, one look-up per decision), learned_lookahead (the rollout over
         {table, greedy} that the actors follow, planning on ``TEST_SAMPLES`` draws of every

@@ -340,12 +340,17 @@ class AgentView(Problem):
     def observe(self, state):
         return self.agent_view(state, self.decider(state))[0]
 
-    def valid_actions(self, s):
-        """Slots that hold a candidate (idle or a task); slot 0 always does."""
+    def slot_codes(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """A state id read back: each slot's code (B, K) (0 missing, 1 idle, then its
+        level tuple) and the open-task and free-agent levels as one number (B,)."""
         s = np.asarray(s, dtype=np.int64)
         f = self.f
-        code = (s // (f.open_cap * f.others_cap))[:, None] // self.slot_place % f.slot_values
-        ok = code > 0
+        low = f.open_cap * f.others_cap
+        return (s // low)[:, None] // self.slot_place % f.slot_values, s % low
+
+    def valid_actions(self, s):
+        """Slots that hold a candidate (idle or a task); slot 0 always does."""
+        ok = self.slot_codes(s)[0] > 0
         ok[:, 0] = True
         return ok
 
@@ -396,10 +401,13 @@ class AgentView(Problem):
         truncated = live & ~goal & ((left <= 0) | (state["t"] >= self.t_max))
         return Decision(reward, k, goal, truncated)
 
-    def policy_test(self, q, start: Batch, seed: int):
+    def policy_test(self, q, start: Batch, seed: int, counts=None):
         """The policy test's rows on ``start`` and the reference their gaps are taken to.
 
-        learned (the table alone, one look-up per decision), learned_lookahead (the
+        learned (the table alone, one look-up per decision), learned_factored (the
+        additive model fitted to the table, ``gpp.learning.factored``: it answers states the
+        table never stored; its fit weighs each entry by ``counts``, and each by 1 without
+        them), learned_lookahead (the
         rollout policy over {table, greedy}: the policy the fleet's actors follow),
         greedy_rollout (the same lookahead over greedy alone: what it gains without any
         table, so the difference is what learning adds to it), greedy (the project's
@@ -412,12 +420,17 @@ class AgentView(Problem):
         """
         from gpp import evaluation as ev
         from gpp.baselines.exact import check_size
+        from gpp.learning.factored import FactoredQ
         from gpp.learning.lookahead import LookaheadPolicy
 
         p = self.params
         plain = self if not p.interrupt else AgentView(dataclasses.replace(p, interrupt=False))
+        factored = FactoredQ.fit(self, q, counts)
         tests = [
             ev.run_policy(self, ev.table_policy(q), start, name="learned", seed=seed),
+            ev.run_policy(
+                self, ev.table_policy(factored), start, name="learned_factored", seed=seed
+            ),
             ev.run_policy(
                 self,
                 LookaheadPolicy([ev.table_policy(q), ev.greedy_policy]),
