@@ -31,7 +31,9 @@ from __future__ import annotations
 
 import numpy as np
 
-# The ridge term, in update counts: a cell seen once is pulled halfway to 0 by it.
+# The ridge term, in update counts: a weight only one row informs is shrunk about halfway
+# to 0, one informed by hundreds hardly at all. 1 and 10 gave the same policy within noise
+# at 10x30 (docs/results/table_alone.md); 100 was no better on a smaller model.
 RIDGE = 1.0
 TOL, MAX_STEPS = 1e-10, 2000
 
