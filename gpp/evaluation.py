@@ -396,7 +396,8 @@ LEGEND = (
     (("timeouts",), "timeouts: episodes not finished within the step limit (not in the means)"),
     (("fallback_share",), "unlearned: share of the table's decisions in states it never "
      "stored (it took the problem's greedy choice there: taxi's preset runs its route plan), "
-     "including states with one valid action, which need no row"),
+     "including states with one valid action, which need no row; learned_factored answers "
+     "every state, and takes greedy's choice only where no other slot predicts better"),
     (("latency_ms_median",), "ms/decision, p95 ms: wall time per decision, median and 95th "
      "percentile (a batched call's time / its live episodes)"),
     (("plan_ms_median",), "ms/plan: median planner time per (re-)plan"),
@@ -449,8 +450,10 @@ def format_table(rows: list[dict[str, object]], unit: str | None = None) -> str:
     def fmt(c: str, v: object) -> str:
         if v is None or v == "":
             return "-"
-        if c.startswith("gap") or c == "fallback_share":
+        if c.startswith("gap"):
             return f"{100 * float(v):+.2f}%"
+        if c == "fallback_share":  # a share, not a gap: no sign
+            return f"{100 * float(v):.2f}%"
         if c.startswith("latency") or c.startswith("plan_ms"):
             return f"{float(v):.3g}"
         if isinstance(v, float):

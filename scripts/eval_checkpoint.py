@@ -14,6 +14,10 @@ greedy, and the share of decisions with no learned preference. `gpp up` prints t
 100-episode row without the error. A second row per set ("factored") is the additive model
 fitted to the table (gpp.learning.factored), the policy test's learned_factored.
 
+PLANNER="T:E" also runs the OR-Tools planner (gpp.baselines.planner, T seconds per plan,
+guided local search) on the first E episodes of the 500 and prints the table's and the
+factored fit's paired gap to it (needs the ortools extra).
+
 GATES="N:EPS,..." adds, per gate, the table trusted only where its chosen slot was
 updated at least N times with a mean advantage above EPS, and greedy's choice elsewhere
 (the visit counts are the checkpoint's; the preset's sample-mean step keeps them). It asks
@@ -39,6 +43,7 @@ p = make(
     interrupt=os.environ.get("INTERRUPT", "false") == "true",
 )
 SEEDS = os.environ.get("SEEDS", "12345").split(",")
+PLANNER = os.environ.get("PLANNER", "")
 GATES = [
     (int(g.split(":")[0]), float(g.split(":")[1]))
     for g in os.environ.get("GATES", "").split(",")
@@ -98,6 +103,20 @@ for path in sys.argv[1:]:
         t = ev.run_policy(p, ev.table_policy(fitted), start, name="factored", seed=seed)
         extra = f"fitted to {fitted.entries} entries, {fitted.n_params} numbers"
         print(row(f"{path} seed {seed} factored", t, g, n, extra))
+        if PLANNER and n == 500:
+            from gpp.baselines.planner import PlannerSpec
+
+            limit, first = PLANNER.split(":")
+            spec = PlannerSpec(time=float(limit), episodes=int(first))
+            pl = ev.planner_test(p.base, start, spec, seed=seed)
+            table_only = ev.run_policy(p, ev.table_policy(q), start, name="learned", seed=seed)
+            for name, test in (("table", table_only), ("factored", t), ("greedy", g)):
+                gap, se = ev.paired_gap(test, pl)
+                print(
+                    f"{path} seed {seed} {name} vs planner ({limit} s) on the first {first}: "
+                    f"{test.length[: int(first)].mean():.4f} vs {pl.length.mean():.4f} "
+                    f"gap {gap:+.2%} se {se:.2%}"
+                )
         for n_min, eps in GATES:
             if result.learner.counts is None:
                 sys.exit("GATES needs visit counts: the checkpoint's run had alpha_d = 0")
