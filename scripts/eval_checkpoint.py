@@ -15,8 +15,9 @@ greedy, and the share of decisions with no learned preference. `gpp up` prints t
 fitted to the table (gpp.learning.factored), the policy test's learned_factored.
 
 PLANNER="T:E" also runs the OR-Tools planner (gpp.baselines.planner, T seconds per plan,
-guided local search) on the first E episodes of the 500 and prints the table's and the
-factored fit's paired gap to it (needs the ortools extra).
+guided local search) on the first E episodes of the 500 and prints the paired gap to it of
+the table, the factored fit, greedy and the lookahead over {table, greedy} (the policy
+test's learned_lookahead; needs the ortools extra).
 
 GATES="N:EPS,..." adds, per gate, the table trusted only where its chosen slot was
 updated at least N times with a mean advantage above EPS, and greedy's choice elsewhere
@@ -109,8 +110,13 @@ for path in sys.argv[1:]:
             limit, first = PLANNER.split(":")
             spec = PlannerSpec(time=float(limit), episodes=int(first))
             pl = ev.planner_test(p.base, start, spec, seed=seed)
+            from gpp.learning.lookahead import LookaheadPolicy
+
             table_only = ev.run_policy(p, ev.table_policy(q), start, name="learned", seed=seed)
-            for name, test in (("table", table_only), ("factored", t), ("greedy", g)):
+            look = LookaheadPolicy([ev.table_policy(q), ev.greedy_policy])
+            looked = ev.run_policy(p, look, start, name="lookahead", seed=seed)
+            rows = [("table", table_only), ("factored", t), ("greedy", g), ("lookahead", looked)]
+            for name, test in rows:
                 gap, se = ev.paired_gap(test, pl)
                 print(
                     f"{path} seed {seed} {name} vs planner ({limit} s) on the first {first}: "
