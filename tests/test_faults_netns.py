@@ -96,6 +96,12 @@ def test_a_10_s_link_cut_between_namespaces_loses_and_doubles_nothing(procs, tmp
             str(EPISODES),
             "--batch",
             "64",
+            # The test stops the learner itself and then asks whether it learned: its final
+            # policy test must not be cut at the default 2 s after the SIGTERM (it was once,
+            # in a loaded CI run, leaving no rows). Nothing here kills a learner after 10 s
+            # the way the launcher does.
+            "--stop-test-s",
+            "60",
             "--quiet",
             *VRP22,
         )
