@@ -374,14 +374,11 @@ def compare(
             if ref in by_name and ref != t.policy:
                 other = by_name[ref]
                 # A policy tested on fewer episodes (the planner) ran the first ones of
-                # the same start states: pair on that prefix.
-                k = min(len(t.completed), len(other.completed))
-                both = t.completed[:k] & other.completed[:k]
-                if both.any():
-                    gap = t.length[:k][both].mean() / other.length[:k][both].mean() - 1.0
-                    row[f"gap_to_{ref}"] = float(gap)
-                    dist = t.distance[:k][both].mean() / other.distance[:k][both].mean()
-                    row[f"distance_gap_to_{ref}"] = float(dist - 1.0)
+                # the same start states: paired_gap pairs on that prefix.
+                gap = paired_gap(t, other)[0]
+                if gap is not None:
+                    row[f"gap_to_{ref}"] = gap
+                    row[f"distance_gap_to_{ref}"] = paired_gap(t, other, "distance")[0]
         rows.append(row)
     return rows
 

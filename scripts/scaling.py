@@ -52,14 +52,6 @@ def peak_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _gap(a, b) -> float | None:
-    return ev.paired_gap(a, b)[0]
-
-
-def _gap_se(a, b) -> float | None:
-    return ev.paired_gap(a, b)[1]
-
-
 def compare_rows(tests: dict) -> dict:
     """Per policy: mean length, timeouts, gaps to greedy, exact (upper and lower) and the
     planner, each paired on the episodes both ran (the planner ran only the first N), and
@@ -76,21 +68,12 @@ def compare_rows(tests: dict) -> dict:
             "length": float(tr.length[tr.completed].mean()) if tr.completed.any() else None,
             "distance": float(tr.distance[tr.completed].mean()) if tr.completed.any() else None,
             "timeouts": tr.timeouts,
-            "vs_greedy": _gap(tr, gn),
-            "vs_greedy_se": _gap_se(tr, gn),
-            "distance_vs_greedy": (
-                float(
-                    tr.distance[tr.completed & gn.completed].mean()
-                    / gn.distance[tr.completed & gn.completed].mean()
-                    - 1
-                )
-                if (tr.completed & gn.completed).any()
-                else None
-            ),
+            "distance_vs_greedy": ev.paired_gap(tr, gn, "distance")[0],
             "per_episode_worse_than_greedy": int(
                 ((tr.length > gn.length + 1e-9) & tr.completed & gn.completed).sum()
             ),
         }
+        row["vs_greedy"], row["vs_greedy_se"] = ev.paired_gap(tr, gn)
         for key in (
             "latency_ms_median",
             "latency_ms_p95",
@@ -103,10 +86,9 @@ def compare_rows(tests: dict) -> dict:
                 row[key] = tr.extra[key]
         if "exact" in tests:
             e = tests["exact"]
-            row["vs_exact"] = _gap(tr, e)
-            # Paired, so far smaller than the greedy gap's s.e.: says whether a gap near
-            # the 3% target is told apart from it.
-            row["vs_exact_se"] = _gap_se(tr, e)
+            # Paired, so the s.e. is far smaller than the greedy gap's: says whether a gap
+            # near the 3% target is told apart from it.
+            row["vs_exact"], row["vs_exact_se"] = ev.paired_gap(tr, e)
             lower = ev.PolicyTest(
                 "exact_lower",
                 e.steps,
@@ -115,7 +97,7 @@ def compare_rows(tests: dict) -> dict:
                 e.completed,
                 e.timeout,
             )
-            row["vs_exact_lower"] = _gap(tr, lower)
+            row["vs_exact_lower"] = ev.paired_gap(tr, lower)[0]
         if "planner" in tests:
             pl = tests["planner"]
             k = len(pl.length)
@@ -127,8 +109,7 @@ def compare_rows(tests: dict) -> dict:
                 tr.completed[:k],
                 tr.timeout,
             )
-            row["vs_planner"] = _gap(sub, pl)
-            row["vs_planner_se"] = _gap_se(sub, pl)
+            row["vs_planner"], row["vs_planner_se"] = ev.paired_gap(sub, pl)
             row["length_on_planner_episodes"] = (
                 float(sub.length[sub.completed].mean()) if sub.completed.any() else None
             )

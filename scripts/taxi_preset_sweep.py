@@ -66,8 +66,8 @@ def main(argv=None) -> int:
     plain = getattr(problem, "base", problem)
     greedy = ev.run_policy(plain, ev.greedy_policy, start, name="greedy", seed=args.test_seed)
     both = learned.completed & greedy.completed
-    length, length_se = ev.paired_gap(learned.length[both], greedy.length[both])
-    dist, dist_se = ev.paired_gap(learned.distance[both], greedy.distance[both])
+    length, length_se = ev.paired_gap(learned, greedy)
+    dist, dist_se = ev.paired_gap(learned, greedy, "distance")
     row = {
         "overrides": dict(config.overrides),
         "set": parse_assignments(args.set),
