@@ -65,6 +65,15 @@ def cached() -> bool:
         return False
 
 
+def ready(*names: str) -> bool:
+    """Whether kernels ``names`` have machine code in this process (loaded by ``warm`` or
+    an earlier call), so that calling them compiles nothing: a caller with a numpy path
+    of the same floats (the learner's update) takes the kernels only then."""
+    return all(
+        not isinstance(k := globals()[name], _Kernel) and bool(k.overloads) for name in names
+    )
+
+
 def _compile_all() -> None:
     from numba import njit
 
@@ -880,17 +889,21 @@ def pair_distance(pos, task, manhattan):
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _home(k, bits):
+    # Fibonacci hashing: the top ``bits`` bits of k * 2**64 / golden ratio (mod 2**64).
+    return np.int64((np.uint64(k) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def hash_find(table, keys, bits):
     """Slot of each key in the linear-probing table ``table`` (int64, -1 = empty, size
     2**bits, Fibonacci hash: the top ``bits`` bits of key * 0x9E3779B97F4A7C15), -1
     where a key is absent (gpp.learning.sparse.PackedHash)."""
     out = np.empty(keys.size, np.int64)
     mask = table.size - 1
-    golden = np.uint64(0x9E3779B97F4A7C15)
-    shift = np.uint64(64 - bits)
     for i in range(keys.size):
         k = keys[i]
-        slot = np.int64((np.uint64(k) * golden) >> shift)
+        slot = _home(k, bits)
         while True:
             here = table[slot]
             if here == k:
@@ -901,6 +914,88 @@ def hash_find(table, keys, bits):
                 break
             slot = (slot + 1) & mask
     return out
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def hash_place(table, vals, keys, values, bits):
+    """Put distinct ``keys`` known to be absent into ``table`` (``hash_find``'s linear
+    probing and hash) with their ``values``, one key after another: each takes the first
+    empty slot from its hash on. numpy's rounds (every key at once, collisions retried)
+    were most of an actor's join with a 10M-entry keyframe (docs/benchmarks/
+    adoption_large.md)."""
+    mask = table.size - 1
+    for i in range(keys.size):
+        k = keys[i]
+        slot = _home(k, bits)
+        while table[slot] != -1:
+            slot = (slot + 1) & mask
+        table[slot] = k
+        vals[slot] = values[i]
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def smdp_targets(q, counts, s, a, r, s2, gk, term, alpha, alpha_d, bits, fw, packed):
+    """The first half of one SMDP-Q wave on a dense table with dense visit counts, as the
+    numpy path of ``gpp.learning.learners.SMDPQ`` computes it: ``fw[:, 0]`` the TD errors
+    ``r + gk max Q(s2) - Q(s, a)`` (``gk`` = gamma**k) against the table before the
+    wave, ``fw[:, 4]`` the step sizes ``alpha / (1 + alpha_d n(s, a))``, and ``packed``
+    each row's flat key shifted left by ``bits`` with its row number below, distinct
+    values whose sorted order is ``stable_order``'s (numpy sorts them: its vectorised sort
+    took a third of the time of numba's). Nothing else is written."""
+    A = q.shape[1]
+    for i in range(s.size):
+        boot = 0.0
+        if not term[i]:
+            # DenseTable.max: the entry at the first maximum, the first NaN if any.
+            row = s2[i]
+            best = q[row, 0]
+            if best == best:
+                for j in range(1, A):
+                    v = q[row, j]
+                    if v != v:
+                        best = v
+                        break
+                    if v > best:
+                        best = v
+            boot = gk[i] * best
+        key = s[i] * A + a[i]
+        fw[i, 0] = (r[i] + boot) - q[s[i], a[i]]
+        fw[i, 4] = alpha / (1.0 + alpha_d * counts[key])
+        packed[i] = (key << bits) | i
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def smdp_groups(packed, bits, fw, iw):
+    """The second half: the sorted ``packed`` rows grouped by key. Per distinct key ``d``:
+    ``iw[d, 0]`` the key, ``iw[d, 1]`` its rows, ``fw[d, 1]`` the sum of beta * delta over
+    them in row order (``np.bincount``'s order). Per key hit more than once ``g``:
+    ``fw[g, 2]`` the sum of its betas; per row of such keys ``t``, in key order,
+    ``fw[t, 3]`` its beta and ``iw[t, 2]`` its ``g``, for the caller's logarithms (numpy's
+    log1p and expm1, whose last bits libm's do not share). Returns (distinct keys, keys
+    hit more than once, their rows)."""
+    n, low = packed.size, (np.int64(1) << bits) - 1
+    m = g = t = 0
+    i = 0
+    while i < n:
+        key = packed[i] >> bits
+        j, v = i, 0.0
+        while j < n and (packed[j] >> bits) == key:
+            row = packed[j] & low
+            v += fw[row, 4] * fw[row, 0]
+            j += 1
+        iw[m, 0], iw[m, 1], fw[m, 1] = key, j - i, v
+        if j - i > 1:
+            b0 = 0.0
+            for u in range(i, j):
+                beta = fw[packed[u] & low, 4]
+                b0 += beta
+                fw[t, 3], iw[t, 2] = beta, g
+                t += 1
+            fw[g, 2] = b0
+            g += 1
+        m += 1
+        i = j
+    return m, g, t
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
@@ -1192,6 +1287,17 @@ def agent_decider(alloc, decided, done):
     return out
 
 
+def warm_update() -> None:
+    """Load (or compile) the learner's update kernels alone, ``smdp_targets`` and
+    ``smdp_groups``, as ``warm`` does for every kernel: a learner needs no simulator
+    kernel to learn."""
+    i64, one = np.zeros(1, np.int64), np.ones(1)
+    fw, iw = np.zeros((1, 5)), np.zeros((1, 3), np.int64)
+    flag = np.ones(1, np.bool_)
+    smdp_targets(np.zeros((1, 1)), i64, i64, i64, one, i64, one, flag, 0.1, 0.0, 1, fw, i64)
+    smdp_groups(i64, 1, fw, iw)
+
+
 def warm() -> None:
     """Load (or, the first time on a machine, compile) every kernel for the array types the
     problems pass, on one-row inputs: a process that must not pay that inside a timed
@@ -1211,6 +1317,8 @@ def warm() -> None:
     release(alloc, done)
     start_done(pos, task, 0.1)
     hash_find(np.full(16, -1, np.int64), np.zeros(1, np.int64), 4)
+    hash_place(np.full(16, -1, np.int64), np.zeros(16), np.zeros(1, np.int64), np.ones(1), 4)
+    warm_update()
     counter = np.zeros(1, np.int64)
     option_steps(
         pos.copy(), dist.copy(), task.copy(), done.copy(), alloc, dist.copy(), one.copy(),

@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from gpp import kernels
+
 # The config lives in gpp.config; these names stay importable from here.
 from gpp.config import TrainConfig, make_config
 from gpp.config import load_experiment as load_experiment
@@ -83,7 +85,7 @@ def build_learner(config: TrainConfig, problem: Problem | None, n_states: int, n
         counts=config.alpha_d > 0,
         budget_mib=config.table_budget,
     )
-    return make_learner(
+    learner = make_learner(
         # rollout_pi's learner is SMDP-Q: its rows are terminated one-step targets.
         "smdp_q" if config.learner == "rollout_pi" else config.learner,
         n_states,
@@ -100,6 +102,11 @@ def build_learner(config: TrainConfig, problem: Problem | None, n_states: int, n
         max_episodes=max(4096, 4 * config.batch),
         shaper=shaper,
     )
+    # Dense SMDP-Q with visit counts updates in one compiled pass when its kernel is loaded
+    # (SMDPQ._fused_wave): loaded here from numba's cache, never compiled by a learner.
+    if learner.kind == "smdp_q" and isinstance(learner.counts, np.ndarray) and kernels.cached():
+        kernels.warm_update()
+    return learner
 
 
 def build_policy(config: TrainConfig, problem: Problem):

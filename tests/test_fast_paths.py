@@ -144,6 +144,50 @@ def test_dense_max_and_guarded_unique_add_match_the_plain_ones():
     np.testing.assert_array_equal(np.sort(ga.touched()), np.sort(gb.touched()))
 
 
+def test_compiled_smdp_update_is_the_numpy_update():
+    """SMDPQ's compiled wave (dense table, dense counts) against its numpy path, on vrp 2x3
+    rollout batches and on rows made to hit every branch: keys repeated within a batch,
+    terminated rows, a NaN entry, real-valued option durations."""
+    from gpp import kernels
+    from gpp.config import run_defaults
+    from gpp.learning.learners import PolicySnapshot
+    from gpp.rollout import Rollout
+    from gpp.train import build_learner, build_policy, make_config, make_problem
+    from gpp.transitions import Transitions
+
+    kernels.warm_update()
+    cfg = make_config(run_defaults("vrp"))
+    problem = make_problem(cfg.problem, cfg.overrides)
+    S, A = problem.n_states, problem.n_actions
+    fused, plain = (build_learner(cfg, problem, S, A) for _ in range(2))
+    plain._fused_wave = lambda b, r: None  # the numpy path
+    calls, compiled = [], fused._fused_wave
+    fused._fused_wave = lambda b, r: calls.append(out := compiled(b, r)) or out
+    assert fused.counts is not None and cfg.alpha_d > 0
+    q0 = np.random.default_rng(1).standard_normal((S, A))
+    ro = Rollout(problem, build_policy(cfg, problem), batch=256, seed=3, t_max=cfg.t_max,
+                 gamma=cfg.gamma, snapshot=PolicySnapshot(0, q0, {}))  # fmt: skip
+    batches = [ro.step() for _ in range(30)]
+    rng = np.random.default_rng(2)
+    for n in (1, 2, 700):
+        s = rng.integers(0, 40, n)  # 40 states x A actions: most keys repeat
+        batches.append(Transitions(
+            episode=np.arange(n), step=np.zeros(n, np.int64), s=s,
+            a=rng.integers(0, A, n).astype(np.int32), r=rng.standard_normal(n),
+            k=rng.random(n) * 5, s2=rng.integers(0, 40, n), terminated=rng.random(n) < 0.3,
+            truncated=np.zeros(n, bool), greedy=np.zeros(n, bool),
+        ))  # fmt: skip
+    for i, b in enumerate(batches):
+        if i == 31:
+            for L in (fused, plain):
+                L.table.q[7, 2] = np.nan  # max and the TD error take NaN as numpy does
+        got, want = fused.update(b), plain.update(b)
+        np.testing.assert_equal(got, want)  # NaN equals NaN here
+        np.testing.assert_array_equal(fused.table.q, plain.table.q)
+        np.testing.assert_array_equal(fused.counts, plain.counts)
+    assert len(calls) == len(batches) and all(c is not None for c in calls)  # compiled
+
+
 # Seeded runs, bit for bit: the digest of 60 rollout steps (every transition field and the
 # final state) and of a short training run (episode lengths; the table rounded to 8
 # decimals, whose last bits depend on the CPU's summation paths, as in

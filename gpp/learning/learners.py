@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from gpp import kernels
 from gpp.learning.human import HumanChannel
 from gpp.learning.shaping import Shaper
 from gpp.learning.sparse import SparseTable, is_sparse_table
@@ -357,6 +358,8 @@ class SMDPQ(Learner):
     kind = "smdp_q"
 
     def _wave(self, idx, b, r, ep):
+        if len(idx) == len(b) and (fused := self._fused_wave(b, r)) is not None:
+            return fused
         s, a = b.s[idx], b.a[idx]
         delta = r[idx] + self._bootstrap_max(b.s2[idx], b.k[idx], b.terminated[idx])
         delta -= self.table.get(s, a)
@@ -374,6 +377,43 @@ class SMDPQ(Learner):
         uniq, cnt = combined_add(self.table, s, a, alpha, delta, key)
         counts[uniq] += 1 if cnt is None else cnt
         return delta
+
+    def _fused_wave(self, b: Transitions, r: np.ndarray) -> np.ndarray | None:
+        """The dense path above in two compiled passes around numpy's sort
+        (``gpp.kernels.smdp_targets``, ``smdp_groups``), or None where it does not apply:
+        sparse tables or counts, keys too large to pack with a row number, or the
+        kernels not loaded in this process (a learner never compiles them itself: that
+        took 20-26 s on a fresh machine; ``gpp.train.build_learner`` loads them from
+        numba's cache). The same floats as the numpy path (tests/test_fast_paths.py)."""
+        q, counts, n = getattr(self.table, "q", None), self.counts, len(b)
+        bits = max(n - 1, 1).bit_length()
+        if (
+            not isinstance(counts, np.ndarray)
+            or not isinstance(q, np.ndarray)
+            or q.dtype != np.float64
+            or not q.flags.c_contiguous
+            or self.n_states * self.n_actions >= 1 << (62 - bits)
+            or not kernels.ready("smdp_targets", "smdp_groups")
+        ):
+            return None
+        fw, iw, packed = np.empty((n, 5)), np.empty((n, 3), np.int64), np.empty(n, np.int64)
+        kernels.smdp_targets(
+            q, counts.reshape(-1), np.asarray(b.s, np.int64), np.asarray(b.a, np.int64),
+            np.asarray(r, np.float64), np.asarray(b.s2, np.int64),
+            np.power(self.gamma, b.k),  # numpy's pow (its last bits), as _bootstrap_max
+            np.asarray(b.terminated, np.bool_), float(self.alpha), float(self.alpha_d),
+            bits, fw, packed,
+        )  # fmt: skip
+        packed.sort()
+        m, g, t = kernels.smdp_groups(packed, bits, fw, iw)
+        uniq, cnt, value = iw[:m, 0], iw[:m, 1], fw[:m, 1].copy()
+        if g:  # as combined_add: (1 - prod(1 - beta)) times the betas' weighted mean
+            logs = np.bincount(iw[:t, 2], np.log1p(-np.minimum(fw[:t, 3], _BELOW_ONE)), minlength=g)
+            multi = np.flatnonzero(cnt > 1)
+            value[multi] = -np.expm1(logs) * value[multi] / fw[:g, 2]
+        _add_distinct(self.table, uniq, value)
+        counts.reshape(-1)[uniq] += cnt
+        return fw[:, 0].copy()
 
 
 class TraceLearner(Learner):
