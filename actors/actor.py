@@ -176,8 +176,12 @@ class Actor:
         # Per adoption: snapshot publish -> adoption (s), the seconds since the channel was
         # last polled, and 1 if it was a link (a delta), 0 for a keyframe: a keyframe of a
         # large table costs its decode once, at a join or a resync; links are the steady
-        # state. A bounded sample (actors/samples.py), so days of adoptions stay flat.
-        self.adoptions = Reservoir(SAMPLE_ROWS, width=3)
+        # state. A fourth column is 1 for a link published before the actor had finished
+        # adopting the keyframe it fetched (a join or a resync): such a link waited for
+        # that decode, not for the wire or the loop. A bounded sample (actors/samples.py),
+        # so days of adoptions stay flat.
+        self.adoptions = Reservoir(SAMPLE_ROWS, width=4)
+        self._synced_at = 0.0  # wall clock (the clock of msg.sent) of the last resync
         self.recent_latency: deque[float] = deque(maxlen=1000)  # for the stats' p50
         self.keyframe_adoption_max: float | None = None  # exact: keyframes are few
         self.put_s = Reservoir(SAMPLE_ROWS)  # seconds each batch's put took
@@ -244,6 +248,7 @@ class Actor:
         self.batch_size = st.batch or config.batch
         self.seed = config.seed + self.id if st.seed is None else st.seed
         q = self.assembler.apply(reply)
+        self._synced_at = time.time()
         self.rollout = build_rollout(
             config,
             self.problem,
@@ -310,7 +315,8 @@ class Actor:
                 self._adopted_at = time.monotonic()
                 if msg.sent:
                     latency = max(0.0, time.time() - msg.sent)
-                    self.adoptions.add(latency, gap, float(msg.is_delta))
+                    behind = float(msg.is_delta and msg.sent < self._synced_at)
+                    self.adoptions.add(latency, gap, float(msg.is_delta), behind)
                     self.recent_latency.append(latency)
                     if not msg.is_delta:
                         top = self.keyframe_adoption_max
@@ -355,6 +361,7 @@ class Actor:
         if self.assembler.last_rejected is not None:
             return None
         if q is not None:
+            self._synced_at = time.time()
             snap = PolicySnapshot(msg.version, q, {})
             if reset:
                 self.rollout.snapshot = snap
@@ -771,6 +778,7 @@ class Actor:
     def summary(self) -> dict[str, Any]:
         rows = self.adoptions.array()
         lat, gaps, link = rows[:, 0], rows[:, 1], rows[:, 2] > 0.5
+        settled = link & (rows[:, 3] < 0.5)
         puts = self.put_s.array()[:, 0]
         top = self.keyframe_adoption_max
         ro = getattr(self, "rollout", None)
@@ -809,6 +817,11 @@ class Actor:
             "adoption_ms_p99": _ms(lat, 99),
             "link_adoption_ms_p50": _ms(lat[link], 50),
             "link_adoption_ms_p99": _ms(lat[link], 99),
+            # Links published after the actor held a table (not queued behind the decode
+            # of the keyframe it joined or resynchronised with), and how many were behind.
+            "settled_link_adoption_ms_p50": _ms(lat[settled], 50),
+            "settled_link_adoption_ms_p99": _ms(lat[settled], 99),
+            "links_behind_keyframe": int((link & ~settled).sum()),
             "keyframe_adoption_ms_max": None if top is None else top * 1e3,
             # Percentiles over the whole run, from a uniform sample of at most SAMPLE_ROWS
             # adoptions (and puts): how many there were, and how many the sample kept.

@@ -194,6 +194,11 @@ def distributed(
         # Links (the steady state) apart from keyframes (a join's or a resync's decode).
         "link_p50_ms": _agg(statistics.median, a, "link_adoption_ms_p50"),
         "link_p99_ms": _agg(max, a, "link_adoption_ms_p99"),
+        # Links published once the actor held a table, and the ones that were queued
+        # behind the decode of the keyframe it joined (or resynchronised) with.
+        "settled_p50_ms": _agg(statistics.median, a, "settled_link_adoption_ms_p50"),
+        "settled_p99_ms": _agg(max, a, "settled_link_adoption_ms_p99"),
+        "links_behind_keyframe": sum(x.get("links_behind_keyframe", 0) for x in a),
         "keyframe_max_ms": _agg(max, a, "keyframe_adoption_ms_max"),
         "keyframes": s.get("snapshots_full"),
         "links": s.get("snapshots_delta"),
@@ -412,9 +417,10 @@ def main() -> int:
             "episodes are learned.",
             "",
             "| table | stored entries | transitions/s | adoption p50 / p99 ms | links only: "
-            "p50 / p99 ms | keyframe adoption ms (slowest) | largest snapshot MiB | keyframes / "
-            "links | missed links | learner warning |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+            "p50 / p99 ms | links published after the join: p50 / p99 ms (links behind the "
+            "join's keyframe) | keyframe adoption ms (slowest) | largest snapshot MiB | "
+            "keyframes / links | missed links | learner warning |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
         ]
         for n in prefills:
             rs = rows[("prefill", str(n))]
@@ -423,6 +429,9 @@ def main() -> int:
                 f"| {PREFILL[n][0]} | {n:,} | {med(rs, 'transitions_per_s'):,.0f} | "
                 f"{med(rs, 'adopt_p50_ms'):.1f} / {med(rs, 'adopt_p99_ms'):.1f} | "
                 f"{fmt(med(rs, 'link_p50_ms'), '.1f')} / {fmt(med(rs, 'link_p99_ms'), '.1f')} | "
+                f"{fmt(med(rs, 'settled_p50_ms'), '.1f')} / "
+                f"{fmt(med(rs, 'settled_p99_ms'), '.1f')} "
+                f"({fmt(med(rs, 'links_behind_keyframe'), '.0f')}) | "
                 f"{fmt(med(rs, 'keyframe_max_ms'), ',.0f')} | "
                 f"{med(rs, 'largest_snapshot_mib'):.1f} | {med(rs, 'keyframes'):.0f} / "
                 f"{med(rs, 'links'):,.0f} | {med(rs, 'missed_links'):.0f} | "

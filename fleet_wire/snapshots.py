@@ -91,6 +91,10 @@ class SnapshotDiffer:
         self._ref = None  # the table at ``head``
         self.chain_bytes = 0  # bytes of the links since the last keyframe
         self.full_sent = self.delta_sent = 0
+        # (flat keys, values) the last broadcast changed against the one before, whether
+        # it went out as a link or a keyframe; None when unknown (the first broadcast, a
+        # sparse table that lost entries): a replica kept by them must be copied afresh.
+        self.changes: tuple[np.ndarray, np.ndarray] | None = None
 
     def _full_bytes(self) -> int:
         """Bytes of a keyframe now (the dense bound; a sparse table's stored entries)."""
@@ -137,13 +141,15 @@ class SnapshotDiffer:
         ack) the message is an empty link from the head to itself.
         """
         version = int(version)
+        self.changes = None
         if self._ref is not None and version == self.head:
+            self.changes = (np.zeros(0, np.int64), np.zeros(0))
             return SnapshotMessage(
                 version, self.key_version, self.shape, None, np.zeros(0, np.int64),
                 np.zeros(0), prev=version, **meta,
             )  # fmt: skip
         if self._ref is not None and version > self.head:
-            changes = self._changes(q, touched)  # brings the reference up to q
+            changes = self.changes = self._changes(q, touched)  # brings the ref up to q
             if changes is not None:
                 idx, values = changes
                 size = len(idx) * self._entry_bytes
@@ -295,11 +301,7 @@ class SnapshotAssembler:
                 self.needs_resync = True
                 return None
             if not self.in_place:
-                self._work = (
-                    self._work.copy()
-                    if isinstance(self._work, np.ndarray)
-                    else (_copy_sparse(self._work))
-                )
+                self._work = self._work.copy()  # an array or a SparseTable
             self.links += 1
         else:
             self._work = self._table(msg)
@@ -315,12 +317,6 @@ class SnapshotAssembler:
         self.q, self.version = self._out(), msg.version
         self.needs_resync = False
         return self.q
-
-
-def _copy_sparse(t: SparseTable) -> SparseTable:
-    out = SparseTable(t.n_states, t.n_actions, init=t.init)
-    out.load_items(*t.items())
-    return out
 
 
 class SnapshotBudget:

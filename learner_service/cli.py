@@ -71,6 +71,13 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--snapshot-ms", type=float, default=50.0, help="ms between snapshots")
     p.add_argument("--stats-ms", type=float, default=500.0, help="ms between stats messages")
     p.add_argument(
+        "--test-every-s",
+        type=float,
+        default=5.0,
+        help="seconds between the periodic policy tests (at least 9 times the last test's "
+        "own time, so that tests take at most a tenth of the loop)",
+    )
+    p.add_argument(
         "--snapshot-budget-mib",
         type=float,
         default=64.0,
@@ -246,7 +253,7 @@ def cmd_learner(args: argparse.Namespace) -> int:
     stop = StopFlag()
     _name_run(args)
     check_run(args.run)
-    for name in ("snapshot_every", "snapshot_ms", "stats_ms", "checkpoint_s"):
+    for name in ("snapshot_every", "snapshot_ms", "stats_ms", "checkpoint_s", "test_every_s"):
         _positive(name, getattr(args, name))
     for name in ("checkpoint_slow_s", "checkpoint_stop_s"):
         _positive(name, getattr(args, name))
@@ -305,6 +312,7 @@ def cmd_learner(args: argparse.Namespace) -> int:
         checkpoint_stop_s=args.checkpoint_stop_s,
         test_episodes=args.test_episodes,
         test_seed=args.test_seed,
+        test_every_s=args.test_every_s,
         quiet=args.quiet,
     )
     lock = _lock_folder(args, ckdir, config.problem)

@@ -66,6 +66,7 @@ from fleet_wire.zsession import (
 )
 from gpp import evaluation as ev
 from gpp.learning.learners import Learner
+from gpp.learning.sparse import is_sparse_table
 from gpp.problems.base import Problem
 from gpp.train import TrainConfig
 from learner_service import checkpoints
@@ -76,6 +77,7 @@ from learner_service.operator import OperatorInput
 from learner_service.policy_tests import Outcome as PolicyOutcome
 from learner_service.policy_tests import PolicyTests
 from learner_service.replies import Replier
+from learner_service.test_table import TestTable
 
 FIFO_DEPTH = 256  # transition batches buffered before Zenoh delivery blocks
 MISS_DEPTH = 1024  # miss notifications buffered (dropped beyond: they are only counted)
@@ -184,6 +186,9 @@ class LearnerService:
         # In slices between the loop's other work (greedy's baseline with the first test,
         # under the stop flag: 2,000 test episodes at vrp-agent 10x30 take seconds).
         self.tests = PolicyTests(problem, self._start, settings.test_seed, lambda: bool(self.stop))
+        # A sparse table is tested on a replica kept at the broadcasts (test_table.py): its
+        # snapshot() sorts every entry and held the loop for 0.5 s at 10M.
+        self.test_table = TestTable() if is_sparse_table(learner.table) else None
         self._next_test = 0.0  # monotonic time of the next periodic test
         self._operator_ask: tuple[str, int] | None = None  # the newest request not started
         self._asked: tuple[str, int] | None = None  # the request the running test answers
@@ -192,6 +197,7 @@ class LearnerService:
         self.loop_gap_max_s = 0.0
         self._watch: LoopWatch | None = None  # reports a turn held over HELD_S, and where
         self.tests_cut_short = 0  # policy tests given up on a stop request
+        self.tests_done = 0  # policy tests that gave figures (periodic, operator's, final)
         self.stopped_at: float | None = None  # when the loop saw the stop request
         # The periodic test's baseline is greedy_policy on this problem: on an interruptible
         # view the heuristic re-applied at every option end, on taxi's reference=route the
@@ -341,6 +347,8 @@ class LearnerService:
             self._watch.close()  # what follows is the end, not a turn
             # A stop cuts the test under way short; a finished run's final test supersedes it.
             if (out := self.tests.abandon(stopped=bool(self.stop))) is not None:
+                if self.test_table is not None:
+                    self.test_table.release()
                 self._finish_test(out)
             self._finished = True
             self._broadcast(final=True)
@@ -418,6 +426,8 @@ class LearnerService:
             q, self.learner.version, touched() if touched else None, **self._meta()
         )
         msg.final, msg.seq = final, self.snap_seq
+        if self.test_table is not None:
+            self.test_table.note(self.differ.changes, msg.version)
         self.snap_seq += 1
         payload = encode_snapshot(msg)
         if (warning := self.snapshot_budget.note(len(payload), msg)) is not None:
@@ -480,9 +490,15 @@ class LearnerService:
                 tag = None
             else:
                 return
-            self.tests.start(self.learner.table.snapshot(), self.learner.version, tag)
+            if self.test_table is not None:
+                q, version = self.test_table.take(self.learner.table, self.learner.version)
+            else:
+                q, version = self.learner.table.snapshot(), self.learner.version
+            self.tests.start(q, version, tag)
         out = self.tests.advance()
         if out is not None:
+            if self.test_table is not None:
+                self.test_table.release()
             self._finish_test(out)
 
     def _finish_test(self, out: PolicyOutcome) -> None:
@@ -567,6 +583,7 @@ class LearnerService:
                     flush=True,
                 )
             return False
+        self.tests_done += 1
         self._learned_length = out.learned_length
         if out.gap is not None:
             self.test_gap = out.gap
@@ -770,6 +787,9 @@ class LearnerService:
             "test_gap_to_greedy": self.test_gap,
             "test_baseline": self.test_baseline,
             "tests_cut_short": self.tests_cut_short,
+            "tests_done": self.tests_done,
+            # Sparse tables: how often the test replica was copied whole (test_table.py).
+            "test_table_copies": None if self.test_table is None else self.test_table.copies,
             "loop_gap_max_s": max(self.loop_gap_max_s, self.loop_gap_s),
             "operator": self.operator.stats(),
         }

@@ -2,10 +2,9 @@
 
 Keys are packed into one int64, ``s * n_actions + a``, and kept in an open-addressing
 hash table (linear probing) of two flat numpy arrays, keys and values; there is no Python
-object per entry. Look-ups are one compiled pass over the keys (``gpp.kernels.hash_find``);
-insertion is vectorised over the batch: a probe round places all unresolved keys at once,
-so the Python-level loop runs once per probe distance, which stays short because the load
-factor is kept below ``MAX_LOAD``.
+object per entry. Look-ups and insertions are one compiled pass over the keys
+(``gpp.kernels.hash_find``, ``hash_place``); probes stay short because the load factor is
+kept below ``MAX_LOAD``.
 
 An entry that was never written reads as the table's ``init`` value, exactly as the dense
 table would hold it, and ``add`` accumulates duplicates with ``np.add.at`` in row order
@@ -54,6 +53,13 @@ class PackedHash:
     def capacity(self) -> int:
         return len(self.keys)
 
+    def copy(self) -> PackedHash:
+        """An independent copy, slot for slot (two array copies: no sort, no rehash)."""
+        out = PackedHash.__new__(PackedHash)
+        out.init, out.dtype, out.bits, out.size = self.init, self.dtype, self.bits, self.size
+        out.keys, out.vals = self.keys.copy(), self.vals.copy()
+        return out
+
     def find(self, keys: np.ndarray) -> np.ndarray:
         """Slot of every key, -1 where it is absent. Compiled (gpp.kernels.hash_find): the
         vectorised probe rounds cost 1.26 ms for 25,000 keys in a 10M-entry table against
@@ -81,21 +87,11 @@ class PackedHash:
         return slots
 
     def _place(self, keys: np.ndarray, vals: np.ndarray) -> None:
-        """Put distinct keys known to be absent into empty slots."""
-        slot = _hash(keys, self.bits)
-        mask = self.capacity - 1
-        todo = np.arange(keys.size)
-        while todo.size:
-            free = self.keys[slot] == EMPTY
-            # Several keys may want one empty slot: write them all, the last write wins,
-            # and the losers move on to the next slot.
-            cand, cslot = todo[free], slot[free]
-            self.keys[cslot] = keys[cand]
-            won = self.keys[cslot] == keys[cand]
-            self.vals[cslot[won]] = vals[cand[won]]
-            done = np.zeros(todo.size, bool)
-            done[np.flatnonzero(free)[won]] = True
-            todo, slot = todo[~done], (slot[~done] + 1) & mask
+        """Put distinct keys known to be absent into empty slots (compiled:
+        gpp.kernels.hash_place)."""
+        keys = np.ascontiguousarray(keys, dtype=np.int64).reshape(-1)
+        vals = np.ascontiguousarray(vals, dtype=self.dtype).reshape(-1)
+        kernels.hash_place(self.keys, self.vals, keys, vals, self.bits)
         self.size += keys.size
 
     def _rehash(self, bits: int) -> None:
@@ -208,6 +204,13 @@ class SparseTable:
         if keys.size:
             self.h._place(keys, np.asarray(values, dtype=self.h.dtype))
         self.version += 1
+
+    def copy(self) -> SparseTable:
+        """An independent copy of the same entries in the same slots: for 10M entries two
+        array copies instead of ``items()``'s sort and a reload's hashing."""
+        out = SparseTable(self.n_states, self.n_actions, init=self.init, dtype=self.h.dtype)
+        out.h, out.version = self.h.copy(), self.version
+        return out
 
     def dense(self) -> np.ndarray:
         """The whole table as a dense array (memory n_states x n_actions x 8 bytes)."""
