@@ -917,6 +917,34 @@ def hash_find(table, keys, bits):
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def pi3_rows(q, s, u, rand, episode, E, eps_min, eps_max, eta, action, best, kind):
+    """pi_3 (``gpp.learning.behaviour.Pi3``) on a dense table, row by row as its numpy
+    path computes it: the learned argmax (``greedy_actions``: the first maximum, the first
+    NaN if any), P(Q) of Eq. 4.17 (``linear_schedule``), then the class of each row from
+    its uniform ``u``: the argmax (kind 0), the heuristic (kind 1; ``action`` holds the
+    random one until the caller fills those rows) or the random action ``rand`` (kind 2)."""
+    A = q.shape[1]
+    top, div = float(E), float(max(E, 1))
+    for i in range(s.size):
+        row = s[i]
+        b, v = 0, q[row, 0]
+        if v == v:
+            for j in range(1, A):
+                x = q[row, j]
+                if x != x:
+                    b = j
+                    break
+                if x > v:
+                    v, b = x, j
+        best[i] = b
+        pq = eps_min + (eps_max - eps_min) * (min(float(episode[i]), top) / div)
+        if u[i] < pq:
+            action[i], kind[i] = b, 0
+        else:
+            action[i], kind[i] = rand[i], 1 if u[i] < pq + (1 - pq) * eta else 2
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def hash_place(table, vals, keys, values, bits):
     """Put distinct ``keys`` known to be absent into ``table`` (``hash_find``'s linear
     probing and hash) with their ``values``, one key after another: each takes the first
@@ -1318,6 +1346,8 @@ def warm() -> None:
     start_done(pos, task, 0.1)
     hash_find(np.full(16, -1, np.int64), np.zeros(1, np.int64), 4)
     hash_place(np.full(16, -1, np.int64), np.zeros(16), np.zeros(1, np.int64), np.ones(1), 4)
+    z, i8 = np.zeros(1, np.int64), np.zeros(1, np.int8)
+    pi3_rows(dist, z, one, z, z, 1, 0.2, 0.8, 0.5, z.copy(), z.copy(), i8)
     warm_update()
     counter = np.zeros(1, np.int64)
     option_steps(

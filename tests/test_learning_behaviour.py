@@ -97,3 +97,29 @@ def test_lookahead_behaviour_has_nothing_to_steer():
     look = LookaheadBehaviour(Maze())
     assert not look.steer(0.5, 0.5)
     assert look.greedy_prob(np.array([0, 7])).tolist() == [1.0, 1.0]
+
+
+def test_pi3_compiled_and_numpy_paths_choose_alike():
+    """Pi3 on a dense table takes one compiled pass; its numpy path (any other table) must
+    give the same actions, greedy flags and classes: rows of NaN, a NaN inside a row, ties,
+    episodes before, at and past the schedule's end."""
+    from gpp.config import run_defaults
+    from gpp.train import build_policy, make_config, make_problem
+
+    cfg = make_config(run_defaults("vrp"))
+    problem = make_problem(cfg.problem, cfg.overrides)
+    pol = build_policy(cfg, problem)
+    assert isinstance(pol, Pi3)
+    state = problem.reset(np.random.default_rng(0), 512)
+    s = problem.observe(state)
+    q = np.random.default_rng(1).standard_normal((problem.n_states, problem.n_actions))
+    q[s[5]], q[s[6], 3], q[s[7]] = np.nan, np.nan, 0.0
+    for episode in (np.zeros(512, np.int64), np.arange(512) * 4001, np.full(512, 10**9)):
+        rng = np.random.default_rng(3)
+        u, rand = rng.random(512), rng.integers(0, problem.n_actions, 512)
+        a = pol._act_compiled(q, s, state, episode, u, rand)
+        b = pol._act_numpy(q, s, state, episode, u, rand)
+        np.testing.assert_array_equal(a.action, b.action)
+        np.testing.assert_array_equal(a.greedy, b.greedy)
+        np.testing.assert_array_equal(a.kind, b.kind)
+        assert a.kind.dtype == b.kind.dtype and len(set(a.kind.tolist())) >= 2

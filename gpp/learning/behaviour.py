@@ -31,6 +31,7 @@ from typing import Protocol
 
 import numpy as np
 
+from gpp import kernels
 from gpp.problems.base import Batch, Problem
 
 KIND_Q, KIND_HEURISTIC, KIND_RANDOM = 0, 1, 2
@@ -170,21 +171,42 @@ class Pi3:
         n = len(s)
         u = rng.random(n)
         rand = rng.integers(0, self.n_actions, size=n)
+        if isinstance(q, np.ndarray) and q.dtype == np.float64 and q.flags.c_contiguous:
+            return self._act_compiled(q, s, state, episode, u, rand)
+        return self._act_numpy(q, s, state, episode, u, rand)
+
+    def _act_compiled(self, q, s, state, episode, u, rand) -> Choice:
+        """``_act_numpy``'s numbers in one compiled pass (gpp.kernels.pi3_rows), for a
+        dense table: the numpy path was a fifth of an actor's CPU per decision at vrp
+        2x3, B = 1,024 (docs/benchmarks/profile_actor.md)."""
+        n = len(s)
+        action, best, kind = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int8)
+        kernels.pi3_rows(
+            q, np.asarray(s, np.int64), u, rand, np.asarray(episode, np.int64), self.episodes,
+            float(self.eps_min), float(self.eps_max), float(self.eta), action, best, kind,
+        )  # fmt: skip
+        return self._seed(action, best, kind, kind == KIND_HEURISTIC, state)
+
+    def _act_numpy(self, q, s, state, episode, u, rand) -> Choice:
+        n = len(s)
         best = greedy_actions(q, s)
         pq = self.greedy_prob(episode)
         use_q = u < pq
         use_h = ~use_q & (u < pq + (1 - pq) * self.eta)
         action = np.where(use_q, best, rand)
-        # The heuristic only for the rows it seeds ((1 - P(Q)) eta of them): it costs as
-        # much as the state mapping, and rows not seeded would throw its answer away.
-        seed = np.flatnonzero(use_h)
-        if seed.size == n:
-            action = np.asarray(self.problem.greedy(state), dtype=np.int64)
-        elif seed.size:
-            action[seed] = self.problem.greedy(state.take(seed))
         kind = np.full(n, KIND_RANDOM, np.int8)
         kind[use_h] = KIND_HEURISTIC
         kind[use_q] = KIND_Q
+        return self._seed(action, best, kind, use_h, state)
+
+    def _seed(self, action, best, kind, use_h, state) -> Choice:
+        # The heuristic only for the rows it seeds ((1 - P(Q)) eta of them): it costs as
+        # much as the state mapping, and rows not seeded would throw its answer away.
+        seed = np.flatnonzero(use_h)
+        if seed.size == len(action):
+            action = np.asarray(self.problem.greedy(state), dtype=np.int64)
+        elif seed.size:
+            action[seed] = self.problem.greedy(state.take(seed))
         return Choice(action, action == best, kind)
 
 
