@@ -536,7 +536,12 @@ def option_steps(
                     mx = sign * length if use_x else 0.0
                     my = 0.0 if use_x else sign * length
                     if length > 0.0:
-                        hd = np.arctan2(my, mx)
+                        # np.arctan2(my, mx) of an axis move, exactly: atan2 of (+0, x < 0)
+                        # is the double nearest pi, of (y, +0) the one nearest +-pi/2.
+                        if use_x:
+                            hd = 0.0 if mx > 0.0 else np.pi
+                        else:
+                            hd = np.pi / 2 if my > 0.0 else -np.pi / 2
                 elif uav:
                     # Bounded turn rate; it cannot stop, so it circles when unallocated.
                     x = np.arctan2(dy, dx) - hd
@@ -608,9 +613,15 @@ def option_steps(
                             and alloc[b, i] == j + 1
                         )
                 if continuous:
-                    span = np.hypot(x1[i] - px, y1[i] - py)
-                    arrived = has and np.hypot(x1[i] - tx, y1[i] - ty) <= 1e-9
-                    part[i] = span / max(max(span, step), 1e-300) if arrived else 1.0
+                    # hypot(u, v) >= max(|u|, |v|): where either gap passes 1e-9 the agent
+                    # has not arrived, and neither hypot below is needed (the same bits).
+                    ax, ay = x1[i] - tx, y1[i] - ty
+                    arrived = has and abs(ax) <= 1e-9 and abs(ay) <= 1e-9
+                    arrived = arrived and np.hypot(ax, ay) <= 1e-9
+                    part[i] = 1.0
+                    if arrived:
+                        span = np.hypot(x1[i] - px, y1[i] - py)
+                        part[i] = span / max(max(span, step), 1e-300)
             # Continuous time: the step ends at its first event (an agent entering an
             # open task's done radius), located on each agent's straight path.
             frac = 1.0
@@ -682,7 +693,10 @@ def option_steps(
                         tx, ty = qx + frac * (tx - qx), qy + frac * (ty - qy)
                     task[b, j, 0], task[b, j, 1] = tx, ty
             for i in range(n):
-                moved[i] = np.hypot(x1[i] - x0[i], y1[i] - y0[i])
+                # hypot(0, 0) is 0.0: an agent that stood still (idle, or at its task)
+                # needs no call (libm's hypot is about ten times a sqrt here).
+                gx, gy = x1[i] - x0[i], y1[i] - y0[i]
+                moved[i] = np.hypot(gx, gy) if gx != 0.0 or gy != 0.0 else 0.0
                 dist[b, i] = dist[b, i] + moved[i]
                 pos[b, i, 0], pos[b, i, 1] = x1[i], y1[i]
                 heading[b, i] = h1[i]
