@@ -903,21 +903,28 @@ def pair_distance(pos, task, manhattan):
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
-def _home(k, bits):
+def _home(k, bits, group):
     # Fibonacci hashing: the top ``bits`` bits of k * 2**64 / golden ratio (mod 2**64).
-    return np.int64((np.uint64(k) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+    # With group > 1, of k // group, plus k % group: a state's ``group`` actions (keys
+    # s * A + a) start at consecutive slots, so reading its row touches a few cache lines
+    # instead of A scattered ones (gpp.learning.sparse, "Layout").
+    if group == 1:
+        return np.int64((np.uint64(k) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+    s = k // group
+    h = np.int64((np.uint64(s) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+    return (h + (k - s * group)) & ((np.int64(1) << bits) - 1)
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
-def hash_find(table, keys, bits):
+def hash_find(table, keys, bits, group):
     """Slot of each key in the linear-probing table ``table`` (int64, -1 = empty, size
-    2**bits, Fibonacci hash: the top ``bits`` bits of key * 0x9E3779B97F4A7C15), -1
-    where a key is absent (gpp.learning.sparse.PackedHash)."""
+    2**bits, home slot ``_home``: Fibonacci hashing of key // group, plus key % group),
+    -1 where a key is absent (gpp.learning.sparse.PackedHash)."""
     out = np.empty(keys.size, np.int64)
     mask = table.size - 1
     for i in range(keys.size):
         k = keys[i]
-        slot = _home(k, bits)
+        slot = _home(k, bits, group)
         while True:
             here = table[slot]
             if here == k:
@@ -928,6 +935,30 @@ def hash_find(table, keys, bits):
                 break
             slot = (slot + 1) & mask
     return out
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def hash_rows(table, vals, states, A, bits, init, out):
+    """Every action's value of each state in ``states`` (``out``: len(states) x A) from a
+    table grouped by A (``hash_find``'s layout with group = A: action a of state s homes
+    at s's slot plus a), ``init`` where absent: one home per state, no division, and the
+    row's probes walk adjacent slots (gpp.learning.sparse.SparseTable.rows)."""
+    mask = table.size - 1
+    for i in range(states.size):
+        s = states[i]
+        h = np.int64((np.uint64(s) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+        for a in range(A):
+            k = s * A + a
+            slot = (h + a) & mask
+            while True:
+                here = table[slot]
+                if here == k:
+                    out[i, a] = vals[slot]
+                    break
+                if here == -1:
+                    out[i, a] = init
+                    break
+                slot = (slot + 1) & mask
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
@@ -959,7 +990,7 @@ def pi3_rows(q, s, u, rand, episode, E, eps_min, eps_max, eta, action, best, kin
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
-def hash_place(table, vals, keys, values, bits):
+def hash_place(table, vals, keys, values, bits, group):
     """Put distinct ``keys`` known to be absent into ``table`` (``hash_find``'s linear
     probing and hash) with their ``values``, one key after another: each takes the first
     empty slot from its hash on. numpy's rounds (every key at once, collisions retried)
@@ -968,7 +999,7 @@ def hash_place(table, vals, keys, values, bits):
     mask = table.size - 1
     for i in range(keys.size):
         k = keys[i]
-        slot = _home(k, bits)
+        slot = _home(k, bits, group)
         while table[slot] != -1:
             slot = (slot + 1) & mask
         table[slot] = k
@@ -1358,8 +1389,10 @@ def warm() -> None:
     allocate(np.zeros(1, np.int64), 2, ~done, done, alloc, flag)
     release(alloc, done)
     start_done(pos, task, 0.1)
-    hash_find(np.full(16, -1, np.int64), np.zeros(1, np.int64), 4)
-    hash_place(np.full(16, -1, np.int64), np.zeros(16), np.zeros(1, np.int64), np.ones(1), 4)
+    hash_find(np.full(16, -1, np.int64), np.zeros(1, np.int64), 4, 1)
+    hash_place(np.full(16, -1, np.int64), np.zeros(16), np.zeros(1, np.int64), np.ones(1), 4, 1)
+    empty16 = np.full(16, -1, np.int64)
+    hash_rows(empty16, np.zeros(16), np.zeros(1, np.int64), 1, 4, 0.0, np.ones((1, 1)))
     z, i8 = np.zeros(1, np.int64), np.zeros(1, np.int8)
     pi3_rows(dist, z, one, z, z, 1, 0.2, 0.8, 0.5, z.copy(), z.copy(), i8)
     warm_update()

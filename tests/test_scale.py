@@ -41,19 +41,60 @@ def test_packed_hash_matches_a_dict_through_rehashes():
     assert (h.find(np.array([(1 << 41) + 5])) < 0).all()
 
 
-def test_compiled_find_probes_as_the_table_was_filled():
+def test_grouped_packed_hash_matches_a_dict_and_keeps_rows_together():
+    # A sparse table's layout: keys s * 25 + a, homed by their state, through rehashes.
+    rng = np.random.default_rng(4)
+    h = PackedHash(group=25)
+    ref: dict[int, float] = {}
+    for _ in range(60):
+        keys = rng.integers(0, 40_000 * 25, rng.integers(1, 400))
+        slots = h.insert(keys)
+        np.add.at(h.vals, slots, 1.0)  # a batch may repeat a key
+        for k in keys.tolist():
+            ref[k] = ref.get(k, 0.0) + 1.0
+    keys = np.array(sorted(ref))
+    found = h.find(keys)
+    assert h.size == len(ref) and (found >= 0).all()
+    assert np.array_equal(h.vals[found], [ref[k] for k in keys.tolist()])
+    assert np.array_equal(h.copy().find(keys), found) and h.copy().group == 25
+    # A whole row inserted at once lands in consecutive slots (mod the table's size).
+    full = PackedHash(capacity=4096, group=25)
+    slots = full.insert(np.arange(25, dtype=np.int64) + 25 * 77)
+    assert np.array_equal((slots - slots[0]) % full.capacity, np.arange(25))
+    with pytest.raises(ValueError, match="group"):
+        PackedHash(group=0)
+
+
+def test_sparse_rows_in_one_pass_read_what_single_lookups_read():
+    # SparseTable.rows (gpp.kernels.hash_rows) against get() entry by entry, with
+    # absent entries (init), repeated states and a crowded table.
+    rng = np.random.default_rng(8)
+    t = SparseTable(5_000, 7, init=-0.25)
+    keys = np.unique(rng.integers(0, 5_000 * 7, 9_000))
+    t.load_items(keys, rng.standard_normal(keys.size))
+    t.add(rng.integers(0, 5_000, 500), rng.integers(0, 7, 500), 1.5)
+    s = np.concatenate([rng.integers(0, 5_000, 300), [0, 4_999, 17, 17]])
+    want = np.stack([t.get(s, np.full(s.size, a)) for a in range(7)], axis=1)
+    got = t.rows(s)
+    assert got.shape == (s.size, 7) and np.array_equal(got, want)
+    assert np.array_equal(t.max(s), want.max(axis=1))
+    assert t.rows(np.zeros(0, np.int64)).shape == (0, 7)
+
+
+@pytest.mark.parametrize("group", [1, 25])
+def test_compiled_find_probes_as_the_table_was_filled(group):
     # Keys up to 2**62 (the hash's product wraps mod 2**64) in a small, crowded table,
     # looked up present and absent, against a probe written out in Python.
     from gpp.learning.sparse import _hash
 
     rng = np.random.default_rng(11)
-    h = PackedHash(capacity=64)
+    h = PackedHash(capacity=64, group=group)
     keys = np.unique(rng.integers(0, 1 << 62, 60))
     h.insert(keys)
     queries = np.concatenate([keys, rng.integers(0, 1 << 62, 200)])
 
     def probe(k: int) -> int:
-        slot = int(_hash(np.array([k]), h.bits)[0])
+        slot = int(_hash(np.array([k]), h.bits, group)[0])
         while True:
             if h.keys[slot] == k:
                 return slot

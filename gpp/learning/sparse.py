@@ -11,6 +11,14 @@ table would hold it, and ``add`` accumulates duplicates with ``np.add.at`` in ro
 starting from that value. So a learner sees the same floating-point numbers whichever
 backend it runs on (tests check Q is bit for bit identical on vrp 2x3).
 
+Layout: a key's home slot is the Fibonacci hash of its state (key // n_actions) plus its
+action, so one state's actions sit in consecutive slots. A row (``rows``, ``max``: every
+bootstrap and every greedy choice) then reads a few adjacent cache lines; hashed one by
+one, its A keys were A scattered misses in a table of hundreds of MB, and ``rows`` is one
+compiled pass from one home (``gpp.kernels.hash_rows``). On a 10M-entry table of 9.8M
+states x 25 actions, ``max`` over 1,024 rows took 942 -> 610 us (bench/sparse_rows.py;
+docs/benchmarks/adoption_large.md, 2026-12-25, with the fleet's 1.4x at that size).
+
 Memory: 16 bytes per slot (8 key, 8 value). Once past its initial 2048 slots the load
 factor stays between MAX_LOAD / 2 and MAX_LOAD, i.e. 32-64 bytes per stored entry;
 ``bytes_per_entry`` reports the actual figure.
@@ -28,18 +36,24 @@ MAX_LOAD = 0.5
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 
 
-def _hash(keys: np.ndarray, bits: int) -> np.ndarray:
+def _hash(keys: np.ndarray, bits: int, group: int = 1) -> np.ndarray:
+    """Home slots, as ``gpp.kernels._home`` computes them (for tests and readers)."""
+    keys = np.asarray(keys, dtype=np.int64)
     with np.errstate(over="ignore"):
-        h = keys.astype(np.uint64) * _GOLDEN
-    return (h >> np.uint64(64 - bits)).astype(np.int64)
+        h = (keys // group).astype(np.uint64) * _GOLDEN
+    home = (h >> np.uint64(64 - bits)).astype(np.int64)
+    return home if group == 1 else (home + keys % group) & ((1 << bits) - 1)
 
 
 class PackedHash:
     """int64 key -> float64 value map in two numpy arrays (keys >= 0)."""
 
-    def __init__(self, init: float = 0.0, capacity: int = 1024, dtype=np.float64):
+    def __init__(self, init: float = 0.0, capacity: int = 1024, dtype=np.float64, group: int = 1):
+        if group < 1:
+            raise ValueError(f"group must be at least 1, got {group}")
         self.init = init
         self.dtype = np.dtype(dtype)
+        self.group = int(group)  # keys k share a home with k // group (see the module doc)
         bits = max(4, int(np.ceil(np.log2(max(capacity, 16) / MAX_LOAD))))
         self._alloc(bits)
         self.size = 0
@@ -57,6 +71,7 @@ class PackedHash:
         """An independent copy, slot for slot (two array copies: no sort, no rehash)."""
         out = PackedHash.__new__(PackedHash)
         out.init, out.dtype, out.bits, out.size = self.init, self.dtype, self.bits, self.size
+        out.group = self.group
         out.keys, out.vals = self.keys.copy(), self.vals.copy()
         return out
 
@@ -65,7 +80,7 @@ class PackedHash:
         vectorised probe rounds cost 1.26 ms for 25,000 keys in a 10M-entry table against
         0.34 ms for one pass per key (the rounds' temporaries are the cost, not the probes)."""
         keys = np.ascontiguousarray(keys, dtype=np.int64).reshape(-1)
-        return kernels.hash_find(self.keys, keys, self.bits)
+        return kernels.hash_find(self.keys, keys, self.bits, self.group)
 
     def insert(self, keys: np.ndarray) -> np.ndarray:
         """Slots of ``keys``, creating absent ones (value ``init``)."""
@@ -91,7 +106,7 @@ class PackedHash:
         gpp.kernels.hash_place)."""
         keys = np.ascontiguousarray(keys, dtype=np.int64).reshape(-1)
         vals = np.ascontiguousarray(vals, dtype=self.dtype).reshape(-1)
-        kernels.hash_place(self.keys, self.vals, keys, vals, self.bits)
+        kernels.hash_place(self.keys, self.vals, keys, vals, self.bits, self.group)
         self.size += keys.size
 
     def _rehash(self, bits: int) -> None:
@@ -142,7 +157,7 @@ class SparseTable:
         self.n_states, self.n_actions = int(n_states), int(n_actions)
         self.init = float(init)
         self.version = 0
-        self.h = PackedHash(init=self.init, dtype=dtype)
+        self.h = PackedHash(init=self.init, dtype=dtype, group=self.n_actions)
         self._arange = np.arange(self.n_actions, dtype=np.int64)
 
     def _key(self, s, a) -> np.ndarray:
@@ -160,7 +175,12 @@ class SparseTable:
         return self._read(key.reshape(-1)).reshape(key.shape)
 
     def rows(self, s) -> np.ndarray:
-        s = np.asarray(s, dtype=np.int64).reshape(-1)
+        s = np.ascontiguousarray(s, dtype=np.int64).reshape(-1)
+        h = self.h
+        if h.group == self.n_actions and h.vals.dtype == np.float64:
+            out = np.empty((len(s), self.n_actions))
+            kernels.hash_rows(h.keys, h.vals, s, self.n_actions, h.bits, self.init, out)
+            return out
         key = (s[:, None] * self.n_actions + self._arange[None, :]).reshape(-1)
         return self._read(key).reshape(len(s), self.n_actions)
 
@@ -200,7 +220,9 @@ class SparseTable:
         keys = np.asarray(keys, dtype=np.int64)
         if keys.size and (keys.min() < 0 or keys.max() >= self.n_states * self.n_actions):
             raise ValueError("sparse table keys outside the table")
-        self.h = PackedHash(init=self.init, capacity=max(16, keys.size), dtype=self.h.dtype)
+        self.h = PackedHash(
+            init=self.init, capacity=max(16, keys.size), dtype=self.h.dtype, group=self.n_actions
+        )
         if keys.size:
             self.h._place(keys, np.asarray(values, dtype=self.h.dtype))
         self.version += 1
