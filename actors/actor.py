@@ -103,6 +103,7 @@ SAMPLE_ROWS = 4096
 # actor asked again and again and never received one.
 REPLY_TIMEOUT_S = 30.0
 EPISODE_EPOCH_SHIFT = 28  # episode ids of epoch e start at e << 28 (below the 2**40 key limit)
+DRAIN_ROUNDS = 4  # an exiting actor waits for acknowledgements at most this many flush_s
 REFILL_S = 2.0  # an ack stuck this long below what we sent, while snapshots come: a hole
 REFILL_MAX_S = 30.0  # the wait doubles after each refill the ack did not follow, up to this
 REFILL_BURST = 512  # batches re-sent per refill
@@ -768,12 +769,29 @@ class Actor:
                 next_stats = now + st.stats_ms / 1000
         loop.flush()  # what we hold
         if self.sent_batches and not self.final:
-            if not self._wait_ack(self.seq - 1, st.flush_s):
-                self._resync()
-            if self.acked < self.seq - 1 and self.learner_present and not self.final:
-                self._refill(force=True)  # a hole below what we sent: once more, and wait
-                self._wait_ack(self.seq - 1, st.flush_s)
+            self._drain_acks(st.flush_s)
         self._publish_stats()
+
+    def _drain_acks(self, flush_s: float) -> None:
+        """On the way out: wait for the learner to acknowledge everything sent, re-sending
+        the hole it is stuck at. A busy learner behind a loaded machine can take longer
+        than one ``flush_s`` to take a re-sent hole (a fault test lost 82 batches to a
+        single round once, under a full test run), so rounds go on while each moves the
+        acknowledgement, within ``DRAIN_ROUNDS`` flush periods in all (8 s by default,
+        inside the 10 s that `gpp up` gives its actors); whatever is left is reported as
+        "last batches unacknowledged"."""
+        deadline = time.monotonic() + DRAIN_ROUNDS * flush_s
+        if not self._wait_ack(self.seq - 1, flush_s):
+            self._resync()
+        while self.acked < self.seq - 1 and self.learner_present and not self.final:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            before = self.acked
+            self._refill(force=True)  # a hole below what we sent: once more, and wait
+            self._wait_ack(self.seq - 1, min(flush_s, left))
+            if self.acked == before:
+                break  # the learner took nothing of it: it is not coming
 
     def summary(self) -> dict[str, Any]:
         rows = self.adoptions.array()
