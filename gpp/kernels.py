@@ -962,25 +962,29 @@ def hash_rows(table, vals, states, A, bits, init, out):
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
+def _row_argmax(q, row):
+    # numpy's argmax of q[row]: the first maximum, or the first NaN if there is one.
+    b, v = 0, q[row, 0]
+    if v == v:
+        for j in range(1, q.shape[1]):
+            x = q[row, j]
+            if x != x:
+                return j
+            if x > v:
+                v, b = x, j
+    return b
+
+
+@_Kernel  # compiled with cache=True, nogil=True by _compile_all
 def pi3_rows(q, s, u, rand, episode, E, eps_min, eps_max, eta, action, best, kind):
     """pi_3 (``gpp.learning.behaviour.Pi3``) on a dense table, row by row as its numpy
     path computes it: the learned argmax (``greedy_actions``: the first maximum, the first
     NaN if any), P(Q) of Eq. 4.17 (``linear_schedule``), then the class of each row from
     its uniform ``u``: the argmax (kind 0), the heuristic (kind 1; ``action`` holds the
     random one until the caller fills those rows) or the random action ``rand`` (kind 2)."""
-    A = q.shape[1]
     top, div = float(E), float(max(E, 1))
     for i in range(s.size):
-        row = s[i]
-        b, v = 0, q[row, 0]
-        if v == v:
-            for j in range(1, A):
-                x = q[row, j]
-                if x != x:
-                    b = j
-                    break
-                if x > v:
-                    v, b = x, j
+        b = _row_argmax(q, s[i])
         best[i] = b
         pq = eps_min + (eps_max - eps_min) * (min(float(episode[i]), top) / div)
         if u[i] < pq:
@@ -1020,17 +1024,7 @@ def smdp_targets(q, counts, s, a, r, s2, gk, term, alpha, alpha_d, bits, fw, pac
         boot = 0.0
         if not term[i]:
             # DenseTable.max: the entry at the first maximum, the first NaN if any.
-            row = s2[i]
-            best = q[row, 0]
-            if best == best:
-                for j in range(1, A):
-                    v = q[row, j]
-                    if v != v:
-                        best = v
-                        break
-                    if v > best:
-                        best = v
-            boot = gk[i] * best
+            boot = gk[i] * q[s2[i], _row_argmax(q, s2[i])]
         key = s[i] * A + a[i]
         fw[i, 0] = (r[i] + boot) - q[s[i], a[i]]
         fw[i, 4] = alpha / (1.0 + alpha_d * counts[key])
