@@ -126,8 +126,7 @@ class SnapshotDiffer:
         if isinstance(ref, np.ndarray):
             ref.reshape(-1)[idx] = vals
         else:
-            slots = ref.h.insert(idx)  # may grow (replace) the arrays: index them after
-            ref.h.vals[slots] = vals
+            ref.put_distinct(idx, vals)
         return idx, vals
 
     def broadcast(
@@ -310,8 +309,7 @@ class SnapshotAssembler:
         if msg.index is not None and len(msg.index):
             w = self._work
             if isinstance(w, SparseTable):
-                slots = w.h.insert(msg.index)  # may grow (replace) the arrays
-                w.h.vals[slots] = msg.values
+                w.put_distinct(msg.index, msg.values)
             else:
                 w.reshape(-1)[msg.index] = msg.values
         self.q, self.version = self._out(), msg.version

@@ -64,6 +64,5 @@ class TestTable:
     def _apply(self, changes: tuple[np.ndarray, np.ndarray], version: int) -> None:
         idx, values = changes
         if len(idx):
-            slots = self.table.h.insert(idx)  # may grow (replace) the arrays
-            self.table.h.vals[slots] = values
+            self.table.put_distinct(idx, values)
         self.version = max(self.version, int(version))

@@ -176,8 +176,8 @@ class SparseTable:
 
     def rows(self, s) -> np.ndarray:
         s = np.ascontiguousarray(s, dtype=np.int64).reshape(-1)
-        h = self.h
-        if h.group == self.n_actions and h.vals.dtype == np.float64:
+        h = self.h  # grouped by n_actions, as every SparseTable builds it
+        if h.vals.dtype == np.float64:
             out = np.empty((len(s), self.n_actions))
             kernels.hash_rows(h.keys, h.vals, s, self.n_actions, h.bits, self.init, out)
             return out
@@ -193,6 +193,13 @@ class SparseTable:
     def add_unique(self, key: np.ndarray, delta: np.ndarray) -> None:
         slots = self.h.insert(np.asarray(key, dtype=np.int64))
         self.h.vals[slots] += delta
+        self.version += 1
+
+    def put_distinct(self, key: np.ndarray, value: np.ndarray) -> None:
+        """Set the entries at distinct packed keys ``s * n_actions + a`` to ``value``: a
+        snapshot link applied to a replica (actors, the learner's differ and test table)."""
+        slots = self.h.insert(np.asarray(key, dtype=np.int64))  # may grow the arrays
+        self.h.vals[slots] = value
         self.version += 1
 
     def assign(self, s, a, value) -> None:
