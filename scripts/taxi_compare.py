@@ -18,6 +18,10 @@ training):
   on copies whose hidden destinations are re-drawn (gpp/learning/observed_lookahead.py,
   --samples draws averaged), scored by episode length; lookahead_distance: the same over
   greedy scored by cumulative distance;
+- route: the route plan on expected destinations (gpp/learning/taxi_route.py);
+  route_lookahead: the rollout over it on sampled destinations (--samples,
+  --lookahead-crn, --lookahead-objective, --lookahead-distance-weight, --lookahead-protect);
+  rpi_route / rpi_route_lookahead: the table learned over the plan, alone and rolled out;
 - planner: OR-Tools pickup-and-delivery re-planned at every decision (every pickup, which
   reveals a destination, and every delivery), --planner-time s per plan, first
   --planner-episodes episodes.
@@ -63,6 +67,8 @@ POLICIES = (
     "route",
     "route_clairvoyant",
     "rpi_route",
+    "route_lookahead",
+    "rpi_route_lookahead",
     "planner",
 )
 
@@ -155,6 +161,16 @@ def measure(args) -> int:
         run(name, pol, wrapper)
         info[name]["fallback_share"] = pol.fallbacks / max(pol.decisions, 1)
 
+    def route_lookahead(bases):
+        return ObservedLookahead(
+            bases,
+            samples=args.samples,
+            objective=args.lookahead_objective,
+            crn=args.lookahead_crn,
+            protect=args.lookahead_protect,
+            distance_weight=args.lookahead_distance_weight,
+        )
+
     joint = GreedyFirst(problem)
     if {"rpi", "rpi_lookahead"} & set(wanted):
         rpi = learn("rpi", joint, args.rpi_episodes)
@@ -180,6 +196,13 @@ def measure(args) -> int:
             crn=args.rpi_crn,
         )
         run_table("rpi_route", table, on_route)
+        if "rpi_route_lookahead" in wanted:
+            # The rollout over {table, plan}: what the fleet's actors run with the preset.
+            bases = [ev.table_policy(table.view()), TaxiRouteBase(weight=args.route_weight)]
+            run("rpi_route_lookahead", route_lookahead(bases), on_route)
+    if "route_lookahead" in wanted:
+        # Every joint option followed by the plan to the end, on sampled destinations.
+        run("route_lookahead", route_lookahead([TaxiRouteBase(weight=args.route_weight)]))
     if "lookahead" in wanted:
         run("lookahead", ObservedLookahead([ev.greedy_policy], samples=args.samples))
     if "rpi_lookahead" in wanted and rpi is not None:
@@ -236,6 +259,10 @@ def measure(args) -> int:
         "test_episodes": args.test_episodes,
         "test_seed": args.test_seed,
         "samples": args.samples,
+        "lookahead_objective": args.lookahead_objective,
+        "lookahead_crn": args.lookahead_crn,
+        "lookahead_protect": args.lookahead_protect,
+        "lookahead_distance_weight": args.lookahead_distance_weight,
         "route_weight": args.route_weight,
         "rpi_route_training": {
             "episodes": args.rpi_route_episodes or args.rpi_episodes,
@@ -313,6 +340,30 @@ def main() -> int:
     ap.add_argument("--rpi-samples", type=int, default=1, help="rpi_route's futures per action")
     ap.add_argument(
         "--rpi-crn", action="store_true", help="rpi_route's futures common to a decision's actions"
+    )
+    ap.add_argument(
+        "--lookahead-objective",
+        choices=OBJECTIVES,
+        default="length",
+        help="what route_lookahead and rpi_route_lookahead score a completion by",
+    )
+    ap.add_argument(
+        "--lookahead-crn",
+        action="store_true",
+        help="route_lookahead's futures common to a decision's actions (keyed noise)",
+    )
+    ap.add_argument(
+        "--lookahead-protect",
+        type=float,
+        default=0.0,
+        help="route_lookahead keeps the plan's own option unless another is better by this "
+        "many paired standard errors (lookahead.py: protect)",
+    )
+    ap.add_argument(
+        "--lookahead-distance-weight",
+        type=float,
+        default=1.0,
+        help="with --lookahead-objective sum: the weight of distance against length",
     )
     ap.add_argument("--test-episodes", type=int, default=500)
     ap.add_argument("--test-seed", type=int, default=12345)

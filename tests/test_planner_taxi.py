@@ -92,3 +92,28 @@ def test_planner_plans_taxi_without_reading_hidden_destinations():
     assert test.completed.all()
     assert test.extra["replans"] >= 2 * len(start)
     assert test.extra["replans"] <= test.extra["decisions"]
+
+
+def test_route_lookahead_scores_length_plus_weighted_distance_and_protects_the_plan():
+    from gpp.learning.taxi_route import TaxiRouteBase
+
+    p = make("taxi", n=2, m=3, variant="loiter")
+    start = ev.start_states(p, 16, 5)
+    s = p.observe(start)
+    plan = TaxiRouteBase()
+    # "sum" with a distance weight: exactly length + weight * distance, ties by steps.
+    from gpp.learning.lookahead import run_to_end
+
+    sim = start.copy()
+    run_to_end(p, sim, plan, np.random.default_rng(0), p.t_max)
+    m = p.episode_metrics(sim)
+    for w in (0.0, 0.5, 2.0):
+        la = ObservedLookahead([plan], objective="sum", distance_weight=w)
+        got = la._score(p, sim)
+        np.testing.assert_allclose(got, m["length"] + w * m["distance"], rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="distance_weight"):
+        ObservedLookahead([plan], objective="sum", distance_weight=-1.0)
+    # protect reaches LookaheadPolicy: so large that no option can beat the plan's own.
+    la = ObservedLookahead([plan], samples=4, crn=True, protect=1e9, objective="sum")
+    np.testing.assert_array_equal(la(p, start, s), plan(p, start, s))
+    assert la.decided == 16 and la.kept > 0

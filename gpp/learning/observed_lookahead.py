@@ -14,7 +14,8 @@ is what the rollout guarantee needs once the future is uncertain.
 ``objective`` says what a completion is scored by: "length" (the makespan, then total
 distance, as ``LookaheadPolicy``), "distance" (total distance, then the makespan: the
 thesis's metric for taxi loiter, where a parked cab adds none) or "sum" (normalised
-length plus normalised distance, both in world widths, then the makespan).
+length plus ``distance_weight`` (default 1) times normalised distance, both in world
+widths, then the makespan).
 
 Problems without hidden state (vrp) are passed through unchanged.
 """
@@ -56,11 +57,20 @@ class ObservedLookahead(LookaheadPolicy):
         timeout: int | None = None,
         objective: str = "length",
         crn: bool = False,
+        protect: float = 0.0,
+        distance_weight: float = 1.0,
     ):
-        super().__init__(bases, timeout=timeout, seed=seed, samples=samples, crn=crn)
+        super().__init__(
+            bases, timeout=timeout, seed=seed, samples=samples, crn=crn, protect=protect
+        )
         if objective not in OBJECTIVES:
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+        if not (np.isfinite(distance_weight) and distance_weight >= 0):
+            raise ValueError(
+                f"distance_weight must be a finite number >= 0, got {distance_weight!r}"
+            )
         self.objective = objective
+        self.distance_weight = float(distance_weight)
         self.rng = np.random.default_rng([seed, 11])
         self._given = False  # a caller's rng drives this decision (see scores)
 
@@ -75,7 +85,7 @@ class ObservedLookahead(LookaheadPolicy):
         main, tie = {
             "length": lambda: (m["steps"], m["distance"]),
             "distance": lambda: (m["distance"], m["steps"]),
-            "sum": lambda: (m["length"] + m["distance"], m["steps"]),
+            "sum": lambda: (m["length"] + self.distance_weight * m["distance"], m["steps"]),
         }[self.objective]()
         return tie_break(problem, sim, main, tie, self.crn)
 
