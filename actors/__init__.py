@@ -4,3 +4,9 @@
 # --unacked-mb``). 128 MB: about 2,200 batches of B=1024 (57 KB each), 10 s of one actor
 # at 220 batches/s on the default problem; `gpp up` checkpoints every 10 s.
 DEFAULT_UNACKED_MB = 128.0
+
+# Batches an actor has sent and the learner not yet applied before it waits (``gpp actor
+# --max-inflight``; actors/actor.py, ``_window_full``). 32 batches of B = 1,024 are about
+# 60 ms of one actor on vrp 2x3, several learner turns and broadcasts; two actors' windows
+# fit the learner's queue (FIFO_DEPTH, 256 batches) many times over.
+DEFAULT_MAX_INFLIGHT = 32

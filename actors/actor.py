@@ -58,7 +58,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from actors import DEFAULT_UNACKED_MB
+from actors import DEFAULT_MAX_INFLIGHT, DEFAULT_UNACKED_MB
 from actors.samples import Reservoir
 from actors.spool import Spool
 from fleet_wire.adapters import fetch_latest
@@ -105,6 +105,9 @@ REPLY_TIMEOUT_S = 30.0
 EPISODE_EPOCH_SHIFT = 28  # episode ids of epoch e start at e << 28 (below the 2**40 key limit)
 DRAIN_ROUNDS = 4  # an exiting actor waits for acknowledgements at most this many flush_s
 REFILL_S = 2.0  # an ack stuck this long below what we sent, while snapshots come: a hole
+# An ack that has not moved for this long does not hold the window shut (``_window_full``).
+ACK_STALL_S = 1.0
+WINDOW_POLL_S = 0.0005  # the wait of one loop turn while the window is full
 REFILL_MAX_S = 30.0  # the wait doubles after each refill the ack did not follow, up to this
 REFILL_BURST = 512  # batches re-sent per refill
 
@@ -128,6 +131,10 @@ class ActorSettings:
     cache: int = DEFAULT_CACHE  # batches the advanced publisher keeps for the learner
     heartbeat_s: float = DEFAULT_HEARTBEAT_S  # its miss-detection heartbeat period
     unacked_mb: float = DEFAULT_UNACKED_MB  # batches kept until a checkpoint holds them
+    # Batches sent and not yet applied (per the learner's acks) before the actor waits,
+    # still adopting snapshots, instead of blocking in a put on a full learner; 0: no
+    # window. See ``_window_full``.
+    max_inflight: int = DEFAULT_MAX_INFLIGHT
     spool: str | None = None  # a folder for them that outlives the process (actors/spool.py)
     spool_sync: bool = False  # fsync every spooled batch before it is sent (survives the host)
 
@@ -186,6 +193,10 @@ class Actor:
         self.recent_latency: deque[float] = deque(maxlen=1000)  # for the stats' p50
         self.keyframe_adoption_max: float | None = None  # exact: keyframes are few
         self.put_s = Reservoir(SAMPLE_ROWS)  # seconds each batch's put took
+        self.window_waits = 0  # loop turns spent waiting for the in-flight window
+        self.window_wait_s = 0.0
+        self.window_stalled = 0  # steps taken with a full window because the ack stalled
+        self.inflight_max = 0  # most batches sent and unapplied, right after a put
         self.paused = False
         self.control_rejected = 0
         self.explore_source = "config"
@@ -261,6 +272,9 @@ class Actor:
         )
         self.newest = reply.version
         self._note(reply)
+        # A new epoch has nothing in flight: its ack (-1) is current, not stalled, so the
+        # in-flight window holds from the first batch on.
+        self._ack_moved = time.monotonic()
         self._adopt_operator(reply)
 
     # -- snapshots ----------------------------------------------------------------------------
@@ -554,6 +568,7 @@ class Actor:
         self.unacked_bytes += len(payload)
         self._trim()
         self.seq += 1
+        self.inflight_max = max(self.inflight_max, self.seq - 1 - self.acked)
         self.sent_batches += 1
         self.sent_transitions += len(batch)
         self.sent_bytes += len(payload)
@@ -664,6 +679,7 @@ class Actor:
                         "unacked_bytes": self.unacked_bytes,
                         "dropped_unacked": self.dropped_unacked,
                         "resent": self.resent,
+                        "window_wait_s": self.window_wait_s,
                         "episodes": self.rollout.episodes_finished,
                         "version": version,
                         "newest": self.newest,
@@ -756,6 +772,12 @@ class Actor:
                 time.sleep(0.01)
                 continue
             self._await_learner()
+            if self._window_full():
+                t_wait = time.monotonic()
+                time.sleep(WINDOW_POLL_S)
+                self.window_waits += 1
+                self.window_wait_s += time.monotonic() - t_wait
+                continue  # the loop's top adopts, and so reads the acks
             try:
                 # A lookahead decision (seconds at vrp-agent 10x30 under load) gives up on
                 # SIGTERM; it took no step, so nothing of it needs sending.
@@ -771,6 +793,32 @@ class Actor:
         if self.sent_batches and not self.final:
             self._drain_acks(st.flush_s)
         self._publish_stats()
+
+    def _window_full(self) -> bool:
+        """Whether ``max_inflight`` batches are sent and unapplied: then the actor waits.
+
+        Why: a learner that cannot keep up (a 10M-entry table) leaves its subscriber queue
+        full, and each put then blocks inside Zenoh for as long as the learner takes to
+        free a slot; the actor polls no snapshot meanwhile, so its adoptions wait with it
+        (docs/benchmarks/adoption_large.md). Waiting here instead, a turn of the loop at a
+        time, keeps the snapshot channel read: credit-based flow control, the actor's
+        own queue bounded, as Sample Factory and SEED RL bound theirs. The learner's acks
+        arrive on its snapshots, so the window must cover a broadcast's round trip.
+
+        Not enforced while the learner is away, in sync mode (every batch waits anyway),
+        or while the ack has not moved for ``ACK_STALL_S`` (a hole the refill re-sends, a
+        learner rejecting what it gets): then the put paces the actor, as without a
+        window.
+        """
+        st = self.settings
+        if st.max_inflight <= 0 or st.sync or not self.learner_present:
+            return False
+        if self.seq - 1 - self.acked < st.max_inflight:
+            return False
+        if time.monotonic() - self._ack_moved < ACK_STALL_S:
+            return True
+        self.window_stalled += 1
+        return False
 
     def _drain_acks(self, flush_s: float) -> None:
         """On the way out: wait for the learner to acknowledge everything sent, re-sending
@@ -846,6 +894,11 @@ class Actor:
             "adoptions_timed": self.adoptions.seen,
             "adoptions_sampled": len(self.adoptions),
             "put_ms_p99": _ms(puts, 99),
+            "max_inflight": self.settings.max_inflight,
+            "inflight_max": self.inflight_max,
+            "window_waits": self.window_waits,
+            "window_wait_s": self.window_wait_s,
+            "window_stalled": self.window_stalled,
             # Of the slowest 1% of adoptions, how long the actor had not looked at its
             # channel (its own loop: a step, or a put blocked on a busy learner).
             "poll_gap_ms_slowest": float(np.median(gaps[lat >= np.percentile(lat, 99)]) * 1e3)

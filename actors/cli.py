@@ -14,7 +14,7 @@ ACTOR_LOCAL = ("batch", "seed")
 
 
 def _add_args(p: argparse.ArgumentParser) -> None:
-    from actors import DEFAULT_UNACKED_MB
+    from actors import DEFAULT_MAX_INFLIGHT, DEFAULT_UNACKED_MB
     from fleet_wire.zsession import DEFAULT_CACHE, DEFAULT_HEARTBEAT_S, add_zenoh_args
     from gpp.config import add_train_args
 
@@ -46,6 +46,15 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         help="sent batches kept until a learner checkpoint holds them, re-sent to a learner "
         f"that restarts (default {DEFAULT_UNACKED_MB:g} MB; beyond it the oldest are dropped, "
         "counted)",
+    )
+    p.add_argument(
+        "--max-inflight",
+        type=int,
+        default=DEFAULT_MAX_INFLIGHT,
+        metavar="N",
+        help="batches sent and not yet applied by the learner before this actor waits for "
+        "its acks (still adopting snapshots) instead of blocking in a put on a full learner "
+        f"(default {DEFAULT_MAX_INFLIGHT}; 0: no window)",
     )
     p.add_argument(
         "--spool",
@@ -143,6 +152,10 @@ def cmd_actor(args: argparse.Namespace) -> int:
         raise ParamError(
             f"parameter 'unacked_mb' = {args.unacked_mb} is out of range: must be >= 0"
         )
+    if args.max_inflight < 0:
+        raise ParamError(
+            f"parameter 'max_inflight' = {args.max_inflight} is out of range: must be >= 0"
+        )
     if args.spool_sync and args.spool is None:
         raise ParamError("--spool-sync needs --spool DIR (there is nothing to fsync without it)")
     settings = ActorSettings(
@@ -157,6 +170,7 @@ def cmd_actor(args: argparse.Namespace) -> int:
         cache=args.cache,
         heartbeat_s=args.heartbeat_s,
         unacked_mb=args.unacked_mb,
+        max_inflight=args.max_inflight,
         spool=args.spool,
         spool_sync=args.spool_sync,
     )

@@ -127,6 +127,9 @@ def _agg(f, rows: list[dict], key: str) -> float | None:
     return f(vals) if vals else None
 
 
+ACTOR_ARGS: list[str] = []  # every actor's extra flags (--max-inflight)
+
+
 def distributed(
     problem_args: list[str], episodes: int, actors: int, prefill: int = 0
 ) -> dict[str, float]:
@@ -151,7 +154,8 @@ def distributed(
                 [*gpp, "actor", "--run", run, "--id", str(i)]
                 # A prefilled learner opens its router only after filling its table.
                 + (["--wait-s", "120"] if prefill else [])
-                + ["--connect", f"tcp/127.0.0.1:{port}", "--summary", str(tmp / f"a{i}.json")],
+                + ["--connect", f"tcp/127.0.0.1:{port}", "--summary", str(tmp / f"a{i}.json")]
+                + ACTOR_ARGS,
                 env=env,
                 stdout=subprocess.DEVNULL,
             )
@@ -208,6 +212,8 @@ def distributed(
         # Where the slowest adoptions went: the actor's own loop gap, its blocked puts.
         "poll_gap_ms_slowest": max((x.get("poll_gap_ms_slowest") or 0) for x in a),
         "put_ms_p99": max((x.get("put_ms_p99") or 0) for x in a),
+        # The in-flight window: seconds the actors waited for acks instead of a put.
+        "window_wait_s": sum(x.get("window_wait_s") or 0 for x in a),
     }
 
 
@@ -309,6 +315,12 @@ def main() -> int:
         help="episodes per actor step (B) of every run, in-process and fleet (default: the "
         "vrp preset's 1024; the parity probe's `gpp up` too)",
     )
+    ap.add_argument(
+        "--max-inflight",
+        type=int,
+        default=None,
+        help="every actor's in-flight window (gpp actor --max-inflight; default: its own)",
+    )
     ap.add_argument("--out", default=str(ROOT / "docs/benchmarks/distributed.md"))
     ap.add_argument(
         "--from-log",
@@ -320,6 +332,8 @@ def main() -> int:
     ap.add_argument("--started", default="")
     args = ap.parse_args()
     LEARN[LEARN.index("--batch") + 1] = str(args.batch)
+    if args.max_inflight is not None:
+        ACTOR_ARGS[:] = ["--max-inflight", str(args.max_inflight)]
     problems = [p for p in args.problems.split(",") if p]
     counts = [int(x) for x in args.actors.split(",") if x]
     prefills = [int(float(x)) for x in args.prefill.split(",") if x]

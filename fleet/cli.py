@@ -53,6 +53,14 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         "default 128 MB; the learner checkpoints early when one is half full)",
     )
     p.add_argument(
+        "--max-inflight",
+        type=int,
+        default=None,
+        metavar="N",
+        help="per actor: batches sent and not yet applied before it waits for the learner "
+        "(gpp actor's default 32; 0: no window, the puts block instead)",
+    )
+    p.add_argument(
         "--spool",
         action="store_true",
         help="actors also keep their unacknowledged batches on disk (<run folder>/spool, "
@@ -269,6 +277,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             [*base, "actor", "--run", args.run, "--id", str(i), "--connect", endpoint]
             + cred.get(actor_user(i), [])
             + ([] if args.unacked_mb is None else ["--unacked-mb", str(args.unacked_mb)])
+            + ([] if args.max_inflight is None else ["--max-inflight", str(args.max_inflight)])
             + (["--spool", str(Path(folder) / "spool")] if args.spool else [])
             + (["--spool-sync"] if args.spool and args.spool_sync else []),
             ident=i,

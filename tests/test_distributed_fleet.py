@@ -296,3 +296,49 @@ def test_sigkilled_actor_is_restarted_and_the_learner_keeps_running(procs, tmp_p
     assert procs.wait(up, 40) == 130
     log = procs.log("up")
     assert "stopping the fleet" in log and "learner: stopped (SIGTERM)" in log
+
+
+def test_in_flight_window_waits_for_acks_instead_of_outrunning_the_learner(procs, tmp_path):
+    """An actor never has more than --max-inflight batches sent and unapplied: with acks
+    every 0.2 s (the learner broadcasts on time only) it waits for them, still adopting
+    snapshots, and loses nothing; with the window off it never waits."""
+    port, run = free_port(), "window"
+    slow_acks = ["--snapshot-every", "1000000", "--snapshot-ms", "200"]
+    learner = procs.start(
+        "learner",
+        *learner_args(run, port, tmp_path, "--episodes", "100000000", *slow_acks, *VRP22),
+    )
+    windows = {0: "2", 1: "0"}
+    actors = [
+        procs.start(
+            f"actor{i}",
+            *actor_args(run, port, i),
+            "--batch",
+            "64",
+            "--max-batches",
+            "12",
+            "--max-inflight",
+            w,
+            "--summary",
+            str(tmp_path / f"actor{i}.json"),
+        )
+        for i, w in windows.items()
+    ]
+    for a in actors:
+        assert procs.wait(a, 60) == 0, procs.log(a.name)
+    os.kill(learner.pid, signal.SIGTERM)
+    assert procs.wait(learner, 30) == 0, procs.log("learner")
+    summary = json.loads((tmp_path / "learner.json").read_text())
+    assert summary["duplicates"] == 0 and summary["gaps"] == 0
+    got = {i: json.loads((tmp_path / f"actor{i}.json").read_text()) for i in windows}
+    for i, s in got.items():
+        assert s["sent_batches"] == 12 and s["all_acked"], s
+        assert summary["actors"][str(i)]["batches"] == 12
+        assert s["max_inflight"] == int(windows[i])
+    windowed, free = got[0], got[1]
+    # 12 batches in windows of 2 with acks every 0.2 s: the actor waited, within the bound
+    # (an ack stalled past ACK_STALL_S would open the window; it is counted).
+    assert windowed["window_waits"] > 0 and windowed["window_wait_s"] > 0.2
+    assert windowed["window_stalled"] == 0 and windowed["inflight_max"] <= 2, windowed
+    assert windowed["adopted"] >= 2  # snapshots still adopted while it waited
+    assert free["window_waits"] == 0 and free["inflight_max"] > 2, free
