@@ -58,7 +58,7 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="N",
         help="per actor: batches sent and not yet applied before it waits for the learner "
-        "(gpp actor's default 32; 0: no window, the puts block instead)",
+        "(gpp actor's default 64; 0: no window, the puts block instead)",
     )
     p.add_argument(
         "--spool",
