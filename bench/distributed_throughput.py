@@ -232,7 +232,8 @@ def parity(timeout_s: float = 120.0, batch: int = 1024) -> dict[str, float | Non
         up = subprocess.Popen(
             [sys.executable, "-m", "cli", "up", "vrp", "--insecure", "--no-record"]
             + ["--port", str(port), "--run", "parity", "--checkpoint-dir", tmp]
-            + (["--batch", str(batch)] if batch != 1024 else []),
+            + (["--batch", str(batch)] if batch != 1024 else [])
+            + ACTOR_ARGS,  # gpp up passes --max-inflight on to its actors
             env=env,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -376,6 +377,7 @@ def main() -> int:
         f"{args.actors} --repeats {args.repeats} --scale {args.scale:g} --prefill "
         f"'{args.prefill}' --prefill-episodes {args.prefill_episodes} --parity {args.parity}"
         + (f" --batch {args.batch}" if args.batch != 1024 else "")
+        + (f" --max-inflight {args.max_inflight}" if args.max_inflight is not None else "")
     )
     lines = [
         "# Distributed throughput (bench/distributed_throughput.py)",
