@@ -197,6 +197,7 @@ class Actor:
         self.window_wait_s = 0.0
         self.window_stalled = 0  # steps taken with a full window because the ack stalled
         self.inflight_max = 0  # most batches sent and unapplied, right after a put
+        self._share_mark: tuple[float, float] | None = None  # (time, wait) at the last stats
         self.paused = False
         self.control_rejected = 0
         self.explore_source = "config"
@@ -659,6 +660,13 @@ class Actor:
                 time.sleep(0.0002)
         return self.acked >= seq
 
+    def _wait_share(self) -> float:
+        """Share of the wall time since the last stats spent waiting for the window."""
+        now, waited = time.monotonic(), self.window_wait_s
+        t, w = self._share_mark or (self.t0, 0.0)
+        self._share_mark = (now, waited)
+        return min(1.0, (waited - w) / (now - t)) if now > t else 0.0
+
     def _publish_stats(self) -> None:
         version = self.rollout.snapshot.version
         lat = np.asarray(self.recent_latency) if self.recent_latency else None
@@ -680,6 +688,8 @@ class Actor:
                         "dropped_unacked": self.dropped_unacked,
                         "resent": self.resent,
                         "window_wait_s": self.window_wait_s,
+                        # Read by gpp up: a fleet that mostly waits has outrun its learner.
+                        "window_wait_share": self._wait_share(),
                         "episodes": self.rollout.episodes_finished,
                         "version": version,
                         "newest": self.newest,

@@ -189,6 +189,36 @@ class LagWatch:
         )
 
 
+class WaitWatch:
+    """Actors held back by their in-flight window (``gpp actor --max-inflight``) are the
+    other face of actors outrunning the learner: their lag stays bounded, so ``LagWatch``
+    never fires, but the learner sets the pace and more actors add nothing. ``note`` takes
+    the actors' latest shares of time spent waiting and returns a one-line warning, with
+    what to change, once the mean share has been at least ``share`` on ``lines`` progress
+    lines in a row; again only after it has fallen below and risen again.
+    """
+
+    def __init__(self, lines: int = 3, share: float = 0.5):
+        self.lines, self.share = int(lines), float(share)
+        self.run = 0  # progress lines in a row at or above the share
+        self.warned = False
+
+    def note(self, shares: list[float], actors: int) -> str | None:
+        mean = sum(shares) / len(shares) if shares else 0.0
+        if mean < self.share:
+            self.run, self.warned = 0, False
+            return None
+        self.run += 1
+        if self.run < self.lines or self.warned:
+            return None
+        self.warned = True
+        return (
+            f"gpp up: warning: the actors wait for the learner {100 * mean:.0f}% of the time "
+            f"(their in-flight windows are full): the learner is the limit, so more actors "
+            f"add nothing; lower --actors (now {actors}) or raise --batch"
+        )
+
+
 class Progress:
     """Learner stats from Zenoh (latest wins), printed as one line every ``every_s``;
     malformed stats are counted (``ignored``) and never replace the last good ones."""
@@ -219,6 +249,8 @@ class Progress:
         self.ignored = 0  # stats messages that did not decode or were malformed
         self.first: tuple[float, float] | None = None  # (time, episodes) of the first line
         self.lag = LagWatch()
+        self.waits = WaitWatch()
+        self.wait_share: dict[int, float] = {}  # actor id -> its latest window wait share
 
     def _open(self) -> None:
         import json
@@ -248,11 +280,21 @@ class Progress:
         )
 
     def _hear_actors(self, now: float) -> None:
-        """Note which actors reported; the key names the actor, nothing is decoded."""
+        """Note which actors reported (the key names the actor) and how much of their
+        time they waited for the learner (a malformed message only loses that share)."""
+        from fleet_wire.protocol import WireError, decode_stats
+
         while (sample := self.actor_sub.try_recv()) is not None:
             ident = str(sample.key_expr).rsplit("/", 1)[-1]
-            if ident.isdigit():
-                self.heard[int(ident)] = now
+            if not ident.isdigit():
+                continue
+            self.heard[int(ident)] = now
+            try:
+                share = decode_stats(sample.payload.to_bytes()).get("window_wait_share")
+            except WireError:
+                continue
+            if isinstance(share, int | float) and not isinstance(share, bool) and share >= 0:
+                self.wait_share[int(ident)] = min(float(share), 1.0)
 
     def watch(self, actors: list[Child], now: float | None = None) -> list[Child]:
         """The running actors that are stalled: their process exists, but they have not
@@ -334,6 +376,8 @@ class Progress:
             flush=True,
         )
         if (warning := self.lag.note(s["worst_lag"], actors)) is not None:
+            print(warning, flush=True)
+        if (warning := self.waits.note(list(self.wait_share.values()), actors)) is not None:
             print(warning, flush=True)
 
     def _early_eta(self, s: dict, now: float) -> str:

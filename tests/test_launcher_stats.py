@@ -93,3 +93,37 @@ def test_growing_lag_is_reported_with_what_to_change():
     assert warnings and "lower --actors (now 4) or raise --batch" in warnings[0]
     assert said.index(warnings[0]) == 2  # the third growing line past the floor
     assert len(warnings) == 2  # again once it doubled (80 -> 160), not on every line
+
+
+def test_actors_held_by_their_window_are_reported_with_what_to_change():
+    from fleet.launcher import WaitWatch
+
+    watch = WaitWatch(lines=3, share=0.5)
+    assert all(watch.note(s, 2) is None for s in ([0.1, 0.3], [0.6, 0.2], [], [0.0]))
+    said = [watch.note(s, 4) for s in ([0.7, 0.8], [0.9, 0.6], [0.8, 0.8], [0.9, 0.9])]
+    warnings = [w for w in said if w]
+    assert said.index(warnings[0]) == 2 and len(warnings) == 1  # the third line, once
+    assert "wait for the learner 80%" in warnings[0]
+    assert "lower --actors (now 4) or raise --batch" in warnings[0]
+    assert watch.note([0.1, 0.1], 4) is None  # it fell below ...
+    again = [watch.note([0.95, 0.95], 4) for _ in range(3)]
+    assert again[2] is not None and again[:2] == [None, None]  # ... and rose again
+
+
+def test_gpp_up_says_when_the_actors_wait_for_a_slow_learner(procs, tmp_path):
+    """A learner that acknowledges only every 0.5 s holds two actors with windows of two
+    batches most of the time; gpp up's progress says so, with what to change."""
+    port = free_port()
+    up = procs.start(
+        "up",
+        "up", "vrp", "m=2", "--episodes", "30000", "--port", str(port), "--run", "waits",
+        "--checkpoint-dir", str(tmp_path / "ck"), "--no-record", "--insecure",
+        "--snapshot-every", "1000000", "--snapshot-ms", "500", "--max-inflight", "2",
+    )  # fmt: skip
+    assert procs.wait(up, 120) == 0, procs.log("up")[-3000:]
+    log = procs.log("up")
+    line = next((x for x in log.splitlines() if "wait for the learner" in x), None)
+    assert line is not None, log[-3000:]
+    assert "lower --actors (now 2) or raise --batch" in line
+    share = float(line.split("wait for the learner ", 1)[1].split("%")[0])
+    assert 50 <= share <= 100
