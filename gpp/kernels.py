@@ -544,27 +544,32 @@ def option_steps(
                             hd = np.pi / 2 if my > 0.0 else -np.pi / 2
                 elif uav:
                     # Bounded turn rate; it cannot stop, so it circles when unallocated.
-                    x = np.arctan2(dy, dx) - hd
-                    turn = np.arctan2(np.sin(x), np.cos(x))  # np.angle(np.exp(1j * x))
+                    # The libm calls (20-30 ns each, the most of a step) are made only where
+                    # their result is used; the floats are those of computing them all.
                     max_turn = turn_rate * dt
-                    d = np.hypot(dx, dy)
-                    # A target inside the turning circle on its side cannot be reached by
-                    # turning towards it: fly straight until it is out (10% margin).
-                    r_min = speed / turn_rate
-                    sign = 1.0 if turn > 0.0 else (-1.0 if turn < 0.0 else 0.0)
-                    normal = hd + sign * (np.pi / 2)
-                    cx = px + r_min * np.cos(normal) - tx
-                    cy = py + r_min * np.sin(normal) - ty
-                    if np.hypot(cx, cy) < 1.1 * r_min and abs(turn) > max_turn:
-                        turn = 0.0
-                    else:
-                        turn = min(max(turn, -max_turn), max_turn)
-                    if not has:
-                        turn = max_turn
+                    turn = max_turn
+                    if has:
+                        x = np.arctan2(dy, dx) - hd
+                        turn = np.arctan2(np.sin(x), np.cos(x))  # np.angle(np.exp(1j * x))
+                        if abs(turn) > max_turn:
+                            # A target inside the turning circle on its side cannot be
+                            # reached by turning towards it: fly straight until it is out
+                            # (10% margin). Only a turn beyond the step's limit asks.
+                            r_min = speed / turn_rate
+                            normal = hd + (1.0 if turn > 0.0 else -1.0) * (np.pi / 2)
+                            cx = px + r_min * np.cos(normal) - tx
+                            cy = py + r_min * np.sin(normal) - ty
+                            if np.hypot(cx, cy) < 1.1 * r_min:
+                                turn = 0.0
+                            else:
+                                turn = min(max(turn, -max_turn), max_turn)
                     hd = hd + turn
                     v = step if has else v_loiter * dt
-                    if has and abs(turn) < max_turn and d <= v:
-                        v = d  # close enough to reach the target this step: go there
+                    # hypot(dx, dy) <= v needs both gaps within v: else no hypot.
+                    if has and abs(turn) < max_turn and abs(dx) <= v and abs(dy) <= v:
+                        d = np.hypot(dx, dy)
+                        if d <= v:
+                            v = d  # close enough to reach the target this step: go there
                     mx, my = np.cos(hd) * v, np.sin(hd) * v
                 else:
                     d = np.sqrt(dx * dx + dy * dy)
