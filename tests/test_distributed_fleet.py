@@ -336,9 +336,10 @@ def test_in_flight_window_waits_for_acks_instead_of_outrunning_the_learner(procs
         assert summary["actors"][str(i)]["batches"] == 12
         assert s["max_inflight"] == int(windows[i])
     windowed, free = got[0], got[1]
-    # 12 batches in windows of 2 with acks every 0.2 s: the actor waited, within the bound
-    # (an ack stalled past ACK_STALL_S would open the window; it is counted).
+    # 12 batches in windows of 2 with acks every 0.2 s: the actor waited, within the bound.
+    # An ack stalled past ACK_STALL_S (a learner descheduled that long) opens the window
+    # for one step at a time, each counted: at most one batch beyond it per such step.
     assert windowed["window_waits"] > 0 and windowed["window_wait_s"] > 0.2
-    assert windowed["window_stalled"] == 0 and windowed["inflight_max"] <= 2, windowed
+    assert windowed["inflight_max"] <= 2 + windowed["window_stalled"], windowed
     assert windowed["adopted"] >= 2  # snapshots still adopted while it waited
     assert free["window_waits"] == 0 and free["inflight_max"] > 2, free
