@@ -774,11 +774,14 @@ class Actor:
             self._refill()
             self._poll_control()
             if self.paused:
-                # Publish what we hold first, so "paused" in the stats means "all sent".
-                loop.flush()
-                if time.monotonic() >= next_stats:
-                    self._publish_stats()
-                    next_stats = time.monotonic() + st.stats_ms / 1000
+                loop.flush()  # first, so "paused" in the stats means "all sent"
+            # On schedule whether the actor steps, is paused or waits for its window (a
+            # silent actor looks stalled to gpp up, and the wait share is news).
+            now = time.monotonic()
+            if now >= next_stats:
+                self._publish_stats()
+                next_stats = now + st.stats_ms / 1000
+            if self.paused:
                 time.sleep(0.01)
                 continue
             self._await_learner()
@@ -795,10 +798,6 @@ class Actor:
                     loop.step()
             except CutShort:
                 continue  # the loop's top sees the stop
-            now = time.monotonic()
-            if now >= next_stats:
-                self._publish_stats()
-                next_stats = now + st.stats_ms / 1000
         loop.flush()  # what we hold
         if self.sent_batches and not self.final:
             self._drain_acks(st.flush_s)
