@@ -569,7 +569,7 @@ class Actor:
         self.unacked_bytes += len(payload)
         self._trim()
         self.seq += 1
-        self.inflight_max = max(self.inflight_max, self.seq - 1 - self.acked)
+        self.inflight_max = max(self.inflight_max, self.inflight)
         self.sent_batches += 1
         self.sent_transitions += len(batch)
         self.sent_bytes += len(payload)
@@ -803,6 +803,11 @@ class Actor:
             self._drain_acks(st.flush_s)
         self._publish_stats()
 
+    @property
+    def inflight(self) -> int:
+        """Batches sent and not yet acknowledged as applied."""
+        return self.seq - 1 - self.acked
+
     def _window_full(self) -> bool:
         """Whether ``max_inflight`` batches are sent and unapplied: then the actor waits.
 
@@ -822,7 +827,7 @@ class Actor:
         st = self.settings
         if st.max_inflight <= 0 or st.sync or not self.learner_present:
             return False
-        if self.seq - 1 - self.acked < st.max_inflight:
+        if self.inflight < st.max_inflight:
             return False
         if time.monotonic() - self._ack_moved < ACK_STALL_S:
             return True

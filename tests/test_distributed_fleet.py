@@ -62,7 +62,18 @@ def learner_args(run: str, port: int, tmp: Path, *extra: str) -> list[str]:
 
 
 def actor_args(run: str, port: int, ident: int, *extra: str) -> list[str]:
-    return ["actor", "--run", run, "--id", str(ident), "--connect", f"tcp/127.0.0.1:{port}"]
+    return [
+        "actor", "--run", run, "--id", str(ident), "--connect", f"tcp/127.0.0.1:{port}", *extra
+    ]  # fmt: skip
+
+
+def counted_actor_args(run: str, port: int, ident: int, batches: int, tmp: Path, *extra: str):
+    """An actor of B = 64 that sends ``batches`` batches, its summary in tmp/actor<id>.json."""
+    summary = str(tmp / f"actor{ident}.json")
+    return actor_args(
+        run, port, ident, "--batch", "64", "--max-batches", str(batches), "--summary", summary,
+        *extra,
+    )  # fmt: skip
 
 
 def test_two_actors_learn_vrp_2x2_to_the_greedy_baseline(procs, tmp_path):
@@ -154,16 +165,7 @@ def test_controlled_run_applies_every_sent_transition_once(procs, tmp_path):
             session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
             expected[why] = expected.get(why, 0) + 1
         actors = [
-            procs.start(
-                f"actor{i}",
-                *actor_args(run, port, i),
-                "--batch",
-                "64",
-                "--max-batches",
-                str(40 + 10 * i),
-                "--summary",
-                str(tmp_path / f"actor{i}.json"),
-            )
+            procs.start(f"actor{i}", *counted_actor_args(run, port, i, 40 + 10 * i, tmp_path))
             for i in range(2)
         ]
         # (c) while they run: a late joiner's query returns the current snapshot at once.
@@ -311,16 +313,7 @@ def test_in_flight_window_waits_for_acks_instead_of_outrunning_the_learner(procs
     windows = {0: "2", 1: "0"}
     actors = [
         procs.start(
-            f"actor{i}",
-            *actor_args(run, port, i),
-            "--batch",
-            "64",
-            "--max-batches",
-            "12",
-            "--max-inflight",
-            w,
-            "--summary",
-            str(tmp_path / f"actor{i}.json"),
+            f"actor{i}", *counted_actor_args(run, port, i, 12, tmp_path, "--max-inflight", w)
         )
         for i, w in windows.items()
     ]
