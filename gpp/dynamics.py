@@ -22,6 +22,8 @@ AGENTS = ("line", "grid", "uav", "taxi")
 TASKS = ("static", "wandering")
 ENVS = ("static", "windy")
 AIRBORNE = ("line", "uav")
+# A uav target this close to its turning circle counts as inside it (rounding only).
+INSIDE_MARGIN = 1.02
 
 # Compass moves used by the MDP view: up, right, down, left (Example 2's action order).
 COMPASS = np.array([[0.0, 1.0], [1.0, 0.0], [0.0, -1.0], [-1.0, 0.0]])
@@ -77,12 +79,17 @@ def move_agents(
         dist = np.hypot(delta[..., 0], delta[..., 1])
         # A target inside the turning circle on its side cannot be reached by turning
         # towards it (pure pursuit would orbit it forever): fly straight until it is out.
-        r_min = np.broadcast_to(np.asarray(speed, dtype=np.float64), dist.shape) / turn_rate
-        normal = heading + np.sign(turn) * (np.pi / 2)
-        cx = pos[..., 0] + r_min * np.cos(normal) - target[..., 0]
-        cy = pos[..., 1] + r_min * np.sin(normal) - target[..., 1]
-        # (10% margin: discrete turns trace a slightly wider circle than the continuous one.)
-        inside = (np.hypot(cx, cy) < 1.1 * r_min) & (np.abs(turn) > max_turn)
+        # The circle is the one the discrete turns trace (turn max_turn, then move a step):
+        # radius step / (2 sin(max_turn / 2)), its centre half a turn ahead of the normal.
+        # Tested against the continuous circle (radius v / turn_rate, at the normal) with a
+        # 10% margin, targets between the two were taken for inside, then outside, step
+        # after step: 2-3% of approaches orbited their target for good (tests/test_uav.py).
+        half = min(max_turn / 2, np.pi / 2)  # used only where |turn| > max_turn, so < pi
+        r_turn = step / (2 * np.sin(half))
+        normal = heading + np.sign(turn) * (np.pi / 2 + half)
+        cx = pos[..., 0] + r_turn * np.cos(normal) - target[..., 0]
+        cy = pos[..., 1] + r_turn * np.sin(normal) - target[..., 1]
+        inside = (np.hypot(cx, cy) < INSIDE_MARGIN * r_turn) & (np.abs(turn) > max_turn)
         turn = np.where(inside, 0.0, np.clip(turn, -max_turn, max_turn))
         turn = np.where(has_target, turn, max_turn)
         new_heading = heading + turn

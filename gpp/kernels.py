@@ -30,6 +30,8 @@ import math
 
 import numpy as np
 
+from gpp import dynamics
+
 _RAW: dict[str, object] = {}  # name -> the Python function, compiled at the first call
 
 
@@ -206,6 +208,7 @@ _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
 _GOLD = np.uint64(0x9E3779B97F4A7C15)
 _TAU = 2 * np.pi  # as numpy's ``rng.random(...) * (2 * np.pi)`` groups it
+_INSIDE_MARGIN = dynamics.INSIDE_MARGIN  # a uav's turning-circle test (a compile-time constant)
 
 
 @_Kernel  # compiled with cache=True, nogil=True by _compile_all
@@ -553,13 +556,15 @@ def option_steps(
                         turn = np.arctan2(np.sin(x), np.cos(x))  # np.angle(np.exp(1j * x))
                         if abs(turn) > max_turn:
                             # A target inside the turning circle on its side cannot be
-                            # reached by turning towards it: fly straight until it is out
-                            # (10% margin). Only a turn beyond the step's limit asks.
-                            r_min = speed / turn_rate
-                            normal = hd + (1.0 if turn > 0.0 else -1.0) * (np.pi / 2)
-                            cx = px + r_min * np.cos(normal) - tx
-                            cy = py + r_min * np.sin(normal) - ty
-                            if np.hypot(cx, cy) < 1.1 * r_min:
+                            # reached by turning towards it: fly straight until it is out.
+                            # The circle the discrete turns trace (dynamics.move_agents).
+                            # Only a turn beyond the step's limit asks.
+                            half = min(max_turn / 2, np.pi / 2)
+                            r_turn = step / (2 * np.sin(half))
+                            normal = hd + (1.0 if turn > 0.0 else -1.0) * (np.pi / 2 + half)
+                            cx = px + r_turn * np.cos(normal) - tx
+                            cy = py + r_turn * np.sin(normal) - ty
+                            if np.hypot(cx, cy) < _INSIDE_MARGIN * r_turn:
                                 turn = 0.0
                             else:
                                 turn = min(max(turn, -max_turn), max_turn)
