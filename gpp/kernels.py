@@ -424,7 +424,7 @@ def option_steps(
     continuous, taxi = geometry[4] > 0.0, geometry[5] > 0.0
     p_fail, windy, gust, dt = physics[0], physics[1] > 0.0, physics[2], physics[3]
     wander, v_task = physics[4] > 0.0, physics[5]
-    turn_rate, v_loiter, speed = physics[6], physics[7], physics[8]
+    turn_rate, v_loiter = physics[6], physics[7]  # physics[8], v, is in step = v dt
     gamma, r_goal, r_nloiter, r_ndual = rewards[0], rewards[1], rewards[2], rewards[3]
     penalties, r_time = rewards[4] > 0.0, rewards[5]
     slack = 1e-6 if continuous else 0.0
