@@ -68,13 +68,14 @@ class GreedyFirst:
     def policy_test(self, q, start: Batch, seed: int, counts=None):
         """The policy test's rows on ``start`` and the reference of their gaps: learned
         (the table alone, one look-up per decision), learned_lookahead (the rollout over
-        {table, greedy} that the actors follow, planning on ``TEST_SAMPLES`` draws of every
+        {table, action 0} with ``TEST_LOOKAHEAD``'s settings, planning on draws of every
         hidden destination, never on the true one) and greedy; gaps are to greedy (taxi
         has no exact optimum once destinations are hidden)."""
         from gpp import evaluation as ev
         from gpp.learning.observed_lookahead import ObservedLookahead
 
-        look = ObservedLookahead([ev.table_policy(q), ev.greedy_policy], samples=TEST_SAMPLES)
+        # ev.greedy_policy is action 0 here: the reference (greedy's or the plan's option).
+        look = ObservedLookahead([ev.table_policy(q), ev.greedy_policy], **TEST_LOOKAHEAD)
         tests = [
             ev.run_policy(self, ev.table_policy(q), start, name="learned", seed=seed),
             ev.run_policy(self, look, start, name="learned_lookahead", seed=seed),
@@ -96,5 +97,15 @@ class GreedyFirst:
         return tests, "greedy"
 
 
-# Draws of the hidden destinations per action at test time (docs/results/taxi.md: 4).
-TEST_SAMPLES = 4
+# The test's lookahead: 16 futures per option on each row's keyed numbers (the same
+# destinations and noise for every option), scored by length + 0.5 x distance, and the
+# table's own option kept unless another is one paired standard error better. Chosen for
+# loiter on validation seed 777 (docs/results/taxi.md, "a lookahead over the plan"); the
+# actors' rollouts keep one draw per option, since the table averages over its visits.
+TEST_LOOKAHEAD = {
+    "samples": 16,
+    "crn": True,
+    "objective": "sum",
+    "distance_weight": 0.5,
+    "protect": 1.0,
+}
