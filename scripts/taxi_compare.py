@@ -22,6 +22,8 @@ training):
   route_lookahead: the rollout over it on sampled destinations (--samples,
   --lookahead-crn, --lookahead-objective, --lookahead-distance-weight, --lookahead-protect);
   rpi_route / rpi_route_lookahead: the table learned over the plan, alone and rolled out;
+  route_rpi_lookahead: the same rollout with the plan as the first base (--lookahead-protect
+  keeps the plan's option, not the table's);
 - planner: OR-Tools pickup-and-delivery re-planned at every decision (every pickup, which
   reveals a destination, and every delivery), --planner-time s per plan, first
   --planner-episodes episodes.
@@ -69,6 +71,7 @@ POLICIES = (
     "rpi_route",
     "route_lookahead",
     "rpi_route_lookahead",
+    "route_rpi_lookahead",
     "planner",
 )
 
@@ -200,6 +203,10 @@ def measure(args) -> int:
             # The rollout over {table, plan}: what the fleet's actors run with the preset.
             bases = [ev.table_policy(table.view()), TaxiRouteBase(weight=args.route_weight)]
             run("rpi_route_lookahead", route_lookahead(bases), on_route)
+        if "route_rpi_lookahead" in wanted:
+            # The same bases with the plan first: --lookahead-protect keeps the plan's option.
+            bases = [TaxiRouteBase(weight=args.route_weight), ev.table_policy(table.view())]
+            run("route_rpi_lookahead", route_lookahead(bases), on_route)
     if "route_lookahead" in wanted:
         # Every joint option followed by the plan to the end, on sampled destinations.
         run("route_lookahead", route_lookahead([TaxiRouteBase(weight=args.route_weight)]))
