@@ -141,7 +141,18 @@ def main() -> None:
         for r in rows
     ]
     lines += ["", *ratio_lines(rows), "", *numpy_lines(rows, numpy_rows)]
-    (out / "sim_throughput.md").write_text("\n".join(lines) + "\n")
+    page = out / "sim_throughput.md"
+    notes = kept_notes(page.read_text()) if page.exists() else []
+    page.write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
+
+
+def kept_notes(text: str) -> list[str]:
+    """The page's hand-written sections (its first ``## `` heading on), which this script
+    does not generate and so keeps under the new table: until 2026-12-25 a run dropped
+    them, and with them the notes on how far one run's ratios can be trusted."""
+    lines = text.splitlines()
+    start = next((i for i, line in enumerate(lines) if line.startswith("## ")), len(lines))
+    return lines[start:]
 
 
 def uses_compiled_steps(problem) -> bool:
