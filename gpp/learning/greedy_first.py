@@ -11,7 +11,8 @@ when no task is open, where greedy also leaves everybody idle.
 It is what taxi's ``greedy_first=true`` builds (gpp.problems registry; with
 ``reference=route`` action 0 is the route plan's option instead, gpp/learning/taxi_route.py),
 so the learner, the actors and every reader of the table agree on what action 0 means; its
-policy test adds the lookahead row the fleet's actors follow, and the reference's own row.
+policy test adds a lookahead row over {table, action 0} (``TEST_LOOKAHEAD``), and the
+reference's own row.
 """
 
 from __future__ import annotations
