@@ -44,6 +44,16 @@ def set_keys(state: Batch, keys: np.ndarray) -> None:
     state[_SUB] = np.zeros(len(state), np.int64)
 
 
+def without_keys(state: Batch) -> Batch:
+    """``state`` with its keys removed (in place): its draws come from a generator again.
+    A lookahead that simulates a keyed episode without common numbers of its own must
+    not replay the episode's own future noise (a policy test that keys its episodes so
+    that every policy meets the same failures, scripts/taxi_compare.py --common-noise)."""
+    for name in (KEY, _LAST, _SUB):
+        state.arrays.pop(name, None)
+    return state
+
+
 def row_keys(seed: int, *parts: int, rows: int) -> np.ndarray:
     """Keys (rows,) uint64 from a seed and any integers (a decision count, a future)."""
     with np.errstate(over="ignore"):

@@ -52,6 +52,7 @@ sys.path.insert(0, str(ROOT))
 
 from gpp import evaluation as ev  # noqa: E402
 from gpp.config import make_config  # noqa: E402
+from gpp.keyed_noise import row_keys, set_keys  # noqa: E402
 from gpp.learning.greedy_first import GreedyFirst  # noqa: E402
 from gpp.learning.observed_lookahead import OBJECTIVES, ObservedLookahead  # noqa: E402
 from gpp.learning.rollout_pi import learn_advantages  # noqa: E402
@@ -99,6 +100,10 @@ def measure(args) -> int:
         world["time"] = args.time
     problem = make("taxi", **world)
     start = ev.start_states(problem, args.test_episodes, args.test_seed)
+    if args.common_noise:
+        # Every policy meets the same action failures at the same (episode, time): paired
+        # gaps measure the policies, not their draws. Lookaheads never read these keys.
+        set_keys(start, row_keys(args.test_seed, 0xC0, rows=len(start)))
     wanted = args.policies.split(",")
     tests: dict[str, ev.PolicyTest] = {}
     info: dict[str, dict] = {}
@@ -265,6 +270,7 @@ def measure(args) -> int:
         "params": {k: v for k, v in vars(problem.params).items() if not k.startswith("_")},
         "test_episodes": args.test_episodes,
         "test_seed": args.test_seed,
+        "common_noise": args.common_noise,
         "samples": args.samples,
         "lookahead_objective": args.lookahead_objective,
         "lookahead_crn": args.lookahead_crn,
@@ -373,6 +379,11 @@ def main() -> int:
         help="with --lookahead-objective sum: the weight of distance against length",
     )
     ap.add_argument("--test-episodes", type=int, default=500)
+    ap.add_argument(
+        "--common-noise",
+        action="store_true",
+        help="key the test episodes' noise by episode and time, the same for every policy",
+    )
     ap.add_argument("--test-seed", type=int, default=12345)
     ap.add_argument(
         "--route-weight",

@@ -68,3 +68,22 @@ def test_keyed_draws_are_uniform_and_normal_and_differ_by_call_and_step():
     assert abs(np.corrcoef(later.random((20_000, 3))[:, 0], u[:, 0])[0, 1]) < 0.03
     with pytest.raises(ValueError, match="20000 rows"):
         later.random((5, 3))
+
+
+@pytest.mark.parametrize("samples", [1, 4])
+def test_a_lookahead_never_replays_a_keyed_episodes_own_noise(samples):
+    """A policy test may key its episodes (common noise for every policy); a lookahead
+    without common numbers of its own then scores on the generator's futures, exactly as
+    on the same episodes unkeyed, not on the episode's real future."""
+    from gpp.learning.lookahead import LookaheadPolicy
+
+    p = make("vrp", n=2, m=3, p_fail=0.2)
+    start = ev.start_states(p, 8, 4)
+    keyed = start.copy()
+    set_keys(keyed, row_keys(3, rows=8))
+    s = p.observe(start)
+    look = LookaheadPolicy([ev.greedy_policy], samples=samples)
+    plain = look.scores(p, start, s, rng=np.random.default_rng(7))
+    with_keys = look.scores(p, keyed, s, rng=np.random.default_rng(7))
+    np.testing.assert_array_equal(with_keys, plain)
+    assert KEY in keyed.arrays  # the episode keeps its own keys

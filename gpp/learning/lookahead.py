@@ -25,7 +25,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from gpp.keyed_noise import row_keys, set_keys
+from gpp.keyed_noise import row_keys, set_keys, without_keys
 from gpp.problems.base import Batch, Problem
 
 BasePolicy = Callable[[Problem, Batch, np.ndarray], np.ndarray]
@@ -160,7 +160,7 @@ class LookaheadPolicy:
             # One future for all B x A rows in one batch: the original lookahead.
             if rng is None:
                 rng = np.random.default_rng([self.seed, self.decisions])
-            first = state.take(rows)
+            first = without_keys(state.take(rows))  # never the episode's own noise
             out = self._simulate(problem, first, acts, rng, [rng] * nb, budget[rows], timeout)
             out = out.reshape(B, A)
         else:
@@ -176,6 +176,8 @@ class LookaheadPolicy:
                     # Every action of a row gets the row's key: the same draws at the same
                     # time, however the batch shrinks (gpp/keyed_noise.py).
                     set_keys(first, row_keys(*ent, rows=B)[rows])
+                else:  # a keyed episode's own future noise is not the policy's to read
+                    without_keys(first)
                 sc = self._simulate(problem, first, acts, g, [g] * nb, budget[rows], timeout)
                 futures[k] = sc.reshape(B, A)
             self._futures = futures
