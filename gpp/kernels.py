@@ -425,6 +425,11 @@ def option_steps(
     p_fail, windy, gust, dt = physics[0], physics[1] > 0.0, physics[2], physics[3]
     wander, v_task = physics[4] > 0.0, physics[5]
     turn_rate, v_loiter = physics[6], physics[7]  # physics[8], v, is in step = v dt
+    # A uav's turn limit per step and the circle its discrete turns trace
+    # (dynamics.move_agents): the same for every agent and step of the call.
+    max_turn = turn_rate * dt
+    half = min(max_turn / 2, np.pi / 2)  # read only where |turn| > max_turn, so < pi
+    r_turn = step / (2 * np.sin(half)) if uav else 0.0
     gamma, r_goal, r_nloiter, r_ndual = rewards[0], rewards[1], rewards[2], rewards[3]
     penalties, r_time = rewards[4] > 0.0, rewards[5]
     slack = 1e-6 if continuous else 0.0
@@ -549,7 +554,6 @@ def option_steps(
                     # Bounded turn rate; it cannot stop, so it circles when unallocated.
                     # The libm calls (20-30 ns each, the most of a step) are made only where
                     # their result is used; the floats are those of computing them all.
-                    max_turn = turn_rate * dt
                     turn = max_turn
                     if has:
                         x = np.arctan2(dy, dx) - hd
@@ -557,10 +561,8 @@ def option_steps(
                         if abs(turn) > max_turn:
                             # A target inside the turning circle on its side cannot be
                             # reached by turning towards it: fly straight until it is out.
-                            # The circle the discrete turns trace (dynamics.move_agents).
-                            # Only a turn beyond the step's limit asks.
-                            half = min(max_turn / 2, np.pi / 2)
-                            r_turn = step / (2 * np.sin(half))
+                            # The circle the discrete turns trace (r_turn, above). Only a
+                            # turn beyond the step's limit asks.
                             normal = hd + (1.0 if turn > 0.0 else -1.0) * (np.pi / 2 + half)
                             cx = px + r_turn * np.cos(normal) - tx
                             cy = py + r_turn * np.sin(normal) - ty

@@ -205,7 +205,8 @@ def measure(args) -> int:
         )
         run_table("rpi_route", table, on_route)
         if "rpi_route_lookahead" in wanted:
-            # The rollout over {table, plan}: what the fleet's actors run with the preset.
+            # The rollout over {table, plan}: with TEST_LOOKAHEAD's settings, the policy
+            # test's learned_lookahead row of the preset (gpp/learning/greedy_first.py).
             bases = [ev.table_policy(table.view()), TaxiRouteBase(weight=args.route_weight)]
             run("rpi_route_lookahead", route_lookahead(bases), on_route)
         if "route_rpi_lookahead" in wanted:
